@@ -1,0 +1,223 @@
+"""Every option of the navigation environment, its default, its allowed range and its source.
+
+`NavigationConfig` is the single place where defaults live. Each field carries, beside its
+default, a description, the range it accepts and where the value comes from:
+
+- "thesis <ref>": the WM-MAPPO thesis (UVic 2024), section or table given;
+- "VMAS": the navigation scenario of VMAS, the simulator the thesis used;
+- "ours": our own choice, with the reason in the description.
+
+Construction validates every field and raises `ValueError` naming the option and its allowed
+range, so a bad option never reaches the simulation. Unknown keys are rejected by
+`NavigationConfig.from_options`, which is what `mapf_env.parallel_env(**options)` calls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+Disc = tuple[float, float, float]
+Box = tuple[float, float, float, float]
+
+
+def _option(default: Any, doc: str, source: str, *, low: float | None = None,
+            low_open: bool = False, high: float | None = None) -> Any:
+    """A dataclass field with its description, source and numeric range kept beside it."""
+    return field(default=default, metadata={
+        "doc": doc, "source": source, "low": low, "low_open": low_open, "high": high,
+    })
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """Options of `mapf_env.navigation_v0`; see each field's metadata for doc and source."""
+
+    # --- world -------------------------------------------------------------------------
+    n_agents: int = _option(20, "Number of disc robots.", "thesis §5.3 (trained with 20)",
+                            low=1)
+    half_size: float = _option(
+        1.0, "The world is the square [-half_size, half_size]^2.", "thesis §3.1 ([-1,1]^2)",
+        low=0.0, low_open=True)
+    walls: bool = _option(
+        True, "Rigid boundary walls on the square's edges. Deviation: the thesis map had no "
+        "walls; we keep agents inside so that the global map sees every agent.", "ours")
+    disc_obstacles: tuple[Disc, ...] = _option(
+        (), "Static disc obstacles as (x, y, radius) in world units.", "ours")
+    box_obstacles: tuple[Box, ...] = _option(
+        (), "Static axis-aligned box obstacles as (x_min, y_min, x_max, y_max).", "ours")
+    agent_radius: float = _option(0.02, "Radius of every robot.", "thesis Table 3.1",
+                                  low=0.0, low_open=True)
+    agent_mass: float = _option(1.0, "Mass of every robot.", "VMAS", low=0.0, low_open=True)
+    force_multiplier: float = _option(
+        1.0, "An action component of 1 applies this force (world units).", "VMAS",
+        low=0.0, low_open=True)
+    drag: float = _option(
+        0.25, "Fraction of velocity lost per 0.05 s (VMAS: 0.25 per substep of its dt=0.1 "
+        "with 2 substeps), applied as pymunk's Space.damping = (1 - drag)^20 per second so "
+        "that it does not change with `substeps`.", "VMAS", low=0.0, high=0.999)
+    dt: float = _option(0.1, "Seconds of simulated time per environment step.", "VMAS",
+                        low=0.0, low_open=True)
+    substeps: int = _option(
+        4, "Physics substeps per environment step. VMAS uses 2 with soft contacts; pymunk's "
+        "discrete impulse contacts let robots overlap by up to one substep's relative motion "
+        "on first contact, and 4 keep that below 0.4 radius under maximal forces with 100 "
+        "robots (measured; 2 gave 1 radius).", "ours", low=1)
+    elasticity: float = _option(1.0, "Restitution of every contact (1 = elastic).",
+                                "thesis §3.1 (elastic collisions)", low=0.0, high=1.0)
+    spawn_separation: float | None = _option(
+        None, "Minimum distance between any two spawn points (agents and goals together). "
+        "None means 2 * agent_radius + 0.05.", "VMAS", low=0.0, low_open=True)
+
+    # --- sensing -----------------------------------------------------------------------
+    n_lidar_rays: int = _option(12, "LIDAR rays, evenly spaced, ray 0 along +x.",
+                                "thesis §3.1", low=1)
+    lidar_range: float = _option(0.1, "LIDAR range from the robot's centre.", "thesis §3.1",
+                                 low=0.0, low_open=True)
+    lidar_noise_std: float = _option(
+        0.0, "Std of Gaussian noise added to each LIDAR distance (then clipped to range).",
+        "ours", low=0.0)
+    observe_velocity: bool = _option(
+        False, "Append the robot's own velocity (vx, vy) to its observation.", "ours")
+
+    # --- task --------------------------------------------------------------------------
+    goal_radius: float = _option(
+        0.05, "A robot is on its goal when its centre is within this distance of the goal.",
+        "VMAS (goal landmark radius)", low=0.0, low_open=True)
+    collision_margin: float = _option(
+        0.005, "Two robots are in collision when their surfaces are closer than this.",
+        "VMAS", low=0.0)
+    max_cycles: int = _option(128, "Step limit; reaching it truncates the episode.",
+                              "thesis §3.2 (128-step episodes)", low=1)
+    progress_weight: float = _option(
+        1.0, "Weight of the progress term d(t-1) - d(t) (distance to goal).",
+        "thesis Table 3.1")
+    collision_reward: float = _option(-1.0, "Reward per step in collision, per robot.",
+                                      "thesis Table 3.1")
+    goal_reward: float = _option(10.0, "Reward once, on a robot's first arrival at its goal.",
+                                 "thesis Table 3.1")
+    team_reward: float = _option(
+        10.0, "Reward to every robot when all robots are on their goals at once (the episode "
+        "then terminates).", "thesis Table 3.1")
+
+    # --- rendering ---------------------------------------------------------------------
+    map_resolution: int = _option(64, "Side in pixels of the global map returned by state().",
+                                  "thesis §3.1", low=8)
+    min_map_radius_px: float = _option(
+        1.0, "Robots and goals are drawn at least this large on the global map so that each "
+        "is visible even when smaller than a pixel.", "ours", low=0.5)
+    render_resolution: int = _option(512, "Side in pixels of the frames render() returns.",
+                                     "ours", low=64)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check_type(f, getattr(self, f.name))
+            _check_range(f, getattr(self, f.name))
+        object.__setattr__(self, "disc_obstacles", _as_shapes(self.disc_obstacles, 3,
+                                                              "disc_obstacles"))
+        object.__setattr__(self, "box_obstacles", _as_shapes(self.box_obstacles, 4,
+                                                             "box_obstacles"))
+        self._check_geometry()
+
+    @classmethod
+    def from_options(cls, **options: Any) -> NavigationConfig:
+        """Build a config from keyword options; unknown keys raise `ValueError`."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(f"unknown option(s) {unknown}; valid options are {sorted(known)}")
+        return cls(**options)
+
+    @property
+    def min_spawn_separation(self) -> float:
+        """The spawn separation in force: the option, or 2 * agent_radius + 0.05 (VMAS)."""
+        if self.spawn_separation is not None:
+            return self.spawn_separation
+        return 2.0 * self.agent_radius + 0.05
+
+    @property
+    def spawn_half_size(self) -> float:
+        """Spawn points lie in [-spawn_half_size, spawn_half_size]^2, clear of the walls."""
+        return self.half_size - self.agent_radius - self.collision_margin
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of one robot's observation vector."""
+        return 2 + self.n_lidar_rays + (2 if self.observe_velocity else 0)
+
+    @property
+    def substep_dt(self) -> float:
+        """Seconds of one physics substep."""
+        return self.dt / self.substeps
+
+    def describe(self) -> dict[str, dict[str, Any]]:
+        """Each option's value, description and source, e.g. for a README table or a log."""
+        return {f.name: {"value": getattr(self, f.name), "doc": f.metadata["doc"],
+                         "source": f.metadata["source"]} for f in dataclasses.fields(self)}
+
+    def _check_geometry(self) -> None:
+        if self.spawn_half_size <= 0:
+            raise ValueError(
+                f"half_size={self.half_size} is too small for agent_radius={self.agent_radius}:"
+                f" half_size must exceed agent_radius + collision_margin "
+                f"= {self.agent_radius + self.collision_margin}")
+        for x, y, r in self.disc_obstacles:
+            if r <= 0:
+                raise ValueError(f"disc_obstacles: radius must be > 0, got {(x, y, r)}")
+        for x0, y0, x1, y1 in self.box_obstacles:
+            if not (x1 > x0 and y1 > y0):
+                raise ValueError("box_obstacles: each box must have x_max > x_min and "
+                                 f"y_max > y_min, got {(x0, y0, x1, y1)}")
+
+
+def _check_type(f: dataclasses.Field, value: Any) -> None:
+    """Reject values whose type does not match the field's annotation."""
+    annotation = str(f.type)
+    name = f.name
+    if annotation == "int":
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        expected = "an int"
+    elif annotation == "float":
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        expected = "a number"
+    elif annotation == "float | None":
+        ok = value is None or (isinstance(value, (int, float)) and not isinstance(value, bool))
+        expected = "a number or None"
+    elif annotation == "bool":
+        ok = isinstance(value, bool)
+        expected = "a bool"
+    else:  # obstacle tuples, checked by _as_shapes
+        return
+    if not ok:
+        raise ValueError(f"{name} must be {expected}, got {value!r} ({type(value).__name__})")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+def _check_range(f: dataclasses.Field, value: Any) -> None:
+    """Reject numeric values outside the field's declared range."""
+    low, low_open, high = f.metadata["low"], f.metadata["low_open"], f.metadata["high"]
+    if value is None or isinstance(value, (bool, tuple)):
+        return
+    below = low is not None and (value <= low if low_open else value < low)
+    above = high is not None and value > high
+    if below or above:
+        lo = "-inf" if low is None else f"{low}"
+        hi = "inf" if high is None else f"{high}"
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{f.name}={value!r} is out of range; allowed {bracket}{lo}, {hi}]")
+
+
+def _as_shapes(value: Any, width: int, name: str) -> tuple[tuple[float, ...], ...]:
+    """Normalise a sequence of obstacle tuples to a tuple of float tuples of `width`."""
+    try:
+        shapes = tuple(tuple(float(v) for v in item) for item in value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a sequence of {width}-number tuples, "
+                         f"got {value!r}") from error
+    for item in shapes:
+        if len(item) != width or not all(math.isfinite(v) for v in item):
+            raise ValueError(f"{name}: each entry must be {width} finite numbers, got {item}")
+    return shapes

@@ -1,0 +1,49 @@
+"""The demo: the heuristic controller and random actions on 20 robots, metrics and a video.
+
+    python -m mapf_env.demo [--agents 20] [--episodes 3] [--seed 0] [--video outputs/demo.mp4]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+import numpy as np
+
+from mapf_env.heuristic import HeuristicController
+from mapf_env.navigation_v0 import parallel_env
+from mapf_env.rollout import random_policy, run_episode
+from mapf_env.video import write_video
+
+_COLUMNS = ("episode_success", "agent_success", "collisions_per_agent", "makespan",
+            "sum_of_costs", "return_per_agent")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run the demo; see ``--help``."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, default=20, help="number of robots")
+    parser.add_argument("--episodes", type=int, default=3, help="episodes per controller")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument("--video", default="outputs/demo.mp4",
+                        help="video of the heuristic's first episode (.mp4 or .gif)")
+    args = parser.parse_args(argv)
+
+    env = parallel_env(n_agents=args.agents, render_mode="rgb_array")
+    controllers = {"heuristic": HeuristicController(env.config).act_batch,
+                   "random": random_policy(np.random.default_rng(args.seed))}
+    print(f"{'controller':<10} {'episode':>7} " + " ".join(f"{c:>20}" for c in _COLUMNS))
+    for name, policy in controllers.items():
+        for episode in range(args.episodes):
+            frames: list[np.ndarray] | None = [] if (name == "heuristic" and episode == 0) \
+                else None
+            metrics = run_episode(env, policy, seed=args.seed + episode, frames=frames)
+            print(f"{name:<10} {episode:>7} " + " ".join(f"{metrics[c]:>20.3f}"
+                                                          for c in _COLUMNS))
+            if frames is not None:
+                path = write_video(frames, args.video, fps=env.metadata["render_fps"])
+                print(f"{'':<10} wrote {path} ({len(frames)} frames)")
+
+
+if __name__ == "__main__":
+    main()

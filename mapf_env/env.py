@@ -1,0 +1,352 @@
+"""The navigation environment: a PettingZoo `ParallelEnv` orchestrating world, LIDAR, rewards."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from mapf_env.config import NavigationConfig
+from mapf_env.global_map import GlobalMapRenderer
+from mapf_env.lidar import cast_lidar, ray_directions
+from mapf_env.metrics import EpisodeTracker
+from mapf_env.neighbors import self_pairs
+from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
+from mapf_env.spawn import spawn_points
+from mapf_env.world import PhysicsWorld
+
+AgentID = str
+
+
+class NavigationEnv(ParallelEnv):
+    """Continuous multi-agent pathfinding: N disc robots drive to their own goals.
+
+    A PettingZoo ParallelEnv (``mapf_env.navigation_v0``) reproducing the task of the WM-MAPPO
+    thesis (UVic 2024, §3.1). Robots are pymunk discs in the square
+    ``[-half_size, half_size]^2`` (walls on by default), pushed by 2-D forces, colliding
+    elastically. Each robot senses only a LIDAR (distances, no identities) and the vector to
+    its goal. A 64x64 RGB image of the whole scene, ``state()``, feeds the world model.
+
+    ## Agents
+    ``possible_agents = ["agent_0", ..., "agent_{N-1}"]``. Every robot stays in ``agents``
+    until the episode ends (robots on their goal keep being simulated and may be pushed off),
+    because SuperSuit's parameter sharing cannot handle agents that leave.
+
+    ## Action space (per agent)
+    ``Box(-1, 1, (2,), float32)``: the force (Fx, Fy) in world axes, multiplied by
+    ``force_multiplier``. Finite values outside [-1, 1] are clipped; NaN/inf, a wrong shape, a
+    missing or an unknown agent raise ``ValueError`` and leave the env unchanged.
+
+    ## Observation space (per agent)
+    ``Box(float32, (2 + n_lidar_rays [+ 2],))``:
+
+    | index | meaning | range |
+    |---|---|---|
+    | 0, 1 | goal displacement (goal - position), world units | ±2 half_size (walls), else ±inf |
+    | 2 .. 1+R | LIDAR distance of ray k (angle 2 pi k / R from +x), from the robot's centre | [0, lidar_range] |
+    | 2+R, 3+R | own velocity, only with ``observe_velocity=True`` | unbounded |
+
+    The LIDAR sees other robots, walls and obstacles, never goals; ``lidar_range`` means
+    nothing was hit. Optional Gaussian noise (``lidar_noise_std``) is clipped to the range.
+
+    ## State
+    ``state()`` returns the global map, ``Box(0, 255, (S, S, 3), uint8)`` with S =
+    ``map_resolution``: channel 0 robots, channel 1 goals, channel 2 walls and obstacles,
+    anti-aliased coverage; every robot and goal at least ``min_map_radius_px`` large. Image
+    row 0 is the top (y = half_size). See ``mapf_env.global_map``.
+
+    ## Rewards (per agent, weights in the config; thesis Table 3.1)
+    ``progress_weight * (d(t-1) - d(t))`` (d = distance to goal) ``+ collision_reward`` per step
+    with another robot's surface closer than ``collision_margin`` ``+ goal_reward`` once, at the
+    first arrival within ``goal_radius`` ``+ team_reward`` to everyone when all robots are on
+    their goals at once. Each term is in ``infos[agent]`` as ``reward_progress``,
+    ``reward_collision``, ``reward_goal``, ``reward_team``, with the flags ``on_goal`` and
+    ``in_collision``.
+
+    ## Episode end
+    - All robots on their goals at the same step: ``terminations`` all True.
+    - ``max_cycles`` steps (default 128): ``truncations`` all True and every agent's info has
+      ``"TimeLimit.truncated": True`` (so SB3 bootstraps through SuperSuit).
+    After the last step ``agents`` is empty and every agent's info holds ``"metrics"`` (the
+    team metrics of ``mapf_env.metrics``, the same for all) and ``"agent_metrics"`` (its own).
+
+    ## Arguments
+    ``render_mode``: None or ``"rgb_array"`` (``render()`` returns a ``render_resolution``
+    square RGB frame with robots, goals, LIDAR rays, walls and obstacles). Every other keyword
+    is a field of ``mapf_env.config.NavigationConfig`` (defaults, ranges and sources there);
+    unknown keys and out-of-range values raise ``ValueError``.
+
+    ## Seeding
+    All randomness (spawns, LIDAR noise) comes from ``np_random``, seeded by ``reset(seed)``;
+    the pymunk space is rebuilt on every reset, so the same seed and actions give bit-identical
+    trajectories.
+
+    ## Deviations from the thesis
+    Walls on by default (the thesis map had none); pymunk impulse contacts instead of VMAS
+    soft contacts; our own goal radius (0.05) and physical constants from VMAS.
+
+    ## Version history
+    v0: first release.
+    """
+
+    metadata = {  # noqa: RUF012 (PettingZoo reads a class attribute)
+        "render_modes": ["rgb_array"],
+        "name": "navigation_v0",
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
+
+    def __init__(self, render_mode: str | None = None, **options: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None or "
+                             f"{self.metadata['render_modes']} (write videos with "
+                             "mapf_env.video.write_video)")
+        self.config = NavigationConfig.from_options(**options)
+        self.render_mode = render_mode
+        cfg = self.config
+        self.possible_agents = [f"agent_{i}" for i in range(cfg.n_agents)]
+        self.agents: list[AgentID] = []
+        self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        self._lidar_directions = ray_directions(cfg.n_lidar_rays)
+        self._discs = np.array(cfg.disc_obstacles, dtype=np.float64).reshape(-1, 3)
+        self._boxes = np.array(cfg.box_obstacles, dtype=np.float64).reshape(-1, 4)
+        self._neighbour_cutoff = max(cfg.lidar_range + cfg.agent_radius,
+                                     2 * cfg.agent_radius + cfg.collision_margin)
+        self._observation_space = _observation_space(cfg)
+        self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.state_space = gymnasium.spaces.Box(
+            0, 255, (cfg.map_resolution, cfg.map_resolution, 3), np.uint8)
+        self._map_renderer = GlobalMapRenderer(
+            cfg.map_resolution, cfg.half_size, cfg.agent_radius, cfg.goal_radius,
+            cfg.min_map_radius_px, cfg.walls, self._discs, self._boxes)
+        self.np_random, _ = seeding.np_random()
+        self._world: PhysicsWorld | None = None
+
+    # --- spaces ---------------------------------------------------------------------------
+    def observation_space(self, agent: AgentID) -> gymnasium.spaces.Box:
+        """The same Box object for every agent and every call."""
+        self._check_agent(agent)
+        return self._observation_space
+
+    def action_space(self, agent: AgentID) -> gymnasium.spaces.Box:
+        """The same Box object for every agent and every call."""
+        self._check_agent(agent)
+        return self._action_space
+
+    # --- episode --------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None
+              ) -> tuple[dict[AgentID, np.ndarray], dict[AgentID, dict]]:
+        """Spawn robots and goals, rebuild the physics; return observations and infos.
+
+        ``options`` may give a scripted layout: ``{"agent_positions": (N, 2), "goal_positions":
+        (N, 2)}`` in world units; otherwise starts and goals are sampled from ``np_random``.
+        Other option keys are ignored.
+        """
+        scripted = self._scripted_layout(options)
+        if seed is not None or self._world is None:
+            self.np_random, _ = seeding.np_random(seed)
+        cfg = self.config
+        n = cfg.n_agents
+        if scripted is None:
+            points = spawn_points(
+                self.np_random, 2 * n, cfg.spawn_half_size, cfg.min_spawn_separation,
+                clearance=cfg.agent_radius + cfg.collision_margin,
+                disc_obstacles=self._discs, box_obstacles=self._boxes)
+            points = points[self.np_random.permutation(2 * n)]
+            starts, self.goals = points[:n], points[n:].copy()
+        else:
+            starts, self.goals = scripted
+        self._world = PhysicsWorld(cfg, starts)
+        self._map_renderer.set_goals(self.goals)
+        self._tracker = EpisodeTracker(n)
+        self.agents = self.possible_agents[:]
+        self._sense()
+        self._map: np.ndarray | None = None
+        return self._observation_dict(), {agent: {} for agent in self.agents}
+
+    def step(self, actions: dict[AgentID, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Advance the simulation by one step of ``dt`` seconds."""
+        forces = self._actions_to_forces(actions)
+        cfg = self.config
+        previous_distance = self._distance
+        self._world.step(forces)
+        self._sense()
+        first_arrival = self._on_goal & ~self._tracker.reached
+        all_on_goal = bool(self._on_goal.all())
+        terms = reward_terms(cfg, previous_distance, self._distance, self._in_collision,
+                             first_arrival, all_on_goal)
+        rewards = terms.total
+        self._tracker.update(rewards, self._in_collision, self._on_goal)
+        self._map = None
+        truncated = not all_on_goal and self._tracker.steps >= cfg.max_cycles
+        agents = self.agents
+        observations = self._observation_dict()
+        infos = self._infos(terms, truncated, episode_over=all_on_goal or truncated)
+        reward_dict = dict(zip(agents, rewards.tolist()))
+        terminations = dict.fromkeys(agents, all_on_goal)
+        truncations = dict.fromkeys(agents, truncated)
+        if all_on_goal or truncated:
+            self.agents = []
+        return observations, reward_dict, terminations, truncations, infos
+
+    # --- views ----------------------------------------------------------------------------
+    def state(self) -> np.ndarray:
+        """The global map of the current scene, (S, S, 3) uint8 (see class docstring)."""
+        self._require_reset("state")
+        if self._map is None:
+            self._map = self._map_renderer.draw(self._world.positions)
+        return self._map.copy()
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame for people in ``rgb_array`` mode; None when ``render_mode`` is None."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called with render_mode=None; pass "
+                                  "render_mode='rgb_array' to the constructor")
+            return None
+        self._require_reset("render")
+        from mapf_env.frame import draw_frame
+
+        cfg = self.config
+        return draw_frame(
+            cfg.render_resolution, cfg.half_size, self._world.positions, self.goals,
+            cfg.agent_radius, cfg.goal_radius, self._lidar, self._lidar_directions,
+            self._on_goal, cfg.walls, self._discs, self._boxes)
+
+    def close(self) -> None:
+        """Nothing to release: no window, no files."""
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N, 2) robot positions, world units (a copy)."""
+        self._require_reset("positions")
+        return self._world.positions.copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """(N, 2) robot velocities, world units per second (a copy)."""
+        self._require_reset("velocities")
+        return self._world.velocities.copy()
+
+    @property
+    def lidar_directions(self) -> np.ndarray:
+        """(R, 2) unit vector of each LIDAR ray, world frame."""
+        return self._lidar_directions.copy()
+
+    # --- internals ------------------------------------------------------------------------
+    def _sense(self) -> None:
+        """Recompute LIDAR, distances, on-goal and collision flags from the world arrays."""
+        cfg = self.config
+        positions = self._world.positions
+        pair_i, pair_j = self_pairs(positions, self._neighbour_cutoff)
+        lidar = cast_lidar(
+            positions, cfg.agent_radius, self._lidar_directions, cfg.lidar_range,
+            half_size=cfg.half_size if cfg.walls else None, disc_obstacles=self._discs,
+            box_obstacles=self._boxes, pairs=(pair_i, pair_j))
+        if cfg.lidar_noise_std > 0:
+            lidar = np.clip(lidar + self.np_random.normal(0.0, cfg.lidar_noise_std, lidar.shape),
+                            0.0, cfg.lidar_range)
+        self._lidar = lidar
+        self._displacement = self.goals - positions
+        self._distance = np.sqrt(np.einsum("nk,nk->n", self._displacement, self._displacement))
+        self._on_goal = self._distance <= cfg.goal_radius
+        self._in_collision = collision_flags(positions, pair_i, pair_j,
+                                             2 * cfg.agent_radius + cfg.collision_margin)
+
+    def _observation_dict(self) -> dict[AgentID, np.ndarray]:
+        parts = [self._displacement, self._lidar]
+        if self.config.observe_velocity:
+            parts.append(self._world.velocities)
+        observations = np.concatenate(parts, axis=1).astype(np.float32)
+        return dict(zip(self.possible_agents, observations))
+
+    def _infos(self, terms: RewardTerms, truncated: bool, episode_over: bool
+               ) -> dict[AgentID, dict]:
+        rows = zip(self.possible_agents, terms.progress.tolist(), terms.collision.tolist(),
+                   terms.goal.tolist(), terms.team.tolist(), self._on_goal.tolist(),
+                   self._in_collision.tolist())
+        infos = {
+            agent: {"reward_progress": p, "reward_collision": c, "reward_goal": g,
+                    "reward_team": t, "on_goal": on, "in_collision": hit}
+            for agent, p, c, g, t, on, hit in rows
+        }
+        if truncated:
+            for info in infos.values():
+                info["TimeLimit.truncated"] = True
+        if episode_over:
+            metrics = self._tracker.summary()
+            for info, own in zip(infos.values(), self._tracker.agent_summaries()):
+                info["metrics"] = dict(metrics)
+                info["agent_metrics"] = own
+        return infos
+
+    def _actions_to_forces(self, actions: dict[AgentID, Any]) -> np.ndarray:
+        """Validate the action dict completely, then return clipped forces (N, 2)."""
+        self._require_reset("step")
+        if not self.agents:
+            raise RuntimeError("the episode is over; call reset() before step()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict {{agent: (2,) array}}, got "
+                             f"{type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self._index]
+        if missing or unknown:
+            raise ValueError(f"actions: missing agents {missing[:5]}{'...' * (len(missing) > 5)}"
+                             f", unknown agents {unknown[:5]}; expected one (2,) action for "
+                             f"each of {len(self.agents)} agents")
+        try:
+            stacked = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"actions must each be 2 numbers (Fx, Fy): {error}") from error
+        if stacked.shape != (self.config.n_agents, 2):
+            raise ValueError(f"each action must have shape (2,); stacked actions have shape "
+                             f"{stacked.shape}, expected ({self.config.n_agents}, 2)")
+        if not np.isfinite(stacked).all():
+            bad = [self.possible_agents[i] for i in np.flatnonzero(~np.isfinite(stacked).all(1))]
+            raise ValueError(f"actions must be finite; NaN or inf for {bad[:5]}")
+        return np.clip(stacked, -1.0, 1.0) * self.config.force_multiplier
+
+    def _scripted_layout(self, options: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Start and goal positions given in ``reset(options=...)``, validated, or None."""
+        keys = ("agent_positions", "goal_positions")
+        given = [key for key in keys if key in (options or {})]
+        if not given:  # other keys are ignored, as Gymnasium and PettingZoo expect
+            return None
+        if len(given) == 1:
+            raise ValueError(f"reset options give {given[0]} without "
+                             f"{(set(keys) - set(given)).pop()}; a scripted layout needs both")
+        layout = []
+        h = self.config.spawn_half_size
+        for key in ("agent_positions", "goal_positions"):
+            value = np.array(options[key], dtype=np.float64)
+            if value.shape != (self.config.n_agents, 2) or not np.isfinite(value).all():
+                raise ValueError(f"reset option {key} must be finite with shape "
+                                 f"({self.config.n_agents}, 2), got shape {value.shape}")
+            if self.config.walls and np.abs(value).max() > h:
+                raise ValueError(f"reset option {key} must lie in [-{h:g}, {h:g}]^2 (inside "
+                                 "the walls, clear by agent_radius + collision_margin)")
+            layout.append(value)
+        return layout[0], layout[1]
+
+    def _check_agent(self, agent: AgentID) -> None:
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r}; agents are agent_0..agent_"
+                           f"{self.config.n_agents - 1}")
+
+    def _require_reset(self, what: str) -> None:
+        if self._world is None:
+            raise RuntimeError(f"call reset() before {what}()")
+
+
+def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:
+    """The per-robot observation Box described in the env docstring."""
+    reach = 2.0 * cfg.half_size if cfg.walls else np.inf  # without walls robots may wander
+    low = [-reach, -reach] + [0.0] * cfg.n_lidar_rays
+    high = [reach, reach] + [cfg.lidar_range] * cfg.n_lidar_rays
+    if cfg.observe_velocity:
+        low += [-np.inf, -np.inf]
+        high += [np.inf, np.inf]
+    return gymnasium.spaces.Box(np.array(low, np.float32), np.array(high, np.float32),
+                                dtype=np.float32)

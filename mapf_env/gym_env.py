@@ -1,0 +1,61 @@
+"""A single-agent Gymnasium view of the navigation task: all robots as one joint agent.
+
+``gymnasium.make("mapf_env/Navigation-v0", n_agents=...)`` controls every robot with one
+policy: the observation is the robots' observations concatenated (N * obs_dim), the action is
+their forces concatenated (N * 2), the reward is the sum of the robots' rewards. With
+``n_agents=1`` this is the classic single-robot navigation task. Termination, truncation and
+the episode metrics are those of the underlying ParallelEnv (``info["metrics"]`` at the end).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from mapf_env.env import NavigationEnv
+
+
+class NavigationGymEnv(gymnasium.Env):
+    """Joint-action Gymnasium wrapper around `NavigationEnv`."""
+
+    metadata = NavigationEnv.metadata  # noqa: RUF012
+
+    def __init__(self, render_mode: str | None = None, **options: Any) -> None:
+        self.parallel = NavigationEnv(render_mode=render_mode, **options)
+        self.render_mode = render_mode
+        agents = self.parallel.possible_agents
+        single = self.parallel.observation_space(agents[0])
+        n = len(agents)
+        self.observation_space = gymnasium.spaces.Box(
+            np.tile(single.low, n), np.tile(single.high, n), dtype=np.float32)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (2 * n,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None
+              ) -> tuple[np.ndarray, dict]:
+        """Reset the underlying env; ``seed`` seeds it."""
+        super().reset(seed=seed)
+        observations, _ = self.parallel.reset(seed=seed, options=options)
+        return self._joint(observations), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """Split the joint action into per-robot forces and step all robots."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got "
+                             f"{action.shape}")
+        agents = self.parallel.possible_agents
+        actions = dict(zip(agents, action.reshape(len(agents), 2)))
+        observations, rewards, terminations, truncations, infos = self.parallel.step(actions)
+        first = infos[agents[0]]
+        info = {key: first[key] for key in ("metrics", "TimeLimit.truncated") if key in first}
+        return (self._joint(observations), float(sum(rewards.values())),
+                bool(terminations[agents[0]]), bool(truncations[agents[0]]), info)
+
+    def render(self) -> np.ndarray | None:
+        """The ParallelEnv's frame."""
+        return self.parallel.render()
+
+    def _joint(self, observations: dict[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([observations[a] for a in self.parallel.possible_agents])

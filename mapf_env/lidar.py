@@ -1,0 +1,164 @@
+"""Vectorized LIDAR: ray distances for every robot and every ray in one pass of numpy calls.
+
+Each robot casts ``R`` rays from its centre in fixed world-frame directions (robots do not
+rotate). A ray reads the distance to the first surface it meets, capped at ``max_range``:
+
+- walls: the inner faces x = +-half_size, y = +-half_size, solved per axis analytically;
+- other robots: discs of radius ``agent_radius``; candidates come from the grid neighbour
+  search of `mapf_env.neighbors`, so this part costs O(pairs * R), not O(N^2 * R);
+- disc obstacles (cx, cy, radius) and axis-aligned box obstacles (x_min, y_min, x_max, y_max):
+  every robot is tested against every obstacle, O(N * (M + K) * R). Worlds hold a few tens of
+  obstacles at most, for which this dense form is faster than any spatial index.
+
+A ray that starts inside an object (a robot overlapping another, a robot inside an obstacle)
+reads 0 for that object. Tangent rays count as hits. Rays parallel to an axis are handled
+without divisions by zero, so no warning is raised and no NaN is produced.
+
+There are no Python loops over robots, rays, pairs or obstacles: the cost for the small worlds
+the environment trains with is a fixed number of numpy calls.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapf_env.neighbors import self_pairs
+
+# Direction components this close to zero are snapped to exactly zero (e.g. cos(pi/2)).
+_SNAP = 1e-12
+# Stand-in for 1/0 in the slab test: large enough to act as infinity for any world size below
+# 1e100 units, small enough that (1e100 * _HUGE) stays finite and (0 * _HUGE) is 0, not NaN.
+_HUGE = 1e200
+
+
+def ray_directions(n_rays: int) -> np.ndarray:
+    """Unit vectors of the ``n_rays`` rays, shape (n_rays, 2), float64.
+
+    Ray k points at angle 2*pi*k/n_rays in the world frame: ray 0 along +x, then
+    counter-clockwise. Components within 1e-12 of zero are set to exactly 0, so axis-aligned
+    rays are exactly parallel to walls and box faces.
+    """
+    if n_rays < 0:
+        raise ValueError(f"n_rays must be >= 0, got {n_rays}")
+    angles = np.arange(n_rays) * (2.0 * np.pi / max(n_rays, 1))
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    dirs[np.abs(dirs) < _SNAP] = 0.0
+    return dirs
+
+
+def _disc_hits(offsets: np.ndarray, dist_sq: np.ndarray, radii_sq: np.ndarray | float,
+               dirs_t: np.ndarray, max_range: float) -> np.ndarray:
+    """Ray-disc distances, shape offsets.shape[:-1] + (R,).
+
+    ``offsets`` (..., 2) are disc centres minus ray origins and ``dist_sq`` their squared
+    lengths; ``radii_sq`` broadcasts to ``dist_sq``; ``dirs_t`` is the (2, R) transposed unit
+    directions. With the ray p + t*u and w = c - p, |t*u - w|^2 = r^2 reads
+    t^2 - 2*b*t + cc = 0 with b = u.w and cc = |w|^2 - r^2: an origin inside or on the disc
+    (cc <= 0) reads 0; otherwise the near root b - sqrt(b^2 - cc) is the hit when the
+    discriminant is >= 0 (tangent rays hit) and b > 0 (the disc is ahead); misses read
+    ``max_range``.
+    """
+    b = offsets.dot(dirs_t)
+    cc = (dist_sq - radii_sq)[..., None]
+    disc = b * b - cc
+    t = b - np.sqrt(np.maximum(disc, 0.0))
+    t = np.where((disc >= 0.0) & (b > 0.0), t, max_range)
+    return np.where(cc <= 0.0, 0.0, t)
+
+
+def _wall_hits(positions: np.ndarray, directions: np.ndarray, half_size: float) -> np.ndarray:
+    """(N, R) distances to the square's inner faces; 0 for a robot outside the square.
+
+    Along axis k a ray with component u_k != 0 reaches the face on its side after
+    (half_size - sign(u_k) * p_k) / |u_k|; a ray with u_k = 0 never does (the stand-in
+    reciprocal _HUGE makes that distance huge, and half_size > 0 keeps it positive).
+    """
+    inv = 1.0 / np.maximum(np.abs(directions), 1.0 / _HUGE)
+    t = (half_size - positions[:, None, :] * np.sign(directions)) * inv  # (N, R, 2)
+    # Element-wise minimum of the two axes: far cheaper than t.min(axis=2) on a length-2 axis.
+    t = np.minimum(t[..., 0], t[..., 1])
+    return np.maximum(t, 0.0, out=t)
+
+
+def _box_hits(positions: np.ndarray, directions: np.ndarray, boxes: np.ndarray,
+              max_range: float) -> np.ndarray:
+    """(N, R) distances to the nearest of the (K, 4) axis-aligned boxes (slab method).
+
+    For each axis the ray is inside the slab lo_k <= p_k + t*u_k <= hi_k for t between
+    (lo_k - p_k)/u_k and (hi_k - p_k)/u_k; the box is hit where the two intervals overlap at
+    some t >= 0, first at max(t_near, 0), which is 0 for an origin inside the (closed) box.
+    A zero u_k uses the reciprocal _HUGE: inside the slab that gives a (-huge, +huge) interval,
+    outside it an interval at +-huge that misses, and on its boundary one that starts at 0.
+    """
+    inv = 1.0 / np.where(directions == 0.0, 1.0 / _HUGE, directions)  # (R, 2)
+    lo = (boxes[None, :, :2] - positions[:, None, :])[:, :, None, :] * inv  # (N, K, R, 2)
+    hi = (boxes[None, :, 2:] - positions[:, None, :])[:, :, None, :] * inv
+    enter = np.minimum(lo, hi)
+    leave = np.maximum(lo, hi)
+    near = np.maximum(enter[..., 0], enter[..., 1])  # (N, K, R)
+    far = np.minimum(leave[..., 0], leave[..., 1])
+    t = np.where((near <= far) & (far >= 0.0), np.maximum(near, 0.0), max_range)
+    return t.min(axis=1)
+
+
+def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarray,
+               max_range: float, *, half_size: float | None, disc_obstacles: np.ndarray,
+               box_obstacles: np.ndarray,
+               pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """LIDAR distances from every robot centre along every ray, shape (N, R), float64.
+
+    Args:
+        positions: (N, 2) robot centres.
+        agent_radius: radius of every robot; other robots are discs of this radius.
+        directions: (R, 2) unit ray directions, e.g. from `ray_directions`.
+        max_range: cap on every reading; a ray that hits nothing reads exactly this.
+        half_size: walls are the lines x = +-half_size and y = +-half_size, robots inside;
+            None means no walls.
+        disc_obstacles: (M, 3) rows (cx, cy, radius); M may be 0.
+        box_obstacles: (K, 4) rows (x_min, y_min, x_max, y_max); K may be 0.
+        pairs: optional candidate robot pairs (i, j), robot i seeing robot j, that include
+            every pair whose centres are closer than max_range + agent_radius; farther pairs
+            and pairs with i == j are allowed and ignored. Any order. Default: computed with
+            `mapf_env.neighbors.self_pairs`.
+
+    Returns:
+        (N, R) distances to the first surface hit, in [0, max_range]. A robot never sees
+        itself; a ray starting inside another robot or an obstacle reads 0.
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 2)
+    n_agents, n_rays = len(positions), len(directions)
+    max_range = float(max_range)
+    if half_size is None:
+        out = np.full((n_agents, n_rays), max_range)
+    else:
+        out = np.minimum(_wall_hits(positions, directions, float(half_size)), max_range)
+    if n_agents == 0 or n_rays == 0:
+        return out
+    dirs_t = directions.T
+
+    discs = np.asarray(disc_obstacles, dtype=np.float64).reshape(-1, 3)
+    if len(discs):
+        offsets = discs[None, :, :2] - positions[:, None, :]  # (N, M, 2)
+        dist_sq = np.einsum("nmk,nmk->nm", offsets, offsets)
+        hits = _disc_hits(offsets, dist_sq, discs[:, 2] * discs[:, 2], dirs_t, max_range)
+        np.minimum(out, hits.min(axis=1), out=out)
+
+    boxes = np.asarray(box_obstacles, dtype=np.float64).reshape(-1, 4)
+    if len(boxes):
+        np.minimum(out, _box_hits(positions, directions, boxes, max_range), out=out)
+
+    r_sq = float(agent_radius) ** 2
+    if pairs is None:
+        i, j = self_pairs(positions, max_range + agent_radius)
+    else:
+        i = np.asarray(pairs[0], dtype=np.int64)
+        j = np.asarray(pairs[1], dtype=np.int64)
+        # A robot never sees itself: an infinite cc makes every ray of a self pair miss.
+        r_sq = np.where(i == j, -np.inf, r_sq)
+    if len(i):
+        offsets = positions[j] - positions[i]  # (P, 2)
+        dist_sq = np.einsum("pk,pk->p", offsets, offsets)
+        hits = _disc_hits(offsets, dist_sq, r_sq, dirs_t, max_range)
+        np.minimum.at(out, i, hits)
+    return out

@@ -1,0 +1,110 @@
+"""Fixed-radius neighbour search on a uniform grid, vectorized with numpy.
+
+The environment needs, every step, all pairs of robots closer than some cutoff (LIDAR
+candidates, collision checks). Comparing all N^2 pairs is quadratic in time and memory, so
+instead the points are bucketed into square cells whose side is the cutoff: two points closer
+than the cutoff then lie in the same or in adjacent cells. The expected cost is O(N + pairs)
+for a roughly uniform density.
+
+How it works, without any Python loop over points or cells:
+
+1. integer cell coordinates ``(cx, cy)`` relative to the minimum of all coordinates, and one
+   integer key ``cx * n_rows + cy`` per cell; ``n_rows`` exceeds the largest ``cy`` by two, so
+   the three cells ``cy - 1 .. cy + 1`` of one column are three *consecutive* keys that never
+   spill into the next column;
+2. the points are sorted by key (no array per cell is ever allocated, so a sparse world with
+   a huge number of cells costs nothing extra);
+3. each query looks up its three neighbouring columns as three key intervals with one
+   ``np.searchsorted`` call, which yields ragged ranges of the sorted points;
+4. the ranges are expanded into flat candidate pairs with ``np.repeat``/``np.cumsum`` and
+   filtered by the exact squared distance.
+
+The whole search is a fixed number (about 25) of numpy calls, so it stays cheap for the small N
+(tens of robots) the environment trains with, and scales linearly to thousands.
+
+Cells are made a relative 1e-9 larger than the cutoff, so that floating-point rounding in the
+cell coordinates can never separate a pair closer than the cutoff by two cells; cell indices
+are int64, which bounds the world extent to about 1e9 cutoffs per axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_EMPTY = np.zeros(0, dtype=np.int64)
+# Cells are this much (relative) larger than the cutoff; see the module docstring.
+_CELL_MARGIN = 1.0 + 1e-9
+
+
+def _empty() -> tuple[np.ndarray, np.ndarray]:
+    """A fresh pair of empty int64 index arrays."""
+    return _EMPTY.copy(), _EMPTY.copy()
+
+
+def _pairs(queries: np.ndarray, points: np.ndarray, cutoff: float,
+           same: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Shared core of `radius_pairs` and `self_pairs`; ``same`` drops the pairs (i, i)."""
+    if len(queries) == 0 or len(points) == 0 or not cutoff > 0.0:
+        return _empty()
+    if same:
+        origin = points.min(axis=0)
+    else:
+        origin = np.minimum(queries.min(axis=0), points.min(axis=0))
+    scale = 1.0 / (cutoff * _CELL_MARGIN)
+    # Coordinates relative to the origin are >= 0, so truncation is floor. (Array methods
+    # rather than np.* functions throughout: they skip a dispatch layer, which matters at
+    # the few-microsecond scale of a 20-point search.)
+    p_cells = ((points - origin) * scale).astype(np.int64)
+    q_cells = p_cells if same else ((queries - origin) * scale).astype(np.int64)
+    top = p_cells[:, 1].max() if same else max(p_cells[:, 1].max(), q_cells[:, 1].max())
+    n_rows = int(top) + 2
+    weights = np.array([n_rows, 1], dtype=np.int64)
+    p_keys = p_cells @ weights
+    q_keys = p_keys if same else q_cells @ weights
+
+    order = p_keys.argsort()
+    sorted_keys = p_keys[order]
+    # Per query, the key intervals [key + dx*n_rows - 1, key + dx*n_rows + 1] for dx = -1, 0, 1,
+    # as left bounds (first three columns) and exclusive right bounds (last three).
+    bounds = np.array([-n_rows - 1, -1, n_rows - 1, -n_rows + 2, 2, n_rows + 2], dtype=np.int64)
+    ranges = sorted_keys.searchsorted(q_keys[:, None] + bounds)
+    starts = ranges[:, :3]
+    counts = (ranges[:, 3:] - starts).ravel()
+    ends = counts.cumsum()
+    total = int(ends[-1])
+    if total == 0:
+        return _empty()
+    # Flat position k of range g maps to starts[g] + (k - first flat position of g).
+    sorted_idx = (starts.ravel() - ends + counts).repeat(counts) + np.arange(total)
+    q_idx = np.arange(len(queries)).repeat(3).repeat(counts)
+    p_idx = order[sorted_idx]
+
+    diff = queries[q_idx] - points[p_idx]
+    keep = np.einsum("ij,ij->i", diff, diff) < cutoff * cutoff
+    if same:
+        keep &= q_idx != p_idx
+    return q_idx[keep], p_idx[keep]
+
+
+def radius_pairs(queries: np.ndarray, points: np.ndarray,
+                 cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """All (q, p) index pairs with |queries[q] - points[p]| < cutoff.
+
+    ``queries`` is (Q, 2) and ``points`` is (P, 2). Returns two int64 arrays of equal length,
+    sorted by q ascending (the order among equal q is unspecified). Empty inputs or a
+    non-positive cutoff give empty arrays.
+    """
+    queries = np.asarray(queries, dtype=np.float64).reshape(-1, 2)
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return _pairs(queries, points, cutoff, same=False)
+
+
+def self_pairs(points: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """All ordered pairs (i, j), i != j, with |points[i] - points[j]| < cutoff.
+
+    Both (i, j) and (j, i) are returned. ``points`` is (N, 2); the result is two int64 arrays
+    sorted by i ascending (the order among equal i is unspecified). Coincident points are
+    neighbours of each other; a point is never its own neighbour.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return _pairs(points, points, cutoff, same=True)

@@ -1,0 +1,59 @@
+"""The thesis' reward terms (Table 3.1) as pure functions on per-robot arrays.
+
+reward_i = progress_weight * (d_i(t-1) - d_i(t))           progress toward the goal
+         + collision_reward * [robot i in collision]       per step in collision
+         + goal_reward * [robot i arrives for the first time]
+         + team_reward * [all robots on their goals]       the team event, which terminates
+
+d_i is the distance from robot i's centre to its goal. Two robots are in collision while their
+surfaces are closer than `collision_margin`; each robot of a colliding pair is penalised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapf_env.config import NavigationConfig
+
+
+@dataclass(frozen=True)
+class RewardTerms:
+    """Each weighted term of one step, (N,) float64 arrays, and their sum."""
+
+    progress: np.ndarray
+    collision: np.ndarray
+    goal: np.ndarray
+    team: np.ndarray
+
+    @property
+    def total(self) -> np.ndarray:
+        """The reward each robot receives."""
+        return self.progress + self.collision + self.goal + self.team
+
+
+def collision_flags(positions: np.ndarray, pair_i: np.ndarray, pair_j: np.ndarray,
+                    contact_distance: float) -> np.ndarray:
+    """(N,) True for robots whose centre is closer than `contact_distance` to another's.
+
+    `pair_i, pair_j` are candidate pairs from a neighbour search with a cutoff of at least
+    `contact_distance`; farther candidates are filtered here.
+    """
+    offset = positions[pair_j] - positions[pair_i]
+    touching = np.einsum("pk,pk->p", offset, offset) < contact_distance * contact_distance
+    flags = np.zeros(len(positions), dtype=bool)
+    flags[pair_i[touching]] = True
+    return flags
+
+
+def reward_terms(config: NavigationConfig, previous_distance: np.ndarray,
+                 distance: np.ndarray, in_collision: np.ndarray, first_arrival: np.ndarray,
+                 all_on_goal: bool) -> RewardTerms:
+    """The weighted reward terms of one step for every robot."""
+    return RewardTerms(
+        progress=config.progress_weight * (previous_distance - distance),
+        collision=np.where(in_collision, config.collision_reward, 0.0),
+        goal=np.where(first_arrival, config.goal_reward, 0.0),
+        team=np.full(len(distance), config.team_reward if all_on_goal else 0.0),
+    )

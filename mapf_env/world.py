@@ -1,0 +1,116 @@
+"""The rigid-body simulation: a pymunk Space with walls, static obstacles and disc robots.
+
+The world is rebuilt from scratch on every reset, because pymunk caches contact impulses
+between steps (warm starting): reusing a Space would make an episode depend on the previous
+one. Forces go in and positions/velocities come out as (N, 2) numpy arrays through
+`pymunk.batch`, so there is no per-robot Python work in a step.
+
+Physics choices (VMAS references, see `NavigationConfig`):
+
+- robots are bodies of mass `agent_mass` with infinite moment (they never rotate), a circle
+  shape of `agent_radius`, no friction;
+- drag is pymunk's global `Space.damping`, chosen so that every 0.05 s (one VMAS substep)
+  keeps `1 - drag` of the velocity, whatever our number of substeps;
+- pymunk multiplies the elasticities of the two shapes in a contact, so every shape gets
+  `sqrt(elasticity)` and every contact (robot–robot, robot–wall, robot–obstacle) has
+  restitution `elasticity`;
+- walls are thick static boxes outside the square, so that fast robots cannot tunnel through;
+- pymunk's default collision slop (0.1 world units) is far larger than a robot, so it is set
+  to a small fraction of the radius.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymunk
+import pymunk.batch as batch
+
+from mapf_env.config import NavigationConfig
+
+DRAG_INTERVAL = 0.05
+"""Seconds over which `drag` is the lost fraction of velocity (VMAS's substep: 0.1 s / 2)."""
+
+_STATE_FIELDS = batch.BodyFields.POSITION | batch.BodyFields.VELOCITY
+_FORCE_FIELDS = batch.BodyFields.FORCE
+
+
+class PhysicsWorld:
+    """One episode's pymunk Space; robots are addressed by their index 0..N-1."""
+
+    def __init__(self, config: NavigationConfig, positions: np.ndarray) -> None:
+        self.config = config
+        self.space = pymunk.Space()
+        self.space.damping = (1.0 - config.drag) ** (1.0 / DRAG_INTERVAL)
+        self.space.collision_slop = 0.05 * config.agent_radius
+        shape_elasticity = math.sqrt(config.elasticity)
+        self._add_static_shapes(shape_elasticity)
+        bodies = []
+        for x, y in positions.tolist():
+            body = pymunk.Body(config.agent_mass, math.inf)
+            body.position = (x, y)
+            shape = pymunk.Circle(body, config.agent_radius)
+            shape.elasticity = shape_elasticity
+            shape.friction = 0.0
+            self.space.add(body, shape)
+            bodies.append(body)
+        self._rows = self._agent_rows(bodies)
+        self._force_records = np.zeros((self._n_records, 2))
+        self._state_layout = batch.get_body_layout(_STATE_FIELDS)
+        self._read_buffer = batch.Buffer()  # filled by pymunk; never given external memory
+        self._write_buffer = batch.Buffer()  # holds our force records
+        self.positions = np.array(positions, dtype=np.float64)
+        self.velocities = np.zeros_like(self.positions)
+
+    def step(self, forces: np.ndarray) -> None:
+        """Apply `forces` (N, 2) during every substep, then refresh positions and velocities."""
+        self._force_records[self._rows] = forces
+        records = self._force_records.tobytes()
+        dt = self.config.substep_dt
+        for _ in range(self.config.substeps):
+            # pymunk clears body forces after each step, so they are set before each substep.
+            self._write_buffer.set_float_buf(records)
+            batch.set_space_bodies(self.space, _FORCE_FIELDS, self._write_buffer)
+            self.space.step(dt)
+        self._read_state()
+
+    def _read_state(self) -> None:
+        self._read_buffer.clear()
+        batch.get_space_bodies(self.space, _STATE_FIELDS, self._read_buffer)
+        layout = self._state_layout
+        records = np.frombuffer(self._read_buffer.float_buf(), dtype=np.float64)
+        records = records.reshape(self._n_records, layout.float_stride)[self._rows]
+        p0 = layout[batch.BodyFields.POSITION][0]
+        v0 = layout[batch.BodyFields.VELOCITY][0]
+        self.positions = records[:, p0:p0 + 2].copy()
+        self.velocities = records[:, v0:v0 + 2].copy()
+
+    def _agent_rows(self, bodies: list[pymunk.Body]) -> np.ndarray:
+        """Row of each robot (by index) in pymunk's native body order used by pymunk.batch."""
+        ids = batch.Buffer()
+        batch.get_space_bodies(self.space, batch.BodyFields.BODY_ID, ids)
+        native_ids = np.frombuffer(ids.int_buf(), dtype=np.uintp)
+        self._n_records = len(native_ids)
+        row_of_id = {body_id: row for row, body_id in enumerate(native_ids.tolist())}
+        return np.array([row_of_id[body.id] for body in bodies], dtype=np.intp)
+
+    def _add_static_shapes(self, elasticity: float) -> None:
+        cfg = self.config
+        static = self.space.static_body
+        shapes: list[pymunk.Shape] = []
+        if cfg.walls:
+            h = cfg.half_size
+            t = max(h, 1.0)  # wall thickness, outside the square
+            for x0, y0, x1, y1 in ((-h - t, -h - t, h + t, -h), (-h - t, h, h + t, h + t),
+                                   (-h - t, -h, -h, h), (h, -h, h + t, h)):
+                shapes.append(pymunk.Poly(static, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]))
+        for x, y, r in cfg.disc_obstacles:
+            shapes.append(pymunk.Circle(static, r, offset=(x, y)))
+        for x0, y0, x1, y1 in cfg.box_obstacles:
+            shapes.append(pymunk.Poly(static, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]))
+        for shape in shapes:
+            shape.elasticity = elasticity
+            shape.friction = 0.0
+        if shapes:
+            self.space.add(*shapes)

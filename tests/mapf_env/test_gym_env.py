@@ -1,0 +1,36 @@
+"""The Gymnasium joint view passes Gymnasium's env checker and matches the ParallelEnv."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import mapf_env
+
+
+@pytest.mark.parametrize("n_agents", [1, 5])
+def test_check_env(n_agents: int) -> None:
+    env = gymnasium.make(mapf_env.GYMNASIUM_ID, n_agents=n_agents, max_cycles=50,
+                         render_mode="rgb_array", render_resolution=96)
+    check_env(env.unwrapped, skip_render_check=False)
+
+
+def test_joint_view_matches_parallel_env() -> None:
+    joint = gymnasium.make(mapf_env.GYMNASIUM_ID, n_agents=3, max_cycles=4).unwrapped
+    parallel = mapf_env.parallel_env(n_agents=3, max_cycles=4)
+    obs, _ = joint.reset(seed=2)
+    pobs, _ = parallel.reset(seed=2)
+    assert np.array_equal(obs, np.concatenate(list(pobs.values())))
+    action = np.linspace(-1, 1, 6).astype(np.float32)
+    for _ in range(4):
+        obs, reward, terminated, truncated, info = joint.step(action)
+        pobs, prew, *_ = parallel.step(dict(zip(parallel.possible_agents, action.reshape(3, 2))))
+        assert np.array_equal(obs, np.concatenate(list(pobs.values())))
+        assert reward == pytest.approx(sum(prew.values()))
+    assert truncated and not terminated and info["TimeLimit.truncated"]
+    assert "episode_success" in info["metrics"]
+    with pytest.raises(ValueError, match="shape"):
+        joint.reset(seed=0)
+        joint.step(np.zeros(5))
