@@ -21,7 +21,7 @@ from collections import defaultdict
 import numpy as np
 
 import mapf_env
-import mapf_env.env as env_module
+import mapf_env.navigation as env_module
 from mapf_env.global_map import GlobalMapRenderer
 from mapf_env.world import PhysicsWorld
 
@@ -40,7 +40,7 @@ def run(env: mapf_env.NavigationEnv, steps: int, seed: int = 0) -> float:
     start = time.perf_counter()
     episode = 0
     for t in range(steps):
-        _, _, terminations, truncations, _ = env.step(dict(zip(agents, actions[t % 64])))
+        _, _, terminations, truncations, _ = env.step(dict(zip(agents, actions[t % 64], strict=True)))
         env.state()
         if terminations[agents[0]] or truncations[agents[0]]:
             episode += 1

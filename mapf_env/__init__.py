@@ -10,8 +10,8 @@
 """
 
 from mapf_env.config import NavigationConfig
-from mapf_env.env import NavigationEnv
 from mapf_env.heuristic import HeuristicController
+from mapf_env.navigation import NavigationEnv
 from mapf_env.navigation_v0 import env, parallel_env
 from mapf_env.registration import GYMNASIUM_ID, PETTINGZOO_ID, register_all
 

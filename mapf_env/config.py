@@ -107,7 +107,8 @@ class NavigationConfig:
                                   "thesis §3.1", low=8)
     min_map_radius_px: float = _option(
         1.0, "Robots and goals are drawn at least this large on the global map so that each "
-        "is visible even when smaller than a pixel.", "ours", low=0.5)
+        "is visible even when smaller than a pixel (>= 0.75 keeps the pixel nearest each "
+        "centre at >= 128 of 255).", "ours", low=0.75)
     render_resolution: int = _option(512, "Side in pixels of the frames render() returns.",
                                      "ours", low=64)
 

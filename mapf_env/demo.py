@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import pathlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -29,6 +30,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="video of the heuristic's first episode (.mp4 or .gif)")
     args = parser.parse_args(argv)
 
+    pathlib.Path(args.video).parent.mkdir(parents=True, exist_ok=True)
     env = parallel_env(n_agents=args.agents, render_mode="rgb_array")
     controllers = {"heuristic": HeuristicController(env.config).act_batch,
                    "random": random_policy(np.random.default_rng(args.seed))}

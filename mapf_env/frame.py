@@ -12,9 +12,11 @@ What is drawn, back to front, on a white background:
 - a faint line from each robot to its goal;
 - LIDAR rays: a light line from each robot's centre to the measured distance, with a dot at
   the hit when the distance is below ``lidar_range``;
-- goals: rings in their agent's colour;
-- robots: filled discs, one colour per agent from a golden-ratio walk round the HSV hue wheel
-  (neighbouring indices get very different hues), outlined in green when on their goal.
+- goals: rings in their agent's colour, drawn a little wider than a robot even when the goal
+  is smaller, so that a robot sitting on its goal does not hide it;
+- robots: filled discs (at least 2 px in radius), one colour per agent from a golden-ratio
+  walk round the HSV hue wheel (neighbouring indices get very different hues), outlined in
+  green when on their goal.
 
 Coordinates follow ``mapf_env.global_map``: world x right, y up; continuous pixel
 col = (x + half_size) / (2 half_size) * S, row = (half_size - y) / (2 half_size) * S, pixel
@@ -110,10 +112,16 @@ def draw_frame(resolution: int, half_size: float, positions: np.ndarray, goals: 
 
 
 def _to_cv(points: np.ndarray, half_size: float, scale: float) -> np.ndarray:
-    """OpenCV fixed-point pixel coordinates (..., 2) int32 (x, y) of world points (..., 2)."""
+    """OpenCV fixed-point pixel coordinates (..., 2) int32 (x, y) of world points (..., 2).
+
+    Points far outside the frame are clamped to a few frame widths off it, keeping the
+    fixed-point values well inside int32.
+    """
     col = (points[..., 0] + half_size) * scale - 0.5
     row = (half_size - points[..., 1]) * scale - 0.5
-    return np.rint(np.stack([col, row], axis=-1) * _ONE).astype(np.int32)
+    limit = 8.0 * half_size * scale
+    xy = np.clip(np.stack([col, row], axis=-1), -limit, limit)
+    return np.rint(xy * _ONE).astype(np.int32)
 
 
 def _polylines(img: np.ndarray, lines: np.ndarray, color: tuple[int, int, int],

@@ -14,13 +14,13 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from mapf_env.env import NavigationEnv
+from mapf_env.navigation import NavigationEnv
 
 
 class NavigationGymEnv(gymnasium.Env):
     """Joint-action Gymnasium wrapper around `NavigationEnv`."""
 
-    metadata = NavigationEnv.metadata  # noqa: RUF012
+    metadata = NavigationEnv.metadata
 
     def __init__(self, render_mode: str | None = None, **options: Any) -> None:
         self.parallel = NavigationEnv(render_mode=render_mode, **options)
@@ -46,7 +46,7 @@ class NavigationGymEnv(gymnasium.Env):
             raise ValueError(f"action must have shape {self.action_space.shape}, got "
                              f"{action.shape}")
         agents = self.parallel.possible_agents
-        actions = dict(zip(agents, action.reshape(len(agents), 2)))
+        actions = dict(zip(agents, action.reshape(len(agents), 2), strict=True))
         observations, rewards, terminations, truncations, infos = self.parallel.step(actions)
         first = infos[agents[0]]
         info = {key: first[key] for key in ("metrics", "TimeLimit.truncated") if key in first}

@@ -43,4 +43,4 @@ class HeuristicController:
         """Actions for a PettingZoo observation dict."""
         agents = list(observations)
         actions = self.act_batch(np.stack([observations[a] for a in agents]))
-        return dict(zip(agents, actions))
+        return dict(zip(agents, actions, strict=True))

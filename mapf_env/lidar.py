@@ -71,13 +71,17 @@ def _wall_hits(positions: np.ndarray, directions: np.ndarray, half_size: float) 
 
     Along axis k a ray with component u_k != 0 reaches the face on its side after
     (half_size - sign(u_k) * p_k) / |u_k|; a ray with u_k = 0 never does (the stand-in
-    reciprocal _HUGE makes that distance huge, and half_size > 0 keeps it positive).
+    reciprocal _HUGE makes that distance huge, and half_size > 0 keeps it positive). Outside
+    the square is solid, so a robot whose centre has left it reads 0 on every ray.
     """
     inv = 1.0 / np.maximum(np.abs(directions), 1.0 / _HUGE)
     t = (half_size - positions[:, None, :] * np.sign(directions)) * inv  # (N, R, 2)
     # Element-wise minimum of the two axes: far cheaper than t.min(axis=2) on a length-2 axis.
     t = np.minimum(t[..., 0], t[..., 1])
-    return np.maximum(t, 0.0, out=t)
+    magnitude = np.abs(positions)
+    if magnitude.max() > half_size:  # rare: checked globally first, per robot only if needed
+        t[magnitude.max(axis=1) > half_size] = 0.0
+    return t
 
 
 def _box_hits(positions: np.ndarray, directions: np.ndarray, boxes: np.ndarray,
@@ -129,12 +133,12 @@ def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarra
     directions = np.asarray(directions, dtype=np.float64).reshape(-1, 2)
     n_agents, n_rays = len(positions), len(directions)
     max_range = float(max_range)
-    if half_size is None:
+    if half_size is None or n_agents == 0 or n_rays == 0:
         out = np.full((n_agents, n_rays), max_range)
+        if n_agents == 0 or n_rays == 0:
+            return out
     else:
         out = np.minimum(_wall_hits(positions, directions, float(half_size)), max_range)
-    if n_agents == 0 or n_rays == 0:
-        return out
     dirs_t = directions.T
 
     discs = np.asarray(disc_obstacles, dtype=np.float64).reshape(-1, 3)

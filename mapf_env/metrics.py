@@ -67,5 +67,5 @@ class EpisodeTracker:
         return [
             {"return": r, "reached_goal": bool(g), "cost": float(c), "collision_steps": int(k)}
             for r, g, c, k in zip(self.returns.tolist(), self.reached.tolist(), costs,
-                                  self.collision_steps.tolist())
+                                  self.collision_steps.tolist(), strict=True)
         ]

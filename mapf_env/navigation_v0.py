@@ -13,7 +13,7 @@ from typing import Any
 from pettingzoo import AECEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from mapf_env.env import NavigationEnv
+from mapf_env.navigation import NavigationEnv
 
 raw_env = NavigationEnv
 

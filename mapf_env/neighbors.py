@@ -46,10 +46,7 @@ def _pairs(queries: np.ndarray, points: np.ndarray, cutoff: float,
     """Shared core of `radius_pairs` and `self_pairs`; ``same`` drops the pairs (i, i)."""
     if len(queries) == 0 or len(points) == 0 or not cutoff > 0.0:
         return _empty()
-    if same:
-        origin = points.min(axis=0)
-    else:
-        origin = np.minimum(queries.min(axis=0), points.min(axis=0))
+    origin = points.min(axis=0) if same else np.minimum(queries.min(axis=0), points.min(axis=0))
     scale = 1.0 / (cutoff * _CELL_MARGIN)
     # Coordinates relative to the origin are >= 0, so truncation is floor. (Array methods
     # rather than np.* functions throughout: they skip a dispatch layer, which matters at

@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mapf_env.env import NavigationEnv
+from mapf_env.navigation import NavigationEnv
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
 
@@ -32,7 +32,7 @@ def run_episode(env: NavigationEnv, policy: BatchPolicy, seed: int,
         frames.append(env.render())
     while True:
         actions = policy(np.stack([observations[a] for a in agents]))
-        observations, _, terminations, truncations, infos = env.step(dict(zip(agents, actions)))
+        observations, _, terminations, truncations, infos = env.step(dict(zip(agents, actions, strict=True)))
         if frames is not None:
             frames.append(env.render())
         if terminations[agents[0]] or truncations[agents[0]]:

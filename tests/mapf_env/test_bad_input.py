@@ -81,7 +81,7 @@ def test_invalid_actions_raise_and_change_nothing(change, match) -> None:
     with pytest.raises(ValueError, match=match):
         env.step(actions)
     after = (env.positions, env.velocities, env.state(), env._tracker.steps)
-    assert all(np.array_equal(x, y) for x, y in zip(before, after))
+    assert all(np.array_equal(x, y) for x, y in zip(before, after, strict=True))
     env.step(_good())  # still usable
 
 

@@ -25,7 +25,7 @@ def test_ten_thousand_steps_of_maximal_forces_with_100_agents() -> None:
     worst_wall, worst_obstacle = 0.0, 0.0
     for step in range(10_000):
         forces = rng.choice([-1.0, 1.0], size=(100, 2))
-        observations, *_ = env.step(dict(zip(env.possible_agents, forces)))
+        observations, *_ = env.step(dict(zip(env.possible_agents, forces, strict=True)))
         if step % 10 == 0 or step == 9_999:
             p = env.positions
             assert np.isfinite(p).all() and np.isfinite(env.velocities).all()

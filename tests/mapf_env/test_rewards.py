@@ -15,7 +15,7 @@ def _scene(agents, goals, **options):
 
 
 def _step(env, forces):
-    return env.step(dict(zip(env.possible_agents, np.asarray(forces, dtype=np.float64))))
+    return env.step(dict(zip(env.possible_agents, np.asarray(forces, dtype=np.float64), strict=True)))
 
 
 def test_progress_sign_follows_motion_toward_or_away_from_goal() -> None:

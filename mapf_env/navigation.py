@@ -92,7 +92,7 @@ class NavigationEnv(ParallelEnv):
     v0: first release.
     """
 
-    metadata = {  # noqa: RUF012 (PettingZoo reads a class attribute)
+    metadata = {
         "render_modes": ["rgb_array"],
         "name": "navigation_v0",
         "is_parallelizable": True,
@@ -185,7 +185,7 @@ class NavigationEnv(ParallelEnv):
         agents = self.agents
         observations = self._observation_dict()
         infos = self._infos(terms, truncated, episode_over=all_on_goal or truncated)
-        reward_dict = dict(zip(agents, rewards.tolist()))
+        reward_dict = dict(zip(agents, rewards.tolist(), strict=True))
         terminations = dict.fromkeys(agents, all_on_goal)
         truncations = dict.fromkeys(agents, truncated)
         if all_on_goal or truncated:
@@ -213,7 +213,7 @@ class NavigationEnv(ParallelEnv):
         return draw_frame(
             cfg.render_resolution, cfg.half_size, self._world.positions, self.goals,
             cfg.agent_radius, cfg.goal_radius, self._lidar, self._lidar_directions,
-            self._on_goal, cfg.walls, self._discs, self._boxes)
+            self._on_goal, cfg.walls, self._discs, self._boxes, lidar_range=cfg.lidar_range)
 
     def close(self) -> None:
         """Nothing to release: no window, no files."""
@@ -260,13 +260,13 @@ class NavigationEnv(ParallelEnv):
         if self.config.observe_velocity:
             parts.append(self._world.velocities)
         observations = np.concatenate(parts, axis=1).astype(np.float32)
-        return dict(zip(self.possible_agents, observations))
+        return dict(zip(self.possible_agents, observations, strict=True))
 
     def _infos(self, terms: RewardTerms, truncated: bool, episode_over: bool
                ) -> dict[AgentID, dict]:
         rows = zip(self.possible_agents, terms.progress.tolist(), terms.collision.tolist(),
                    terms.goal.tolist(), terms.team.tolist(), self._on_goal.tolist(),
-                   self._in_collision.tolist())
+                   self._in_collision.tolist(), strict=True)
         infos = {
             agent: {"reward_progress": p, "reward_collision": c, "reward_goal": g,
                     "reward_team": t, "on_goal": on, "in_collision": hit}
@@ -277,7 +277,7 @@ class NavigationEnv(ParallelEnv):
                 info["TimeLimit.truncated"] = True
         if episode_over:
             metrics = self._tracker.summary()
-            for info, own in zip(infos.values(), self._tracker.agent_summaries()):
+            for info, own in zip(infos.values(), self._tracker.agent_summaries(), strict=True):
                 info["metrics"] = dict(metrics)
                 info["agent_metrics"] = own
         return infos
