@@ -40,7 +40,8 @@ def run(env: mapf_env.NavigationEnv, steps: int, seed: int = 0) -> float:
     start = time.perf_counter()
     episode = 0
     for t in range(steps):
-        _, _, terminations, truncations, _ = env.step(dict(zip(agents, actions[t % 64], strict=True)))
+        actions_t = dict(zip(agents, actions[t % 64], strict=True))
+        _, _, terminations, truncations, _ = env.step(actions_t)
         env.state()
         if terminations[agents[0]] or truncations[agents[0]]:
             episode += 1

@@ -7,8 +7,9 @@ rotate). A ray reads the distance to the first surface it meets, capped at ``max
 - other robots: discs of radius ``agent_radius``; candidates come from the grid neighbour
   search of `mapf_env.neighbors`, so this part costs O(pairs * R), not O(N^2 * R);
 - disc obstacles (cx, cy, radius) and axis-aligned box obstacles (x_min, y_min, x_max, y_max):
-  every robot is tested against every obstacle, O(N * (M + K) * R). Worlds hold a few tens of
-  obstacles at most, for which this dense form is faster than any spatial index.
+  every robot is tested against every obstacle with one cheap dense range test, O(N * (M + K)),
+  and only the (obstacle, robot) pairs within LIDAR range are cast, O(pairs * R). Worlds hold
+  a few tens of obstacles at most, for which this dense test beats any spatial index.
 
 A ray that starts inside an object (a robot overlapping another, a robot inside an obstacle)
 reads 0 for that object. Tangent rays count as hits. Rays parallel to an axis are handled
@@ -26,8 +27,9 @@ from mapf_env.neighbors import self_pairs
 
 # Direction components this close to zero are snapped to exactly zero (e.g. cos(pi/2)).
 _SNAP = 1e-12
-# Stand-in for 1/0 in the slab test: large enough to act as infinity for any world size below
-# 1e100 units, small enough that (1e100 * _HUGE) stays finite and (0 * _HUGE) is 0, not NaN.
+# Stand-in for 1/0 along a ray parallel to an axis (walls, box slabs): large enough to act as
+# infinity in any world below 1e100 units, small enough that 1e100 * _HUGE stays finite, and,
+# unlike inf, 0 * _HUGE is 0, not NaN.
 _HUGE = 1e200
 
 
@@ -46,23 +48,19 @@ def ray_directions(n_rays: int) -> np.ndarray:
     return dirs
 
 
-def _disc_hits(offsets: np.ndarray, dist_sq: np.ndarray, radii_sq: np.ndarray | float,
-               dirs_t: np.ndarray, max_range: float) -> np.ndarray:
-    """Ray-disc distances, shape offsets.shape[:-1] + (R,).
+def _disc_hits(b: np.ndarray, cc: np.ndarray, max_range: float) -> np.ndarray:
+    """Ray-disc distances from the two coefficients of the ray-disc quadratic, shape b.shape.
 
-    ``offsets`` (..., 2) are disc centres minus ray origins and ``dist_sq`` their squared
-    lengths; ``radii_sq`` broadcasts to ``dist_sq``; ``dirs_t`` is the (2, R) transposed unit
-    directions. With the ray p + t*u and w = c - p, |t*u - w|^2 = r^2 reads
-    t^2 - 2*b*t + cc = 0 with b = u.w and cc = |w|^2 - r^2: an origin inside or on the disc
-    (cc <= 0) reads 0; otherwise the near root b - sqrt(b^2 - cc) is the hit when the
-    discriminant is >= 0 (tangent rays hit) and b > 0 (the disc is ahead); misses read
-    ``max_range``.
+    With the ray p + t*u (|u| = 1) and a disc (c, r), w = c - p, the surface points satisfy
+    t^2 - 2*b*t + cc = 0 with ``b`` = u.w (..., R) and ``cc`` = |w|^2 - r^2 (broadcast against
+    b). An origin inside or on the disc (cc <= 0) reads 0; otherwise the near root
+    b - sqrt(b^2 - cc) is the hit when the discriminant is >= 0 (tangent rays hit) and b > 0
+    (the disc is ahead); misses read ``max_range``.
     """
-    b = offsets.dot(dirs_t)
-    cc = (dist_sq - radii_sq)[..., None]
     disc = b * b - cc
     t = b - np.sqrt(np.maximum(disc, 0.0))
-    t = np.where((disc >= 0.0) & (b > 0.0), t, max_range)
+    # Outside the disc, b = 0 implies disc < 0, so this is "disc >= 0 and b > 0".
+    t = np.where(np.minimum(disc, b) >= 0.0, t, max_range)
     return np.where(cc <= 0.0, 0.0, t)
 
 
@@ -74,35 +72,64 @@ def _wall_hits(positions: np.ndarray, directions: np.ndarray, half_size: float) 
     reciprocal _HUGE makes that distance huge, and half_size > 0 keeps it positive). Outside
     the square is solid, so a robot whose centre has left it reads 0 on every ray.
     """
-    inv = 1.0 / np.maximum(np.abs(directions), 1.0 / _HUGE)
-    t = (half_size - positions[:, None, :] * np.sign(directions)) * inv  # (N, R, 2)
-    # Element-wise minimum of the two axes: far cheaper than t.min(axis=2) on a length-2 axis.
-    t = np.minimum(t[..., 0], t[..., 1])
+    inv = 1.0 / np.maximum(np.abs(directions), 1.0 / _HUGE)  # (R, 2)
+    rate = np.sign(directions) * inv
+    reach = half_size * inv
+    # One (N, R) array per axis: 2-D broadcasting is much cheaper than an (N, R, 2) array.
+    t = np.minimum(reach[:, 0] - positions[:, :1] * rate[:, 0],
+                   reach[:, 1] - positions[:, 1:] * rate[:, 1])
     magnitude = np.abs(positions)
     if magnitude.max() > half_size:  # rare: checked globally first, per robot only if needed
         t[magnitude.max(axis=1) > half_size] = 0.0
     return t
 
 
-def _box_hits(positions: np.ndarray, directions: np.ndarray, boxes: np.ndarray,
-              max_range: float) -> np.ndarray:
-    """(N, R) distances to the nearest of the (K, 4) axis-aligned boxes (slab method).
+def _cast_disc_obstacles(out: np.ndarray, positions: np.ndarray, dirs_t: np.ndarray,
+                         discs: np.ndarray, max_range: float) -> None:
+    """Lower ``out`` (N, R) to the distances to the (M, 3) disc obstacles.
 
-    For each axis the ray is inside the slab lo_k <= p_k + t*u_k <= hi_k for t between
-    (lo_k - p_k)/u_k and (hi_k - p_k)/u_k; the box is hit where the two intervals overlap at
-    some t >= 0, first at max(t_near, 0), which is 0 for an origin inside the (closed) box.
-    A zero u_k uses the reciprocal _HUGE: inside the slab that gives a (-huge, +huge) interval,
-    outside it an interval at +-huge that misses, and on its boundary one that starts at 0.
+    Only (obstacle, robot) pairs whose centres are closer than radius + max_range can be seen;
+    they are found with one dense (M, N) test, cheap for the tens of obstacles a world holds,
+    and only those pairs are cast, so the (pairs, R) work does not grow with M * N.
     """
+    dx = discs[:, :1] - positions[:, 0]  # (M, N)
+    dy = discs[:, 1:2] - positions[:, 1]
+    dist_sq = dx * dx + dy * dy
+    radius = discs[:, 2:]
+    m, n = np.nonzero(dist_sq < (radius + max_range) ** 2)
+    if len(m):
+        offsets = np.stack([dx[m, n], dy[m, n]], axis=1)  # (P, 2) centre minus robot
+        cc = dist_sq[m, n] - radius[m, 0] ** 2
+        np.minimum.at(out, n, _disc_hits(offsets @ dirs_t, cc[:, None], max_range))
+
+
+def _cast_box_obstacles(out: np.ndarray, positions: np.ndarray, directions: np.ndarray,
+                        boxes: np.ndarray, max_range: float) -> None:
+    """Lower ``out`` (N, R) to the distances to the (K, 4) axis-aligned boxes (slab method).
+
+    Candidates are the (box, robot) pairs whose robot lies in the box grown by max_range on
+    every side (one dense (K, N) test); only they are cast. Along axis k the ray is inside the
+    slab lo_k <= p_k + t*u_k <= hi_k for t between (lo_k - p_k)/u_k and (hi_k - p_k)/u_k; the
+    box is hit where the two axes' intervals overlap at some t >= 0, first at max(t_near, 0),
+    which is 0 for an origin inside the (closed) box. A zero u_k uses the reciprocal _HUGE:
+    inside the slab that gives a (-huge, +huge) interval, outside it one at +-huge that misses,
+    on its boundary one that starts at 0.
+    """
+    px, py = positions[:, 0], positions[:, 1]
+    near_box = ((px > boxes[:, :1] - max_range) & (px < boxes[:, 2:3] + max_range)
+                & (py > boxes[:, 1:2] - max_range) & (py < boxes[:, 3:] + max_range))
+    k, n = np.nonzero(near_box)  # (K, N) mask -> P candidate pairs
+    if not len(k):
+        return
     inv = 1.0 / np.where(directions == 0.0, 1.0 / _HUGE, directions)  # (R, 2)
-    lo = (boxes[None, :, :2] - positions[:, None, :])[:, :, None, :] * inv  # (N, K, R, 2)
-    hi = (boxes[None, :, 2:] - positions[:, None, :])[:, :, None, :] * inv
-    enter = np.minimum(lo, hi)
-    leave = np.maximum(lo, hi)
-    near = np.maximum(enter[..., 0], enter[..., 1])  # (N, K, R)
-    far = np.minimum(leave[..., 0], leave[..., 1])
+    to_lo = boxes[k, :2] - positions[n]  # (P, 2)
+    to_hi = boxes[k, 2:] - positions[n]
+    x_lo, x_hi = to_lo[:, :1] * inv[:, 0], to_hi[:, :1] * inv[:, 0]  # (P, R)
+    y_lo, y_hi = to_lo[:, 1:] * inv[:, 1], to_hi[:, 1:] * inv[:, 1]
+    near = np.maximum(np.minimum(x_lo, x_hi), np.minimum(y_lo, y_hi))
+    far = np.minimum(np.maximum(x_lo, x_hi), np.maximum(y_lo, y_hi))
     t = np.where((near <= far) & (far >= 0.0), np.maximum(near, 0.0), max_range)
-    return t.min(axis=1)
+    np.minimum.at(out, n, t)
 
 
 def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarray,
@@ -133,9 +160,9 @@ def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarra
     directions = np.asarray(directions, dtype=np.float64).reshape(-1, 2)
     n_agents, n_rays = len(positions), len(directions)
     max_range = float(max_range)
-    if half_size is None or n_agents == 0 or n_rays == 0:
+    if n_agents == 0 or n_rays == 0 or half_size is None:
         out = np.full((n_agents, n_rays), max_range)
-        if n_agents == 0 or n_rays == 0:
+        if out.size == 0:
             return out
     else:
         out = np.minimum(_wall_hits(positions, directions, float(half_size)), max_range)
@@ -143,14 +170,10 @@ def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarra
 
     discs = np.asarray(disc_obstacles, dtype=np.float64).reshape(-1, 3)
     if len(discs):
-        offsets = discs[None, :, :2] - positions[:, None, :]  # (N, M, 2)
-        dist_sq = np.einsum("nmk,nmk->nm", offsets, offsets)
-        hits = _disc_hits(offsets, dist_sq, discs[:, 2] * discs[:, 2], dirs_t, max_range)
-        np.minimum(out, hits.min(axis=1), out=out)
-
+        _cast_disc_obstacles(out, positions, dirs_t, discs, max_range)
     boxes = np.asarray(box_obstacles, dtype=np.float64).reshape(-1, 4)
     if len(boxes):
-        np.minimum(out, _box_hits(positions, directions, boxes, max_range), out=out)
+        _cast_box_obstacles(out, positions, directions, boxes, max_range)
 
     r_sq = float(agent_radius) ** 2
     if pairs is None:
@@ -162,7 +185,6 @@ def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarra
         r_sq = np.where(i == j, -np.inf, r_sq)
     if len(i):
         offsets = positions[j] - positions[i]  # (P, 2)
-        dist_sq = np.einsum("pk,pk->p", offsets, offsets)
-        hits = _disc_hits(offsets, dist_sq, r_sq, dirs_t, max_range)
-        np.minimum.at(out, i, hits)
+        cc = np.einsum("pk,pk->p", offsets, offsets) - r_sq
+        np.minimum.at(out, i, _disc_hits(offsets @ dirs_t, cc[:, None], max_range))
     return out

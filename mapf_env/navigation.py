@@ -15,7 +15,7 @@ from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
-from mapf_env.spawn import spawn_points
+from mapf_env.spawn import packing_capacity, spawn_points
 from mapf_env.world import PhysicsWorld
 
 AgentID = str
@@ -46,7 +46,7 @@ class NavigationEnv(ParallelEnv):
     | index | meaning | range |
     |---|---|---|
     | 0, 1 | goal displacement (goal - position), world units | ±2 half_size (walls), else ±inf |
-    | 2 .. 1+R | LIDAR distance of ray k (angle 2 pi k / R from +x), from the robot's centre | [0, lidar_range] |
+    | 2 .. 1+R | LIDAR distance of ray k (angle 2 pi k / R), from the centre | [0, lidar_range] |
     | 2+R, 3+R | own velocity, only with ``observe_velocity=True`` | unbounded |
 
     The LIDAR sees other robots, walls and obstacles, never goals; ``lidar_range`` means
@@ -92,7 +92,7 @@ class NavigationEnv(ParallelEnv):
     v0: first release.
     """
 
-    metadata = {
+    metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
         "render_modes": ["rgb_array"],
         "name": "navigation_v0",
         "is_parallelizable": True,
@@ -115,6 +115,13 @@ class NavigationEnv(ParallelEnv):
         self._boxes = np.array(cfg.box_obstacles, dtype=np.float64).reshape(-1, 4)
         self._neighbour_cutoff = max(cfg.lidar_range + cfg.agent_radius,
                                      2 * cfg.agent_radius + cfg.collision_margin)
+        capacity = packing_capacity(cfg.spawn_half_size, cfg.min_spawn_separation) // 2
+        if cfg.n_agents > capacity:
+            raise ValueError(
+                f"n_agents={cfg.n_agents} cannot be spawned: robots and goals must be "
+                f"{cfg.min_spawn_separation:g} apart inside half_size={cfg.half_size:g}, so at "
+                f"most {capacity} fit even in the densest packing; lower n_agents or "
+                "spawn_separation, or raise half_size")
         self._observation_space = _observation_space(cfg)
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.state_space = gymnasium.spaces.Box(

@@ -3,8 +3,8 @@
 The environment needs, every step, all pairs of robots closer than some cutoff (LIDAR
 candidates, collision checks). Comparing all N^2 pairs is quadratic in time and memory, so
 instead the points are bucketed into square cells whose side is the cutoff: two points closer
-than the cutoff then lie in the same or in adjacent cells. The expected cost is O(N + pairs)
-for a roughly uniform density.
+than the cutoff then lie in the same or in adjacent cells. For a roughly uniform density the
+cost is O(N log N + pairs): one sort and binary searches, close to linear in practice.
 
 How it works, without any Python loop over points or cells:
 
@@ -20,11 +20,12 @@ How it works, without any Python loop over points or cells:
    filtered by the exact squared distance.
 
 The whole search is a fixed number (about 25) of numpy calls, so it stays cheap for the small N
-(tens of robots) the environment trains with, and scales linearly to thousands.
+(tens of robots) the environment trains with, and scales to thousands.
 
 Cells are made a relative 1e-9 larger than the cutoff, so that floating-point rounding in the
-cell coordinates can never separate a pair closer than the cutoff by two cells; cell indices
-are int64, which bounds the world extent to about 1e9 cutoffs per axis.
+cell coordinates cannot put two points closer than the cutoff two cells apart while the world
+spans fewer than about 1e6 cutoffs (far beyond the environment's worlds). Cell keys are int64:
+more than about 2e18 cells, or non-finite coordinates, raise a ValueError.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ import numpy as np
 _EMPTY = np.zeros(0, dtype=np.int64)
 # Cells are this much (relative) larger than the cutoff; see the module docstring.
 _CELL_MARGIN = 1.0 + 1e-9
+# Bound on the number of grid cells, so that keys and the search bounds fit in int64.
+_MAX_KEYS = 2.0**61
 
 
 def _empty() -> tuple[np.ndarray, np.ndarray]:
@@ -51,10 +54,16 @@ def _pairs(queries: np.ndarray, points: np.ndarray, cutoff: float,
     # Coordinates relative to the origin are >= 0, so truncation is floor. (Array methods
     # rather than np.* functions throughout: they skip a dispatch layer, which matters at
     # the few-microsecond scale of a 20-point search.)
-    p_cells = ((points - origin) * scale).astype(np.int64)
-    q_cells = p_cells if same else ((queries - origin) * scale).astype(np.int64)
-    top = p_cells[:, 1].max() if same else max(p_cells[:, 1].max(), q_cells[:, 1].max())
-    n_rows = int(top) + 2
+    p_scaled = (points - origin) * scale
+    q_scaled = p_scaled if same else (queries - origin) * scale
+    extent = p_scaled.max(axis=0) if same else np.maximum(p_scaled.max(axis=0),
+                                                          q_scaled.max(axis=0))
+    if not (extent[0] + 2.0) * (extent[1] + 2.0) < _MAX_KEYS:  # "not <" also catches NaN
+        raise ValueError(f"the points span too many cells of size {cutoff} for int64 keys "
+                         "(or are not finite)")
+    n_rows = int(extent[1]) + 2
+    p_cells = p_scaled.astype(np.int64)
+    q_cells = p_cells if same else q_scaled.astype(np.int64)
     weights = np.array([n_rows, 1], dtype=np.int64)
     p_keys = p_cells @ weights
     q_keys = p_keys if same else q_cells @ weights

@@ -32,7 +32,8 @@ def run_episode(env: NavigationEnv, policy: BatchPolicy, seed: int,
         frames.append(env.render())
     while True:
         actions = policy(np.stack([observations[a] for a in agents]))
-        observations, _, terminations, truncations, infos = env.step(dict(zip(agents, actions, strict=True)))
+        step = env.step(dict(zip(agents, actions, strict=True)))
+        observations, _, terminations, truncations, infos = step
         if frames is not None:
             frames.append(env.render())
         if terminations[agents[0]] or truncations[agents[0]]:

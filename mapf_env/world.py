@@ -55,13 +55,35 @@ class PhysicsWorld:
             shape.friction = 0.0
             self.space.add(body, shape)
             bodies.append(body)
-        self._rows = self._agent_rows(bodies)
+        self._bodies = bodies
+        self._attach_batch_buffers()
+        self.positions = np.array(positions, dtype=np.float64)
+        self.velocities = np.zeros_like(self.positions)
+
+    def __getstate__(self) -> dict:
+        """Pickle support (SuperSuit copies envs with cloudpickle): drop the cffi buffers.
+
+        pymunk pickles the space without its cached contact impulses, so a copy taken mid-contact
+        may continue slightly differently from the original; a copy before the first step, or
+        between contacts, continues identically.
+        """
+        state = self.__dict__.copy()
+        for key in ("_rows", "_n_records", "_force_records", "_state_layout", "_read_buffer",
+                    "_write_buffer"):
+            del state[key]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._attach_batch_buffers()
+
+    def _attach_batch_buffers(self) -> None:
+        """Map robots to pymunk's native body order and allocate the batch buffers."""
+        self._rows = self._agent_rows(self._bodies)
         self._force_records = np.zeros((self._n_records, 2))
         self._state_layout = batch.get_body_layout(_STATE_FIELDS)
         self._read_buffer = batch.Buffer()  # filled by pymunk; never given external memory
         self._write_buffer = batch.Buffer()  # holds our force records
-        self.positions = np.array(positions, dtype=np.float64)
-        self.velocities = np.zeros_like(self.positions)
 
     def step(self, forces: np.ndarray) -> None:
         """Apply `forces` (N, 2) during every substep, then refresh positions and velocities."""

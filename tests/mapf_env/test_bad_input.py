@@ -37,8 +37,13 @@ def test_invalid_options_raise_value_error_naming_the_option(options, match) -> 
 
 
 def test_too_many_agents_say_how_many_fit() -> None:
-    env = mapf_env.parallel_env(n_agents=2000)
-    with pytest.raises(ValueError, match=r"at most \d+ fit"):
+    with pytest.raises(ValueError, match=r"n_agents=2000 cannot be spawned.*at most \d+ fit"):
+        mapf_env.parallel_env(n_agents=2000)
+
+
+def test_crowded_but_possible_fails_at_reset_with_what_fits() -> None:
+    env = mapf_env.parallel_env(n_agents=280)  # below the packing bound, above random packing
+    with pytest.raises(ValueError, match=r"could place only \d+ of 560 .* about \d+ robots fit"):
         env.reset(seed=0)
 
 

@@ -13,7 +13,8 @@ def _trajectory(seed: int, steps: int = 120, **options) -> list[tuple]:
     action_rng = np.random.default_rng(1234)  # the same actions for every trajectory
     record = [(np.stack(list(observations.values())), env.state())]
     for _ in range(steps):
-        actions = dict(zip(env.agents, action_rng.uniform(-1, 1, (len(env.agents), 2)), strict=True))
+        forces = action_rng.uniform(-1, 1, (len(env.agents), 2))
+        actions = dict(zip(env.agents, forces, strict=True))
         observations, rewards, _, _, _ = env.step(actions)
         record.append((np.stack(list(observations.values())), np.array(list(rewards.values())),
                        env.state()))
@@ -54,4 +55,5 @@ def test_episode_does_not_depend_on_the_previous_one() -> None:
     obs_fresh, _ = fresh.reset(seed=11)
     steps_fresh = [fresh.step({a: np.ones(2) for a in fresh.agents})[0] for _ in range(30)]
     assert all(np.array_equal(obs_after[a], obs_fresh[a]) for a in obs_fresh)
-    assert all(np.array_equal(x[a], y[a]) for x, y in zip(steps_after, steps_fresh, strict=True) for a in x)
+    pairs = zip(steps_after, steps_fresh, strict=True)
+    assert all(np.array_equal(x[a], y[a]) for x, y in pairs for a in x)

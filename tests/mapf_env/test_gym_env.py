@@ -26,7 +26,8 @@ def test_joint_view_matches_parallel_env() -> None:
     action = np.linspace(-1, 1, 6).astype(np.float32)
     for _ in range(4):
         obs, reward, terminated, truncated, info = joint.step(action)
-        pobs, prew, *_ = parallel.step(dict(zip(parallel.possible_agents, action.reshape(3, 2), strict=True)))
+        split = dict(zip(parallel.possible_agents, action.reshape(3, 2), strict=True))
+        pobs, prew, *_ = parallel.step(split)
         assert np.array_equal(obs, np.concatenate(list(pobs.values())))
         assert reward == pytest.approx(sum(prew.values()))
     assert truncated and not terminated and info["TimeLimit.truncated"]

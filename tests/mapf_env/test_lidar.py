@@ -127,6 +127,9 @@ def test_wall() -> None:
     np.testing.assert_allclose(out[0], [1.0, math.sqrt(2)] * 4, atol=1e-12)
     out = _cast(np.array([[0.25, -0.5]]), 0.02, ray_directions(4), 5.0, half_size=1.0)
     np.testing.assert_allclose(out[0], [0.75, 1.5, 1.25, 0.5], atol=1e-12)
+    # Outside the square is solid; on a wall, rays towards it read 0.
+    out = _cast(np.array([[1.2, 0.0], [0.0, -1.0]]), 0.02, ray_directions(4), 5.0, half_size=1.0)
+    np.testing.assert_allclose(out, [[0.0] * 4, [1.0, 2.0, 1.0, 0.0]], atol=1e-12)
 
 
 def test_nothing_in_range() -> None:
@@ -172,6 +175,12 @@ def test_obstacles() -> None:
     inside = _cast(np.array([[0.52, 0.03], [0.0, 0.45], [0.2, 0.6]]), 0.02, dirs, 1.0,
                    half_size=1.0, discs=discs, boxes=boxes)
     assert np.all(inside == 0.0)
+    # Surfaces exactly at max_range read max_range; a hair nearer, their distance.
+    edge = {"discs": np.array([[0.15, 0.0, 0.05]]), "boxes": np.array([[-0.3, -0.1, -0.1, 0.1]])}
+    out = _cast(np.array([[0.0, 0.0]]), 0.02, dirs, 0.1, **edge)
+    np.testing.assert_allclose(out[0], [0.1] * 4, atol=1e-12)
+    out = _cast(np.array([[0.0, 0.0]]), 0.02, dirs, 0.1 + 1e-9, **edge)
+    np.testing.assert_allclose(out[0], [0.1, 0.1 + 1e-9, 0.1, 0.1 + 1e-9], atol=1e-12)
     # A ray along a box's face line from outside the slab misses; the box's corner is hit.
     out = _cast(np.array([[-0.5, 0.3 - 1e-9]]), 0.02, ray_directions(8), 2.0, boxes=boxes)
     assert out[0, 0] == 2.0
@@ -215,9 +224,9 @@ def _random_scene(seed: int) -> dict:
         angle = rng.uniform(0, 2 * np.pi)
         positions[1] = positions[0] + 2 * radius * np.array([np.cos(angle), np.sin(angle)])
         positions[2] = positions[0] + rng.uniform(0, radius) * np.array([1.0, 0.0])
-    centres = rng.uniform(-half, half, (int(rng.integers(0, 4)), 2))
+    centres = rng.uniform(-half, half, (int(rng.integers(0, 6)), 2))
     discs = np.column_stack([centres, rng.uniform(0.02, 0.2, len(centres))])
-    corners = rng.uniform(-half, half, (int(rng.integers(0, 4)), 2))
+    corners = rng.uniform(-half, half, (int(rng.integers(0, 6)), 2))
     sizes = rng.uniform(0.02, 0.4, corners.shape)
     boxes = np.column_stack([corners, corners + sizes])
     return {"positions": positions, "radius": radius,

@@ -98,3 +98,9 @@ def test_known_pairs() -> None:
     _check(self_pairs(points, 0.06), {(0, 1), (1, 0), (0, 3), (3, 0)})
     _check(radius_pairs(np.array([[0.5, 0.45]]), points, 0.06), {(0, 2)})
     _check(self_pairs(points[:1], 10.0), set())
+
+
+@pytest.mark.parametrize("bad", [[1e12, 1e12], [np.nan, 0.0], [0.0, np.inf]])
+def test_unrepresentable_grid_raises(bad: list[float]) -> None:
+    with pytest.raises(ValueError, match="too many cells"):
+        self_pairs(np.array([[0.0, 0.0], bad]), 1e-3)

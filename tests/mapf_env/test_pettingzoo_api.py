@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pettingzoo
 import pytest
@@ -81,10 +83,22 @@ def test_registry_make(env_type: str) -> None:
 def test_agents_stay_until_the_end_and_truncate_with_flag() -> None:
     env = mapf_env.parallel_env(n_agents=4, max_cycles=7)
     env.reset(seed=1)
-    for step in range(7):
+    for _ in range(7):
         assert env.agents == env.possible_agents
         _, _, terms, truncs, infos = env.step({a: np.zeros(2) for a in env.agents})
-    assert step == 6 and env.agents == []
+    assert env.agents == []
     assert all(truncs.values()) and not any(terms.values())
     assert all(info["TimeLimit.truncated"] for info in infos.values())
     assert all("metrics" in info and "agent_metrics" in info for info in infos.values())
+
+
+def test_env_pickles_before_and_after_reset() -> None:
+    # SuperSuit's concat_vec_envs copies envs with cloudpickle
+    env = mapf_env.parallel_env(n_agents=5)
+    pickle.loads(pickle.dumps(env)).reset(seed=0)
+    env.reset(seed=0)
+    copy = pickle.loads(pickle.dumps(env))
+    action = {agent: np.array([0.5, -0.3]) for agent in env.agents}
+    for _ in range(20):
+        original, duplicate = env.step(action)[0], copy.step(action)[0]
+        assert all(np.array_equal(original[a], duplicate[a]) for a in original)

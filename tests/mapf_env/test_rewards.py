@@ -15,7 +15,8 @@ def _scene(agents, goals, **options):
 
 
 def _step(env, forces):
-    return env.step(dict(zip(env.possible_agents, np.asarray(forces, dtype=np.float64), strict=True)))
+    forces = np.asarray(forces, dtype=np.float64)
+    return env.step(dict(zip(env.possible_agents, forces, strict=True)))
 
 
 def test_progress_sign_follows_motion_toward_or_away_from_goal() -> None:
@@ -60,7 +61,7 @@ def test_goal_reward_exactly_once_on_arrival() -> None:
 def test_team_reward_and_termination_when_all_arrive() -> None:
     env = _scene([[0.0, 0.0], [0.5, 0.5]], [[0.06, 0.0], [0.56, 0.5]])
     for _ in range(100):
-        _, rewards, terms, truncs, infos = _step(env, [[0.2, 0.0], [0.2, 0.0]])
+        _, _, terms, truncs, infos = _step(env, [[0.2, 0.0], [0.2, 0.0]])
         if any(terms.values()):
             break
     assert all(terms.values()) and not any(truncs.values())
