@@ -297,9 +297,9 @@ class NavigationEnv(ParallelEnv):
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict {{agent: (2,) array}}, got "
                              f"{type(actions).__name__}")
-        missing = [a for a in self.agents if a not in actions]
-        unknown = [a for a in actions if a not in self._index]
-        if missing or unknown:
+        if actions.keys() != self._index.keys():  # one C-level set comparison when all is well
+            missing = [a for a in self.agents if a not in actions]
+            unknown = [a for a in actions if a not in self._index]
             raise ValueError(f"actions: missing agents {missing[:5]}{'...' * (len(missing) > 5)}"
                              f", unknown agents {unknown[:5]}; expected one (2,) action for "
                              f"each of {len(self.agents)} agents")
