@@ -15,9 +15,7 @@ from typing import Any
 
 def _field(default: Any, doc: str, source: str, low: float | None = None) -> Any:
     """A dataclass field with its description, source and lower bound beside it."""
-    factory = {"default_factory": lambda: default} if isinstance(default, dict) else {
-        "default": default}
-    return field(**factory, metadata={"doc": doc, "source": source, "low": low})
+    return field(default=default, metadata={"doc": doc, "source": source, "low": low})
 
 
 def _validate(instance: Any) -> None:
@@ -27,10 +25,9 @@ def _validate(instance: Any) -> None:
         kind = str(f.type)
         if kind == "int" and (not isinstance(value, int) or isinstance(value, bool)):
             raise ValueError(f"{f.name} must be an int, got {value!r}")
-        if kind == "float":
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not \
-                    math.isfinite(value):
-                raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+        is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if kind == "float" and not (is_number and math.isfinite(value)):
+            raise ValueError(f"{f.name} must be a finite number, got {value!r}")
         if kind == "bool" and not isinstance(value, bool):
             raise ValueError(f"{f.name} must be a bool, got {value!r}")
         low = f.metadata.get("low")
@@ -54,8 +51,9 @@ class CollectConfig:
                        "episode index.", "ours", 0)
     occupancy_cells: int = _field(
         8, "Side of the coarse occupancy grid recorded as probe ground truth.", "ours", 1)
-    env_options: dict = _field(
-        {}, "Options passed to mapf_env.parallel_env (besides n_agents, max_cycles).", "ours")
+    env_options: dict = field(default_factory=dict, metadata={
+        "doc": "Options passed to mapf_env.parallel_env (besides n_agents, max_cycles).",
+        "source": "ours"})
 
     def __post_init__(self) -> None:
         _validate(self)

@@ -1,0 +1,215 @@
+"""Collection: arrays as specified, equal to a replay of the env, deterministic, resumable."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mapf_env
+import wm_encoder.collect as collect_module
+from wm_encoder.collect import (
+    collect,
+    collect_preset,
+    episode_randomness,
+    occupancy_grid,
+    plan_shards,
+)
+from wm_encoder.config import COLLECT_PRESETS, CollectConfig
+from wm_encoder.shards import FIELDS, file_sha256, read_manifest, read_shard
+
+TINY = CollectConfig(agent_counts=(2, 5), episodes_per_count=3, steps_per_episode=8,
+                     episodes_per_shard=2)
+
+
+def _arrays(root: Path) -> list[dict[str, np.ndarray]]:
+    return [read_shard(root / s["file"]) for s in read_manifest(root)["shards"]]
+
+
+def _assert_same(a: list[dict[str, np.ndarray]], b: list[dict[str, np.ndarray]]) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x.keys() == y.keys()
+        for name in x:
+            np.testing.assert_array_equal(x[name], y[name], err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("reference")
+    collect(TINY, root, progress=False)
+    return root
+
+
+def test_manifest_and_shapes(reference: Path) -> None:
+    manifest = read_manifest(reference)
+    assert manifest["complete"] and manifest["map_size"] == 64
+    assert manifest["config"] == TINY.to_dict()
+    assert [s["file"] for s in manifest["shards"]] == [s["file"] for s in plan_shards(TINY)]
+    assert [s["episode_ids"] for s in manifest["shards"]] == [[0, 1], [2], [3, 4], [5]]
+    for entry in manifest["shards"]:
+        path = reference / entry["file"]
+        assert entry["bytes"] == path.stat().st_size and entry["sha256"] == file_sha256(path)
+        arrays = read_shard(path)
+        frames = entry["n_frames"]
+        assert frames == 8 * len(entry["episode_ids"]) == sum(entry["episode_frames"])
+        assert {k: v.dtype for k, v in arrays.items()} == FIELDS
+        assert arrays["maps"].shape == (frames, 64, 64, 3)
+        assert arrays["occupancy"].shape == (frames, 8, 8)
+        for name in ("episode_id", "step", "n_agents", "mean_goal_distance"):
+            assert arrays[name].shape == (frames,)
+        assert (arrays["n_agents"] == entry["n_agents"]).all()
+        assert (arrays["occupancy"].sum(axis=(1, 2)) == entry["n_agents"]).all()
+        np.testing.assert_array_equal(arrays["episode_id"],
+                                      np.repeat(entry["episode_ids"], 8))
+        np.testing.assert_array_equal(arrays["step"], np.tile(np.arange(1, 9),
+                                                              len(entry["episode_ids"])))
+        with np.load(path, allow_pickle=False) as npz:  # plain np.load reads it too
+            np.testing.assert_array_equal(npz["maps"], arrays["maps"])
+
+
+def test_maps_and_ground_truth_equal_a_replay(reference: Path) -> None:
+    for shard in plan_shards(TINY):
+        arrays = read_shard(reference / shard["file"])
+        env = mapf_env.parallel_env(n_agents=shard["n_agents"], max_cycles=8)
+        row = 0
+        for episode in shard["episodes"]:
+            seed, actions = episode_randomness(TINY, shard["n_agents"], episode)
+            assert actions.shape == (8, shard["n_agents"], 2)
+            assert np.abs(actions).max() <= 1.0
+            env.reset(seed=seed)
+            for t in range(8):
+                env.step(dict(zip(env.possible_agents, actions[t], strict=True)))
+                np.testing.assert_array_equal(arrays["maps"][row], env.state())
+                np.testing.assert_array_equal(arrays["occupancy"][row],
+                                              occupancy_grid(env.positions, 1.0, 8))
+                distance = np.linalg.norm(env.goals - env.positions, axis=1).mean()
+                assert arrays["mean_goal_distance"][row] == pytest.approx(distance, rel=1e-6)
+                row += 1
+
+
+def test_episodes_differ() -> None:
+    seed_a, actions_a = episode_randomness(TINY, 2, 0)
+    seed_b, actions_b = episode_randomness(TINY, 2, 1)
+    seed_c, _ = episode_randomness(TINY, 5, 0)
+    assert len({seed_a, seed_b, seed_c}) == 3 and not np.array_equal(actions_a, actions_b)
+
+
+def test_occupancy_grid_convention() -> None:
+    positions = np.array([[-0.99, 0.99], [0.99, -0.99], [0.99, -0.99], [0.1, 0.1], [5.0, 0.0]])
+    grid = occupancy_grid(positions, 1.0, 4)
+    assert grid.dtype == np.uint16 and grid.sum() == 5
+    assert grid[0, 0] == 1  # top left: x low, y high
+    assert grid[3, 3] == 2  # bottom right
+    assert grid[1, 2] == 1  # just above and right of the centre
+    assert grid[2, 3] == 1  # outside the square: clipped into the border cell
+
+
+def test_deterministic(reference: Path, tmp_path: Path) -> None:
+    collect(TINY, tmp_path, progress=False)
+    _assert_same(_arrays(tmp_path), _arrays(reference))
+    assert read_manifest(tmp_path) == read_manifest(reference)  # same bytes, same sha256
+
+
+def test_resume_after_interruption(reference: Path, tmp_path: Path,
+                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    real_write = collect_module.write_shard
+    calls = []
+
+    def failing_write(path, arrays, *args, **kwargs):
+        if calls:
+            raise KeyboardInterrupt("simulated interruption")
+        calls.append(path)
+        real_write(path, arrays, *args, **kwargs)
+
+    monkeypatch.setattr(collect_module, "write_shard", failing_write)
+    with pytest.raises(KeyboardInterrupt):
+        collect(TINY, tmp_path, progress=False)
+    manifest = read_manifest(tmp_path)
+    assert not manifest["complete"] and len(manifest["shards"]) == 1
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted([manifest["shards"][0]["file"], "manifest.json"])  # no temp left
+    first = tmp_path / manifest["shards"][0]["file"]
+    before = first.stat()
+    (tmp_path / ".shard-00001-n002.npz.x1y2.tmp").write_bytes(b"half a shard")  # a killed write
+    monkeypatch.setattr(collect_module, "write_shard", real_write)
+    collect(TINY, tmp_path, progress=False)
+    after = first.stat()
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
+    _assert_same(_arrays(tmp_path), _arrays(reference))
+    assert read_manifest(tmp_path) == read_manifest(reference)
+    assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*"))
+
+
+def test_resume_recollects_missing_and_unlisted_shards(reference: Path, tmp_path: Path) -> None:
+    collect(TINY, tmp_path, progress=False)
+    manifest = read_manifest(tmp_path)
+    stats = {s["file"]: (tmp_path / s["file"]).stat() for s in manifest["shards"]}
+    # the last shard dropped from the manifest, the second deleted from disk
+    (tmp_path / manifest["shards"][1]["file"]).unlink()
+    dropped = manifest["shards"].pop()
+    manifest["complete"] = False
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    collect(TINY, tmp_path, progress=False)
+    _assert_same(_arrays(tmp_path), _arrays(reference))
+    for name in (manifest["shards"][0]["file"], manifest["shards"][2]["file"]):
+        stat = (tmp_path / name).stat()
+        assert (stat.st_ino, stat.st_mtime_ns) == (stats[name].st_ino, stats[name].st_mtime_ns)
+    assert (tmp_path / dropped["file"]).stat().st_ino != stats[dropped["file"]].st_ino
+
+
+def test_complete_collection_is_left_alone(tmp_path: Path) -> None:
+    collect(TINY, tmp_path, progress=False)
+    stats = {p.name: p.stat().st_mtime_ns for p in tmp_path.glob("*.npz")}
+    manifest = collect(TINY, tmp_path, progress=False)
+    assert manifest == read_manifest(tmp_path) and manifest["complete"]
+    assert stats == {p.name: p.stat().st_mtime_ns for p in tmp_path.glob("*.npz")}
+
+
+def test_different_config_refuses_to_resume(reference: Path, tmp_path: Path) -> None:
+    collect(TINY, tmp_path, progress=False)
+    before = (tmp_path / "manifest.json").read_bytes()
+    other = CollectConfig(**{**TINY.to_dict(), "agent_counts": (2, 5), "seed": 1})
+    with pytest.raises(ValueError, match="different collect config"):
+        collect(other, tmp_path, progress=False)
+    assert (tmp_path / "manifest.json").read_bytes() == before
+
+
+def test_bad_manifest_on_resume(tmp_path: Path) -> None:
+    (tmp_path / "manifest.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"manifest\.json"):
+        collect(TINY, tmp_path, progress=False)
+
+
+def test_episode_ending_early_records_fewer_maps(tmp_path: Path) -> None:
+    config = CollectConfig(agent_counts=(2,), episodes_per_count=2, steps_per_episode=8,
+                           episodes_per_shard=2, env_options={"goal_radius": 3.0})
+    manifest = collect(config, tmp_path, progress=False)
+    (entry,) = manifest["shards"]
+    assert entry["episode_frames"] == [1, 1] and entry["n_frames"] == 2
+    arrays = read_shard(tmp_path / entry["file"])
+    assert arrays["maps"].shape == (2, 64, 64, 3)
+    np.testing.assert_array_equal(arrays["step"], [1, 1])
+
+
+def test_env_options_reach_the_env(tmp_path: Path) -> None:
+    config = CollectConfig(agent_counts=(3,), episodes_per_count=1, steps_per_episode=2,
+                           env_options={"map_resolution": 32, "half_size": 2.0})
+    manifest = collect(config, tmp_path, progress=False)
+    assert manifest["map_size"] == 32
+    arrays = read_shard(tmp_path / manifest["shards"][0]["file"])
+    assert arrays["maps"].shape == (2, 32, 32, 3)
+
+
+def test_presets() -> None:
+    assert collect_preset("thesis") is COLLECT_PRESETS["thesis"]
+    assert COLLECT_PRESETS["thesis"].n_frames == 1_032_192
+    with pytest.raises(ValueError, match="unknown collect preset"):
+        collect_preset("nope")
+
+
+def test_no_temp_files_and_atomic_names(reference: Path) -> None:
+    assert not [name for name in os.listdir(reference) if name.endswith(".tmp")]

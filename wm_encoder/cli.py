@@ -1,0 +1,119 @@
+"""The ``wm-encoder`` command: collect maps, train the autoencoder, export the encoder, probe h.
+
+    wm-encoder collect --preset small --out data/small
+    wm-encoder train --data data/small --out runs/ae-skip --steps 2000
+    wm-encoder train --data data/small --out runs/ae-noskip --steps 2000 --no-skip
+    wm-encoder export --checkpoint runs/ae-skip/checkpoint.pt --out encoder.pt
+    wm-encoder probe --data data/small --model skip=runs/ae-skip/checkpoint.pt \
+        --model no-skip=runs/ae-noskip/checkpoint.pt --out reports/latent
+
+Every command is a thin layer over an importable function (`collect`, `train_on_dataset`,
+`export_encoder`, `probe_report`); see ``wm-encoder COMMAND --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+from wm_encoder.config import COLLECT_PRESETS, ModelConfig, TrainConfig
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point of ``wm-encoder``."""
+    parser = argparse.ArgumentParser(prog="wm-encoder", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    collect = commands.add_parser("collect", help="record global maps of random rollouts")
+    collect.add_argument("--preset", choices=sorted(COLLECT_PRESETS), default="small")
+    collect.add_argument("--out", required=True, type=Path, help="dataset folder")
+    collect.add_argument("--agent-counts", type=int, nargs="+", help="override N values")
+    collect.add_argument("--episodes", type=int, help="override episodes per N")
+    collect.add_argument("--steps", type=int, help="override steps per episode")
+    collect.add_argument("--seed", type=int, help="override the root seed")
+    collect.add_argument("--no-progress", action="store_true")
+
+    train = commands.add_parser("train", help="train the autoencoder on a collected dataset")
+    train.add_argument("--data", required=True, type=Path)
+    train.add_argument("--out", required=True, type=Path, help="run folder (resumed if present)")
+    train.add_argument("--no-skip", action="store_true", help="ablation without skips")
+    train.add_argument("--latent-dim", type=int, default=ModelConfig().latent_dim)
+    for name in ("steps", "batch_size", "learning_rate", "eval_every", "checkpoint_every",
+                 "seed"):
+        default = getattr(TrainConfig(), name)
+        train.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=default)
+    train.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    train.add_argument("--no-resume", action="store_true",
+                       help="start over, overwriting the run folder, instead of resuming")
+    train.add_argument("--no-progress", action="store_true")
+
+    export = commands.add_parser("export", help="write the frozen encoder of a checkpoint")
+    export.add_argument("--checkpoint", required=True, type=Path)
+    export.add_argument("--out", required=True, type=Path)
+
+    probe = commands.add_parser("probe", help="latent-quality report (h alone, linear probes)")
+    probe.add_argument("--data", required=True, type=Path)
+    probe.add_argument("--model", required=True, action="append", metavar="LABEL=CHECKPOINT",
+                       help="a trained autoencoder; repeat for the skip / no-skip pair")
+    probe.add_argument("--out", required=True, type=Path)
+    probe.add_argument("--max-train-frames", type=int, default=20_000)
+    probe.add_argument("--max-val-frames", type=int, default=5_000)
+    probe.add_argument("--decoder-steps", type=int, default=1_000)
+
+    args = parser.parse_args(argv)
+    {"collect": _collect, "train": _train, "export": _export, "probe": _probe}[args.command](
+        args)
+
+
+def _collect(args: argparse.Namespace) -> None:
+    from wm_encoder.collect import collect
+
+    config = COLLECT_PRESETS[args.preset]
+    overrides = {"agent_counts": tuple(args.agent_counts) if args.agent_counts else None,
+                 "episodes_per_count": args.episodes, "steps_per_episode": args.steps,
+                 "seed": args.seed}
+    config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
+    manifest = collect(config, args.out, progress=not args.no_progress)
+    frames = sum(shard["n_frames"] for shard in manifest["shards"])
+    print(f"{args.out}: {frames} maps in {len(manifest['shards'])} shards")
+
+
+def _train(args: argparse.Namespace) -> None:
+    from wm_encoder.train import train_on_dataset
+
+    model_config = ModelConfig(latent_dim=args.latent_dim, skip_connections=not args.no_skip)
+    train_config = TrainConfig(
+        steps=args.steps, batch_size=args.batch_size, learning_rate=args.learning_rate,
+        eval_every=args.eval_every, checkpoint_every=args.checkpoint_every, seed=args.seed,
+        device=args.device)
+    result = train_on_dataset(model_config, train_config, args.data, args.out,
+                              resume=not args.no_resume, progress=not args.no_progress)
+    print(f"{args.out}: step {result['step']}, val loss {result['val_loss']:.6f}")
+
+
+def _export(args: argparse.Namespace) -> None:
+    from wm_encoder.export import export_encoder
+
+    print(export_encoder(args.checkpoint, args.out))
+
+
+def _probe(args: argparse.Namespace) -> None:
+    from wm_encoder.probe import probe_report, report_markdown, write_report
+
+    checkpoints = {}
+    for item in args.model:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not path:
+            raise SystemExit(f"--model expects LABEL=CHECKPOINT, got {item!r}")
+        checkpoints[label] = Path(path)
+    report = probe_report(args.data, checkpoints, max_train_frames=args.max_train_frames,
+                          max_val_frames=args.max_val_frames, decoder_steps=args.decoder_steps)
+    json_path, md_path = write_report(report, args.out)
+    print(report_markdown(report))
+    print(f"wrote {json_path} and {md_path}")
+
+
+if __name__ == "__main__":
+    main()

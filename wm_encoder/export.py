@@ -1,0 +1,174 @@
+"""The frozen encoder: the plug-in interface between the world model and the RL policy.
+
+The RL side needs exactly this::
+
+    encoder = load_encoder("encoder.pt")          # FrozenEncoder, eval mode, no gradients
+    h = encoder.encode(env.state()[None])         # uint8 (B, S, S, 3) maps -> float32 (B, D)
+    encoder.latent_dim                            # D = dim(h), to size the policy's layers
+
+`encode` takes the maps exactly as `mapf_env` produces them (uint8, (B, S, S, 3), values
+0..255) and returns a (B, latent_dim) float32 numpy array, computed under
+`torch.inference_mode`. A single map (S, S, 3) is accepted too and gives (1, latent_dim): the
+result is always 2-D, so a batch of one never silently loses its batch axis. Inside a torch
+policy, ``encoder(x)`` takes the float (B, 3, S, S) tensor in [0, 1] of
+`wm_encoder.model.maps_to_tensor` and returns (B, latent_dim).
+
+An encoder file (`export_encoder`) is ``torch.save`` of a plain dict::
+
+    {"format": "mapf-wm-encoder", "version": 1,
+     "model_config": ModelConfig.to_dict(),       # the whole autoencoder's config
+     "state_dict": {name: tensor},                # MapEncoder weights only (no decoder)
+     "data_summary": {...},                       # what it was trained on
+     "train_summary": {"step": int, "val_loss": float | None, "train_loss": float | None}}
+
+`load_encoder` reads it with ``weights_only=True`` (never unpickling arbitrary objects) and
+checks every part against the architecture, raising `ValueError` naming the file otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from wm_encoder.config import ModelConfig
+from wm_encoder.model import MapEncoder, check_maps, maps_to_tensor
+from wm_encoder.train import (
+    load_checkpoint,
+    plain_data,
+    safe_torch_load,
+    torch_bytes,
+    write_atomic,
+)
+
+ENCODER_FORMAT = "mapf-wm-encoder"
+ENCODER_VERSION = 1
+_PREFIX = "encoder."
+
+
+def _check_state_dict(path: Path, config: ModelConfig, state_dict: Any) -> dict[str, Tensor]:
+    """The encoder weights, checked against the architecture of `config` (ValueError if not)."""
+    if not isinstance(state_dict, dict) or not all(
+            isinstance(k, str) and isinstance(v, Tensor) for k, v in state_dict.items()):
+        raise ValueError(f"{path}: state_dict must be a dict of str -> tensor")
+    with torch.device("meta"):
+        expected = MapEncoder(config).state_dict()
+    missing = sorted(set(expected) - set(state_dict))
+    unexpected = sorted(set(state_dict) - set(expected))
+    wrong = [f"{k}: file {tuple(state_dict[k].shape)} {state_dict[k].dtype}, architecture "
+             f"{tuple(v.shape)} {v.dtype}" for k, v in expected.items()
+             if k in state_dict and (state_dict[k].shape != v.shape
+                                     or state_dict[k].dtype != v.dtype)]
+    if missing or unexpected or wrong:
+        raise ValueError(f"{path}: encoder weights do not match the architecture of its "
+                         f"model_config (missing {missing}, unexpected {unexpected}, "
+                         f"mismatched {wrong})")
+    bad = [k for k, v in state_dict.items() if not bool(torch.isfinite(v).all())]
+    if bad:
+        raise ValueError(f"{path}: encoder weights hold non-finite values in {bad}")
+    return state_dict
+
+
+class FrozenEncoder(nn.Module):
+    """A trained `MapEncoder` frozen for use as a fixed feature extractor.
+
+    Always in eval mode with ``requires_grad=False`` on every parameter. `train` is overridden
+    to keep eval mode: Stable-Baselines3's ``policy.set_training_mode(True)`` calls
+    ``module.train()`` on every submodule and would otherwise flip it.
+    """
+
+    def __init__(self, encoder: MapEncoder, data_summary: dict[str, Any] | None = None,
+                 train_summary: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.model_config: ModelConfig = encoder.config
+        self.latent_dim: int = encoder.config.latent_dim
+        self.map_size: int = encoder.config.map_size
+        self.data_summary: dict[str, Any] = dict(data_summary or {})
+        self.train_summary: dict[str, Any] = dict(train_summary or {})
+        for parameter in self.parameters():
+            parameter.requires_grad_(False)
+        super().train(False)
+
+    def train(self, mode: bool = True) -> FrozenEncoder:
+        """Stay in eval mode whatever `mode` is (see the class docstring)."""
+        return super().train(False)
+
+    @property
+    def device(self) -> torch.device:
+        """Where the weights live."""
+        return next(self.parameters()).device
+
+    def forward(self, x: Tensor) -> Tensor:
+        """h (B, latent_dim) for float maps x (B, 3, S, S) in [0, 1]."""
+        return self.encoder(x)
+
+    def encode(self, maps: np.ndarray) -> np.ndarray:
+        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) or one map (S, S, 3).
+
+        Wrong type, dtype, shape or size raise `ValueError` saying what was expected. A map's
+        h agrees across batch sizes up to float rounding (about 1e-7), not bit for bit: the
+        CPU kernels differ with the batch size.
+        """
+        maps = check_maps(maps, self.map_size, allow_single=True)
+        with torch.inference_mode():
+            h = self.encoder(maps_to_tensor(maps, self.device))
+        return h.to("cpu", torch.float32).numpy()
+
+
+def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLike,
+                   data_summary: dict | None = None) -> Path:
+    """Write the encoder half of a training checkpoint as a frozen-encoder file (atomically).
+
+    `data_summary` None keeps the checkpoint's. Returns `out_path` as a Path.
+    """
+    checkpoint_path, out_path = Path(checkpoint_path), Path(out_path)
+    checkpoint = load_checkpoint(checkpoint_path)
+    config = ModelConfig.from_dict(checkpoint["model_config"])
+    state = {k[len(_PREFIX):]: v.detach().cpu().clone()
+             for k, v in checkpoint["model_state"].items() if k.startswith(_PREFIX)}
+    _check_state_dict(checkpoint_path, config, state)
+    history = checkpoint["history"]
+    last = history[-1] if history else {}
+    summary = checkpoint["data_summary"] if data_summary is None else data_summary
+    data = {
+        "format": ENCODER_FORMAT, "version": ENCODER_VERSION,
+        "model_config": config.to_dict(), "state_dict": state,
+        "data_summary": plain_data(summary if summary is not None else {}),
+        "train_summary": {"step": checkpoint["step"],
+                          "val_loss": last.get("val_loss"),
+                          "train_loss": last.get("train_loss")},
+    }
+    write_atomic(out_path, torch_bytes(data))
+    return out_path
+
+
+def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> FrozenEncoder:
+    """Load a frozen-encoder file onto `device`, validating every part (ValueError naming
+    the file on any problem)."""
+    path = Path(path)
+    data = safe_torch_load(path, "encoder")
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: an encoder file holds a dict, found {type(data).__name__}")
+    if data.get("format") != ENCODER_FORMAT:
+        raise ValueError(f"{path}: not a wm_encoder encoder file (expected format "
+                         f"{ENCODER_FORMAT!r}, found {data.get('format')!r})")
+    if data.get("version") != ENCODER_VERSION:
+        raise ValueError(f"{path}: unsupported encoder file version {data.get('version')!r} "
+                         f"(supported: {ENCODER_VERSION})")
+    try:
+        config = ModelConfig.from_dict(data["model_config"])
+    except (KeyError, ValueError, TypeError, AttributeError) as error:
+        raise ValueError(f"{path}: missing or invalid model_config ({error!r})") from error
+    state = _check_state_dict(path, config, data.get("state_dict"))
+    for key in ("data_summary", "train_summary"):
+        if not isinstance(data.get(key, {}), dict):
+            raise ValueError(f"{path}: {key} must be a dict")
+    with torch.device("meta"):
+        encoder = MapEncoder(config)
+    encoder.load_state_dict(state, strict=True, assign=True)
+    return FrozenEncoder(encoder, data.get("data_summary"), data.get("train_summary")).to(device)

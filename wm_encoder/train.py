@@ -1,0 +1,396 @@
+"""Training of the map autoencoder (thesis §4.3): MSE reconstruction loss, Adam, resumable.
+
+`train` runs ``train_config.steps`` optimizer steps; the batch of step t is
+``train_source.batch(t, batch_size, seed)`` (see `wm_encoder.sources`), so the data order is
+a function of the step alone. Together with checkpoints that hold the model, the optimizer,
+the torch RNG state and the running loss sums, this makes resuming exact: on CPU, with the same
+number of torch threads, k steps + resume to 2k gives bit-identical parameters to 2k steps
+straight. The parameters are exact; log rows are exact too, except that a run stopped by
+reaching its own ``steps`` (then extended) has an extra row at that step. (On CUDA the resumed
+run is equivalent but not guaranteed bit-identical: cuDNN's fast kernels are left enabled.)
+
+Disk: a checkpoint holds the model and Adam's two moments, about 65 MB for the default
+model, so the thesis run (100k steps, one every 5000) keeps about 1.3 GB of step files.
+
+Everything a run writes lives under ``out_dir``:
+
+- ``log.csv``: one row per evaluation (every ``eval_every`` steps and at the end): step,
+  train_loss (mean since the previous row), val_loss, images_per_s (training steps only,
+  without evaluation and file writing), seconds (wall time of the run, summed over
+  resumes). Rewritten atomically from the checkpointed history, so the rows a crashed run
+  wrote after its last checkpoint disappear on resume and are written again.
+- ``tensorboard/``: the same scalars (loss/train, loss/val, throughput/images_per_s).
+- ``checkpoints/step_{t:07d}.pt`` every ``checkpoint_every`` steps and at the end, and
+  ``checkpoint.pt``, the latest. Each is a plain dict (see `load_checkpoint`) loaded with
+  ``weights_only=True``: no arbitrary objects are ever unpickled.
+- ``figures/reconstructions_step_{t:07d}.png`` at ``figure_steps`` and at the end (8 fixed
+  validation maps above their reconstructions, thesis Fig 4.2) and ``figures/loss_curves.png``
+  at the end (Fig 4.3).
+
+Every file is written to a temporary name and renamed into place, so a crash never leaves a
+half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from tqdm.auto import tqdm
+
+from wm_encoder.config import ModelConfig, TrainConfig
+from wm_encoder.figures import loss_curves_png, reconstructions_png
+from wm_encoder.model import MapAutoencoder, maps_to_tensor
+from wm_encoder.sources import MapSource
+
+CHECKPOINT_FORMAT = "mapf-wm-checkpoint"
+CHECKPOINT_VERSION = 1
+LOG_COLUMNS = ("step", "train_loss", "val_loss", "images_per_s", "seconds")
+VAL_SEED_OFFSET = 10_000  # validation batches use seed 10_000 + train_config.seed
+FIGURE_MAPS = 8
+_CHECKPOINT_KEYS = ("format", "version", "step", "model_state", "optimizer_state",
+                    "model_config", "train_config", "data_summary", "rng_state", "history",
+                    "running", "seconds")
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' → cuda when available else cpu; 'cpu'; 'cuda' (ValueError if unavailable)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device='cuda' was requested but torch.cuda.is_available() is False")
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"device={name!r}; allowed 'auto', 'cpu', 'cuda'")
+    return torch.device(name)
+
+
+def plain_data(obj: Any, what: str = "data_summary") -> Any:
+    """`obj` as plain dicts (str keys), lists, ints, floats, bools, str and None.
+
+    Tuples and numpy arrays become lists, numpy scalars Python scalars; anything else raises
+    `ValueError`, so that files stay loadable with ``weights_only=True``.
+    """
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (list, tuple)):
+        return [plain_data(v, what) for v in obj]
+    if isinstance(obj, dict):
+        out = {}
+        for key, value in obj.items():
+            if not isinstance(key, str):
+                raise ValueError(f"{what}: keys must be str, got {key!r}")
+            out[key] = plain_data(value, f"{what}[{key!r}]")
+        return out
+    raise ValueError(f"{what} must hold only plain data (dict, list, int, float, str, bool, "
+                     f"None), got {type(obj).__name__}")
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to a temporary file beside `path`, fsync, then rename over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def torch_bytes(obj: Any) -> bytes:
+    """The bytes `torch.save` writes for `obj`."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return buffer.getvalue()
+
+
+def safe_torch_load(path: Path, what: str) -> Any:
+    """``torch.load(path, map_location="cpu", weights_only=True)``; any failure (missing,
+    not a torch file, a pickled object that is not plain data) → `ValueError` naming it."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many types here: pickle, zip, OS errors
+        raise ValueError(f"{path}: not a readable {what} file ({type(error).__name__}: "
+                         f"{error})") from error
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Load and validate a training checkpoint (tensors on CPU).
+
+    A checkpoint is a dict: format "mapf-wm-checkpoint", version 1, step, model_state,
+    optimizer_state, model_config (ModelConfig.to_dict), train_config (TrainConfig.to_dict),
+    data_summary, rng_state {"torch": ByteTensor, "cuda": [ByteTensor] or []}, history (the
+    log.csv rows so far), running (the sums since the last row) and seconds (wall time).
+    Anything else raises `ValueError` naming the file.
+    """
+    path = Path(path)
+    data = safe_torch_load(path, "checkpoint")
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"{path}: not a wm_encoder checkpoint (expected format "
+                         f"{CHECKPOINT_FORMAT!r}, found {found!r})")
+    if data.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')!r} "
+                         f"(supported: {CHECKPOINT_VERSION})")
+    missing = [key for key in _CHECKPOINT_KEYS if key not in data]
+    if missing:
+        raise ValueError(f"{path}: checkpoint lacks {missing}")
+    if not isinstance(data["step"], int) or data["step"] < 0:
+        raise ValueError(f"{path}: bad step {data['step']!r}")
+    try:
+        ModelConfig.from_dict(data["model_config"])
+    except (ValueError, TypeError, AttributeError) as error:
+        raise ValueError(f"{path}: invalid model_config ({error})") from error
+    return data
+
+
+def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """Keys whose values differ between two config dicts (missing counts as differing)."""
+    missing = object()
+    return sorted(key for key in set(a) | set(b) if a.get(key, missing) != b.get(key, missing))
+
+
+@contextlib.contextmanager
+def _deterministic(device: torch.device) -> Iterator[None]:
+    """Deterministic kernels on CPU for the duration (restoring the caller's setting)."""
+    if device.type != "cpu":
+        yield
+        return
+    enabled = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+
+
+def _write_log(path: Path, history: list[dict[str, Any]]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=LOG_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(history)
+    write_atomic(path, buffer.getvalue().encode())
+
+
+def _to_uint8(images: torch.Tensor) -> np.ndarray:
+    """(B, 3, S, S) float in [0, 1] → (B, S, S, 3) uint8."""
+    return (images.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+
+
+@torch.no_grad()
+def _evaluate(model: MapAutoencoder, batches: list[np.ndarray], device: torch.device) -> float:
+    """Mean validation MSE over the fixed validation batches."""
+    model.eval()
+    losses = []
+    for maps in batches:
+        x = maps_to_tensor(maps, device)
+        losses.append(F.mse_loss(model(x), x).item())
+    model.train()
+    return math.fsum(losses) / len(losses)
+
+
+@torch.no_grad()
+def _figure(model: MapAutoencoder, maps: np.ndarray, device: torch.device, path: Path,
+            title: str) -> None:
+    model.eval()
+    reconstructions = _to_uint8(model(maps_to_tensor(maps, device)))
+    model.train()
+    write_atomic(path, reconstructions_png(maps, reconstructions, title))
+
+
+def _metrics(history: list[dict[str, Any]], checkpoint: Path, device: torch.device
+             ) -> dict[str, Any]:
+    last = dict(history[-1]) if history else {key: None for key in LOG_COLUMNS}
+    last.update(checkpoint=str(checkpoint), device=str(device))
+    return last
+
+
+def train(model_config: ModelConfig, train_config: TrainConfig, train_source: MapSource,
+          val_source: MapSource, out_dir: str | os.PathLike, *, resume: bool = True,
+          progress: bool = True, data_summary: dict | None = None) -> dict[str, Any]:
+    """Train (or resume training) the autoencoder; return the final metrics.
+
+    The result holds the last log row (step, train_loss, val_loss, images_per_s, seconds),
+    the latest checkpoint path and the device. With `resume` and an existing
+    ``out_dir/checkpoint.pt``, training continues from its step (a finished run does nothing);
+    a checkpoint of a different model config raises `ValueError` naming the file and keys.
+    `data_summary` (plain data describing the training set) is stored in every checkpoint;
+    None on resume keeps the checkpoint's.
+    """
+    out_dir = Path(out_dir)
+    latest = out_dir / "checkpoint.pt"
+    device = resolve_device(train_config.device)
+    summary = plain_data(data_summary) if data_summary is not None else None
+    checkpoint = None
+    if resume and latest.exists():
+        checkpoint = load_checkpoint(latest)
+        differing = config_differences(checkpoint["model_config"], model_config.to_dict())
+        if differing:
+            raise ValueError(f"{latest}: checkpoint was trained with a different model "
+                             f"config (differing keys: {differing}); use another out_dir or "
+                             "resume=False")
+        changed = [k for k in config_differences(checkpoint["train_config"],
+                                                 train_config.to_dict())
+                   if k not in ("steps", "device")]
+        if changed:
+            warnings.warn(f"{latest}: resuming with changed train config keys {changed}; "
+                          "the run will differ from an uninterrupted one", stacklevel=2)
+        if summary is None:
+            summary = checkpoint["data_summary"]
+        elif summary != checkpoint["data_summary"]:
+            warnings.warn(f"{latest}: resuming with a different data_summary", stacklevel=2)
+        if checkpoint["step"] >= train_config.steps:
+            return _metrics(checkpoint["history"], latest, device)
+
+    cuda_devices = [device.index or torch.cuda.current_device()] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda_devices), _deterministic(device):
+        return _run(model_config, train_config, train_source, val_source, out_dir, device,
+                    checkpoint, summary, progress)
+
+
+def train_on_dataset(model_config: ModelConfig, train_config: TrainConfig,
+                     data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
+                     resume: bool = True, progress: bool = True) -> dict[str, Any]:
+    """`train` on a collected dataset (`wm_encoder.dataset.MapDataset`), split by episode
+    with ``train_config.val_fraction`` and ``split_seed``; the data summary records the
+    collection and the split."""
+    from wm_encoder.dataset import MapDataset  # the on-disk side, only when used
+
+    dataset = MapDataset(data_root)
+    if dataset.map_size != model_config.map_size:
+        raise ValueError(f"{data_root} holds {dataset.map_size}px maps, the model expects "
+                         f"map_size={model_config.map_size}")
+    if not dataset.complete:
+        warnings.warn(f"{data_root}: the collection is incomplete; batches will change if "
+                      "it grows, so a resumed run would differ", stacklevel=2)
+    train_subset, val_subset = dataset.split(train_config.val_fraction, train_config.split_seed)
+    summary = {
+        "root": str(Path(data_root).resolve()), "map_size": dataset.map_size,
+        "n_frames": len(dataset), "n_episodes": len(dataset.episode_ids),
+        "complete": dataset.complete, "collect_config": dataset.config.to_dict(),
+        "split": {"val_fraction": train_config.val_fraction,
+                  "split_seed": train_config.split_seed,
+                  "train_frames": len(train_subset), "val_frames": len(val_subset),
+                  "train_episodes": len(train_subset.episode_ids),
+                  "val_episodes": len(val_subset.episode_ids)},
+    }
+    return train(model_config, train_config, train_subset, val_subset, out_dir, resume=resume,
+                 progress=progress, data_summary=summary)
+
+
+def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
+         val_source: MapSource, out_dir: Path, device: torch.device,
+         checkpoint: dict[str, Any] | None, summary: Any, progress: bool) -> dict[str, Any]:
+    """The training loop proper (inside `train`'s forked RNG and determinism settings)."""
+    from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
+
+    latest = out_dir / "checkpoint.pt"
+    torch.manual_seed(cfg.seed)
+    model = MapAutoencoder(model_config).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+    start, history, seconds_before = 0, [], 0.0
+    running = {"loss_sum": 0.0, "steps": 0, "images": 0, "train_seconds": 0.0}
+    if checkpoint is not None:
+        model.load_state_dict(checkpoint["model_state"])
+        optimizer.load_state_dict(checkpoint["optimizer_state"])
+        torch.set_rng_state(checkpoint["rng_state"]["torch"])
+        if device.type == "cuda" and checkpoint["rng_state"]["cuda"]:
+            torch.cuda.set_rng_state(checkpoint["rng_state"]["cuda"][0], device)
+        start, history = checkpoint["step"], list(checkpoint["history"])
+        running = dict(checkpoint["running"])
+        seconds_before = float(checkpoint["seconds"])
+
+    val_seed = VAL_SEED_OFFSET + cfg.seed
+    val_batches = [val_source.batch(i, cfg.batch_size, val_seed) for i in range(cfg.eval_batches)]
+    figure_maps = val_source.batch(0, FIGURE_MAPS, val_seed)
+    figure_steps = {s for s in cfg.figure_steps if 0 < s <= cfg.steps}
+    _write_log(out_dir / "log.csv", history)
+    writer = SummaryWriter(str(out_dir / "tensorboard"), purge_step=start + 1 if start else 0)
+    run_start = time.perf_counter()
+
+    def save_checkpoint(step: int) -> None:
+        state = {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "step": step,
+            "model_state": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "optimizer_state": optimizer.state_dict(),
+            "model_config": model_config.to_dict(), "train_config": cfg.to_dict(),
+            "data_summary": summary,
+            "rng_state": {"torch": torch.get_rng_state(),
+                          "cuda": [torch.cuda.get_rng_state(device)]
+                          if device.type == "cuda" else []},
+            "history": list(history),
+            "running": dict(running),
+            "seconds": seconds_before + time.perf_counter() - run_start,
+        }
+        data = torch_bytes(state)
+        write_atomic(out_dir / "checkpoints" / f"step_{step:07d}.pt", data)
+        write_atomic(latest, data)
+
+    bar = tqdm(total=cfg.steps, initial=start, disable=not progress, desc="train",
+               unit="step", dynamic_ncols=True)
+    model.train()
+    try:
+        for t in range(start, cfg.steps):
+            tick = time.perf_counter()
+            x = maps_to_tensor(train_source.batch(t, cfg.batch_size, cfg.seed), device)
+            loss = F.mse_loss(model(x), x)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            value = loss.item()
+            running["train_seconds"] += time.perf_counter() - tick
+            running["loss_sum"] += value
+            running["steps"] += 1
+            running["images"] += x.shape[0]
+            done = t + 1
+            bar.update(1)
+            final = done == cfg.steps
+            if done % cfg.eval_every == 0 or final:
+                row = {"step": done,
+                       "train_loss": running["loss_sum"] / running["steps"],
+                       "val_loss": _evaluate(model, val_batches, device),
+                       "images_per_s": running["images"] / max(running["train_seconds"],
+                                                               1e-9),
+                       "seconds": seconds_before + time.perf_counter() - run_start}
+                history.append(row)
+                running = {"loss_sum": 0.0, "steps": 0, "images": 0, "train_seconds": 0.0}
+                _write_log(out_dir / "log.csv", history)
+                writer.add_scalar("loss/train", row["train_loss"], done)
+                writer.add_scalar("loss/val", row["val_loss"], done)
+                writer.add_scalar("throughput/images_per_s", row["images_per_s"], done)
+                writer.flush()
+                bar.set_postfix(train=f"{row['train_loss']:.2e}", val=f"{row['val_loss']:.2e}")
+            if done in figure_steps or final:
+                val = history[-1]["val_loss"] if history and history[-1]["step"] == done \
+                    else None
+                title = f"step {done}" + (f", validation MSE {val:.2e}" if val is not None else "")
+                _figure(model, figure_maps, device,
+                        out_dir / "figures" / f"reconstructions_step_{done:07d}.png", title)
+            if done % cfg.checkpoint_every == 0 or final:
+                save_checkpoint(done)
+        write_atomic(out_dir / "figures" / "loss_curves.png", loss_curves_png(
+            history, f"autoencoder, skip connections {model_config.skip_connections}"))
+    finally:
+        bar.close()
+        writer.close()
+    return _metrics(history, latest, device)
