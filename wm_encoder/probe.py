@@ -21,8 +21,6 @@ score is only evidence where it beats what random features of the same size alre
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -33,6 +31,7 @@ from torch import nn
 
 from wm_encoder.config import ModelConfig
 from wm_encoder.dataset import MapDataset, MapSubset
+from wm_encoder.files import write_atomic
 from wm_encoder.model import MapAutoencoder, MapDecoder, maps_to_tensor
 from wm_encoder.train import load_checkpoint
 
@@ -97,8 +96,8 @@ def write_report(report: dict[str, Any], out_dir: str | Path) -> tuple[Path, Pat
     """Write ``latent_report.json`` and ``latent_report.md`` into `out_dir`, atomically."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    json_path = _atomic_write(out_dir / "latent_report.json", json.dumps(report, indent=2))
-    md_path = _atomic_write(out_dir / "latent_report.md", report_markdown(report))
+    json_path = write_atomic(out_dir / "latent_report.json", json.dumps(report, indent=2).encode())
+    md_path = write_atomic(out_dir / "latent_report.md", report_markdown(report).encode())
     return json_path, md_path
 
 
@@ -213,11 +212,3 @@ def _fresh_decoder_mse(model: MapAutoencoder, fit: dict, held_out: dict, steps: 
 def _chunks(h: np.ndarray, maps: np.ndarray, size: int) -> Iterable[tuple[np.ndarray, np.ndarray]]:
     for start in range(0, len(h), size):
         yield h[start:start + size], maps[start:start + size]
-
-
-def _atomic_write(path: Path, text: str) -> Path:
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(handle, "w") as stream:
-        stream.write(text)
-    os.replace(temp, path)
-    return path

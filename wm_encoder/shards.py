@@ -31,12 +31,9 @@ leaves either the old file or the new one, never half of one.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
-import os
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Iterable
@@ -44,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from wm_encoder.files import write_atomic
 
 __all__ = [
     "COMPRESS_LEVEL",
@@ -84,29 +83,6 @@ GROUND_TRUTH_FIELDS = ("episode_id", "step", "n_agents", "occupancy", "mean_goal
 _NDIM = {"maps": 4, "occupancy": 3}  # the others are 1-D
 _SHARD_KEYS = {"file": str, "n_agents": int, "episode_ids": list, "episode_frames": list,
                "n_frames": int, "bytes": int, "sha256": str}
-
-
-# --- atomic files -------------------------------------------------------------------------
-def _atomic_write(path: Path, write: Any) -> None:
-    """Call ``write(file)`` on a temporary file beside `path`, fsync it, then rename it."""
-    path = Path(path)
-    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-        raise
-    with contextlib.suppress(OSError):  # make the rename durable where directories can sync
-        directory = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(directory)
-        finally:
-            os.close(directory)
 
 
 def file_sha256(path: str | Path) -> str:
@@ -163,7 +139,7 @@ def write_shard(path: str | Path, arrays: dict[str, np.ndarray],
                 archive.writestr(info, buffer.getbuffer(), compress_type=zipfile.ZIP_DEFLATED,
                                  compresslevel=compresslevel)
 
-    _atomic_write(path, write)
+    write_atomic(path, write)
 
 
 def _read_header(member: Any) -> tuple[tuple[int, ...], np.dtype]:
@@ -241,7 +217,7 @@ def write_manifest(root: str | Path, manifest: dict[str, Any]) -> None:
     path = Path(root) / MANIFEST_NAME
     _validate_manifest(manifest, path)
     text = json.dumps(manifest, indent=1, sort_keys=False) + "\n"
-    _atomic_write(path, lambda handle: handle.write(text.encode()))
+    write_atomic(path, text.encode())
 
 
 def read_manifest(root: str | Path) -> dict[str, Any]:

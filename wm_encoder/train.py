@@ -51,6 +51,7 @@ from tqdm.auto import tqdm
 
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
+from wm_encoder.files import write_atomic
 from wm_encoder.model import MapAutoencoder, maps_to_tensor
 from wm_encoder.sources import MapSource
 
@@ -98,22 +99,6 @@ def plain_data(obj: Any, what: str = "data_summary") -> Any:
         return out
     raise ValueError(f"{what} must hold only plain data (dict, list, int, float, str, bool, "
                      f"None), got {type(obj).__name__}")
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to a temporary file beside `path`, fsync, then rename over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def torch_bytes(obj: Any) -> bytes:
@@ -171,16 +156,23 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 @contextlib.contextmanager
 def _deterministic(device: torch.device) -> Iterator[None]:
-    """Deterministic kernels on CPU for the duration (restoring the caller's setting)."""
+    """Deterministic kernels on CPU for the duration (restoring the caller's setting).
+
+    Also flushes denormal floats to zero: the maps are mostly black, so many activations
+    become denormal, which measured 2x slower training on this CPU (91 vs 190 images/s) with
+    the same losses. PyTorch has no getter for that flag; it is reset to its default (off).
+    """
     if device.type != "cpu":
         yield
         return
     enabled = torch.are_deterministic_algorithms_enabled()
     warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
     torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.set_flush_denormal(True)
     try:
         yield
     finally:
+        torch.set_flush_denormal(False)
         torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
 
 
@@ -348,6 +340,12 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
 
     bar = tqdm(total=cfg.steps, initial=start, disable=not progress, desc="train",
                unit="step", dynamic_ncols=True)
+    if start == 0:  # the untrained model's losses: the curves' starting point
+        first = train_source.batch(0, cfg.batch_size, cfg.seed)
+        history.append({"step": 0, "train_loss": _evaluate(model, [first], device),
+                        "val_loss": _evaluate(model, val_batches, device),
+                        "images_per_s": 0.0, "seconds": 0.0})
+        _write_log(out_dir / "log.csv", history)
     model.train()
     try:
         for t in range(start, cfg.steps):

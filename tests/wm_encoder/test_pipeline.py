@@ -11,6 +11,7 @@ import pytest
 
 import mapf_env
 from wm_encoder.cli import main as cli
+from wm_encoder.dataset import MapDataset
 from wm_encoder.export import load_encoder
 
 
@@ -34,8 +35,12 @@ def test_training_on_real_maps_lowers_validation_loss(runs: dict[str, Path], lab
     with open(runs[label] / "log.csv") as stream:
         rows = list(csv.DictReader(stream))
     val = [float(row["val_loss"]) for row in rows]
-    assert len(val) >= 3
-    assert val[-1] < 0.7 * val[0], val
+    assert rows[0]["step"] == "0" and len(val) >= 4
+    assert val[-1] < 0.2 * val[0], val  # from the untrained model's ~0.25
+    # and below predicting an all-black map: it has learned part of the scene
+    _, subset = MapDataset(runs["data"]).split(0.1, 0)
+    maps = np.concatenate([chunk["maps"] for chunk in subset.iterate(64)]) / 255.0
+    assert val[-1] < float((maps**2).mean()), val
 
 
 def test_exported_encoder_encodes_env_maps(runs: dict[str, Path], tmp_path: Path) -> None:

@@ -96,8 +96,9 @@ def test_writes_log_tensorboard_figures_and_checkpoints(tmp_path: Path) -> None:
                     data_summary={"frames": len(TRAIN), "agent_counts": (2, 4)})
     rows = _rows(tmp_path)
     assert list(rows[0]) == list(LOG_COLUMNS)
-    assert [row["step"] for row in rows] == [4, 8, 12]
-    assert all(row["images_per_s"] > 0 and row["val_loss"] > 0 for row in rows)
+    assert [row["step"] for row in rows] == [0, 4, 8, 12]  # step 0: the untrained model
+    assert all(row["images_per_s"] > 0 and row["val_loss"] > 0 for row in rows[1:])
+    assert rows[-1]["val_loss"] < rows[0]["val_loss"]
     assert [row["seconds"] for row in rows] == sorted(row["seconds"] for row in rows)
     assert metrics["step"] == 12 and metrics["val_loss"] == rows[-1]["val_loss"]
     assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
@@ -114,7 +115,7 @@ def test_writes_log_tensorboard_figures_and_checkpoints(tmp_path: Path) -> None:
     assert latest["step"] == 12 and latest["model_config"] == SMALL.to_dict()
     assert latest["train_config"] == _config(steps=12).to_dict()
     assert latest["data_summary"] == {"frames": 128, "agent_counts": [2, 4]}
-    assert [row["step"] for row in latest["history"]] == [4, 8, 12]
+    assert [row["step"] for row in latest["history"]] == [0, 4, 8, 12]
     assert isinstance(latest["rng_state"]["torch"], torch.Tensor)
     assert set(latest["optimizer_state"]) == {"state", "param_groups"}
     assert load_checkpoint(tmp_path / "checkpoints" / "step_0000010.pt")["step"] == 10
@@ -129,7 +130,7 @@ def test_resume_after_crash_is_bit_exact(tmp_path: Path) -> None:
         train(SMALL, _config(), CrashingSource(TRAIN.maps, crash_at=13), VAL, crashed,
               progress=False)
     assert load_checkpoint(crashed / "checkpoint.pt")["step"] == 10
-    assert [row["step"] for row in _rows(crashed)] == [4, 8, 12]  # row 12 will be redone
+    assert [row["step"] for row in _rows(crashed)] == [0, 4, 8, 12]  # row 12 will be redone
     train(SMALL, _config(), TRAIN, VAL, crashed, progress=False)
     a, b = _parameters(straight), _parameters(crashed)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
