@@ -45,6 +45,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         default = getattr(TrainConfig(), name)
         train.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=default)
     train.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    train.add_argument("--loss", choices=("bce", "mse"), default=TrainConfig().loss,
+                       help="training objective (validation is MSE either way)")
     train.add_argument("--no-resume", action="store_true",
                        help="start over, overwriting the run folder, instead of resuming")
     train.add_argument("--no-progress", action="store_true")
@@ -87,10 +89,10 @@ def _train(args: argparse.Namespace) -> None:
     train_config = TrainConfig(
         steps=args.steps, batch_size=args.batch_size, learning_rate=args.learning_rate,
         eval_every=args.eval_every, checkpoint_every=args.checkpoint_every, seed=args.seed,
-        device=args.device)
+        device=args.device, loss=args.loss)
     result = train_on_dataset(model_config, train_config, args.data, args.out,
                               resume=not args.no_resume, progress=not args.no_progress)
-    print(f"{args.out}: step {result['step']}, val loss {result['val_loss']:.6f}")
+    print(f"{args.out}: step {result['step']}, validation MSE {result['val_loss']:.6f}")
 
 
 def _export(args: argparse.Namespace) -> None:

@@ -173,6 +173,12 @@ class TrainConfig:
     val_fraction: float = _field(0.1, "Fraction of episodes held out for validation.",
                                  "thesis §3.2 (90:10)", 0.0)
     device: str = _field("auto", "'auto' (GPU when present), 'cpu' or 'cuda'.", "ours")
+    loss: str = _field(
+        "bce", "Training objective on the sigmoid output: 'bce' (binary cross-entropy) or "
+        "'mse' (the thesis). Deviation: with MSE the mostly black maps drive every output "
+        "logit below -20 within 50 Adam steps (lr 1e-3; 1e-4 is only slower), the sigmoid "
+        "saturates, gradients vanish and training stops at the all-black image; BCE keeps a "
+        "gradient. Validation is reported as MSE either way.", "ours")
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -181,6 +187,8 @@ class TrainConfig:
             raise ValueError(f"val_fraction={self.val_fraction} must be in (0, 1)")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"device={self.device!r}; allowed 'auto', 'cpu', 'cuda'")
+        if self.loss not in ("bce", "mse"):
+            raise ValueError(f"loss={self.loss!r}; allowed 'bce', 'mse'")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""

@@ -60,16 +60,18 @@ def reconstructions_png(originals: np.ndarray, reconstructions: np.ndarray,
     return _png(fig, dpi)
 
 
-def loss_curves_png(history: Sequence[dict], title: str = "") -> bytes:
-    """PNG of train and validation MSE against step, log y axis, from the rows of log.csv."""
+def loss_curves_png(history: Sequence[dict], title: str = "",
+                    train_label: str = "train MSE") -> bytes:
+    """PNG of the training loss and the validation MSE against step, log y axis, from the
+    rows of log.csv."""
     steps = [row["step"] for row in history]
     fig = Figure(figsize=(7, 4.5))
     ax = fig.subplots()
-    ax.plot(steps, [row["train_loss"] for row in history], label="train")
-    ax.plot(steps, [row["val_loss"] for row in history], label="validation")
+    ax.plot(steps, [row["train_loss"] for row in history], label=train_label)
+    ax.plot(steps, [row["val_loss"] for row in history], label="validation MSE")
     ax.set_yscale("log")
     ax.set_xlabel("step")
-    ax.set_ylabel("MSE")
+    ax.set_ylabel("loss")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     if title:

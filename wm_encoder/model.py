@@ -137,6 +137,10 @@ class MapDecoder(nn.Module):
     def forward(self, h: Tensor, skips: list[Tensor] | None = None) -> Tensor:
         """(B, 3, S, S) in [0, 1]. `skips` is [enc1..enc4]; ignored without skip connections,
         zeros when None with them."""
+        return torch.sigmoid(self.logits(h, skips))
+
+    def logits(self, h: Tensor, skips: list[Tensor] | None = None) -> Tensor:
+        """The reconstruction before the output sigmoid (what a BCE-with-logits loss takes)."""
         c4, s4, _ = self._shapes[-1]
         x = self.act(self.fc2(self.act(self.fc1(h)))).view(h.shape[0], c4, s4, s4)
         if self.config.skip_connections:
@@ -147,7 +151,8 @@ class MapDecoder(nn.Module):
             if self.config.skip_connections:
                 x = torch.cat([x, skips[3 - i]], dim=1)
             x = deconv(x)
-            x = self.act(x) if i < 3 else torch.sigmoid(x)
+            if i < 3:
+                x = self.act(x)
         return x
 
 

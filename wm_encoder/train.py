@@ -14,8 +14,10 @@ model, so the thesis run (100k steps, one every 5000) keeps about 1.3 GB of step
 
 Everything a run writes lives under ``out_dir``:
 
-- ``log.csv``: one row per evaluation (every ``eval_every`` steps and at the end): step,
-  train_loss (mean since the previous row), val_loss, images_per_s (training steps only,
+- ``log.csv``: one row per evaluation (at step 0, every ``eval_every`` steps and at the
+  end): step, train_loss (the training objective, BCE or MSE per ``TrainConfig.loss``, mean
+  since the previous row), val_loss (validation reconstruction MSE, whatever the objective,
+  so runs compare), images_per_s (training steps only,
   without evaluation and file writing), seconds (wall time of the run, summed over
   resumes). Rewritten atomically from the checkpointed history, so the rows a crashed run
   wrote after its last checkpoint disappear on resume and are written again.
@@ -47,6 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
+from torch import Tensor
 from tqdm.auto import tqdm
 
 from wm_encoder.config import ModelConfig, TrainConfig
@@ -187,6 +190,14 @@ def _write_log(path: Path, history: list[dict[str, Any]]) -> None:
 def _to_uint8(images: torch.Tensor) -> np.ndarray:
     """(B, 3, S, S) float in [0, 1] → (B, S, S, 3) uint8."""
     return (images.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+
+
+def _objective(model: MapAutoencoder, x: Tensor, loss: str) -> Tensor:
+    """The training loss of a batch: BCE on the logits, or MSE on the sigmoid output."""
+    logits = model.decoder.logits(*model.encode(x))
+    if loss == "bce":
+        return F.binary_cross_entropy_with_logits(logits, x)
+    return F.mse_loss(torch.sigmoid(logits), x)
 
 
 @torch.no_grad()
@@ -342,7 +353,9 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
                unit="step", dynamic_ncols=True)
     if start == 0:  # the untrained model's losses: the curves' starting point
         first = train_source.batch(0, cfg.batch_size, cfg.seed)
-        history.append({"step": 0, "train_loss": _evaluate(model, [first], device),
+        with torch.no_grad():
+            first_loss = _objective(model, maps_to_tensor(first, device), cfg.loss).item()
+        history.append({"step": 0, "train_loss": first_loss,
                         "val_loss": _evaluate(model, val_batches, device),
                         "images_per_s": 0.0, "seconds": 0.0})
         _write_log(out_dir / "log.csv", history)
@@ -351,7 +364,7 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
         for t in range(start, cfg.steps):
             tick = time.perf_counter()
             x = maps_to_tensor(train_source.batch(t, cfg.batch_size, cfg.seed), device)
-            loss = F.mse_loss(model(x), x)
+            loss = _objective(model, x, cfg.loss)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -387,7 +400,8 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
             if done % cfg.checkpoint_every == 0 or final:
                 save_checkpoint(done)
         write_atomic(out_dir / "figures" / "loss_curves.png", loss_curves_png(
-            history, f"autoencoder, skip connections {model_config.skip_connections}"))
+            history, f"autoencoder, skip connections {model_config.skip_connections}",
+            train_label=f"train {cfg.loss.upper()} (objective)"))
     finally:
         bar.close()
         writer.close()
