@@ -4,10 +4,12 @@
 
 Inference goes through `FrozenEncoder.encode` on uint8 (B, 64, 64, 3) maps, as the policy
 will call it (conversion to float included), at batch 1 (one env.state() per call) and 64.
-Training is the step of `wm_encoder.train` (uint8 → float, forward, MSE, backward, Adam) at
-batch 64, with and without skip connections. Each figure is measured with torch's default
-thread count and with 1 thread, after a warm-up, for about `--seconds` each. The weights are
-random (speed does not depend on them); the maps are random uint8.
+Training is the step of `wm_encoder.train` (uint8 → float, forward, the default BCE
+objective, backward, Adam, with the loop's CPU settings: denormals flushed) at batch 64, with
+and without skip connections. Each figure is measured with torch's default thread count and
+with 1 thread, after a warm-up, for about `--seconds` each. The maps are 64 real global maps
+of 32-robot scenes; the weights are fresh (sparse maps make many activations tiny, and
+denormal floats are slow on CPUs, so real maps matter for the figure).
 """
 
 from __future__ import annotations
@@ -18,11 +20,12 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-import torch.nn.functional as F  # noqa: N812
 
-from wm_encoder.config import ModelConfig
+import mapf_env
+from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.export import FrozenEncoder
 from wm_encoder.model import MapAutoencoder, MapEncoder, count_parameters, maps_to_tensor
+from wm_encoder.train import reconstruction_loss, training_numerics
 
 
 def rate(work: Callable[[], None], items: int, seconds: float) -> float:
@@ -36,28 +39,40 @@ def rate(work: Callable[[], None], items: int, seconds: float) -> float:
     return calls * items / elapsed
 
 
-def inference_rate(batch: int, seconds: float) -> float:
+def env_maps(count: int, n_agents: int = 32) -> np.ndarray:
+    """`count` real global maps: random-action scenes of the environment."""
+    env = mapf_env.parallel_env(n_agents=n_agents)
+    rng = np.random.default_rng(0)
+    maps = []
+    for episode in range(count):
+        env.reset(seed=episode)
+        for _ in range(5):
+            env.step(dict(zip(env.agents, rng.uniform(-1, 1, (n_agents, 2)), strict=True)))
+        maps.append(env.state())
+    return np.stack(maps)
+
+
+def inference_rate(maps: np.ndarray, batch: int, seconds: float) -> float:
     """Maps/s through FrozenEncoder.encode at `batch` maps a call."""
     encoder = FrozenEncoder(MapEncoder(ModelConfig()))
-    maps = np.random.default_rng(0).integers(0, 256, (batch, 64, 64, 3), dtype=np.uint8)
-    return rate(lambda: encoder.encode(maps), batch, seconds)
+    return rate(lambda: encoder.encode(maps[:batch]), batch, seconds)
 
 
-def training_rate(skips: bool, seconds: float, batch: int = 64) -> float:
-    """Training images/s of the autoencoder at `batch` maps a step."""
+def training_rate(maps: np.ndarray, skips: bool, seconds: float) -> float:
+    """Training images/s of the autoencoder, one step = the training loop's (BCE, Adam)."""
     model = MapAutoencoder(ModelConfig(skip_connections=skips))
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    maps = np.random.default_rng(0).integers(0, 256, (batch, 64, 64, 3), dtype=np.uint8)
+    loss_name = TrainConfig().loss
 
     def step() -> None:
-        x = maps_to_tensor(maps)
-        loss = F.mse_loss(model(x), x)
+        loss = reconstruction_loss(model, maps_to_tensor(maps), loss_name)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
         loss.item()
 
-    return rate(step, batch, seconds)
+    with training_numerics(torch.device("cpu")):
+        return rate(step, len(maps), seconds)
 
 
 def main() -> None:
@@ -66,6 +81,7 @@ def main() -> None:
                         help="measuring time per figure (default 2.5)")
     args = parser.parse_args()
     default_threads = torch.get_num_threads()
+    maps = env_maps(64)
     for skips in (True, False):
         model = MapAutoencoder(ModelConfig(skip_connections=skips))
         print(f"autoencoder, skips {skips}: {count_parameters(model):,} parameters "
@@ -76,8 +92,9 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for threads in dict.fromkeys((default_threads, 1)):
         torch.set_num_threads(threads)
-        figures = (inference_rate(1, args.seconds), inference_rate(64, args.seconds),
-                   training_rate(True, args.seconds), training_rate(False, args.seconds))
+        figures = (inference_rate(maps, 1, args.seconds), inference_rate(maps, 64, args.seconds),
+                   training_rate(maps, True, args.seconds),
+                   training_rate(maps, False, args.seconds))
         print(f"| {threads} | " + " | ".join(f"{f:,.0f}" for f in figures) + " |")
     torch.set_num_threads(default_threads)
 

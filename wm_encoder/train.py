@@ -158,7 +158,7 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 
 @contextlib.contextmanager
-def _deterministic(device: torch.device) -> Iterator[None]:
+def training_numerics(device: torch.device) -> Iterator[None]:
     """Deterministic kernels on CPU for the duration (restoring the caller's setting).
 
     Also flushes denormal floats to zero: the maps are mostly black, so many activations
@@ -192,7 +192,7 @@ def _to_uint8(images: torch.Tensor) -> np.ndarray:
     return (images.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
 
 
-def _objective(model: MapAutoencoder, x: Tensor, loss: str) -> Tensor:
+def reconstruction_loss(model: MapAutoencoder, x: Tensor, loss: str) -> Tensor:
     """The training loss of a batch: BCE on the logits, or MSE on the sigmoid output."""
     logits = model.decoder.logits(*model.encode(x))
     if loss == "bce":
@@ -266,7 +266,7 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
             return _metrics(checkpoint["history"], latest, device)
 
     cuda_devices = [device.index or torch.cuda.current_device()] if device.type == "cuda" else []
-    with torch.random.fork_rng(devices=cuda_devices), _deterministic(device):
+    with torch.random.fork_rng(devices=cuda_devices), training_numerics(device):
         return _run(model_config, train_config, train_source, val_source, out_dir, device,
                     checkpoint, summary, progress)
 
@@ -354,7 +354,7 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
     if start == 0:  # the untrained model's losses: the curves' starting point
         first = train_source.batch(0, cfg.batch_size, cfg.seed)
         with torch.no_grad():
-            first_loss = _objective(model, maps_to_tensor(first, device), cfg.loss).item()
+            first_loss = reconstruction_loss(model, maps_to_tensor(first, device), cfg.loss).item()
         history.append({"step": 0, "train_loss": first_loss,
                         "val_loss": _evaluate(model, val_batches, device),
                         "images_per_s": 0.0, "seconds": 0.0})
@@ -364,7 +364,7 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
         for t in range(start, cfg.steps):
             tick = time.perf_counter()
             x = maps_to_tensor(train_source.batch(t, cfg.batch_size, cfg.seed), device)
-            loss = _objective(model, x, cfg.loss)
+            loss = reconstruction_loss(model, x, cfg.loss)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
