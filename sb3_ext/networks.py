@@ -1,0 +1,165 @@
+"""The thesis policy network (§5.2, Fig 5.2) as an SB3 ``mlp_extractor``.
+
+One trunk (:class:`ThesisTrunk`) reads ``[obs | h]`` (``h``: the world-model context, possibly
+absent) and computes::
+
+    e  = act(fc1(obs))                  # obs -> W, W = dim(h)
+    z  = [e | h]                        # width 2W (W when there is no h)
+    x2 = act(fc2(z))                    # 2nd layer, same width
+    y  = act(fc3(x2) + z)               # 3rd layer; residual from the 2nd layer's input (z)
+                                        # added before the 3rd layer's activation
+
+This is the one reading of "two more layers of the same width with a residual connection from
+the 2nd layer's input to before the 3rd layer's activation" used here: the skip spans both
+layers, as in a ResNet basic block. The activation is LeakyReLU (slope 0.01) by default.
+
+**Capacity matching without h** (IPPO, MAPPO): ``fc1`` maps obs to ``width`` (default 64) and
+there is nothing to concatenate, so ``fc2``/``fc3`` have width ``W`` instead of ``2W``. With
+``width = dim(h)`` the obs path of every method has the same width; pass ``width = 2 dim(h)``
+instead to give the no-h trunk the same hidden width as the post-concat layers of WM-MAPPO.
+
+:class:`ThesisExtractor` holds two such trunks, one for the actor and one for the critic, with
+no sharing (SB3's ``MlpExtractor`` contract: ``latent_dim_pi``, ``latent_dim_vf``, ``forward``,
+``forward_actor``, ``forward_critic``). Each trunk reads its own contiguous slice of the
+features vector (the flat observation under SB3's default ``FlattenExtractor``), so a
+centralized critic can read a part the actor never sees. The critic's value layer
+("one more FC → value") is SB3's ``value_net``; the actor's mean and log-std heads come from
+:meth:`sb3_ext.distributions.TanhNormal.proba_distribution_net`.
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+
+FeatureSlice = tuple[int, int]
+"""A ``(start, stop)`` index range into the last axis of the features."""
+
+
+def as_feature_slice(index_range: FeatureSlice | slice) -> FeatureSlice:
+    """``(start, stop)`` from a pair or from a step-1 ``slice`` (as ``layout_slices`` gives)."""
+    if isinstance(index_range, slice):
+        if index_range.step not in (None, 1) or index_range.stop is None:
+            raise ValueError(f"need a contiguous slice with a stop, got {index_range}")
+        return (index_range.start or 0, index_range.stop)
+    start, stop = index_range
+    return (int(start), int(stop))
+
+
+class ThesisTrunk(nn.Module):
+    """Fig 5.2 trunk: ``fc1`` on obs, concat with ``h``, two layers with a residual skip.
+
+    :param obs_dim: size of the obs part (the first ``obs_dim`` inputs).
+    :param context_dim: size of ``h`` (the last ``context_dim`` inputs); 0 when there is none.
+    :param width: output width of ``fc1`` when ``context_dim == 0``; ignored otherwise, since
+        the thesis maps obs to ``dim(h)``.
+    :param activation_fn: activation class, instantiated once per layer.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        context_dim: int = 0,
+        width: int = 64,
+        activation_fn: type[nn.Module] = nn.LeakyReLU,
+    ) -> None:
+        super().__init__()
+        if obs_dim <= 0 or context_dim < 0 or width <= 0:
+            raise ValueError(
+                f"need obs_dim > 0, context_dim >= 0, width > 0; "
+                f"got {obs_dim}, {context_dim}, {width}"
+            )
+        self.obs_dim = obs_dim
+        self.context_dim = context_dim
+        self.embed_dim = context_dim if context_dim > 0 else width
+        self.out_dim = self.embed_dim + context_dim
+        self.fc1 = nn.Linear(obs_dim, self.embed_dim)
+        self.fc2 = nn.Linear(self.out_dim, self.out_dim)
+        self.fc3 = nn.Linear(self.out_dim, self.out_dim)
+        self.act1, self.act2, self.act3 = activation_fn(), activation_fn(), activation_fn()
+
+    @property
+    def in_dim(self) -> int:
+        """Expected size of the input's last axis, ``obs_dim + context_dim``."""
+        return self.obs_dim + self.context_dim
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        """Map ``[obs | h]`` of shape ``(..., in_dim)`` to a latent of shape ``(..., out_dim)``."""
+        if x.shape[-1] != self.in_dim:
+            raise ValueError(f"expected last axis {self.in_dim}, got shape {tuple(x.shape)}")
+        embedded = self.act1(self.fc1(x[..., : self.obs_dim]))
+        z = th.cat((embedded, x[..., self.obs_dim :]), dim=-1) if self.context_dim else embedded
+        return self.act3(self.fc3(self.act2(self.fc2(z))) + z)
+
+
+class ThesisExtractor(nn.Module):
+    """Separate actor and critic :class:`ThesisTrunk`, each reading a slice of the features.
+
+    :param features_dim: size of the features vector SB3 passes in.
+    :param obs_dim: size of the actor's local obs.
+    :param context_dim: size of ``h``, right after the obs in the actor slice; 0 for none.
+    :param width: trunk width when there is no ``h`` (see :class:`ThesisTrunk`).
+    Slices are ``(start, stop)`` pairs or step-1 ``slice`` objects.
+
+    :param actor_slice: ``(start, stop)`` the actor reads, laid out ``[obs | h]``; default
+        ``(0, obs_dim + context_dim)``.
+    :param critic_slice: ``(start, stop)`` the critic reads. ``None``: the actor's slice, with
+        the same ``[obs | h]`` trunk. Otherwise the slice is read as one plain input (no ``h``
+        split) by a trunk of width ``width``, e.g. a centralized critic's input.
+    :param activation_fn: activation class of both trunks.
+    """
+
+    def __init__(
+        self,
+        features_dim: int,
+        obs_dim: int,
+        context_dim: int = 0,
+        width: int = 64,
+        actor_slice: FeatureSlice | slice | None = None,
+        critic_slice: FeatureSlice | slice | None = None,
+        activation_fn: type[nn.Module] = nn.LeakyReLU,
+    ) -> None:
+        super().__init__()
+        actor_slice = (0, obs_dim + context_dim) if actor_slice is None else actor_slice
+        actor_slice = as_feature_slice(actor_slice)
+        _check_slice("actor_slice", actor_slice, features_dim)
+        if actor_slice[1] - actor_slice[0] != obs_dim + context_dim:
+            raise ValueError(
+                f"actor_slice {actor_slice} must span obs_dim + context_dim = "
+                f"{obs_dim + context_dim} features"
+            )
+        self.actor_slice: FeatureSlice = actor_slice
+        self.actor = ThesisTrunk(obs_dim, context_dim, width, activation_fn)
+        if critic_slice is None:
+            self.critic_slice: FeatureSlice = actor_slice
+            self.critic = ThesisTrunk(obs_dim, context_dim, width, activation_fn)
+        else:
+            critic_slice = as_feature_slice(critic_slice)
+            _check_slice("critic_slice", critic_slice, features_dim)
+            self.critic_slice = critic_slice
+            critic_dim = critic_slice[1] - critic_slice[0]
+            self.critic = ThesisTrunk(critic_dim, 0, width, activation_fn)
+        self.latent_dim_pi = self.actor.out_dim
+        self.latent_dim_vf = self.critic.out_dim
+
+    def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Return ``(latent_pi, latent_vf)``."""
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: th.Tensor) -> th.Tensor:
+        """Actor latent from the actor slice of ``features``."""
+        start, stop = self.actor_slice
+        return self.actor(features[..., start:stop])
+
+    def forward_critic(self, features: th.Tensor) -> th.Tensor:
+        """Critic latent from the critic slice of ``features``."""
+        start, stop = self.critic_slice
+        return self.critic(features[..., start:stop])
+
+
+def _check_slice(name: str, index_range: FeatureSlice, features_dim: int) -> None:
+    if not 0 <= index_range[0] < index_range[1] <= features_dim:
+        raise ValueError(
+            f"{name} must be (start, stop) with 0 <= start < stop <= {features_dim}, "
+            f"got {index_range}"
+        )

@@ -1,0 +1,219 @@
+"""Per-agent observation layouts of IPPO, MAPPO and WM-MAPPO, as a PettingZoo wrapper.
+
+SuperSuit's ``pettingzoo_env_to_vec_env_v1`` turns every agent into one sub-environment of an
+SB3 VecEnv, so SB3 only ever sees one agent's flat observation. Whatever the actor or the
+critic needs must therefore be packed into that vector *before* SuperSuit, which is what
+`LayoutWrapper` does. With D = the env's local observation size (14 by default), N = the
+number of agents and L = ``encoder.latent_dim``:
+
+| layout     | per-agent observation                                   | size       |
+|------------|---------------------------------------------------------|------------|
+| "ippo"     | local                                                   | D          |
+| "mappo"    | local, then all agents' local observations, own first  | D + N·D    |
+| "wm-mappo" | local, then h = encoder(global map), same for everyone  | D + L      |
+
+In "mappo" the critic block of agent i is the rotation ``obs[i], obs[i+1], …, obs[i-1]``
+(indices mod N), so the critic always knows whose value it predicts and the other agents keep a
+fixed relative order. In "wm-mappo" h is computed **once per environment step** (and on reset)
+from ``env.state()`` for the whole scene and broadcast to all agents: never once per agent.
+
+`layout_slices` tells a policy which slice of the flat vector its actor and its critic read;
+the actor never reads the MAPPO critic block, so a trained actor runs with any N.
+
+The encoder is anything satisfying `MapEncoderLike`: this is the plug-in interface of
+WM-MAPPO's communication block (``wm_encoder.export.FrozenEncoder`` is the trained one;
+``sb3_ext.representations.DownsampledMap`` a trivial baseline).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+LAYOUTS = ("ippo", "mappo", "wm-mappo")
+
+AgentID = str
+
+
+@runtime_checkable
+class MapEncoderLike(Protocol):
+    """The plug-in interface of WM-MAPPO's communication block: global map → h.
+
+    ``map_size``: side S of the square maps it accepts (must equal the env's ``state()``
+    size). ``latent_dim``: length of h. ``encode(maps)``: uint8 maps (B, S, S, 3) with values
+    0..255 → float32 array (B, latent_dim). It must be deterministic and must not need
+    gradients: h is part of the observation and is stored in SB3's rollout buffer.
+    """
+
+    latent_dim: int
+    map_size: int
+
+    def encode(self, maps: np.ndarray) -> np.ndarray:
+        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3)."""
+        ...
+
+
+def check_layout(layout: str) -> str:
+    """`layout` itself if it is one of `LAYOUTS`; ValueError listing them otherwise."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; allowed layouts: {list(LAYOUTS)}")
+    return layout
+
+
+def layout_dim(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> int:
+    """Length of the flat per-agent observation of `layout`."""
+    check_layout(layout)
+    if layout == "mappo":
+        return obs_dim + obs_dim * n_agents
+    if layout == "wm-mappo":
+        return obs_dim + context_dim
+    return obs_dim
+
+
+def layout_slices(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0
+                  ) -> dict[str, slice]:
+    """Which features of the flat observation each part of a policy reads.
+
+    Returns ``{"actor": slice, "critic": slice, "local": slice, "context": slice}``:
+
+    - "ippo": actor and critic read the local observation ``[0, obs_dim)``.
+    - "mappo": the actor reads the local observation; the critic reads the block of all
+      agents' observations, own first, ``[obs_dim, obs_dim + n_agents·obs_dim)``.
+    - "wm-mappo": actor and critic read local + h, ``[0, obs_dim + context_dim)``.
+
+    "local" is always ``[0, obs_dim)``; "context" is what follows it (the MAPPO critic block,
+    or h; empty for IPPO), so a network can split local and h inside the actor's slice.
+    `context_dim` is ``latent_dim`` for "wm-mappo" (must be ≥ 1) and ignored otherwise.
+    """
+    check_layout(layout)
+    if obs_dim < 1 or n_agents < 1:
+        raise ValueError(f"obs_dim and n_agents must be >= 1, got {obs_dim}, {n_agents}")
+    if layout == "wm-mappo" and context_dim < 1:
+        raise ValueError(f"layout 'wm-mappo' needs context_dim = latent_dim >= 1, "
+                         f"got {context_dim}")
+    end = layout_dim(layout, obs_dim, n_agents, context_dim)
+    local = slice(0, obs_dim)
+    context = slice(obs_dim, end)
+    if layout == "mappo":
+        return {"actor": local, "critic": context, "local": local, "context": context}
+    everything = slice(0, end)
+    return {"actor": everything, "critic": everything, "local": local, "context": context}
+
+
+def rotation_indices(n_agents: int) -> np.ndarray:
+    """(N, N) int array whose row i is ``i, i+1, …, i-1`` (mod N): own index first."""
+    steps = np.arange(n_agents)
+    return (steps[:, None] + steps[None, :]) % n_agents
+
+
+class LayoutWrapper(BaseParallelWrapper):
+    """Rewrites every agent's observation into the flat vector of one layout.
+
+    Args:
+        par_env: a PettingZoo ParallelEnv whose agents share one 1-D Box observation space,
+            and that returns an observation for every possible agent at every step (as
+            ``mapf_env.NavigationEnv`` does: agents stay until the episode ends). For
+            "wm-mappo" it must have ``state()`` and a ``state_space`` of shape (S, S, 3).
+        layout: one of `LAYOUTS` (see the module docstring).
+        encoder: a `MapEncoderLike`, required for "wm-mappo" and ignored otherwise.
+
+    Rewards, terminations, truncations and infos are passed through untouched (the same
+    dict objects). Observation spaces are one cached float32 Box; h is unbounded (±inf).
+    Raises ValueError for an unknown layout, a missing encoder, or an encoder whose
+    ``map_size`` differs from the env's map size.
+    """
+
+    def __init__(self, par_env: ParallelEnv, layout: str, encoder: MapEncoderLike | None = None
+                 ) -> None:
+        super().__init__(par_env)
+        self.layout = check_layout(layout)
+        agents = list(par_env.possible_agents)
+        base = par_env.observation_space(agents[0])
+        if not isinstance(base, gymnasium.spaces.Box) or len(base.shape) != 1:
+            raise ValueError(f"LayoutWrapper needs a 1-D Box observation space, got {base}")
+        if any(par_env.observation_space(agent) != base for agent in agents):
+            raise ValueError("LayoutWrapper needs the same observation space for all agents")
+        self.n_agents = len(agents)
+        self.obs_dim = int(base.shape[0])
+        self.encoder = encoder if layout == "wm-mappo" else None
+        self.context_dim = self._check_encoder(par_env, encoder) if layout == "wm-mappo" else 0
+        self.slices = layout_slices(layout, self.obs_dim, self.n_agents, self.context_dim)
+        self._agents = agents
+        self._rotations = rotation_indices(self.n_agents)
+        self._space = self._build_space(base)
+
+    def _check_encoder(self, par_env: ParallelEnv, encoder: MapEncoderLike | None) -> int:
+        if encoder is None:
+            raise ValueError("layout 'wm-mappo' needs an encoder (a MapEncoderLike such as "
+                             "wm_encoder.export.FrozenEncoder or "
+                             "sb3_ext.representations.DownsampledMap)")
+        missing = [name for name in ("latent_dim", "map_size", "encode")
+                   if not hasattr(encoder, name)]
+        if missing:
+            raise ValueError(f"encoder {type(encoder).__name__} lacks {missing} of "
+                             "MapEncoderLike (latent_dim, map_size, encode)")
+        state_space = getattr(par_env, "state_space", None)
+        shape = getattr(state_space, "shape", None)
+        if shape is None or len(shape) != 3 or shape[0] != shape[1] or shape[2] != 3:
+            raise ValueError(f"layout 'wm-mappo' needs an env with a square RGB state_space "
+                             f"(S, S, 3), got {state_space}")
+        if int(encoder.map_size) != int(shape[0]):
+            raise ValueError(f"encoder map_size={encoder.map_size} does not match the env's "
+                             f"state() size {shape[0]} (map_resolution); train or choose an "
+                             "encoder for this map size")
+        return int(encoder.latent_dim)
+
+    def _build_space(self, base: gymnasium.spaces.Box) -> gymnasium.spaces.Box:
+        low, high = base.low.astype(np.float32), base.high.astype(np.float32)
+        if self.layout == "mappo":
+            low, high = np.tile(low, self.n_agents + 1), np.tile(high, self.n_agents + 1)
+        elif self.layout == "wm-mappo":
+            unbounded = np.full(self.context_dim, np.inf, np.float32)
+            low, high = np.concatenate([low, -unbounded]), np.concatenate([high, unbounded])
+        return gymnasium.spaces.Box(low, high, dtype=np.float32)
+
+    def observation_space(self, agent: AgentID) -> gymnasium.spaces.Box:
+        """The same Box object for every agent and every call."""
+        self.env.observation_space(agent)  # the env's own check of the agent name
+        return self._space
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[AgentID, np.ndarray], dict[AgentID, dict]]:
+        """Reset the env; observations in this layout, infos untouched."""
+        observations, infos = self.env.reset(seed=seed, options=options)
+        return self._transform(observations), infos
+
+    def step(self, actions: dict[AgentID, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Step the env; observations in this layout, everything else untouched."""
+        observations, rewards, terminations, truncations, infos = self.env.step(actions)
+        return self._transform(observations), rewards, terminations, truncations, infos
+
+    def encode_state(self) -> np.ndarray:
+        """h (latent_dim,) float32 of the current scene: one encoder call on its map."""
+        h = np.asarray(self.encoder.encode(self.env.state()[None]), dtype=np.float32)
+        if h.shape != (1, self.context_dim):
+            raise ValueError(f"encoder.encode returned shape {h.shape} for one map; expected "
+                             f"(1, {self.context_dim}) = (1, latent_dim)")
+        return h[0]
+
+    def _transform(self, observations: dict[AgentID, np.ndarray]
+                   ) -> dict[AgentID, np.ndarray]:
+        if self.layout == "ippo":
+            return observations
+        if set(observations) != set(self._agents):
+            raise ValueError(f"layout {self.layout!r} needs an observation for every possible "
+                             f"agent at every step; got {sorted(observations)}")
+        local = np.stack([observations[agent] for agent in self._agents]).astype(
+            np.float32, copy=False)
+        if self.layout == "mappo":
+            critic = local[self._rotations].reshape(self.n_agents, -1)
+            flat = np.concatenate([local, critic], axis=1)
+        else:
+            h = self.encode_state()
+            flat = np.concatenate(
+                [local, np.broadcast_to(h, (self.n_agents, self.context_dim))], axis=1)
+        return dict(zip(self._agents, flat, strict=True))

@@ -1,0 +1,45 @@
+"""Map representations without learning, for WM-MAPPO's communication block.
+
+`DownsampledMap` satisfies `sb3_ext.observations.MapEncoderLike` with no weights: h is the
+global map average-pooled to ``cells × cells × 3`` and scaled to [0, 1]. It is the trivial
+second representation that proves the plug-in interface (anything with ``latent_dim``,
+``map_size`` and ``encode``) and a baseline for the learned encoder: "does a coarse occupancy
+picture help the critic as much as the autoencoder's h?".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class DownsampledMap:
+    """Global map (S, S, 3) uint8 → h = average pool to (cells, cells, 3) / 255, flattened.
+
+    Args:
+        cells: cells per side of the pooled grid; ``latent_dim = cells * cells * 3``.
+        map_size: side S of the maps; must be a multiple of `cells`.
+
+    h is laid out row-major as (row, column, channel) and lies in [0, 1].
+    """
+
+    def __init__(self, cells: int = 4, map_size: int = 64) -> None:
+        if cells < 1 or map_size < 1 or map_size % cells:
+            raise ValueError(f"map_size={map_size} must be a positive multiple of "
+                             f"cells={cells} >= 1")
+        self.cells = cells
+        self.map_size = map_size
+        self.latent_dim = cells * cells * 3
+
+    def encode(self, maps: np.ndarray) -> np.ndarray:
+        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) or one map (S, S, 3)."""
+        maps = np.asarray(maps)
+        if maps.ndim == 3:
+            maps = maps[None]
+        size = self.map_size
+        if maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[1:] != (size, size, 3):
+            raise ValueError(f"maps must be uint8 of shape (B, {size}, {size}, 3), got "
+                             f"{maps.dtype} {maps.shape}")
+        block = size // self.cells
+        pooled = maps.reshape(len(maps), self.cells, block, self.cells, block, 3).mean(
+            axis=(2, 4), dtype=np.float32)
+        return (pooled / np.float32(255.0)).reshape(len(maps), self.latent_dim)

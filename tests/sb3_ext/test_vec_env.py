@@ -1,0 +1,156 @@
+"""The SB3 VecEnv (sb3_ext.vec_env): sizes, truncation vs termination, seeding, metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_ext.observations import LAYOUTS
+from sb3_ext.representations import DownsampledMap
+from sb3_ext.vec_env import make_vec_env
+
+D = 14
+
+
+def _random_actions(n: int, steps: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
+
+
+def _rollout(venv, actions: np.ndarray) -> list[tuple]:
+    out = [(venv.reset(),)]
+    out += [venv.step(a) for a in actions]
+    venv.close()
+    return out
+
+
+@pytest.mark.parametrize(("layout", "dim"), [("ippo", D), ("mappo", D + 3 * D),
+                                             ("wm-mappo", D + 48)])
+def test_sizes(layout: str, dim: int) -> None:
+    venv = make_vec_env(layout, 3, 2, encoder=DownsampledMap())
+    assert venv.num_envs == 6 and (venv.n_agents, venv.n_scenes) == (3, 2)
+    assert venv.observation_space.shape == (dim,) and venv.action_space.shape == (2,)
+    observations = venv.reset()
+    assert observations.shape == (6, dim) and observations.dtype == np.float32
+    assert venv.slices["local"] == slice(0, D) and venv.render_mode is None
+    venv.close()
+
+
+def test_truncation_reaches_sb3_with_terminal_observation_and_metrics() -> None:
+    venv = make_vec_env("mappo", 3, 2, env_options={"max_cycles": 5})
+    venv.reset()
+    actions = _random_actions(6, 5)
+    for t in range(4):
+        _, _, dones, infos = venv.step(actions[t])
+        assert not dones.any()
+        assert not any("TimeLimit.truncated" in i or "metrics" in i for i in infos)
+    observations, _, dones, infos = venv.step(actions[4])
+    assert dones.all()
+    for i, info in enumerate(infos):
+        assert info["TimeLimit.truncated"] is True
+        terminal = info["terminal_observation"]
+        assert terminal.shape == (D + 3 * D,) and venv.observation_space.contains(terminal)
+        assert not np.array_equal(terminal, observations[i])  # observations are the reset's
+        assert info["metrics"] == infos[3 * (i // 3)]["metrics"]  # one team summary per scene
+        assert "agent_metrics" in info
+    venv.close()
+
+
+class _Recorder(BaseCallback):
+    """Keeps, for each rollout step, SB3's own dones, infos and (raw) rewards."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps: list[tuple[np.ndarray, list[dict], np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        self.steps.append((self.locals["dones"].copy(), self.locals["infos"],
+                           self.locals["rewards"].copy()))
+        return True
+
+
+def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
+    venv = make_vec_env("ippo", 2, 1, env_options={"max_cycles": 5})
+    # First episode scripted with every robot on its goal: it terminates at step 1; the
+    # auto-reset then samples a layout that runs into the 5-step limit at rollout step 5.
+    on_goal = [[-0.5, 0.0], [0.5, 0.0]]
+    venv.set_options({"agent_positions": on_goal, "goal_positions": on_goal})
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    recorder = _Recorder()
+    model.learn(total_timesteps=16, callback=recorder)
+    dones = np.array([step[0] for step in recorder.steps])
+    assert dones.tolist() == [[True, True]] + [[False, False]] * 4 + [[True, True]] * 1 + \
+        [[False, False]] * 2
+    terminated, truncated = recorder.steps[0][1], recorder.steps[5][1]
+    assert all("TimeLimit.truncated" not in info and "terminal_observation" in info
+               and info["metrics"]["episode_success"] == 1.0 for info in terminated)
+    assert all(info["TimeLimit.truncated"] and "terminal_observation" in info
+               and "metrics" in info for info in truncated)
+    buffer = model.rollout_buffer.rewards
+    np.testing.assert_array_equal(buffer[0], recorder.steps[0][2])  # no bootstrap
+    assert np.all(buffer[5] != recorder.steps[5][2])  # += gamma * V(terminal_observation)
+    venv.close()
+
+
+def test_termination_by_reaching_goals_is_not_truncation() -> None:
+    venv = make_vec_env("wm-mappo", 2, 2, env_options={"goal_radius": 10.0},
+                        encoder=DownsampledMap())
+    venv.reset()
+    _, _, dones, infos = venv.step(np.zeros((4, 2), np.float32))
+    assert dones.all()
+    assert all("TimeLimit.truncated" not in info and "terminal_observation" in info
+               and info["metrics"]["episode_success"] == 1.0 for info in infos)
+    venv.close()
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_same_seed_same_trajectories(layout: str) -> None:
+    def build(seed: int):
+        return make_vec_env(layout, 3, 2, env_options={"max_cycles": 20}, seed=seed,
+                            encoder=DownsampledMap())
+
+    actions = _random_actions(6, 60)
+    first, second = _rollout(build(7), actions), _rollout(build(7), actions)
+    assert sum(bool(step[2].any()) for step in first[1:]) == 3  # episode boundaries crossed
+    for a, b in zip(first, second, strict=True):
+        for x, y in zip(a[:3], b[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+    other = build(8).reset()
+    assert not np.array_equal(first[0][0], other)
+    scenes = first[0][0].reshape(2, 3, -1)
+    assert not np.array_equal(scenes[0], scenes[1])  # scenes get seed and seed + 1
+
+
+def test_seed_applies_at_next_reset_and_ppo_seed_works() -> None:
+    venv = make_vec_env("ippo", 2, 2, seed=None)
+    assert venv.seed(11) == [11, 11, 12, 12]
+    seeded = venv.reset()
+    venv.seed(11)
+    np.testing.assert_array_equal(venv.reset(), seeded)
+    assert not np.array_equal(venv.reset(), seeded)  # an unseeded reset continues the stream
+    venv.close()
+
+
+def test_multiprocess_matches_in_process() -> None:
+    actions = _random_actions(8, 25)
+    in_process = _rollout(make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}), actions)
+    venv = make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}, num_cpus=2)
+    multi = _rollout(venv, actions)
+    assert len(venv.reset_infos) == 8 and all(info == {} for info in venv.reset_infos)
+    for a, b in zip(in_process, multi, strict=True):
+        for x, y in zip(a[:3], b[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+    last_infos = multi[10][3]
+    assert all(info["TimeLimit.truncated"] and "metrics" in info for info in last_infos)
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match=r"allowed layouts.*'ippo', 'mappo', 'wm-mappo'"):
+        make_vec_env("maddpg", 2)
+    with pytest.raises(ValueError, match="needs an encoder"):
+        make_vec_env("wm-mappo", 2)
+    with pytest.raises(ValueError, match="n_agents"):
+        make_vec_env("ippo", 2, env_options={"n_agents": 3})
+    with pytest.raises(ValueError, match="unknown option"):
+        make_vec_env("ippo", 2, env_options={"max_steps": 3})
