@@ -123,13 +123,11 @@ class TanhNormal(Distribution):
         :param actions: actions in ``[-1, 1]``, shape ``(batch, action_dim)``.
         :return: shape ``(batch,)``.
         """
-        actions = clamp_action(actions).double()
+        actions = clamp_action(actions)
         log1p_pos, log1p_neg = th.log1p(actions), th.log1p(-actions)
         gaussian_actions = 0.5 * (log1p_pos - log1p_neg)
         log_det = log1p_pos + log1p_neg
-        mean, std = self.distribution.mean.double(), self.distribution.stddev.double()
-        log_prob = Normal(mean, std).log_prob(gaussian_actions) - log_det
-        return sum_independent_dims(log_prob).to(self.distribution.mean.dtype)
+        return sum_independent_dims(self.distribution.log_prob(gaussian_actions) - log_det)
 
     def log_prob_pre_tanh(self, gaussian_actions: th.Tensor) -> th.Tensor:
         """Exact log-density of ``tanh(u)`` given ``u`` itself (not for PPO's stored log-prob).

@@ -73,7 +73,9 @@ class ThesisPolicy(ActorCriticPolicy):
     ) -> None:
         _check_action_space(action_space)
         if kwargs.get("net_arch") is not None:
-            raise ValueError("net_arch is not used: ThesisPolicy builds Fig 5.2; set width/context_dim")
+            raise ValueError(
+                "net_arch is not used: ThesisPolicy builds Fig 5.2; set width/context_dim"
+            )
         if kwargs.get("use_sde"):
             raise ValueError("ThesisPolicy uses a Tanh-Normal distribution, not gSDE")
         if obs_dim is None and critic_slice is not None:

@@ -124,7 +124,9 @@ def test_mode_is_tanh_of_the_mean() -> None:
     dist = TanhNormal(2).proba_distribution(mean, th.zeros(2, 2))
     assert th.equal(dist.mode(), th.tanh(mean))
     assert th.equal(dist.get_actions(deterministic=True), th.tanh(mean))
-    assert th.equal(dist.actions_from_params(mean, th.zeros(2, 2), deterministic=True), th.tanh(mean))
+    assert th.equal(
+        dist.actions_from_params(mean, th.zeros(2, 2), deterministic=True), th.tanh(mean)
+    )
 
 
 def test_log_std_is_clamped() -> None:

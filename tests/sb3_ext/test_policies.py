@@ -1,4 +1,4 @@
-"""ThesisTrunk / ThesisExtractor / ThesisPolicy: shapes, residual, slices, init, PPO ratio, saving."""
+"""Fig 5.2 network and ThesisPolicy: shapes, residual, slices, init, PPO ratio, saving."""
 
 from __future__ import annotations
 
@@ -12,12 +12,10 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
-import mapf_env.registration
+import mapf_env  # noqa: F401  (registers mapf_env/Navigation-v0)
 from sb3_ext.distributions import ACTION_EPS, TanhNormal
 from sb3_ext.networks import ThesisExtractor, ThesisTrunk
 from sb3_ext.policies import ThesisPolicy
-
-mapf_env.registration.register_all()  # `import mapf_env` does this; explicit for pytest's path
 
 D = 14  # local observation of mapf_env
 ACTIONS = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -84,6 +82,7 @@ def test_actor_ignores_the_critic_only_part_and_the_critic_reads_it() -> None:
     obs = th.randn(16, 4 * D + 8)
     perturbed = obs.clone()
     perturbed[:, D + 8 :] += 5.0 * th.randn(16, 3 * D)
+
     # the policy reuses one distribution object: read its parameters right away
     def mean_and_std(x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         dist = policy.get_distribution(x).distribution
@@ -124,7 +123,9 @@ def test_orthogonal_init_and_initial_log_std() -> None:
     assert th.equal(policy.mlp_extractor.critic.fc1.bias, th.zeros(64))
     assert th.equal(policy.log_std_net.bias, th.full((2,), -0.7))
     std = policy.get_distribution(th.randn(32, D)).distribution.stddev
-    th.testing.assert_close(std, th.full((32, 2), np.exp(-0.7), dtype=th.float32), atol=0.05, rtol=0)
+    th.testing.assert_close(
+        std, th.full((32, 2), np.exp(-0.7), dtype=th.float32), atol=0.05, rtol=0
+    )
     assert not hasattr(policy, "log_std")  # PPO.train would log exp(policy.log_std)
     _policy(D, ortho_init=False)  # builds without SB3's init too
 
@@ -147,7 +148,10 @@ class RatioProbePPO(PPO):
 
     It wraps the rollout buffer's minibatch generator for the first epoch of each ``train()``
     and evaluates that first minibatch with the current (not yet updated) policy, exactly as
-    ``PPO.train`` is about to.
+    ``PPO.train`` is about to. It also re-evaluates the whole rollout in the rollout's own
+    batch shape (one step of all envs at a time) and records whether that reproduces the
+    stored log-probs bitwise: then any ratio deviation is the network's float32 rounding for a
+    different batch shape, not a mismatch between the rollout and update log-prob formulas.
     """
 
     def _setup_model(self) -> None:
@@ -155,9 +159,11 @@ class RatioProbePPO(PPO):
         self.first_minibatch_ratio_deviation: list[float] = []
         self.saturated_fraction: list[float] = []
         self.losses: list[float] = []
+        self.log_prob_reproduced: list[bool] = []
 
     def train(self) -> None:
         buffer = self.rollout_buffer
+        self.log_prob_reproduced.append(self._rollout_log_prob_reproduced())
         unprobed_get = buffer.get
 
         def probed_get(batch_size: int | None = None):
@@ -168,9 +174,7 @@ class RatioProbePPO(PPO):
                 _, log_prob, _ = self.policy.evaluate_actions(first.observations, first.actions)
             ratio = th.exp(log_prob - first.old_log_prob)
             self.first_minibatch_ratio_deviation.append((ratio - 1).abs().max().item())
-            self.saturated_fraction.append(
-                (first.actions.abs() >= 1 - 1e-6).float().mean().item()
-            )
+            self.saturated_fraction.append((first.actions.abs() >= 1 - 1e-6).float().mean().item())
             yield first
             yield from minibatches
 
@@ -181,6 +185,17 @@ class RatioProbePPO(PPO):
             buffer.get = unprobed_get
         self.losses.append(self.logger.name_to_value["train/loss"])
 
+    def _rollout_log_prob_reproduced(self) -> bool:
+        buffer = self.rollout_buffer  # still (n_steps, n_envs, ...) before the first get()
+        with th.no_grad():
+            for step in range(buffer.buffer_size):
+                _, log_prob, _ = self.policy.evaluate_actions(
+                    th.as_tensor(buffer.observations[step]), th.as_tensor(buffer.actions[step])
+                )
+                if not th.equal(log_prob, th.as_tensor(buffer.log_probs[step])):
+                    return False
+        return True
+
 
 def _navigation_env(n_envs: int = 2):
     return make_vec_env(
@@ -190,14 +205,8 @@ def _navigation_env(n_envs: int = 2):
     )
 
 
-@pytest.mark.parametrize(
-    ("log_std_init", "mean_bias", "min_saturated"),
-    [(0.0, 0.0, 0.0), (2.0, 0.0, 0.1), (0.0, 10.0, 0.9)],
-    ids=["default", "wide-std", "saturated-mean"],
-)
-def test_ppo_ratio_is_one_on_the_first_minibatch_of_every_update(
-    log_std_init: float, mean_bias: float, min_saturated: float
-) -> None:
+def _ratio_probe_run(log_std_init: float, mean_bias: float) -> RatioProbePPO:
+    """Thesis PPO settings (5 epochs, 2 minibatches), 4 updates on mapf_env with 1 agent."""
     model = RatioProbePPO(
         ThesisPolicy,
         _navigation_env(),
@@ -212,14 +221,36 @@ def test_ppo_ratio_is_one_on_the_first_minibatch_of_every_update(
         seed=0,
     )
     with th.no_grad():
-        model.policy.action_net.bias.fill_(mean_bias)
+        model.policy.action_net.bias.fill_(mean_bias)  # pre-tanh mean ~ mean_bias everywhere
     model.learn(total_timesteps=4 * 128)
-    deviations = model.first_minibatch_ratio_deviation
-    assert len(deviations) == 4
-    assert max(deviations) <= 1e-5, deviations
-    assert min(model.saturated_fraction) >= min_saturated, model.saturated_fraction
+    assert len(model.first_minibatch_ratio_deviation) == 4
+    assert all(model.log_prob_reproduced)
     assert np.all(np.isfinite(model.losses))
     assert np.all(np.abs(model.rollout_buffer.actions) <= 1.0 - ACTION_EPS)
+    return model
+
+
+@pytest.mark.parametrize(
+    ("log_std_init", "mean_bias", "min_saturated"),
+    [(0.0, 0.0, 0.0), (2.0, 0.0, 0.1), (0.0, 10.0, 0.9)],
+    ids=["default", "wide-std", "saturated-mean"],
+)
+def test_ppo_ratio_is_one_on_the_first_minibatch_of_every_update(
+    log_std_init: float, mean_bias: float, min_saturated: float
+) -> None:
+    model = _ratio_probe_run(log_std_init, mean_bias)
+    deviations = model.first_minibatch_ratio_deviation
+    assert max(deviations) <= 1e-5, deviations
+    assert min(model.saturated_fraction) >= min_saturated, model.saturated_fraction
+
+
+def test_ppo_log_prob_stays_consistent_with_a_tiny_std_at_saturation() -> None:
+    """std = exp(-5) with the mean at the edge of float32 tanh: the log-prob is very steep in
+    the mean, so float32 rounding of a different batch shape moves the ratio by ~1e-3; the
+    log-prob formula itself still reproduces the rollout's values bitwise (checked inside)."""
+    model = _ratio_probe_run(log_std_init=-5.0, mean_bias=8.0)
+    assert min(model.saturated_fraction) >= 0.9
+    assert max(model.first_minibatch_ratio_deviation) < 0.05
 
 
 def test_ppo_save_load_round_trip_gives_identical_deterministic_actions(tmp_path: Path) -> None:
