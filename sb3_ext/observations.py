@@ -22,7 +22,9 @@ the actor never reads the MAPPO critic block, so a trained actor runs with any N
 
 The encoder is anything satisfying `MapEncoderLike`: this is the plug-in interface of
 WM-MAPPO's communication block (``wm_encoder.export.FrozenEncoder`` is the trained one;
-``sb3_ext.representations.DownsampledMap`` a trivial baseline).
+``sb3_ext.representations.DownsampledMap`` a trivial baseline). `LayoutWrapper` encodes
+through `sb3_ext.extractors.MapToLatent`, the one home of "map → h" (wrapping the encoder
+unless it is given one).
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from sb3_ext.extractors import MapToLatent
 
 LAYOUTS = ("ippo", "mappo", "wm-mappo")
 
@@ -141,6 +145,8 @@ class LayoutWrapper(BaseParallelWrapper):
         self.obs_dim = int(base.shape[0])
         self.encoder = encoder if layout == "wm-mappo" else None
         self.context_dim = self._check_encoder(par_env, encoder) if layout == "wm-mappo" else 0
+        # the one home of "map -> h" (sb3_ext.extractors): every encoding goes through it
+        self.map_to_h = MapToLatent.of(encoder) if layout == "wm-mappo" else None
         self.slices = layout_slices(layout, self.obs_dim, self.n_agents, self.context_dim)
         self._agents = agents
         self._rotations = rotation_indices(self.n_agents)
@@ -193,12 +199,9 @@ class LayoutWrapper(BaseParallelWrapper):
         return self._transform(observations), rewards, terminations, truncations, infos
 
     def encode_state(self) -> np.ndarray:
-        """h (latent_dim,) float32 of the current scene: one encoder call on its map."""
-        h = np.asarray(self.encoder.encode(self.env.state()[None]), dtype=np.float32)
-        if h.shape != (1, self.context_dim):
-            raise ValueError(f"encoder.encode returned shape {h.shape} for one map; expected "
-                             f"(1, {self.context_dim}) = (1, latent_dim)")
-        return h[0]
+        """h (latent_dim,) float32 of the current scene: one `MapToLatent.encode_maps` call
+        on its map (which checks the shape)."""
+        return self.map_to_h.encode_maps(self.env.state()[None])[0]
 
     def _transform(self, observations: dict[AgentID, np.ndarray]
                    ) -> dict[AgentID, np.ndarray]:

@@ -1,0 +1,121 @@
+"""Training throughput of IPPO, MAPPO and WM-MAPPO side by side (agent-steps/s of PPO).
+
+    python benchmarks/bench_train.py [--agents 20] [--envs 1 4] [--threads 1 0]
+                                     [--rollouts 2] [--encoder encoder.pt]
+
+PPO(ThesisPolicy) with the Table 5.1 settings (n_epochs 5, 2 minibatches, γ 0.9, λ 0.9, clip
+0.2, entropy 1e-4), ``n_steps`` 128, in one process (``num_cpus=0``). Each variant first runs
+one rollout + update as warm-up, then ``--rollouts`` timed rollouts + updates; agent-steps/s =
+timed agent steps / wall time, so it includes the env, the policy forward in the rollout, the
+encoder (WM-MAPPO) and the PPO updates. Variants: "ippo", "mappo", "wm-mappo" with the
+world-model encoder (the file given by ``--encoder``, else an untrained ``FrozenEncoder`` of
+the default ``ModelConfig``: same cost, meaningless h) and "wm-mappo" with `DownsampledMap`.
+``--threads 0`` keeps torch's default thread count. Prints a markdown table with the ratios
+to IPPO of the same n_envs and threads, and the split between rollout and update time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_ext.extractors import MapToLatent, extractor_kwargs
+from sb3_ext.policies import ThesisPolicy
+from sb3_ext.representations import DownsampledMap
+from sb3_ext.vec_env import make_vec_env
+
+N_STEPS = 128
+TABLE_5_1 = {"n_epochs": 5, "gamma": 0.9, "gae_lambda": 0.9, "clip_range": 0.2,
+             "ent_coef": 1e-4}
+
+
+class _RolloutClock(BaseCallback):
+    """Wall time spent collecting rollouts (the rest of learn() is PPO's update)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rollout_s = 0.0
+        self._start = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self._start = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        self.rollout_s += time.perf_counter() - self._start
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def world_model_encoder(path: str | None) -> Any:
+    """The trained encoder file, or an untrained default FrozenEncoder (same cost)."""
+    from wm_encoder.config import ModelConfig
+    from wm_encoder.export import FrozenEncoder, load_encoder
+    from wm_encoder.model import MapEncoder
+
+    return load_encoder(path) if path else FrozenEncoder(MapEncoder(ModelConfig()))
+
+
+def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
+            encoder: Any = None) -> dict[str, float]:
+    """agent-steps/s of `rollouts` PPO rollouts + updates after one warm-up."""
+    map_to_h = None if encoder is None else MapToLatent.of(encoder)
+    venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
+    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim}
+    if layout == "mappo":
+        kwargs["critic_slice"] = venv.slices["critic"]
+    if map_to_h is not None:
+        kwargs.update(context_dim=venv.context_dim, **extractor_kwargs(map_to_h))
+    per_rollout = N_STEPS * venv.num_envs
+    model = PPO(ThesisPolicy, venv, n_steps=N_STEPS, batch_size=per_rollout // 2, seed=0,
+                policy_kwargs=kwargs, device="cpu", **TABLE_5_1)
+    model.learn(total_timesteps=per_rollout)  # warm-up
+    clock = _RolloutClock()
+    start = time.perf_counter()
+    model.learn(total_timesteps=rollouts * per_rollout, reset_num_timesteps=False,
+                callback=clock)
+    seconds = time.perf_counter() - start
+    venv.close()
+    return {"agent_steps_s": rollouts * per_rollout / seconds,
+            "rollout_share": clock.rollout_s / seconds}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--agents", type=int, default=20)
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 4])
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 0],
+                        help="torch threads; 0 = torch's default")
+    parser.add_argument("--rollouts", type=int, default=2)
+    parser.add_argument("--encoder", default=None, help="frozen-encoder file (wm-mappo)")
+    args = parser.parse_args(argv)
+    default_threads = th.get_num_threads()
+    variants = [("ippo", None), ("mappo", None),
+                ("wm-mappo (FrozenEncoder)", world_model_encoder(args.encoder)),
+                ("wm-mappo (DownsampledMap)", DownsampledMap(cells=4))]
+    print(f"N={args.agents}, n_steps={N_STEPS}, {args.rollouts} timed rollouts+updates, "
+          f"Table 5.1 PPO settings, torch default threads={default_threads}\n")
+    print("| variant | n_envs | torch threads | agent-steps/s | vs IPPO | rollout share |")
+    print("|---|---|---|---|---|---|")
+    for threads in args.threads:
+        th.set_num_threads(threads or default_threads)
+        for n_envs in args.envs:
+            ippo = None
+            for name, encoder in variants:
+                layout = name.split()[0]
+                result = measure(layout, args.agents, n_envs, args.rollouts, encoder)
+                ippo = ippo or result["agent_steps_s"]
+                print(f"| {name} | {n_envs} | {threads or default_threads} | "
+                      f"{result['agent_steps_s']:,.0f} | "
+                      f"{result['agent_steps_s'] / ippo:.2f} | "
+                      f"{result['rollout_share']:.0%} |", flush=True)
+    th.set_num_threads(default_threads)
+
+
+if __name__ == "__main__":
+    main()

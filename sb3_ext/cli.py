@@ -1,0 +1,75 @@
+"""``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.train`).
+
+    mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
+
+Defaults not given as options come from `sb3_ext.config.PPOConfig` (thesis Table 5.1). Running
+the same command again continues the run in ``--out`` up to ``--steps``. Bad options exit with
+status 2 and the config's message, before any training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from sb3_ext.config import ALGOS, PPOConfig
+
+_DEFAULTS = PPOConfig()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mapf-train``."""
+    parser = argparse.ArgumentParser(prog="mapf-train", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--algo", choices=ALGOS, default=_DEFAULTS.algo)
+    parser.add_argument("--agents", type=int, default=_DEFAULTS.n_agents,
+                        help="robots per scene (thesis §5.3: 20)")
+    parser.add_argument("--steps", type=int, default=_DEFAULTS.total_steps,
+                        help="agent-steps to train for")
+    parser.add_argument("--encoder", default=None,
+                        help="frozen-encoder file (wm_encoder export); required for wm-mappo")
+    parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
+    parser.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
+    parser.add_argument("--n-envs", type=int, default=_DEFAULTS.n_envs,
+                        help="scenes stepped together")
+    parser.add_argument("--num-cpus", type=int, default=_DEFAULTS.num_cpus,
+                        help="worker processes for the scenes (0: none)")
+    parser.add_argument("--lr", type=float, default=_DEFAULTS.learning_rate,
+                        help="Adam learning rate")
+    parser.add_argument("--checkpoint-every", type=int, default=_DEFAULTS.checkpoint_every,
+                        help="agent-steps between checkpoints (0: none)")
+    parser.add_argument("--normalize-values", action="store_true",
+                        help="VecNormalize(norm_reward=True), a stand-in for MAPPO's ValueNorm")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-resume", action="store_true",
+                        help="fail instead of continuing a run already in --out")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        config = PPOConfig(algo=args.algo, n_agents=args.agents, total_steps=args.steps,
+                           encoder_path=args.encoder, seed=args.seed, n_envs=args.n_envs,
+                           num_cpus=args.num_cpus, learning_rate=args.lr,
+                           checkpoint_every=args.checkpoint_every,
+                           normalize_values=args.normalize_values)
+    except ValueError as error:
+        parser.error(str(error))
+    from sb3_ext.train import train  # SB3 and torch load only once the options are valid
+
+    try:
+        path = train(config, args.out, progress_bar=not args.no_progress,
+                     resume=not args.no_resume, verbose=1 if args.no_progress else 0)
+    except ValueError as error:
+        print(f"mapf-train: error: {error}", file=sys.stderr)
+        return 2
+    print(f"model saved to {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""`PPOConfig`: every option of a PPO training run of `sb3_ext.train`, validated, cited.
+
+One frozen dataclass holds every default in one place. Each field's metadata carries a
+description and its source: "thesis <ref>" is the WM-MAPPO thesis (UVic 2024; Table 5.1 for the
+PPO values), "SB3" a Stable-Baselines3 default we keep, "ours" our own choice with its reason
+(the thesis does not publish the value). Construction raises `ValueError` naming the field and
+what it allows, so a bad option never reaches the environment or SB3.
+
+Steps are **agent-steps** throughout, as SB3 counts them: SuperSuit makes every agent one
+sub-env, so one step of ``n_envs`` scenes of ``n_agents`` robots is ``n_envs · n_agents``
+timesteps of SB3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+from mapf_env.config import NavigationConfig
+
+ALGOS = ("ippo", "mappo", "wm-mappo")
+
+
+def _field(default: Any, doc: str, source: str, low: float | None = None,
+           low_open: bool = False) -> Any:
+    """A dataclass field with its description, source and lower bound beside it."""
+    return field(default=default,
+                 metadata={"doc": doc, "source": source, "low": low, "low_open": low_open})
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """One PPO run: algorithm, scale, Table 5.1 hyper-parameters and bookkeeping.
+
+    See each field's ``metadata["doc"]`` and ``metadata["source"]``; `describe` lists them.
+    """
+
+    # --- what is trained ---------------------------------------------------------------
+    algo: str = _field(
+        "ippo", "'ippo' (local observation only), 'mappo' (centralized critic over all agents' "
+        "observations) or 'wm-mappo' (actor and critic read local obs + the frozen encoder's "
+        "h); see sb3_ext.observations. Default 'ippo': the one that needs no extra file.",
+        "thesis §5.1")
+    n_agents: int = _field(20, "Robots per scene during training.",
+                           "thesis §5.3 (policies trained on 20 agents)", 1)
+    encoder_path: str | None = _field(
+        None, "Frozen-encoder file (wm_encoder.export) for 'wm-mappo'; required there and "
+        "ignored by the others.", "thesis §4 (pretrained world model)")
+    env_options: dict = field(default_factory=dict, metadata={
+        "doc": "Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
+               "must be JSON data (stored in config.json).", "source": "ours"})
+
+    # --- scale -------------------------------------------------------------------------
+    total_steps: int = _field(
+        2_000_000, "Agent-steps to train for. SB3 collects whole rollouts, so a run stops at "
+        "the first multiple of n_steps·n_envs·n_agents at or above it.", "ours", 1)
+    n_envs: int = _field(4, "Independent scenes stepped together (SB3 sees n_envs·n_agents "
+                         "sub-envs).", "ours (2 CPU cores: 4 scenes keep the batch large)", 1)
+    num_cpus: int = _field(0, "Worker processes for the scenes (0: all in this process).",
+                           "ours", 0)
+    n_steps: int = _field(
+        128, "Rollout length per sub-env before each update: one whole 128-step episode.",
+        "ours (= the 128-step episodes of thesis §3.2)", 1)
+
+    # --- PPO, thesis Table 5.1 ---------------------------------------------------------
+    clip_range: float = _field(0.2, "PPO ratio clip epsilon.", "thesis Table 5.1", 0.0, True)
+    gamma: float = _field(0.9, "Discount factor.", "thesis Table 5.1", 0.0)
+    gae_lambda: float = _field(0.9, "GAE lambda.", "thesis Table 5.1", 0.0)
+    ent_coef: float = _field(1e-4, "Entropy bonus coefficient.", "thesis Table 5.1", 0.0)
+    n_epochs: int = _field(5, "Epochs over each rollout.", "thesis Table 5.1", 1)
+    n_minibatches: int = _field(
+        2, "Minibatches per epoch: batch_size = n_steps·n_envs·n_agents / n_minibatches.",
+        "thesis Table 5.1", 1)
+    clip_range_vf: float | None = _field(
+        0.2, "Value clipping (thesis Eq 5.12: the value loss is clipped): a new value estimate "
+        "counts at most this far from the rollout's. The thesis gives no value; 0.2, the "
+        "policy clip, is what MAPPO (Yu et al. 2022) uses. It is in return units, so with "
+        "normalize_values it acts on normalized returns as in MAPPO. None: no value clipping.",
+        "thesis Eq 5.12; value ours (MAPPO's)", 0.0, True)
+    # --- ours --------------------------------------------------------------------------
+    learning_rate: float = _field(
+        3e-4, "Adam learning rate (actor and critic share one optimizer in SB3).",
+        "ours (SB3's default; the thesis gives none; Adam per thesis Table 5.1)", 0.0, True)
+    vf_coef: float = _field(0.5, "Weight of the value loss.", "SB3", 0.0)
+    max_grad_norm: float = _field(0.5, "Gradient-norm clip.", "SB3", 0.0, True)
+    width: int = _field(
+        64, "Trunk width of the Fig 5.2 network when there is no h (IPPO, MAPPO); with h "
+        "the width is dim(h).", "ours (= the encoder's latent_dim default 64)", 1)
+    log_std_init: float = _field(0.0, "Initial log-std of the pre-tanh Gaussian.", "ours")
+    normalize_values: bool = _field(
+        False, "Wrap the env in SB3's VecNormalize(norm_obs=False, norm_reward=True): rewards "
+        "divided by a running std of the discounted return. A documented stand-in for "
+        "MAPPO's ValueNorm (which normalizes value targets instead); not in the thesis.",
+        "ours")
+
+    # --- bookkeeping -------------------------------------------------------------------
+    seed: int = _field(0, "Seed of SB3 (torch, numpy) and of the scenes: scene k starts "
+                       "from seed + k.", "ours", 0)
+    checkpoint_every: int = _field(
+        100_000, "Agent-steps between checkpoints in out_dir/checkpoints (0: none). Checked "
+        "once per vec-env step, i.e. at a multiple of n_envs·n_agents.", "ours", 0)
+    device: str = _field("cpu", "Torch device of the policy. SB3 runs MLP policies fastest "
+                         "on the CPU.", "ours")
+
+    def __post_init__(self) -> None:
+        _validate_types(self)
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
+        if self.algo == "wm-mappo" and not self.encoder_path:
+            raise ValueError("algo 'wm-mappo' needs encoder_path: a frozen-encoder file written "
+                             "by wm_encoder.export.export_encoder (CLI: --encoder)")
+        if self.encoder_path is not None and not isinstance(self.encoder_path, str):
+            try:  # a pathlib.Path is welcome; it is stored as str (JSON)
+                object.__setattr__(self, "encoder_path", os.fspath(self.encoder_path))
+            except TypeError as error:
+                raise ValueError(f"encoder_path must be a path (str or os.PathLike) or None, "
+                                 f"got {self.encoder_path!r}") from error
+        for name in ("gamma", "gae_lambda"):
+            if getattr(self, name) > 1.0:
+                raise ValueError(f"{name}={getattr(self, name)!r} is out of range; allowed "
+                                 "[0, 1]")
+        rollout = self.rollout_size
+        if rollout % self.n_minibatches or rollout // self.n_minibatches < 2:
+            raise ValueError(f"n_minibatches={self.n_minibatches} must divide the rollout "
+                             f"n_steps·n_envs·n_agents={rollout} into minibatches of >= 2")
+        if self.device not in ("cpu", "cuda", "auto") and not self.device.startswith("cuda:"):
+            raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:<index>' or 'auto', got "
+                             f"{self.device!r}")
+        self._check_env_options()
+
+    def _check_env_options(self) -> None:
+        if not isinstance(self.env_options, dict):
+            raise ValueError(f"env_options must be a dict, got {self.env_options!r}")
+        if "n_agents" in self.env_options:
+            raise ValueError("env_options must not set n_agents: use PPOConfig.n_agents")
+        try:
+            json.dumps(self.env_options)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"env_options must be JSON data (lists, numbers, str, bool), "
+                             f"got {self.env_options!r} ({error})") from error
+        navigation = {k: v for k, v in self.env_options.items() if k != "render_mode"}
+        NavigationConfig.from_options(n_agents=self.n_agents, **navigation)  # ValueError
+
+    @property
+    def navigation(self) -> NavigationConfig:
+        """The environment's full configuration (its defaults filled in)."""
+        options = {k: v for k, v in self.env_options.items() if k != "render_mode"}
+        return NavigationConfig.from_options(n_agents=self.n_agents, **options)
+
+    @property
+    def rollout_size(self) -> int:
+        """Agent-steps per rollout: n_steps · n_envs · n_agents."""
+        return self.n_steps * self.n_envs * self.n_agents
+
+    @property
+    def batch_size(self) -> int:
+        """SB3's minibatch size: rollout_size / n_minibatches (thesis: 2 minibatches)."""
+        return self.rollout_size // self.n_minibatches
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form, as stored in config.json."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PPOConfig:
+        """Inverse of `to_dict`; unknown keys raise `ValueError` listing the known ones."""
+        if not isinstance(data, dict):
+            raise ValueError(f"a PPOConfig dict is needed, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown PPOConfig keys {unknown}; known keys: {sorted(known)}")
+        return cls(**data)
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, Any, str, str]]:
+        """(name, default, doc, source) of every field, for docs and ``--help``."""
+        out = []
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            out.append((f.name, default, f.metadata["doc"], f.metadata["source"]))
+        return out
+
+
+def _validate_types(config: PPOConfig) -> None:
+    """Type and lower-bound checks of every field that declares them."""
+    for f in dataclasses.fields(config):
+        value, kind = getattr(config, f.name), str(f.type)
+        is_int = isinstance(value, int) and not isinstance(value, bool)
+        is_number = (is_int or isinstance(value, float)) and math.isfinite(value)
+        if kind == "int" and not is_int:
+            raise ValueError(f"{f.name} must be an int, got {value!r}")
+        if kind.startswith("float") and not (is_number or (kind.endswith("None")
+                                                          and value is None)):
+            raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+        if kind == "bool" and not isinstance(value, bool):
+            raise ValueError(f"{f.name} must be a bool, got {value!r}")
+        if kind in ("str",) and not isinstance(value, str):
+            raise ValueError(f"{f.name} must be a str, got {value!r}")
+        low = f.metadata.get("low")
+        if low is not None and value is not None and kind not in ("str", "bool"):
+            below = value <= low if f.metadata.get("low_open") else value < low
+            if below:
+                bound = "(" if f.metadata.get("low_open") else "["
+                raise ValueError(f"{f.name}={value!r} is out of range; allowed {bound}{low}, inf)")

@@ -1,0 +1,142 @@
+"""The actor-only path of a trained agent: act and evaluate with any number of robots.
+
+The critic only exists in training. MAPPO's critic input holds all N agents' observations, so
+building the full training observation would tie evaluation to the training N; the actor reads
+only the local observation (IPPO, MAPPO) or ``[local | h]`` (WM-MAPPO), which exist for any N.
+`ActorPolicy` therefore builds just the actor's input and runs just the actor part of a
+`sb3_ext.policies.ThesisPolicy` (``mlp_extractor.forward_actor`` then ``action_net``), giving
+the deterministic action ``tanh(mean)`` — what ``model.predict(obs, deterministic=True)``
+returns on the full observation. For WM-MAPPO, h comes from the scene's global map through the
+same `sb3_ext.extractors.MapToLatent` as in training: one encoder call per step for the scene.
+
+`evaluate` plays whole ``mapf_env`` episodes with it through ``mapf_env.rollout.run_episode``
+and returns each episode's team metrics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.torch_layers import FlattenExtractor
+
+import mapf_env
+from mapf_env.rollout import run_episode
+from sb3_ext.extractors import FrozenEncoderExtractor, MapToLatent
+from sb3_ext.observations import MapEncoderLike, check_layout
+from sb3_ext.policies import ThesisPolicy
+
+
+class ActorPolicy:
+    """Deterministic actor of a trained `ThesisPolicy` as a batch policy for any N.
+
+    Args:
+        model: a trained SB3 algorithm (e.g. ``PPO``) with a `ThesisPolicy`, or the policy.
+        layout: the layout it was trained with ("ippo", "mappo" or "wm-mappo").
+        encoder: for "wm-mappo", the `MapEncoderLike` / `MapToLatent` it was trained with;
+            None takes the policy's `FrozenEncoderExtractor`'s. Ignored otherwise.
+
+    Calling it with the (N, D) local observations of one scene (D = the env's local size; a
+    wider array is cut to its first D columns, so the full training observation works too) and,
+    for "wm-mappo", the scene's global map ``env.state()`` (S, S, 3) returns (N, action_dim)
+    float32 actions ``tanh(mean)``. Raises ValueError when the policy cannot be read this way.
+    """
+
+    def __init__(self, model: BaseAlgorithm | ThesisPolicy, layout: str,
+                 encoder: MapEncoderLike | MapToLatent | None = None) -> None:
+        policy = model.policy if isinstance(model, BaseAlgorithm) else model
+        if not isinstance(policy, ThesisPolicy):
+            raise ValueError(f"ActorPolicy needs a ThesisPolicy, got {type(policy).__name__}")
+        self.layout = check_layout(layout)
+        self.policy = policy
+        start, stop = policy.mlp_extractor.actor_slice
+        extractor = policy.pi_features_extractor
+        if start != 0 or not isinstance(extractor, FlattenExtractor | FrozenEncoderExtractor):
+            raise ValueError("ActorPolicy needs the actor to read the first features of an "
+                             "identity features extractor (FlattenExtractor or "
+                             f"FrozenEncoderExtractor); got actor_slice {(start, stop)} and "
+                             f"{type(extractor).__name__}")
+        self.context_dim = policy.context_dim
+        self.obs_dim = stop - self.context_dim
+        self.map_to_h = self._encoder(encoder, extractor)
+
+    def _encoder(self, encoder: MapEncoderLike | MapToLatent | None,
+                 extractor: Any) -> MapToLatent | None:
+        if self.layout != "wm-mappo":
+            if self.context_dim:
+                raise ValueError(f"layout {self.layout!r} has no h but the policy has "
+                                 f"context_dim={self.context_dim}: was it trained on wm-mappo?")
+            return None
+        if encoder is None:
+            encoder = getattr(extractor, "map_to_h", None)
+        if encoder is None:
+            raise ValueError("layout 'wm-mappo' needs the encoder: pass encoder= or build the "
+                             "policy with a FrozenEncoderExtractor that holds it")
+        map_to_h = MapToLatent.of(encoder)
+        if map_to_h.latent_dim != self.context_dim:
+            raise ValueError(f"encoder latent_dim={map_to_h.latent_dim} differs from the "
+                             f"policy's context_dim={self.context_dim}")
+        return map_to_h
+
+    def actor_input(self, observations: np.ndarray, state_map: np.ndarray | None = None
+                    ) -> np.ndarray:
+        """(N, obs_dim [+ latent_dim]) float32: local observations [, h of `state_map`]."""
+        observations = np.asarray(observations, dtype=np.float32)
+        if observations.ndim != 2 or observations.shape[1] < self.obs_dim:
+            raise ValueError(f"observations must be (N, >= {self.obs_dim}), got "
+                             f"{observations.shape}")
+        local = observations[:, :self.obs_dim]
+        if self.map_to_h is None:
+            return np.ascontiguousarray(local)
+        if state_map is None:
+            raise ValueError("layout 'wm-mappo' needs the scene's global map (env.state())")
+        h = self.map_to_h.encode_maps(np.asarray(state_map)[None])
+        return np.concatenate([local, np.broadcast_to(h, (len(local), h.shape[1]))], axis=1)
+
+    def __call__(self, observations: np.ndarray, state_map: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """(N, action_dim) float32 deterministic actions tanh(mean) of the actor."""
+        x = th.as_tensor(self.actor_input(observations, state_map), device=self.policy.device)
+        with th.no_grad():
+            mean = self.policy.action_net(self.policy.mlp_extractor.forward_actor(x))
+        return th.tanh(mean).cpu().numpy()
+
+
+def actor_policy(model: BaseAlgorithm | ThesisPolicy, layout: str,
+                 encoder: MapEncoderLike | MapToLatent | None = None) -> ActorPolicy:
+    """`ActorPolicy` of `model` (the same actor acts for any number of agents)."""
+    return ActorPolicy(model, layout, encoder)
+
+
+def evaluate(model: BaseAlgorithm | ThesisPolicy | ActorPolicy, layout: str, n_agents: int,
+             seeds: Sequence[int], encoder: MapEncoderLike | MapToLatent | None = None,
+             env_options: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Play one deterministic episode per seed with `n_agents` robots; their team metrics.
+
+    `env_options` are ``mapf_env.parallel_env`` options (not ``n_agents``). Each returned dict
+    is ``mapf_env``'s end-of-episode ``metrics`` plus ``"seed"`` and ``"n_agents"``.
+    """
+    actor = model if isinstance(model, ActorPolicy) else ActorPolicy(model, layout, encoder)
+    if actor.layout != check_layout(layout):
+        raise ValueError(f"the ActorPolicy was built for {actor.layout!r}, not {layout!r}")
+    options = dict(env_options or {})
+    if "n_agents" in options:
+        raise ValueError("give n_agents as evaluate's argument, not in env_options")
+    env = mapf_env.parallel_env(n_agents=n_agents, **options)
+    if actor.map_to_h is not None and actor.map_to_h.map_size != env.state_space.shape[0]:
+        raise ValueError(f"encoder map_size={actor.map_to_h.map_size} does not match the "
+                         f"env's map size {env.state_space.shape[0]}")
+
+    def batch_policy(observations: np.ndarray) -> np.ndarray:
+        # run_episode calls this right after reset/step, so env.state() is the same scene
+        return actor(observations, env.state() if actor.map_to_h is not None else None)
+
+    results = []
+    for seed in seeds:
+        metrics = dict(run_episode(env, batch_policy, int(seed)))
+        results.append({**metrics, "seed": int(seed), "n_agents": n_agents})
+    env.close()
+    return results

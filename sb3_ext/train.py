@@ -1,0 +1,360 @@
+"""`train`: one IPPO / MAPPO / WM-MAPPO run with SB3's PPO, resumable, into one folder.
+
+What a run folder holds::
+
+    out_dir/config.json                 # written atomically BEFORE training: the PPOConfig,
+                                        # package versions, observation layout, encoder hash
+    out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
+    out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
+    out_dir/model.zip                   # the final model
+    out_dir/vecnormalize.pkl            # only with normalize_values (and one per checkpoint)
+
+Every file is written atomically (`wm_encoder.files.write_atomic`). Our own file, config.json,
+is plain JSON. The ``.zip`` models and ``.pkl`` statistics are SB3's own formats:
+``PPO.load`` and ``VecNormalize.load`` **unpickle** parts of them, so only resume from or load
+folders you trust. A model's step count is read from the zip's plain-JSON "data" entry, without
+unpickling anything.
+
+Resuming (``resume=True``, the default): when out_dir already holds config.json and a model or
+checkpoint, the one with the most steps is loaded and training continues to ``total_steps``
+(SB3's ``reset_num_timesteps=False``, same TensorBoard run). The stored config must equal the
+new one except for `RESUMABLE_FIELDS`; anything else (another algorithm, another number of
+agents, other hyper-parameters, another encoder file) raises `ValueError` before any training.
+config.json is then rewritten with the new values and a "resumes" entry (model, step count).
+Resumed scenes start from seed ``seed + num_timesteps`` so that they do not replay the first
+episodes.
+
+All input is checked before the first environment step: the config when it is built, the
+encoder file and its map size, the run folder, then SB3's own space check on load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import importlib.util
+import json
+import pickle
+import platform
+import re
+import warnings
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
+
+from sb3_ext.callbacks import MapfMetricsCallback
+from sb3_ext.config import PPOConfig
+from sb3_ext.policies import ThesisPolicy
+from sb3_ext.vec_env import MapfVecEnv, make_vec_env
+from wm_encoder.export import FrozenEncoder, load_encoder
+from wm_encoder.files import write_atomic
+
+RUN_FORMAT = "mapf-sb3-run"
+RUN_VERSION = 1
+CONFIG_FILE = "config.json"
+MODEL_FILE = "model.zip"
+VECNORMALIZE_FILE = "vecnormalize.pkl"
+CHECKPOINT_DIR = "checkpoints"
+CHECKPOINT_PREFIX = "ppo"
+TB_LOG_NAME = "PPO"
+# fields a resumed run may change: they do not alter what is being learned
+RESUMABLE_FIELDS = ("total_steps", "checkpoint_every", "num_cpus", "device")
+_PACKAGES = ("mapf-env", "numpy", "torch", "stable_baselines3", "supersuit", "gymnasium",
+             "pettingzoo")
+_CHECKPOINT_NAME = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
+
+
+def versions() -> dict[str, str]:
+    """Python's and the relevant packages' versions ("missing" where not installed)."""
+    out = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
+def _file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
+    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked.
+
+    Raises ValueError when the file is not a valid encoder (`wm_encoder.export.load_encoder`)
+    or when its ``map_size`` differs from the env's ``map_resolution``.
+    """
+    if config.algo != "wm-mappo":
+        return None
+    encoder = load_encoder(config.encoder_path)
+    resolution = config.navigation.map_resolution
+    if encoder.map_size != resolution:
+        raise ValueError(f"encoder {config.encoder_path} has map_size={encoder.map_size} but "
+                         f"the env's map_resolution={resolution}; set env_options"
+                         f"['map_resolution']={encoder.map_size} or use an encoder trained "
+                         f"on {resolution}x{resolution} maps")
+    return encoder
+
+
+def model_timesteps(path: str | Path) -> int:
+    """``num_timesteps`` of an SB3 model zip, read from its JSON "data" entry (no unpickling).
+
+    ValueError when the file is not a readable SB3 zip.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        steps = data["num_timesteps"]
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{path}: not a readable SB3 model zip ({error!r})") from error
+    if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"{path}: bad num_timesteps {steps!r}")
+    return steps
+
+
+def latest_model(out_dir: str | Path) -> Path | None:
+    """The model of `out_dir` with the most steps: model.zip or a checkpoint; None if none.
+
+    Unreadable files are skipped (with a warning); on equal steps model.zip wins.
+    """
+    out_dir = Path(out_dir)
+    checkpoints = sorted((out_dir / CHECKPOINT_DIR).glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"))
+    best: tuple[int, int] | None = None
+    best_path = None
+    for rank, path in enumerate([out_dir / MODEL_FILE, *checkpoints]):
+        if not path.is_file():
+            continue
+        try:
+            steps = model_timesteps(path)
+        except ValueError as error:
+            warnings.warn(f"skipping {error}", stacklevel=2)
+            continue
+        if best is None or (steps, -rank) > best:
+            best, best_path = (steps, -rank), path
+    return best_path
+
+
+def _vecnormalize_path(model_path: Path) -> Path:
+    """Where the VecNormalize statistics belonging to `model_path` live."""
+    match = _CHECKPOINT_NAME.fullmatch(model_path.name)
+    if match is None:
+        return model_path.with_name(VECNORMALIZE_FILE)
+    return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{match[1]}_steps.pkl")
+
+
+def read_run(out_dir: str | Path) -> dict[str, Any]:
+    """The parsed config.json of a run folder; ValueError if it is not one of ours."""
+    path = Path(out_dir) / CONFIG_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path}: not a readable run config ({error!r})") from error
+    if not isinstance(data, dict) or data.get("format") != RUN_FORMAT:
+        raise ValueError(f"{path}: not an sb3_ext run config (expected format {RUN_FORMAT!r})")
+    if data.get("version") != RUN_VERSION:
+        raise ValueError(f"{path}: unsupported run config version {data.get('version')!r} "
+                         f"(supported: {RUN_VERSION})")
+    data["config"] = PPOConfig.from_dict(data.get("config", {}))
+    return data
+
+
+def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: str | None
+                  ) -> tuple[Path | None, list[dict]]:
+    """(model to continue from or None, earlier resumes); ValueError if the folder clashes."""
+    if not (out_dir / CONFIG_FILE).exists():
+        return None, []
+    run = read_run(out_dir)
+    stored: PPOConfig = run["config"]
+    if stored.algo != config.algo or stored.n_agents != config.n_agents:
+        raise ValueError(f"{out_dir} holds a run of algo={stored.algo!r} with "
+                         f"n_agents={stored.n_agents}; this config asks for "
+                         f"algo={config.algo!r}, n_agents={config.n_agents}: choose another "
+                         "out_dir")
+    if not resume:
+        raise ValueError(f"{out_dir} already holds a run ({CONFIG_FILE}); pass resume=True to "
+                         "continue it or choose another out_dir")
+    old, new = stored.to_dict(), config.to_dict()
+    changed = sorted(k for k in old if old[k] != new[k] and k not in RESUMABLE_FIELDS)
+    if changed:
+        raise ValueError(f"{out_dir}: cannot resume with changed {changed} (stored "
+                         f"{ {k: old[k] for k in changed} }, given { {k: new[k] for k in changed} }"
+                         f"); only {list(RESUMABLE_FIELDS)} may change")
+    stored_sha = run.get("encoder", {}).get("sha256") if run.get("encoder") else None
+    if stored_sha != encoder_sha:
+        raise ValueError(f"{out_dir}: the encoder file {config.encoder_path} differs from the "
+                         "one this run was trained with (sha256 mismatch)")
+    return latest_model(out_dir), list(run.get("resumes", []))
+
+
+def _progress_bar_available(wanted: bool) -> bool:
+    if wanted and (importlib.util.find_spec("tqdm") is None
+                   or importlib.util.find_spec("rich") is None):
+        warnings.warn("SB3's progress bar needs tqdm and rich (pip install tqdm rich); "
+                      "training without it", stacklevel=3)
+        return False
+    return wanted
+
+
+def build_env(config: PPOConfig, encoder: FrozenEncoder | None, seed: int,
+              vecnormalize: Path | None = None) -> tuple[VecEnv, MapfVecEnv]:
+    """(the env PPO gets, the `MapfVecEnv` inside it).
+
+    ``make_vec_env`` → SB3's ``VecMonitor`` (per-agent ``rollout/ep_rew_mean``) →
+    ``VecNormalize(norm_obs=False, norm_reward=True)`` if ``normalize_values`` (statistics
+    loaded from `vecnormalize` when given).
+    """
+    base = make_vec_env(config.algo, config.n_agents, config.n_envs,
+                        env_options=config.env_options, encoder=encoder, seed=seed,
+                        num_cpus=config.num_cpus)
+    env: VecEnv = VecMonitor(base)
+    if config.normalize_values:
+        if vecnormalize is not None:
+            env = VecNormalize.load(str(vecnormalize), env)
+        else:
+            env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=config.gamma)
+    return env, base
+
+
+def policy_kwargs(config: PPOConfig, venv: MapfVecEnv) -> dict[str, Any]:
+    """`ThesisPolicy` arguments for the env's layout (actor/critic slices, dim(h))."""
+    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
+                              "width": config.width, "log_std_init": config.log_std_init}
+    if config.algo == "mappo":
+        kwargs["critic_slice"] = venv.slices["critic"]
+    return kwargs
+
+
+def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
+    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate)."""
+    return {"n_steps": config.n_steps, "batch_size": config.batch_size,
+            "n_epochs": config.n_epochs, "gamma": config.gamma,
+            "gae_lambda": config.gae_lambda, "clip_range": config.clip_range,
+            "clip_range_vf": config.clip_range_vf, "ent_coef": config.ent_coef,
+            "vf_coef": config.vf_coef, "max_grad_norm": config.max_grad_norm,
+            "learning_rate": config.learning_rate}
+
+
+class AtomicCheckpointCallback(CheckpointCallback):
+    """SB3's CheckpointCallback, saving whenever ``num_timesteps`` crosses a multiple of
+    `every` (so resumed runs keep the cadence) and writing each file atomically."""
+
+    def __init__(self, every: int, save_path: str | Path, save_vecnormalize: bool) -> None:
+        super().__init__(every, str(save_path), CHECKPOINT_PREFIX,
+                         save_vecnormalize=save_vecnormalize)
+        self.every = every
+        self._last = 0
+
+    def _on_training_start(self) -> None:
+        self._last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps // self.every > self._last // self.every:
+            save_model(self.model, Path(self._checkpoint_path(extension="zip")))
+            if self.save_vecnormalize:
+                save_vecnormalize(self.model, Path(self._checkpoint_path("vecnormalize_",
+                                                                         extension="pkl")))
+        self._last = self.num_timesteps
+        return True
+
+
+def save_model(model: PPO, path: Path) -> Path:
+    """``model.save`` into `path` atomically (SB3's zip format)."""
+    return write_atomic(path, lambda handle: model.save(handle))
+
+
+def save_vecnormalize(model: PPO, path: Path) -> Path | None:
+    """The model's VecNormalize statistics, atomically, as ``VecNormalize.save`` writes them."""
+    normalizer = model.get_vec_normalize_env()
+    if normalizer is None:
+        return None
+    return write_atomic(path, lambda handle: pickle.dump(normalizer, handle))
+
+
+def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
+                  encoder_sha: str | None, resumes: list[dict]) -> None:
+    data = {
+        "format": RUN_FORMAT, "version": RUN_VERSION, "config": config.to_dict(),
+        "versions": versions(),
+        "layout": {"algo": config.algo, "observation_size": int(venv.observation_space.shape[0]),
+                   "obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
+                   "slices": {k: [s.start, s.stop] for k, s in venv.slices.items()}},
+        "encoder": None if encoder_sha is None else {"path": config.encoder_path,
+                                                     "sha256": encoder_sha},
+        "resumes": resumes,
+    }
+    text = json.dumps(data, indent=2) + "\n"
+    write_atomic(out_dir / CONFIG_FILE, text.encode("utf-8"))
+
+
+def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
+          resume: bool = True, verbose: int = 0,
+          callbacks: list[BaseCallback] | None = None) -> Path:
+    """Train `config` into `out_dir` (see the module docstring); return the model path.
+
+    Args:
+        config: the run.
+        out_dir: run folder, created if needed.
+        progress_bar: SB3's progress bar (needs tqdm and rich; a warning and none otherwise).
+        resume: continue the run already in `out_dir`; False raises ValueError if there is one.
+        verbose: SB3's verbosity (1 prints its log table each rollout).
+        callbacks: more SB3 callbacks, run after ours.
+
+    The model is ``out_dir/model.zip``; ``PPO.load(path, env=...)`` loads it (this unpickles:
+    SB3's format). If the run already reached ``total_steps``, nothing is trained and the
+    latest model is saved as model.zip.
+    """
+    if not isinstance(config, PPOConfig):
+        raise ValueError(f"config must be a PPOConfig, got {type(config).__name__}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"out_dir {out_dir} exists and is not a folder")
+    encoder = load_run_encoder(config)
+    encoder_sha = None if encoder is None else _file_sha256(Path(config.encoder_path))
+    start, resumes = _resume_point(config, out_dir, resume, encoder_sha)
+    progress_bar = _progress_bar_available(progress_bar)
+
+    start_steps = 0 if start is None else model_timesteps(start)
+    vecnormalize = None
+    if start is not None and config.normalize_values:
+        vecnormalize = _vecnormalize_path(start)
+        if not vecnormalize.is_file():
+            raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
+                             f"{vecnormalize} are missing")
+    env, venv = build_env(config, encoder, config.seed + start_steps, vecnormalize)
+    try:
+        if start is None:
+            model = PPO(ThesisPolicy, env, **ppo_kwargs(config),
+                        policy_kwargs=policy_kwargs(config, venv),
+                        tensorboard_log=str(out_dir / "tensorboard"), seed=config.seed,
+                        device=config.device, verbose=verbose)
+        else:
+            model = PPO.load(start, env=env, device=config.device,
+                             tensorboard_log=str(out_dir / "tensorboard"), verbose=verbose)
+            model.set_random_seed(config.seed + start_steps)
+            resumes = [*resumes, {"from": str(start.relative_to(out_dir)),
+                                  "num_timesteps": start_steps}]
+        _write_config(out_dir, config, venv, encoder_sha, resumes)
+        remaining = config.total_steps - model.num_timesteps
+        if remaining > 0:
+            extra = [AtomicCheckpointCallback(config.checkpoint_every,
+                                              out_dir / CHECKPOINT_DIR,
+                                              config.normalize_values)
+                     ] if config.checkpoint_every else []
+            model.learn(remaining, callback=[MapfMetricsCallback(config.n_agents), *extra,
+                                             *(callbacks or [])],
+                        tb_log_name=TB_LOG_NAME, reset_num_timesteps=start is None,
+                        progress_bar=progress_bar)
+        model_path = save_model(model, out_dir / MODEL_FILE)
+        save_vecnormalize(model, out_dir / VECNORMALIZE_FILE)
+    finally:
+        env.close()
+    return model_path
