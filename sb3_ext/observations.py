@@ -16,6 +16,9 @@ In "mappo" the critic block of agent i is the rotation ``obs[i], obs[i+1], …, 
 (indices mod N), so the critic always knows whose value it predicts and the other agents keep a
 fixed relative order. In "wm-mappo" h is computed **once per environment step** (and on reset)
 from ``env.state()`` for the whole scene and broadcast to all agents: never once per agent.
+With ``defer_h = True`` (set by `sb3_ext.vec_env.MapfVecEnv` on its in-process scenes) the
+wrapper leaves h as NaN and queues ``(map, observation rows)`` for `take_pending`, so that the
+vec env encodes the maps of all scenes in one batched call and writes h in afterwards.
 
 `layout_slices` tells a policy which slice of the flat vector its actor and its critic read;
 the actor never reads the MAPPO critic block, so a trained actor runs with any N.
@@ -151,6 +154,9 @@ class LayoutWrapper(BaseParallelWrapper):
         self._agents = agents
         self._rotations = rotation_indices(self.n_agents)
         self._space = self._build_space(base)
+        # "wm-mappo" only: leave h to the caller of take_pending (see the module docstring)
+        self.defer_h = False
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
 
     def _check_encoder(self, par_env: ParallelEnv, encoder: MapEncoderLike | None) -> int:
         if encoder is None:
@@ -203,6 +209,15 @@ class LayoutWrapper(BaseParallelWrapper):
         on its map (which checks the shape)."""
         return self.map_to_h.encode_maps(self.env.state()[None])[0]
 
+    def take_pending(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The ``(map (S, S, 3), rows (N, D + L))`` pairs queued since the last call, oldest
+        first, emptying the queue (``defer_h`` only): each observation this wrapper emitted
+        still needs ``rows[:, D:] = h(map)``. The rows are the arrays whose rows are the
+        agents' observations, so writing into them also fixes references to them (e.g. a
+        ``terminal_observation`` in infos)."""
+        pending, self._pending = self._pending, []
+        return pending
+
     def _transform(self, observations: dict[AgentID, np.ndarray]
                    ) -> dict[AgentID, np.ndarray]:
         if self.layout == "ippo":
@@ -215,6 +230,10 @@ class LayoutWrapper(BaseParallelWrapper):
         if self.layout == "mappo":
             critic = local[self._rotations].reshape(self.n_agents, -1)
             flat = np.concatenate([local, critic], axis=1)
+        elif self.defer_h:
+            flat = np.full((self.n_agents, self.obs_dim + self.context_dim), np.nan, np.float32)
+            flat[:, :self.obs_dim] = local
+            self._pending.append((np.array(self.env.state(), copy=True), flat))
         else:
             h = self.encode_state()
             flat = np.concatenate(

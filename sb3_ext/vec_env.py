@@ -35,6 +35,14 @@ What SuperSuit 3.11 does, read from its source and checked by ``tests/sb3_ext``:
   layout's observation) to every agent's info at the end of the episode, so nothing needs
   fixing there; the last step's infos also keep ``"metrics"`` and ``"agent_metrics"``.
 
+**WM-MAPPO encodes all scenes at once.** In-process (``num_cpus`` 0 or 1, ``batch_maps``),
+every scene's `LayoutWrapper` defers h (``defer_h``) and `MapfVecEnv` encodes the queued maps
+of all scenes in ONE ``MapToLatent.encode_maps`` call per ``step``/``reset`` (batch n_envs,
+plus one terminal map per scene whose episode ended in that step, since its
+``terminal_observation`` carries the terminal scene's h), then writes h into the returned
+observation rows and, in place, into the ``terminal_observation`` arrays. It uses scene 0's
+copy of the encoder. With worker processes each scene keeps encoding its own map (batch 1).
+
 Reset options (e.g. a scripted layout, ``set_options``) reach only the next explicit
 ``reset``: SuperSuit's auto-reset at an episode's end passes none.
 """
@@ -71,7 +79,8 @@ class MapfVecEnv(VecEnvWrapper):
     (`sb3_ext.observations.layout_slices`).
     """
 
-    def __init__(self, venv: VecEnv, layout_env: LayoutWrapper) -> None:
+    def __init__(self, venv: VecEnv, layout_env: LayoutWrapper, batch_maps: bool = True
+                 ) -> None:
         super().__init__(venv)
         self.layout = layout_env.layout
         self.n_agents = layout_env.n_agents
@@ -81,6 +90,12 @@ class MapfVecEnv(VecEnvWrapper):
         self.slices = dict(layout_env.slices)
         self._next_seed: int | None = None
         self._next_options: dict[str, Any] | None = None
+        # in-process "wm-mappo": the scenes' LayoutWrappers, whose maps are encoded together
+        self._scenes: list[LayoutWrapper] = []
+        if self.layout == "wm-mappo" and batch_maps and isinstance(venv.venv, ConcatVecEnv):
+            self._scenes = [markov.par_env for markov in venv.venv.vec_envs]
+            for scene in self._scenes:
+                scene.defer_h = True
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """SB3's get_attr; "render_mode" answered here (SuperSuit's vec envs lack get_attr)."""
@@ -111,12 +126,32 @@ class MapfVecEnv(VecEnvWrapper):
         self._next_seed = self._next_options = None
         observations, infos = _reset_scenes(self.venv.venv, self.n_agents, seed, options)
         self.venv.reset_infos = self.reset_infos = infos
-        return observations
+        return self._fill_h(observations)
 
     def step_wait(self) -> VecEnvStepReturn:
         """SuperSuit's step, every sub-env with its own info dict."""
         observations, rewards, dones, infos = self.venv.step_wait()
-        return observations, rewards, dones, [info if info else {} for info in infos]
+        return (self._fill_h(observations), rewards, dones,
+                [info if info else {} for info in infos])
+
+    def _fill_h(self, observations: np.ndarray) -> np.ndarray:
+        """Write h into `observations` (and queued terminal observations): one encoder call
+        for the maps of all scenes (see the module docstring); a no-op unless deferred."""
+        if not self._scenes:
+            return observations
+        pending = [scene.take_pending() for scene in self._scenes]
+        if any(len(queued) not in (1, 2) for queued in pending):
+            raise RuntimeError(f"expected 1 or 2 queued maps per scene, got "
+                               f"{[len(queued) for queued in pending]}")
+        h = self._scenes[0].map_to_h.encode_maps(
+            np.stack([map_ for queued in pending for map_, _ in queued]))
+        first, n = 0, self.n_agents
+        for k, queued in enumerate(pending):
+            for j, (_, rows) in enumerate(queued):  # oldest first: terminal, then current
+                rows[:, self.obs_dim:] = h[first + j]
+            first += len(queued)
+            observations[k * n:(k + 1) * n, self.obs_dim:] = h[first - 1]
+        return observations
 
 
 def _reset_scenes(venv: Any, n_agents: int, seed: int | None, options: dict | None
@@ -143,7 +178,8 @@ def _reset_scenes(venv: Any, n_agents: int, seed: int | None, options: dict | No
 
 def make_vec_env(layout: str, n_agents: int, n_envs: int = 1, *,
                  env_options: dict | None = None, encoder: MapEncoderLike | None = None,
-                 seed: int | None = 0, num_cpus: int = 0) -> MapfVecEnv:
+                 seed: int | None = 0, num_cpus: int = 0, batch_maps: bool = True
+                 ) -> MapfVecEnv:
     """The SB3 VecEnv of `n_envs` navigation scenes of `n_agents` agents in one layout.
 
     Args:
@@ -156,6 +192,8 @@ def make_vec_env(layout: str, n_agents: int, n_envs: int = 1, *,
         seed: seed of the first ``reset()``: scene k gets ``seed + k``; None for a random one.
         num_cpus: 0 or 1 steps every scene in this process; more spreads the scenes over
             ``min(num_cpus, n_envs)`` worker processes (SuperSuit's ``ProcConcatVec``).
+        batch_maps: "wm-mappo" in-process: encode the maps of all scenes in one call per
+            step (the default); False lets each scene encode its own map (batch 1).
     """
     check_layout(layout)
     if n_agents < 1 or n_envs < 1 or num_cpus < 0:
@@ -169,6 +207,6 @@ def make_vec_env(layout: str, n_agents: int, n_envs: int = 1, *,
     per_agent = ss.pettingzoo_env_to_vec_env_v1(layout_env)
     scenes = ss.concat_vec_envs_v1(per_agent, n_envs, num_cpus=num_cpus,
                                    base_class="stable_baselines3")
-    venv = MapfVecEnv(scenes, layout_env)
+    venv = MapfVecEnv(scenes, layout_env, batch_maps)
     venv.seed(seed)
     return venv

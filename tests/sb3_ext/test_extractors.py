@@ -145,9 +145,11 @@ def test_one_encoder_call_per_env_step(n_agents: int, n_envs: int, n_steps: int,
     ends = _EpisodeEnds(n_agents)
     model.learn(total_timesteps=n_steps * venv.num_envs, callback=ends)  # one rollout + update
     assert ends.ends > 0  # auto-resets happened
-    # one map per call; per scene: first reset + one per step + one per auto-reset
-    assert all(batch == 1 for batch in ENCODED)
-    assert len(ENCODED) == n_envs * (1 + n_steps) + ends.ends
+    # one call per vec-env step (and the first reset) for the maps of all scenes: per scene
+    # first reset + one per step + one terminal map per auto-reset, encoded exactly once
+    assert len(ENCODED) == 1 + n_steps
+    assert all(batch >= n_envs for batch in ENCODED)
+    assert sum(ENCODED) == n_envs * (1 + n_steps) + ends.ends
     assert map_to_h.n_calls == 0  # the policy's own copy never encodes in PPO's epochs
     assert sum(w.map_to_h.n_calls for w in _scene_wrappers(venv)) == len(ENCODED)
     venv.close()

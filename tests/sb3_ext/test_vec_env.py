@@ -154,3 +154,42 @@ def test_bad_arguments() -> None:
         make_vec_env("ippo", 2, env_options={"n_agents": 3})
     with pytest.raises(ValueError, match="unknown option"):
         make_vec_env("ippo", 2, env_options={"max_steps": 3})
+
+
+@pytest.mark.parametrize("encoder_kind", ["downsampled", "frozen"])
+def test_batched_maps_match_per_scene_encoding(encoder_kind: str) -> None:
+    """wm-mappo in-process encodes all scenes' maps in one call per step; observations and
+    terminal observations equal the per-scene (batch 1) path up to float rounding."""
+    if encoder_kind == "frozen":
+        import torch as th
+
+        from wm_encoder.config import ModelConfig
+        from wm_encoder.export import FrozenEncoder
+        from wm_encoder.model import MapEncoder
+
+        th.manual_seed(0)
+        encoder = FrozenEncoder(MapEncoder(ModelConfig()))
+    else:
+        encoder = DownsampledMap()
+
+    def run(batch_maps: bool) -> tuple[list[np.ndarray], int]:
+        venv = make_vec_env("wm-mappo", 3, 3, env_options={"max_cycles": 5}, seed=4,
+                            encoder=encoder, batch_maps=batch_maps)
+        out = [venv.reset()]
+        for actions in _random_actions(9, 12):
+            observations, _, dones, infos = venv.step(actions)
+            out.append(observations)
+            out += [info["terminal_observation"] for info in infos if "terminal_observation"
+                    in info]
+            assert ("terminal_observation" in infos[0]) == dones[0]
+        calls = sum(markov.par_env.map_to_h.n_calls for markov in venv.venv.venv.vec_envs)
+        venv.close()
+        return out, calls
+
+    (batched, batched_calls), (single, single_calls) = run(True), run(False)
+    assert batched_calls == 1 + 12  # one call per reset/step for all 3 scenes
+    assert single_calls == 3 * (1 + 12) + 3 * 2  # per scene: reset, steps, 2 auto-resets
+    assert len(batched) == len(single) == 1 + 12 + 2 * 9
+    for a, b in zip(batched, single, strict=True):
+        assert not np.isnan(a).any()
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
