@@ -44,6 +44,8 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from wm_encoder.model import denormals_flushed
+
 if TYPE_CHECKING:
     from sb3_ext.observations import MapEncoderLike
 
@@ -108,15 +110,11 @@ class MapToLatent:
 
     @contextlib.contextmanager
     def _fast_inference(self) -> Any:
-        if self.flush_denormal:
-            th.set_flush_denormal(True)
-        try:
+        with contextlib.ExitStack() as stack:
+            if self.flush_denormal:
+                stack.enter_context(denormals_flushed())
             with th.inference_mode():
                 yield
-        finally:
-            if self.flush_denormal:
-                # torch has no getter for this flag: restore its default, off
-                th.set_flush_denormal(False)
 
 
 def freeze(module: nn.Module) -> nn.Module:

@@ -30,7 +30,6 @@ encoder file and its map size, the run folder, then SB3's own space check on loa
 
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import importlib.util
 import json
@@ -51,7 +50,7 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 from wm_encoder.export import FrozenEncoder, load_encoder
-from wm_encoder.files import write_atomic
+from wm_encoder.files import file_sha256, write_atomic
 
 RUN_FORMAT = "mapf-sb3-run"
 RUN_VERSION = 1
@@ -77,14 +76,6 @@ def versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             out[name] = "missing"
     return out
-
-
-def _file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
@@ -318,7 +309,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"out_dir {out_dir} exists and is not a folder")
     encoder = load_run_encoder(config)
-    encoder_sha = None if encoder is None else _file_sha256(Path(config.encoder_path))
+    encoder_sha = None if encoder is None else file_sha256(config.encoder_path)
     start, resumes = _resume_point(config, out_dir, resume, encoder_sha)
     progress_bar = _progress_bar_available(progress_bar)
 

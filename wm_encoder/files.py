@@ -10,6 +10,7 @@ same folder, are fsynced, and the temporary file is renamed over the target with
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import secrets
 from collections.abc import Callable
@@ -50,3 +51,12 @@ def write_atomic(path: str | os.PathLike, data: bytes | Callable[[BinaryIO], Non
         finally:
             os.close(folder)
     return path
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -29,11 +29,29 @@ Inputs are float (B, 3, S, S) tensors in [0, 1]; `maps_to_tensor` turns the env'
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from wm_encoder.config import ModelConfig
+
+
+@contextlib.contextmanager
+def denormals_flushed() -> Iterator[None]:
+    """Flush denormal floats to zero for the duration (CPU).
+
+    The maps are mostly black, so many activations become denormal, which measured 2x slower
+    training on this CPU (91 vs 190 images/s) with the same losses. PyTorch has no getter for
+    the flag, so on exit it is reset to PyTorch's default, off.
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def check_maps(maps: object, map_size: int | None = None, *,

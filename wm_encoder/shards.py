@@ -31,7 +31,6 @@ leaves either the old file or the new one, never half of one.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import zipfile
@@ -42,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from wm_encoder.files import write_atomic
+from wm_encoder.files import file_sha256, write_atomic
 
 __all__ = [
     "COMPRESS_LEVEL",
@@ -83,15 +82,6 @@ GROUND_TRUTH_FIELDS = ("episode_id", "step", "n_agents", "occupancy", "mean_goal
 _NDIM = {"maps": 4, "occupancy": 3}  # the others are 1-D
 _SHARD_KEYS = {"file": str, "n_agents": int, "episode_ids": list, "episode_frames": list,
                "n_frames": int, "bytes": int, "sha256": str}
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 # --- shards -------------------------------------------------------------------------------

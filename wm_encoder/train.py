@@ -55,7 +55,7 @@ from tqdm.auto import tqdm
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
 from wm_encoder.files import write_atomic
-from wm_encoder.model import MapAutoencoder, maps_to_tensor
+from wm_encoder.model import MapAutoencoder, denormals_flushed, maps_to_tensor
 from wm_encoder.sources import MapSource
 
 CHECKPOINT_FORMAT = "mapf-wm-checkpoint"
@@ -159,23 +159,18 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 @contextlib.contextmanager
 def training_numerics(device: torch.device) -> Iterator[None]:
-    """Deterministic kernels on CPU for the duration (restoring the caller's setting).
-
-    Also flushes denormal floats to zero: the maps are mostly black, so many activations
-    become denormal, which measured 2x slower training on this CPU (91 vs 190 images/s) with
-    the same losses. PyTorch has no getter for that flag; it is reset to its default (off).
-    """
+    """Deterministic kernels on CPU for the duration (restoring the caller's setting), with
+    denormal floats flushed to zero (`wm_encoder.model.denormals_flushed`)."""
     if device.type != "cpu":
         yield
         return
     enabled = torch.are_deterministic_algorithms_enabled()
     warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
     torch.use_deterministic_algorithms(True, warn_only=True)
-    torch.set_flush_denormal(True)
     try:
-        yield
+        with denormals_flushed():
+            yield
     finally:
-        torch.set_flush_denormal(False)
         torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
 
 
