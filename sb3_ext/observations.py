@@ -233,7 +233,7 @@ class LayoutWrapper(BaseParallelWrapper):
         elif self.defer_h:
             flat = np.full((self.n_agents, self.obs_dim + self.context_dim), np.nan, np.float32)
             flat[:, :self.obs_dim] = local
-            self._pending.append((np.array(self.env.state(), copy=True), flat))
+            self._pending.append((self.env.state(), flat))  # state() is already a fresh copy
         else:
             h = self.encode_state()
             flat = np.concatenate(
