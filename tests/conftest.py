@@ -18,3 +18,5 @@ if _missing("torch", "tqdm", "matplotlib", "tensorboard"):
     collect_ignore.append("wm_encoder")
 if _missing("torch", "stable_baselines3", "supersuit"):
     collect_ignore.append("sb3_ext")
+if _missing("torch", "stable_baselines3", "supersuit", "matplotlib"):
+    collect_ignore.append("mapf_experiment")
