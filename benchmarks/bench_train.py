@@ -1,15 +1,19 @@
 """Training throughput of IPPO, MAPPO and WM-MAPPO side by side (agent-steps/s of PPO).
 
-    python benchmarks/bench_train.py [--agents 20] [--envs 1 4] [--threads 1 0]
+    python benchmarks/bench_train.py [--agents 20] [--envs 4 8] [--threads 0]
                                      [--rollouts 2] [--encoder encoder.pt]
 
-PPO(ThesisPolicy) with the Table 5.1 settings (n_epochs 5, 2 minibatches, γ 0.9, λ 0.9, clip
-0.2, entropy 1e-4), ``n_steps`` 128, in one process (``num_cpus=0``). Each variant first runs
-one rollout + update as warm-up, then ``--rollouts`` timed rollouts + updates; agent-steps/s =
-timed agent steps / wall time, so it includes the env, the policy forward in the rollout, the
-encoder (WM-MAPPO) and the PPO updates. Variants: "ippo", "mappo", "wm-mappo" with the
-world-model encoder (the file given by ``--encoder``, else an untrained ``FrozenEncoder`` of
-the default ``ModelConfig``: same cost, meaningless h) and "wm-mappo" with `DownsampledMap`.
+PPO(ThesisPolicy) with the training defaults (``PPOConfig``: width 128 for IPPO/MAPPO, i.e.
+the hidden width of WM-MAPPO's 2·dim(h) layers) and the Table 5.1 settings (n_epochs 5,
+2 minibatches, γ 0.9, λ 0.9, clip 0.2, entropy 1e-4), ``n_steps`` 128, in one process
+(``num_cpus=0``). Each variant first runs one rollout + update as warm-up, then
+``--rollouts`` timed rollouts + updates; agent-steps/s = timed agent steps / wall time, so it
+includes the env, the policy forward in the rollout, the encoder (WM-MAPPO) and the PPO
+updates. Variants: "ippo", "mappo", "wm-mappo" with the world-model encoder (the file given by
+``--encoder``, else an untrained ``FrozenEncoder`` of the default ``ModelConfig``: same cost,
+meaningless h) at the precision training uses by default (``encoder_precision="auto"``:
+bfloat16 where the CPU runs it natively) and, for comparison, in float32, and "wm-mappo" with
+`DownsampledMap`.
 ``--threads 0`` keeps torch's default thread count. Prints a markdown table with the ratios
 to IPPO of the same n_envs and threads, and the split between rollout and update time.
 """
@@ -24,12 +28,15 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_ext.config import PPOConfig
 from sb3_ext.extractors import MapToLatent, extractor_kwargs
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_vec_env
+from wm_encoder.export import resolve_precision
 
 N_STEPS = 128
+WIDTH = PPOConfig().width  # the training default (capacity matched: 2·dim(h))
 TABLE_5_1 = {"n_epochs": 5, "gamma": 0.9, "gae_lambda": 0.9, "clip_range": 0.2,
              "ent_coef": 1e-4}
 
@@ -66,7 +73,7 @@ def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
     """agent-steps/s of `rollouts` PPO rollouts + updates after one warm-up."""
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
-    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim}
+    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "width": WIDTH}
     if layout == "mappo":
         kwargs["critic_slice"] = venv.slices["critic"]
     if map_to_h is not None:
@@ -88,16 +95,22 @@ def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=20)
-    parser.add_argument("--envs", type=int, nargs="+", default=[1, 4])
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 0],
+    parser.add_argument("--envs", type=int, nargs="+", default=[4, 8])
+    parser.add_argument("--threads", type=int, nargs="+", default=[0],
                         help="torch threads; 0 = torch's default")
     parser.add_argument("--rollouts", type=int, default=2)
     parser.add_argument("--encoder", default=None, help="frozen-encoder file (wm-mappo)")
     args = parser.parse_args(argv)
     default_threads = th.get_num_threads()
+    encoder = world_model_encoder(args.encoder)
+    precision = resolve_precision("auto")
     variants = [("ippo", None), ("mappo", None),
-                ("wm-mappo (FrozenEncoder)", world_model_encoder(args.encoder)),
-                ("wm-mappo (DownsampledMap)", DownsampledMap(cells=4))]
+                (f"wm-mappo (FrozenEncoder, {precision} = auto)",
+                 MapToLatent(encoder, precision=precision))]
+    if precision != "float32":
+        variants.append(("wm-mappo (FrozenEncoder, float32)",
+                         MapToLatent(encoder, precision="float32")))
+    variants.append(("wm-mappo (DownsampledMap)", DownsampledMap(cells=4)))
     print(f"N={args.agents}, n_steps={N_STEPS}, {args.rollouts} timed rollouts+updates, "
           f"Table 5.1 PPO settings, torch default threads={default_threads}\n")
     print("| variant | n_envs | torch threads | agent-steps/s | vs IPPO | rollout share |")

@@ -13,7 +13,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from sb3_ext.config import ALGOS, PPOConfig
+from sb3_ext.config import ALGOS, ENCODER_PRECISIONS, PPOConfig
 
 _DEFAULTS = PPOConfig()
 
@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="agent-steps to train for")
     parser.add_argument("--encoder", default=None,
                         help="frozen-encoder file (wm_encoder export); required for wm-mappo")
+    parser.add_argument("--encoder-precision", choices=ENCODER_PRECISIONS,
+                        default=_DEFAULTS.encoder_precision,
+                        help="frozen-encoder inference precision (auto: bfloat16 where native)")
     parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
     parser.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
     parser.add_argument("--n-envs", type=int, default=_DEFAULTS.n_envs,
@@ -53,7 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = PPOConfig(algo=args.algo, n_agents=args.agents, total_steps=args.steps,
-                           encoder_path=args.encoder, seed=args.seed, n_envs=args.n_envs,
+                           encoder_path=args.encoder,
+                           encoder_precision=args.encoder_precision, seed=args.seed,
+                           n_envs=args.n_envs,
                            num_cpus=args.num_cpus, learning_rate=args.lr,
                            checkpoint_every=args.checkpoint_every,
                            normalize_values=args.normalize_values)

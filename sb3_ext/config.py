@@ -23,6 +23,7 @@ from typing import Any
 from mapf_env.config import NavigationConfig
 
 ALGOS = ("ippo", "mappo", "wm-mappo")
+ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
 
 
 def _field(default: Any, doc: str, source: str, low: float | None = None,
@@ -50,6 +51,11 @@ class PPOConfig:
     encoder_path: str | None = _field(
         None, "Frozen-encoder file (wm_encoder.export) for 'wm-mappo'; required there and "
         "ignored by the others.", "thesis §4 (pretrained world model)")
+    encoder_precision: str = _field(
+        "auto", "Inference precision of the frozen encoder: 'auto' (bfloat16 where the CPU "
+        "runs it natively, AVX512-BF16/AMX; float32 elsewhere), 'float32' or 'bfloat16'. "
+        "bfloat16 h is within about 1% of float32 h and 2-3x faster to compute; the "
+        "precision used is stored in config.json.", "ours (speed; the thesis trains on a GPU)")
     env_options: dict = field(default_factory=dict, metadata={
         "doc": "Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
                "must be JSON data (stored in config.json).", "source": "ours"})
@@ -88,8 +94,11 @@ class PPOConfig:
     vf_coef: float = _field(0.5, "Weight of the value loss.", "SB3", 0.0)
     max_grad_norm: float = _field(0.5, "Gradient-norm clip.", "SB3", 0.0, True)
     width: int = _field(
-        64, "Trunk width of the Fig 5.2 network when there is no h (IPPO, MAPPO); with h "
-        "the width is dim(h).", "ours (= the encoder's latent_dim default 64)", 1)
+        128, "Hidden width of the Fig 5.2 trunk when there is no h (IPPO, MAPPO): fc1 maps "
+        "obs to it and fc2/fc3 keep it. With h (WM-MAPPO) fc1 maps obs to dim(h) and fc2/fc3 "
+        "are 2·dim(h) wide, so the default 128 = 2·64 gives all three variants the same hidden "
+        "width and almost the same parameter count (34,944 vs 33,984 per trunk).",
+        "ours (capacity matching; thesis: 'the same network without h')", 1)
     log_std_init: float = _field(0.0, "Initial log-std of the pre-tanh Gaussian.", "ours")
     normalize_values: bool = _field(
         False, "Wrap the env in SB3's VecNormalize(norm_obs=False, norm_reward=True): rewards "
@@ -110,6 +119,9 @@ class PPOConfig:
         _validate_types(self)
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
+        if self.encoder_precision not in ENCODER_PRECISIONS:
+            raise ValueError(f"encoder_precision must be one of {list(ENCODER_PRECISIONS)}, "
+                             f"got {self.encoder_precision!r}")
         if self.algo == "wm-mappo" and not self.encoder_path:
             raise ValueError("algo 'wm-mappo' needs encoder_path: a frozen-encoder file written "
                              "by wm_encoder.export.export_encoder (CLI: --encoder)")

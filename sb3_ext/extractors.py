@@ -59,6 +59,11 @@ class MapToLatent:
             (a ``FrozenEncoder`` already is; this makes any module safe).
         flush_denormal: run the encoder with ``torch.set_flush_denormal(True)`` (restored
             afterwards): denormal activations from sparse maps are slow on x86 CPUs.
+        precision: inference precision of an encoder that offers ``with_precision`` (the
+            ``FrozenEncoder``): "auto" (default: bfloat16 where the CPU runs it natively,
+            float32 elsewhere; ``wm_encoder.export.resolve_precision``), "float32" or
+            "bfloat16". Encoders without it compute as they do; only "auto" and "float32"
+            are accepted for them. ``precision`` then holds what is used.
 
     ``n_calls`` and ``n_maps`` count `encode_maps` calls and maps encoded by this object (a
     copy made by pickling, e.g. SuperSuit's one copy per scene, counts on its own).
@@ -66,7 +71,8 @@ class MapToLatent:
     wherever an encoder is expected; `MapToLatent.of` never wraps twice.
     """
 
-    def __init__(self, encoder: MapEncoderLike, *, flush_denormal: bool = True) -> None:
+    def __init__(self, encoder: MapEncoderLike, *, flush_denormal: bool = True,
+                 precision: str = "auto") -> None:
         if isinstance(encoder, MapToLatent | FrozenEncoderExtractor):
             raise TypeError("use MapToLatent.of(...) to reuse an existing MapToLatent")
         missing = [name for name in ("latent_dim", "map_size", "encode")
@@ -76,6 +82,8 @@ class MapToLatent:
                              "MapEncoderLike (latent_dim, map_size, encode)")
         if isinstance(encoder, nn.Module):
             freeze(encoder)
+        encoder = _with_precision(encoder, precision)
+        self.precision: str = getattr(encoder, "precision", "float32")
         self.encoder = encoder
         self.latent_dim = int(encoder.latent_dim)
         self.map_size = int(encoder.map_size)
@@ -115,6 +123,17 @@ class MapToLatent:
                 stack.enter_context(denormals_flushed())
             with th.inference_mode():
                 yield
+
+
+def _with_precision(encoder: MapEncoderLike, precision: str) -> MapEncoderLike:
+    """`encoder` computing in `precision` (see `MapToLatent`); ValueError if it cannot."""
+    if hasattr(encoder, "with_precision"):
+        return encoder.with_precision(precision)
+    if precision not in ("auto", "float32"):
+        raise ValueError(f"precision={precision!r} needs an encoder with with_precision (e.g. "
+                         f"wm_encoder.export.FrozenEncoder); {type(encoder).__name__} has "
+                         "none: use 'auto' or 'float32'")
+    return encoder
 
 
 def freeze(module: nn.Module) -> nn.Module:

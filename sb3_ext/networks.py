@@ -13,10 +13,13 @@ This is the one reading of "two more layers of the same width with a residual co
 the 2nd layer's input to before the 3rd layer's activation" used here: the skip spans both
 layers, as in a ResNet basic block. The activation is LeakyReLU (slope 0.01) by default.
 
-**Capacity matching without h** (IPPO, MAPPO): ``fc1`` maps obs to ``width`` (default 64) and
-there is nothing to concatenate, so ``fc2``/``fc3`` have width ``W`` instead of ``2W``. With
-``width = dim(h)`` the obs path of every method has the same width; pass ``width = 2 dim(h)``
-instead to give the no-h trunk the same hidden width as the post-concat layers of WM-MAPPO.
+**Capacity matching without h** (IPPO, MAPPO): ``fc1`` maps obs to ``width`` and there is
+nothing to concatenate, so ``fc2``/``fc3`` have width ``width``. The default ``width = 128 =
+2·dim(h)`` (``sb3_ext.config.PPOConfig.width``) gives the no-h trunk the hidden width of
+WM-MAPPO's post-concat layers, so the three variants differ in their input only: with the
+default 14-dim observation and dim(h) = 64 a trunk has 34,944 parameters without h and 33,984
+with it. (``width = dim(h)`` would instead match only the obs path and give IPPO/MAPPO a
+quarter of WM-MAPPO's fc2/fc3 weights, confounding "has h" with "is bigger".)
 
 :class:`ThesisExtractor` holds two such trunks, one for the actor and one for the critic, with
 no sharing (SB3's ``MlpExtractor`` contract: ``latent_dim_pi``, ``latent_dim_vf``, ``forward``,
@@ -60,7 +63,7 @@ class ThesisTrunk(nn.Module):
         self,
         obs_dim: int,
         context_dim: int = 0,
-        width: int = 64,
+        width: int = 128,
         activation_fn: type[nn.Module] = nn.LeakyReLU,
     ) -> None:
         super().__init__()
@@ -114,7 +117,7 @@ class ThesisExtractor(nn.Module):
         features_dim: int,
         obs_dim: int,
         context_dim: int = 0,
-        width: int = 64,
+        width: int = 128,
         actor_slice: FeatureSlice | slice | None = None,
         critic_slice: FeatureSlice | slice | None = None,
         activation_fn: type[nn.Module] = nn.LeakyReLU,

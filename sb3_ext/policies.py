@@ -65,7 +65,7 @@ class ThesisPolicy(ActorCriticPolicy):
         lr_schedule: Schedule,
         obs_dim: int | None = None,
         context_dim: int = 0,
-        width: int = 64,
+        width: int = 128,
         critic_slice: FeatureSlice | slice | None = None,
         log_std_init: float = 0.0,
         activation_fn: type[nn.Module] = nn.LeakyReLU,

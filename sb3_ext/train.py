@@ -79,7 +79,8 @@ def versions() -> dict[str, str]:
 
 
 def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
-    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked.
+    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked,
+    computing in the config's ``encoder_precision`` ("auto" resolved on this machine).
 
     Raises ValueError when the file is not a valid encoder (`wm_encoder.export.load_encoder`)
     or when its ``map_size`` differs from the env's ``map_resolution``.
@@ -93,7 +94,7 @@ def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
                          f"the env's map_resolution={resolution}; set env_options"
                          f"['map_resolution']={encoder.map_size} or use an encoder trained "
                          f"on {resolution}x{resolution} maps")
-    return encoder
+    return encoder.with_precision(config.encoder_precision)
 
 
 def model_timesteps(path: str | Path) -> int:
@@ -271,15 +272,17 @@ def save_vecnormalize(model: PPO, path: Path) -> Path | None:
 
 
 def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
-                  encoder_sha: str | None, resumes: list[dict]) -> None:
+                  encoder: FrozenEncoder | None, encoder_sha: str | None,
+                  resumes: list[dict]) -> None:
     data = {
         "format": RUN_FORMAT, "version": RUN_VERSION, "config": config.to_dict(),
         "versions": versions(),
         "layout": {"algo": config.algo, "observation_size": int(venv.observation_space.shape[0]),
                    "obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
                    "slices": {k: [s.start, s.stop] for k, s in venv.slices.items()}},
-        "encoder": None if encoder_sha is None else {"path": config.encoder_path,
-                                                     "sha256": encoder_sha},
+        "encoder": None if encoder is None else {"path": config.encoder_path,
+                                                 "sha256": encoder_sha,
+                                                 "precision": encoder.precision},
         "resumes": resumes,
     }
     text = json.dumps(data, indent=2) + "\n"
@@ -333,7 +336,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
             model.set_random_seed(config.seed + start_steps)
             resumes = [*resumes, {"from": str(start.relative_to(out_dir)),
                                   "num_timesteps": start_steps}]
-        _write_config(out_dir, config, venv, encoder_sha, resumes)
+        _write_config(out_dir, config, venv, encoder, encoder_sha, resumes)
         remaining = config.total_steps - model.num_timesteps
         if remaining > 0:
             extra = [AtomicCheckpointCallback(config.checkpoint_every,

@@ -23,10 +23,20 @@ An encoder file (`export_encoder`) is ``torch.save`` of a plain dict::
 
 `load_encoder` reads it with ``weights_only=True`` (never unpickling arbitrary objects) and
 checks every part against the architecture, raising `ValueError` naming the file otherwise.
+
+**Inference precision.** `encode` runs in float32 by default. ``with_precision("bfloat16")``
+gives an encoder whose `encode` runs a bfloat16, channels-last copy of the same weights (the
+float32 weights stay untouched) and returns float32 h. On CPUs with native bfloat16 (AVX512-BF16
+or AMX, where oneDNN runs it) this is 2.3× faster at batch 8 and 3.6× at batch 64 on our 2-core
+machine (``benchmarks/bench_model.py``), for h within about 1% of the float32 h (bfloat16
+keeps 8 significant bits); elsewhere bfloat16 is emulated and slower, which is what
+``resolve_precision("auto")`` decides from (`native_bfloat16`). The float32 path is the
+reference: training, probes and the latent report use it.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 from pathlib import Path
 from typing import Any
@@ -43,6 +53,27 @@ from wm_encoder.train import load_checkpoint, plain_data, safe_torch_load, torch
 ENCODER_FORMAT = "mapf-wm-encoder"
 ENCODER_VERSION = 1
 _PREFIX = "encoder."
+PRECISIONS = ("float32", "bfloat16")
+"""Inference precisions of `FrozenEncoder.encode` ("auto" resolves to one of them)."""
+
+
+def native_bfloat16() -> bool:
+    """Whether torch runs bfloat16 convolutions natively on this CPU (oneDNN: AVX512-BF16/AMX)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def resolve_precision(precision: str) -> str:
+    """One of `PRECISIONS`: `precision` itself, or for "auto" "bfloat16" where this CPU has
+    native bfloat16 (`native_bfloat16`) and "float32" elsewhere. ValueError otherwise."""
+    if precision == "auto":
+        return "bfloat16" if native_bfloat16() else "float32"
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be 'auto' or one of {list(PRECISIONS)}, "
+                         f"got {precision!r}")
+    return precision
 
 
 def _check_state_dict(path: Path, config: ModelConfig, state_dict: Any) -> dict[str, Tensor]:
@@ -74,6 +105,8 @@ class FrozenEncoder(nn.Module):
     Always in eval mode with ``requires_grad=False`` on every parameter. `train` is overridden
     to keep eval mode: Stable-Baselines3's ``policy.set_training_mode(True)`` calls
     ``module.train()`` on every submodule and would otherwise flip it.
+
+    ``precision`` is the precision `encode` computes in ("float32"; see `with_precision`).
     """
 
     def __init__(self, encoder: MapEncoder, data_summary: dict[str, Any] | None = None,
@@ -85,9 +118,27 @@ class FrozenEncoder(nn.Module):
         self.map_size: int = encoder.config.map_size
         self.data_summary: dict[str, Any] = dict(data_summary or {})
         self.train_summary: dict[str, Any] = dict(train_summary or {})
+        self.precision: str = "float32"
         for parameter in self.parameters():
             parameter.requires_grad_(False)
         super().train(False)
+
+    def with_precision(self, precision: str) -> FrozenEncoder:
+        """An encoder whose `encode` computes in `precision` ("auto" resolved by
+        `resolve_precision`): itself when it already does, else a new `FrozenEncoder` sharing
+        these float32 weights (the bfloat16 copy is made at its first `encode`)."""
+        precision = resolve_precision(precision)
+        if precision == self.precision:
+            return self
+        other = FrozenEncoder(self.encoder, self.data_summary, self.train_summary)
+        other.precision = precision
+        return other
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the bfloat16 copy (rebuilt at the next `encode`)."""
+        state = self.__dict__.copy()
+        state.pop("_bfloat16_encoder", None)
+        return state
 
     def train(self, mode: bool = True) -> FrozenEncoder:
         """Stay in eval mode whatever `mode` is (see the class docstring)."""
@@ -111,8 +162,23 @@ class FrozenEncoder(nn.Module):
         """
         maps = check_maps(maps, self.map_size, allow_single=True)
         with torch.inference_mode():
-            h = self.encoder(maps_to_tensor(maps, self.device))
+            x = maps_to_tensor(maps, self.device)
+            if self.precision == "bfloat16":
+                x = x.to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+                h = self._bfloat16_copy()(x)
+            else:
+                h = self.encoder(x)
         return h.to("cpu", torch.float32).numpy()
+
+    def _bfloat16_copy(self) -> MapEncoder:
+        """The bfloat16, channels-last copy of the weights, kept outside the module tree (a
+        plain ``__dict__`` entry: not a submodule, so not in ``state_dict`` or ``.to``)."""
+        cached = self.__dict__.get("_bfloat16_encoder")
+        if cached is None or next(cached.parameters()).device != self.device:
+            cached = copy.deepcopy(self.encoder).to(torch.bfloat16)
+            cached = cached.to(memory_format=torch.channels_last).eval()
+            self.__dict__["_bfloat16_encoder"] = cached
+        return cached
 
 
 def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLike,

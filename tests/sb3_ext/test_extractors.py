@@ -180,3 +180,21 @@ def test_saved_model_keeps_its_encoder(tmp_path: Path) -> None:
     maps = np.zeros((1, 64, 64, 3), np.uint8)
     np.testing.assert_array_equal(restored.encode_maps(maps), map_to_h.encode_maps(maps))
     venv.close()
+
+
+def test_map_to_latent_precision() -> None:
+    from wm_encoder.export import resolve_precision
+
+    encoder = FrozenEncoder(MapEncoder(SMALL))
+    assert MapToLatent(encoder).precision == resolve_precision("auto")
+    exact = MapToLatent(encoder, precision="float32")
+    assert exact.precision == "float32" and exact.encoder is encoder
+    fast = MapToLatent(encoder, precision="bfloat16")
+    maps = np.random.default_rng(0).integers(0, 256, (3, SMALL.map_size, SMALL.map_size, 3),
+                                             dtype=np.uint8)
+    reference = exact.encode_maps(maps)
+    np.testing.assert_allclose(fast.encode_maps(maps), reference,
+                               atol=0.02 * np.abs(reference).max())
+    assert MapToLatent(DownsampledMap(cells=4)).precision == "float32"
+    with pytest.raises(ValueError, match="precision='bfloat16' needs an encoder with"):
+        MapToLatent(DownsampledMap(cells=4), precision="bfloat16")

@@ -125,8 +125,12 @@ def test_wm_mappo_with_the_frozen_encoder() -> None:
     env = LayoutWrapper(_env(), "wm-mappo", encoder)
     observations, _ = env.reset(seed=4)
     assert observations["agent_0"].shape == (D + encoder.latent_dim,)
+    used = encoder.with_precision(env.map_to_h.precision)  # "auto": bfloat16 where native
     np.testing.assert_allclose(observations["agent_1"][D:],
-                               encoder.encode(env.state())[0], atol=1e-6)
+                               used.encode(env.state())[0], atol=1e-6)
+    exact = encoder.encode(env.state())[0]  # float32 reference
+    np.testing.assert_allclose(observations["agent_1"][D:], exact,
+                               atol=0.02 * np.abs(exact).max())
 
 
 def test_errors() -> None:

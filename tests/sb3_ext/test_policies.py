@@ -117,10 +117,11 @@ def test_predict_deterministic_is_tanh_of_the_mean() -> None:
 def test_orthogonal_init_and_initial_log_std() -> None:
     policy = _policy(D, log_std_init=-0.7)
     fc2 = policy.mlp_extractor.actor.fc2.weight.detach()
-    th.testing.assert_close(fc2 @ fc2.T, 2.0 * th.eye(64), atol=1e-5, rtol=0)  # gain sqrt(2)
+    width = policy.mlp_extractor.actor.out_dim
+    th.testing.assert_close(fc2 @ fc2.T, 2.0 * th.eye(width), atol=1e-5, rtol=0)  # gain sqrt(2)
     head = policy.action_net.weight.detach()
     th.testing.assert_close(head @ head.T, 1e-4 * th.eye(2), atol=1e-9, rtol=0)  # gain 0.01
-    assert th.equal(policy.mlp_extractor.critic.fc1.bias, th.zeros(64))
+    assert th.equal(policy.mlp_extractor.critic.fc1.bias, th.zeros(width))
     assert th.equal(policy.log_std_net.bias, th.full((2,), -0.7))
     std = policy.get_distribution(th.randn(32, D)).distribution.stddev
     th.testing.assert_close(
@@ -205,7 +206,7 @@ def _navigation_env(n_envs: int = 2):
     )
 
 
-def _ratio_probe_run(log_std_init: float, mean_bias: float) -> RatioProbePPO:
+def _ratio_probe_run(log_std_init: float, mean_bias: float, **policy_kwargs) -> RatioProbePPO:
     """Thesis PPO settings (5 epochs, 2 minibatches), 4 updates on mapf_env with 1 agent."""
     model = RatioProbePPO(
         ThesisPolicy,
@@ -217,7 +218,7 @@ def _ratio_probe_run(log_std_init: float, mean_bias: float) -> RatioProbePPO:
         gae_lambda=0.9,
         ent_coef=1e-4,
         learning_rate=1e-3,
-        policy_kwargs={"log_std_init": log_std_init},
+        policy_kwargs={"log_std_init": log_std_init, **policy_kwargs},
         seed=0,
     )
     with th.no_grad():
@@ -248,7 +249,11 @@ def test_ppo_log_prob_stays_consistent_with_a_tiny_std_at_saturation() -> None:
     """std = exp(-5) with the mean at the edge of float32 tanh: the log-prob is very steep in
     the mean, so float32 rounding of a different batch shape moves the ratio by ~1e-3; the
     log-prob formula itself still reproduces the rollout's values bitwise (checked inside)."""
-    model = _ratio_probe_run(log_std_init=-5.0, mean_bias=8.0)
+    # width 64: at the default 128 these adversarial settings (lr 1e-3, means pinned at the
+    # tanh edge, std exp(-5)) make a later update overflow PPO's ratio exp(log_prob -
+    # old_log_prob) to inf and the weights to NaN: a divergence of the optimisation after the
+    # probed first minibatch, not a log-prob mismatch (which this test is about)
+    model = _ratio_probe_run(log_std_init=-5.0, mean_bias=8.0, width=64)
     assert min(model.saturated_fraction) >= 0.9
     assert max(model.first_minibatch_ratio_deviation) < 0.05
 

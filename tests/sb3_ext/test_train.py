@@ -80,6 +80,9 @@ def test_each_variant_trains_saves_loads_and_predicts(algo: str, runs: dict[str,
     run = read_run(path.parent)
     assert run["config"].algo == algo and run["versions"]["stable_baselines3"]
     assert (run["encoder"] is None) == (algo != "wm-mappo")
+    if algo == "wm-mappo":  # the precision "auto" resolved to on this machine is recorded
+        from wm_encoder.export import resolve_precision
+        assert run["encoder"]["precision"] == resolve_precision("auto")
     assert run["layout"]["context_dim"] == (TINY.latent_dim if algo == "wm-mappo" else 0)
     model = PPO.load(path, device="cpu")
     observations = _obs_batch(algo, encoder_file)
@@ -137,6 +140,7 @@ def test_resume_with_value_normalization(tmp_path: Path) -> None:
     ({"env_options": {"n_agents": 3}}, "n_agents"),
     ({"clip_range_vf": float("nan")}, "clip_range_vf"),
     ({"encoder_path": 3}, "encoder_path"),
+    ({"encoder_precision": "float16"}, r"encoder_precision must be one of \['auto'"),
 ])
 def test_bad_config_is_refused(changes: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):

@@ -97,6 +97,32 @@ def test_frozen_encoder_stays_frozen(trained: tuple[Path, Path]) -> None:
     assert all(p.grad is None for p in frozen.parameters())
 
 
+def test_bfloat16_precision_is_close_and_leaves_the_float32_weights(
+        trained: tuple[Path, Path]) -> None:
+    import pickle
+
+    from wm_encoder.export import native_bfloat16, resolve_precision
+
+    frozen = load_encoder(trained[1])
+    before = {k: v.clone() for k, v in frozen.state_dict().items()}
+    assert frozen.precision == "float32" and frozen.with_precision("float32") is frozen
+    fast = frozen.with_precision("bfloat16")
+    assert fast.precision == "bfloat16" and fast.encoder is frozen.encoder
+    exact, approx = frozen.encode(MAPS), fast.encode(MAPS)
+    assert approx.dtype == np.float32 and approx.shape == exact.shape
+    assert not np.array_equal(approx, exact)  # it really computes in bfloat16
+    np.testing.assert_allclose(approx, exact, atol=0.02 * np.abs(exact).max())
+    assert all(torch.equal(before[k], v) and v.dtype == torch.float32
+               for k, v in fast.state_dict().items())  # the copy is not in the state dict
+    assert set(fast.state_dict()) == set(before)
+    clone = pickle.loads(pickle.dumps(fast))  # pickled without its bfloat16 copy
+    assert "_bfloat16_encoder" not in clone.__dict__
+    np.testing.assert_array_equal(clone.encode(MAPS), approx)
+    assert resolve_precision("auto") == ("bfloat16" if native_bfloat16() else "float32")
+    with pytest.raises(ValueError, match=r"precision must be 'auto' or one of"):
+        frozen.with_precision("float16")
+
+
 def test_load_leaves_the_global_rng_alone(trained: tuple[Path, Path]) -> None:
     before = torch.get_rng_state()
     load_encoder(trained[1])
