@@ -96,13 +96,47 @@ class ActorPolicy:
         h = self.map_to_h.encode_maps(np.asarray(state_map)[None])
         return np.concatenate([local, np.broadcast_to(h, (len(local), h.shape[1]))], axis=1)
 
+    @property
+    def input_dim(self) -> int:
+        """Width of the actor's input: obs_dim + context_dim (the ``[local | h]`` row)."""
+        return self.obs_dim + self.context_dim
+
     def __call__(self, observations: np.ndarray, state_map: np.ndarray | None = None
                  ) -> np.ndarray:
         """(N, action_dim) float32 deterministic actions tanh(mean) of the actor."""
-        x = th.as_tensor(self.actor_input(observations, state_map), device=self.policy.device)
+        return self.act_inputs(self.actor_input(observations, state_map))
+
+    def act_inputs(self, inputs: np.ndarray, *, float64: bool = False) -> np.ndarray:
+        """(M, action_dim) float32 tanh(mean) for precomputed actor inputs (M, `input_dim`).
+
+        The rows may come from many scenes (``[local | h]`` rows built by the caller, e.g.
+        one forward for all agents of B scenes). In float32 a row's action can change by
+        about 1e-7 with the number of rows, because the CPU matmul kernels change with it.
+        ``float64=True`` runs the same weights in double precision (cast on every call, so
+        the policy itself is never modified) and rounds to float32 once at the end: a row's
+        action then no longer depends on the other rows, except in the rare case where the
+        double result sits within rounding of a float32 boundary.
+        """
+        inputs = np.asarray(inputs)
+        if inputs.ndim != 2 or inputs.shape[1] != self.input_dim:
+            raise ValueError(f"inputs must be (M, {self.input_dim}) actor inputs, got "
+                             f"{inputs.shape}")
+        dtype = th.float64 if float64 else th.float32
+        x = th.as_tensor(inputs, dtype=dtype, device=self.policy.device)
         with th.no_grad():
-            mean = self.policy.action_net(self.policy.mlp_extractor.forward_actor(x))
-        return th.tanh(mean).cpu().numpy()
+            if float64:  # forward_actor is the actor trunk on columns [0, input_dim) (checked)
+                trunk, head = self.policy.mlp_extractor.actor, self.policy.action_net
+                mean = _call_as(head, _call_as(trunk, x, dtype), dtype)
+            else:
+                mean = self.policy.action_net(self.policy.mlp_extractor.forward_actor(x))
+        return th.tanh(mean).to(th.float32).cpu().numpy()
+
+
+def _call_as(module: th.nn.Module, x: th.Tensor, dtype: th.dtype) -> th.Tensor:
+    """``module(x)`` with its floating parameters and buffers cast to `dtype` (not in place)."""
+    tensors = {name: t.to(dtype) if t.is_floating_point() else t
+               for name, t in (*module.named_parameters(), *module.named_buffers())}
+    return th.func.functional_call(module, tensors, (x,))
 
 
 def actor_policy(model: BaseAlgorithm | ThesisPolicy, layout: str,

@@ -1,0 +1,118 @@
+"""The named budgets of the thesis experiment: how much of everything `pipeline` runs.
+
+One frozen dataclass, `Budget`, holds every scale knob of the pipeline, so that the three
+presets differ in numbers only and a results file can record exactly what was run:
+
+| budget | for | world model | policies (N = train_agents) | sweep |
+|---|---|---|---|---|
+| ``smoke`` | the CI test, about a minute | 128 maps, 8 steps | N = 4, 2 rollouts | N = 4, 8 × 4 |
+| ``cpu`` | ~1 h on 2 cores | 24,576 maps, 1,500 steps | N = 20, 1.5 M, 2 seeds | 20…100 × 32 |
+| ``full`` | thesis scale | 1,032,192 maps, 100 k steps | N = 20, 20 M, 5 seeds | 20…100 × 128 |
+
+Thesis references: policies are trained on 20 agents and tested on 20…100 agents over 128
+unseen episodes (§5.3); the Fig 5.3 analogue trains on 20/40/60/80/100 agents
+(``return_agents``); the world-model data are random-policy rollouts of N = 2..64 (§3.2);
+the autoencoder trains for about 100 k steps (§4.3). The ``cpu`` numbers are ours, sized so
+that the whole pipeline fits an hour here (measured stage times are in the README).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from wm_encoder.config import COLLECT_PRESETS, CollectConfig
+
+ALGOS = ("ippo", "mappo", "wm-mappo")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """The scale of one experiment run (see the module table). Validated on construction."""
+
+    name: str
+    collect: CollectConfig = field(metadata={"doc": "World-model data: random-policy rollouts."})
+    autoencoder_steps: int = field(metadata={"doc": "Autoencoder optimizer steps (each)."})
+    autoencoder_batch: int = field(metadata={"doc": "Maps per autoencoder step."})
+    train_agents: int = field(metadata={"doc": "N the swept policies are trained on (20)."})
+    ppo_steps: int = field(metadata={"doc": "Agent-steps per policy trained on train_agents."})
+    seeds: tuple[int, ...] = field(metadata={"doc": "Training seeds of the swept policies."})
+    eval_agents: tuple[int, ...] = field(metadata={"doc": "N of the generalization sweep."})
+    eval_episodes: int = field(metadata={"doc": "Episodes per N and controller."})
+    return_agents: tuple[int, ...] = field(
+        metadata={"doc": "Fig 5.3 analogue: train at each N and evaluate at the same N "
+                         "(empty: skip). train_agents reuses the swept policy."})
+    return_ppo_steps: int = field(metadata={"doc": "Agent-steps per Fig 5.3 policy."})
+    return_seeds: tuple[int, ...] = field(metadata={"doc": "Training seeds of Fig 5.3."})
+    n_envs: int = field(default=8, metadata={"doc": "Scenes per PPO vec env."})
+    ablations: bool = field(
+        default=True, metadata={"doc": "Evaluate WM-MAPPO with h = 0, with a shuffled scene's "
+                                       "h, and trained on the no-skip encoder."})
+    env_options: dict = field(default_factory=dict,
+                              metadata={"doc": "mapf_env options of every stage."})
+
+    def __post_init__(self) -> None:
+        positive = ("autoencoder_steps", "autoencoder_batch", "train_agents", "ppo_steps",
+                    "eval_episodes", "return_ppo_steps", "n_envs")
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        for name in ("seeds", "eval_agents", "return_agents", "return_seeds"):
+            value = getattr(self, name)
+            if not isinstance(value, tuple) or not all(
+                    isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
+                raise ValueError(f"{name} must be a tuple of ints >= 0, got {value!r}")
+            if len(set(value)) != len(value):
+                raise ValueError(f"{name} holds duplicates: {value!r}")
+        if not self.seeds or not self.eval_agents:
+            raise ValueError("seeds and eval_agents must not be empty")
+        if self.return_agents and not self.return_seeds:
+            raise ValueError("return_agents needs at least one return_seeds entry")
+        if self.ablations and len(self.seeds) < 1:
+            raise ValueError("ablations need at least one training seed")
+        if not isinstance(self.collect, CollectConfig):
+            raise ValueError(f"collect must be a CollectConfig, got {type(self.collect)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data (stored in the experiment folder's budget.json)."""
+        data = dataclasses.asdict(self)
+        data["collect"] = self.collect.to_dict()
+        return data
+
+
+BUDGETS: dict[str, Budget] = {
+    "smoke": Budget(
+        name="smoke",
+        collect=CollectConfig(agent_counts=(2, 4), episodes_per_count=4, steps_per_episode=16,
+                              episodes_per_shard=2),
+        autoencoder_steps=8, autoencoder_batch=16,
+        train_agents=4, ppo_steps=2 * 128 * 2 * 4, seeds=(0,),
+        eval_agents=(4, 8), eval_episodes=4,
+        return_agents=(4, 6), return_ppo_steps=128 * 2 * 6, return_seeds=(0,), n_envs=2),
+    "cpu": Budget(
+        name="cpu",
+        collect=CollectConfig(agent_counts=(2, 4, 8, 16, 24, 32, 48, 64),
+                              episodes_per_count=24, steps_per_episode=128,
+                              episodes_per_shard=8),
+        autoencoder_steps=1500, autoencoder_batch=64,
+        train_agents=20, ppo_steps=1_500_000, seeds=(0, 1),
+        eval_agents=(20, 40, 60, 80, 100), eval_episodes=32,
+        return_agents=(20, 40, 60, 80, 100), return_ppo_steps=600_000, return_seeds=(0,)),
+    "full": Budget(
+        name="full",
+        collect=COLLECT_PRESETS["thesis"],
+        autoencoder_steps=100_000, autoencoder_batch=64,
+        train_agents=20, ppo_steps=20_000_000, seeds=(0, 1, 2, 3, 4),
+        eval_agents=(20, 40, 60, 80, 100), eval_episodes=128,
+        return_agents=(20, 40, 60, 80, 100), return_ppo_steps=20_000_000,
+        return_seeds=(0, 1, 2)),
+}
+
+
+def budget(name: str) -> Budget:
+    """The preset `name` ("smoke", "cpu" or "full"); ValueError listing them otherwise."""
+    if name not in BUDGETS:
+        raise ValueError(f"unknown budget {name!r}; choose one of {list(BUDGETS)}")
+    return BUDGETS[name]

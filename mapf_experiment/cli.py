@@ -1,0 +1,136 @@
+"""Command lines: ``mapf-eval`` (one controller's sweep) and ``mapf-experiment`` (the pipeline).
+
+    mapf-eval runs/wm --agents 20 40 60 80 100 --episodes 128 --out eval/wm
+    mapf-eval heuristic --out eval/heuristic
+    mapf-eval runs/wm --h-mode zeros --out eval/wm-zeros          # world-model ablation
+    mapf-experiment --budget cpu --out experiments/cpu             # resumable
+
+``mapf-eval`` writes ``rows.csv`` and ``rows.json`` (one row per episode), ``summary.csv`` /
+``summary.json`` (per N: mean and 95% interval of every metric across episodes) and
+``summary.md`` (the markdown table, also printed). Bad input (an unknown model file, a model
+whose layout does not fit the env options, an N that cannot be spawned) is reported before any
+episode runs, with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from mapf_experiment.budgets import BUDGETS
+from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
+
+
+def _env_options(pairs: Sequence[str]) -> dict:
+    """``key=value`` pairs (values parsed as JSON when they can be) → env options."""
+    import json
+
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env-option must be key=value, got {pair!r}")
+        try:
+            options[key] = json.loads(value)
+        except ValueError:
+            options[key] = value
+    return options
+
+
+def eval_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mapf-eval``."""
+    parser = argparse.ArgumentParser(
+        prog="mapf-eval", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Evaluate a trained run, the heuristic controller or random actions on "
+                    "several numbers of agents (deterministic actions, unseen seeds).")
+    parser.add_argument("controller",
+                        help="'heuristic', 'random', or a run folder / model zip of mapf-train")
+    parser.add_argument("--agents", type=int, nargs="+", default=list(AGENT_COUNTS),
+                        help="numbers of agents")
+    parser.add_argument("--episodes", type=int, default=128, help="episodes per N")
+    parser.add_argument("--seed", type=int, default=EVAL_SEED,
+                        help="base evaluation seed (keep the default: disjoint from training)")
+    parser.add_argument("--h-mode", choices=("real", "zeros", "shuffled"), default="real",
+                        help="wm-mappo ablations: h of the scene, zeros, or another scene's")
+    parser.add_argument("--batch-scenes", type=int, default=8,
+                        help="episodes played in lockstep (speed only)")
+    parser.add_argument("--videos", type=int, nargs="*", default=[],
+                        help="episode indices to record as videos (for every N)")
+    parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="mapf_env option, e.g. max_cycles=200 (repeatable)")
+    parser.add_argument("--encoder", default=None,
+                        help="encoder file instead of the one stored with a wm-mappo run")
+    parser.add_argument("--name", default=None, help="controller name in the results")
+    parser.add_argument("--out", required=True, help="output folder")
+    return parser
+
+
+def eval_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``mapf-eval``; returns the exit status."""
+    args = eval_parser().parse_args(argv)
+    try:
+        result = evaluate_to_folder(args)
+    except ValueError as error:
+        print(f"mapf-eval: error: {error}", file=sys.stderr)
+        return 2
+    print(result)
+    return 0
+
+
+def evaluate_to_folder(args: argparse.Namespace) -> str:
+    """Run the sweep of `args` and write its files; the markdown summary."""
+    from mapf_experiment.controllers import controller_from_spec
+    from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
+    from mapf_experiment.stats import summarize
+    from mapf_experiment.sweep import evaluate_sweep
+
+    options = _env_options(args.env_option)
+    controller = controller_from_spec(args.controller, h_mode=args.h_mode, name=args.name,
+                                      env_options=options, encoder_path=args.encoder)
+    out = Path(args.out)
+    rows = evaluate_sweep(controller, args.agents, args.episodes, seed=args.seed,
+                          env_options=options, batch_scenes=args.batch_scenes,
+                          video_dir=out / "videos" if args.videos else None,
+                          video_episodes=args.videos)
+    summary = summarize(rows)
+    write_csv(out / "rows.csv", rows)
+    write_json(out / "rows.json", rows)
+    write_csv(out / "summary.csv", summary)
+    write_json(out / "summary.json", summary)
+    table = markdown_table(summary)
+    write_text(out / "summary.md", table + "\n")
+    return table
+
+
+def experiment_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mapf-experiment``."""
+    parser = argparse.ArgumentParser(
+        prog="mapf-experiment", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="The thesis experiment end to end (world model, IPPO/MAPPO/WM-MAPPO, "
+                    "generalization sweep, ablations, figures); re-running skips finished "
+                    "stages.")
+    parser.add_argument("--budget", choices=list(BUDGETS), default="smoke",
+                        help="smoke: minutes (CI); cpu: about an hour here; full: thesis scale")
+    parser.add_argument("--out", required=True, help="experiment folder")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return parser
+
+
+def experiment_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``mapf-experiment``; returns the exit status."""
+    args = experiment_parser().parse_args(argv)
+    from mapf_experiment.pipeline import run_experiment
+
+    try:
+        results = run_experiment(args.budget, args.out, progress=not args.no_progress)
+    except ValueError as error:
+        print(f"mapf-experiment: error: {error}", file=sys.stderr)
+        return 2
+    print(f"results written to {results}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(experiment_main())

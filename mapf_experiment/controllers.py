@@ -1,0 +1,344 @@
+"""Who acts in an evaluation: random forces, the heuristic, or a trained actor, for B scenes.
+
+`mapf_experiment.sweep` plays B scenes (episodes) in lockstep so that a trained actor and the
+world model's encoder run once per step for all of them. A `Controller` therefore acts for a
+whole batch of scenes at once:
+
+- ``start(episode_seeds)`` announces a new batch of B = ``len(episode_seeds)`` episodes
+  (scene k plays the episode of ``episode_seeds[k]``);
+- ``act(observations, maps)`` takes, for every scene k of the batch, its (N, D) local
+  observations, or None once scene k's episode is over (it is no longer stepped), and, when
+  ``needs_maps``, the (B, S, S, 3) uint8 global maps of all B scenes (``env.state()``; a
+  finished scene keeps its final map). It returns one (N, 2) action array in [-1, 1] per
+  scene, None for the finished ones;
+- ``check_env(env)`` raises ValueError when the controller cannot act in that env (another
+  LIDAR, another observation size or map size), before any episode is played.
+
+Implementations: `RandomController`, `HeuristicController`, `TrainedController` (with the
+world-model ablations "zeros" and "shuffled"), and `controller_from_spec` to pick one by name
+or by run folder.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from mapf_env.config import NavigationConfig
+from mapf_env.heuristic import HeuristicController as _Heuristic
+from mapf_env.navigation import NavigationEnv
+
+if TYPE_CHECKING:  # trained actors need the rl extra; random and heuristic need mapf_env only
+    from sb3_ext.config import PPOConfig
+    from sb3_ext.evaluate import ActorPolicy
+
+H_MODES = ("real", "zeros", "shuffled")
+
+Actions = list[np.ndarray | None]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """Acts for every robot of B scenes at once (see the module docstring)."""
+
+    name: str
+    needs_maps: bool  # True: act() needs the scenes' global maps
+
+    def check_env(self, env: NavigationEnv) -> None:
+        """ValueError if this controller cannot act in `env` (called before any episode)."""
+        ...
+
+    def start(self, episode_seeds: Sequence[int]) -> None:
+        """A new batch of B = len(episode_seeds) episodes; scene k plays episode_seeds[k]."""
+        ...
+
+    def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None
+            ) -> Actions:
+        """One (N, 2) action array per scene (None where the observation is None)."""
+        ...
+
+
+def _active(observations: Sequence[np.ndarray | None]) -> list[int]:
+    """Indices of the scenes still playing (observation not None)."""
+    return [k for k, obs in enumerate(observations) if obs is not None]
+
+
+def _scatter(n_scenes: int, active: list[int], blocks: Sequence[np.ndarray]) -> Actions:
+    """A per-scene list with `blocks` at the `active` positions and None elsewhere."""
+    out: Actions = [None] * n_scenes
+    for k, block in zip(active, blocks, strict=True):
+        out[k] = block
+    return out
+
+
+def _split_rows(rows: np.ndarray, counts: Sequence[int]) -> list[np.ndarray]:
+    """`rows` cut into consecutive blocks of `counts` rows."""
+    return np.split(rows, np.cumsum(counts)[:-1])
+
+
+def _checked_name(name: str) -> str:
+    """`name` if it is a non-empty str (it labels rows and video files)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name must be a non-empty str, got {name!r}")
+    return name
+
+
+def _check_batch(name: str, observations: Sequence[np.ndarray | None], n_scenes: int) -> None:
+    if n_scenes == 0:
+        raise RuntimeError(f"controller {name!r}: call start(episode_seeds) before act()")
+    if len(observations) != n_scenes:
+        raise ValueError(f"controller {name!r}: observations must hold one entry per scene "
+                         f"of the batch ({n_scenes}), got {len(observations)}")
+
+
+class RandomController:
+    """Uniform random forces in [-1, 1]^2, one generator per episode.
+
+    Scene k's actions come from ``np.random.default_rng(episode_seeds[k])``, drawn exactly as
+    ``mapf_env.rollout.random_policy`` draws them (one ``uniform(-1, 1, (N, 2))`` per step),
+    so an episode is the same whatever the batch it is played in, and equals
+    ``run_episode(env, random_policy(np.random.default_rng(seed)), seed)``. The actions are
+    those float64 draws unchanged (a float32 cast would change the episode).
+    """
+
+    needs_maps = False
+
+    def __init__(self, name: str = "random") -> None:
+        self.name = _checked_name(name)
+        self._rngs: list[np.random.Generator] = []
+
+    def check_env(self, env: NavigationEnv) -> None:
+        """Random forces act in any env."""
+
+    def start(self, episode_seeds: Sequence[int]) -> None:
+        """One fresh generator per episode, seeded with its episode seed."""
+        self._rngs = [np.random.default_rng(int(seed)) for seed in episode_seeds]
+
+    def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
+            ) -> Actions:
+        """(N, 2) float64 uniform forces for every playing scene."""
+        _check_batch(self.name, observations, len(self._rngs))
+        return [None if obs is None else rng.uniform(-1.0, 1.0, size=(len(obs), 2))
+                for rng, obs in zip(self._rngs, observations, strict=True)]
+
+
+class HeuristicController:
+    """`mapf_env.heuristic.HeuristicController` (goal attraction + LIDAR repulsion) on B scenes.
+
+    Args:
+        config_or_options: the `NavigationConfig` of the envs it will act in, or their
+            ``parallel_env`` options (a dict; ``n_agents`` and ``render_mode`` are ignored).
+            Only the LIDAR (``n_lidar_rays``, ``lidar_range``) matters; `check_env` refuses an
+            env with another LIDAR.
+        name: the controller's name in the results.
+        gain, repulsion: the heuristic's parameters.
+
+    All playing scenes' observations go through one ``act_batch`` call per step; the
+    heuristic is row-wise, so a scene's actions do not depend on the other scenes.
+    """
+
+    needs_maps = False
+
+    def __init__(self, config_or_options: NavigationConfig | Mapping[str, Any] | None = None,
+                 name: str = "heuristic", *, gain: float = 8.0, repulsion: float = 1.0) -> None:
+        self.config = _navigation_config(config_or_options)
+        self.name = _checked_name(name)
+        self.heuristic = _Heuristic(self.config, gain=gain, repulsion=repulsion)
+        self._n_scenes = 0
+
+    def check_env(self, env: NavigationEnv) -> None:
+        """ValueError if `env`'s LIDAR differs from the one the heuristic reads."""
+        mine = (self.config.n_lidar_rays, self.config.lidar_range)
+        theirs = (env.config.n_lidar_rays, env.config.lidar_range)
+        if mine != theirs:
+            raise ValueError(f"controller {self.name!r} reads n_lidar_rays, lidar_range = "
+                             f"{mine}, the env has {theirs}: build it from the env's options")
+
+    def start(self, episode_seeds: Sequence[int]) -> None:
+        """The heuristic is deterministic: only the batch size is kept."""
+        self._n_scenes = len(episode_seeds)
+
+    def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
+            ) -> Actions:
+        """(N, 2) float32 heuristic forces for every playing scene (one act_batch call)."""
+        _check_batch(self.name, observations, self._n_scenes)
+        active = _active(observations)
+        if not active:
+            return [None] * len(observations)
+        blocks = [observations[k] for k in active]
+        actions = self.heuristic.act_batch(np.concatenate(blocks))
+        return _scatter(len(observations), active,
+                        _split_rows(actions, [len(b) for b in blocks]))
+
+
+def _navigation_config(config_or_options: NavigationConfig | Mapping[str, Any] | None
+                       ) -> NavigationConfig:
+    if isinstance(config_or_options, NavigationConfig):
+        return config_or_options
+    if config_or_options is None:
+        return NavigationConfig()
+    if not isinstance(config_or_options, Mapping):
+        raise ValueError(f"config_or_options must be a NavigationConfig or a dict of env "
+                         f"options, got {type(config_or_options).__name__}")
+    options = {k: v for k, v in config_or_options.items()
+               if k not in ("n_agents", "render_mode")}
+    return NavigationConfig.from_options(**options)
+
+
+class TrainedController:
+    """A trained actor (`sb3_ext.evaluate.ActorPolicy`) on B scenes, with world-model ablations.
+
+    Args:
+        actor: the deterministic actor (e.g. ``sb3_ext.loading.load_actor(run).actor``).
+        name: the controller's name in the results.
+        h_mode: what a "wm-mappo" actor gets as h (the ablations of the world model):
+            "real": h of the scene's own current map; "zeros": h = 0, no encoder call;
+            "shuffled": scene k gets the h of scene (k + 1) mod B's current map (a real scene
+            of the same distribution, just not its own; needs B >= 2). IPPO and MAPPO
+            actors have no h and accept only "real".
+        run_config: the `sb3_ext.config.PPOConfig` the actor was trained with, if known:
+            `mapf_experiment.sweep.evaluate_sweep` then checks that its evaluation seeds are
+            disjoint from the run's training seeds (`mapf_experiment.sweep.check_disjoint`).
+        resumed_steps: the step counts the run was resumed from (config.json's "resumes"),
+            which shift its training seeds.
+        float64: run the actor in double precision, rounding to float32 at the end
+            (`ActorPolicy.act_inputs`), so that a scene's actions do not depend on how many
+            scenes share the forward; False gives the plain float32 forward of training.
+
+    Per step: one encoder call (`MapToLatent.encode_maps`) on the maps the playing scenes
+    need, one actor forward on all their agents' ``[local | h]`` rows; the actions are the
+    deterministic ``tanh(mean)``. In "real" and "zeros" modes a scene's actions depend only on
+    that scene (up to the encoder's float rounding across batch sizes, about 1e-7, in "real").
+    """
+
+    def __init__(self, actor: ActorPolicy, name: str, h_mode: str = "real", *,
+                 run_config: PPOConfig | None = None, resumed_steps: Sequence[int] = (),
+                 float64: bool = True) -> None:
+        from sb3_ext.evaluate import ActorPolicy  # the rl extra, needed by any trained actor
+
+        if not isinstance(actor, ActorPolicy):
+            raise ValueError(f"actor must be an sb3_ext.evaluate.ActorPolicy (e.g. "
+                             f"sb3_ext.loading.load_actor(run).actor), got "
+                             f"{type(actor).__name__}")
+        if h_mode not in H_MODES:
+            raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
+        if h_mode != "real" and actor.map_to_h is None:
+            raise ValueError(f"h_mode={h_mode!r} ablates the world model's h and needs a "
+                             f"'wm-mappo' actor; this one is {actor.layout!r} (use 'real')")
+        self.actor = actor
+        self.name = _checked_name(name)
+        self.h_mode = h_mode
+        self.run_config = run_config
+        self.resumed_steps = tuple(int(steps) for steps in resumed_steps)
+        self.float64 = float64
+        self.needs_maps = actor.map_to_h is not None and h_mode != "zeros"
+        self._n_scenes = 0
+
+    @property
+    def layout(self) -> str:
+        """The actor's layout: "ippo", "mappo" or "wm-mappo"."""
+        return self.actor.layout
+
+    def check_env(self, env: NavigationEnv) -> None:
+        """ValueError if `env`'s observation size or map size differs from the actor's."""
+        size = int(env.observation_space(env.possible_agents[0]).shape[0])
+        if size != self.actor.obs_dim:
+            raise ValueError(f"controller {self.name!r} was trained on local observations of "
+                             f"size obs_dim={self.actor.obs_dim}, the env's have size {size}: "
+                             "use the env options it was trained with (n_lidar_rays, "
+                             "observe_velocity)")
+        map_to_h = self.actor.map_to_h
+        if map_to_h is not None and map_to_h.map_size != env.state_space.shape[0]:
+            raise ValueError(f"controller {self.name!r}: encoder map_size={map_to_h.map_size}"
+                             f" does not match the env's map size {env.state_space.shape[0]} "
+                             "(env option map_resolution)")
+
+    def start(self, episode_seeds: Sequence[int]) -> None:
+        """A new batch; "shuffled" needs at least two scenes to take h from another one."""
+        if self.h_mode == "shuffled" and len(episode_seeds) < 2:
+            raise ValueError(f"h_mode='shuffled' needs batches of >= 2 scenes (scene k takes "
+                             f"the h of scene k + 1), got {len(episode_seeds)}")
+        self._n_scenes = len(episode_seeds)
+
+    def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
+            ) -> Actions:
+        """(N, 2) float32 ``tanh(mean)`` for every playing scene: one encoder call (when h
+        is needed), one actor forward for all of them."""
+        _check_batch(self.name, observations, self._n_scenes)
+        active = _active(observations)
+        if not active:
+            return [None] * len(observations)
+        local = [self._local(observations[k]) for k in active]
+        counts = [len(block) for block in local]
+        inputs = np.concatenate(local)
+        if self.actor.map_to_h is not None:
+            h = np.repeat(self._latents(active, maps), counts, axis=0)
+            inputs = np.concatenate([inputs, h], axis=1)
+        actions = self.actor.act_inputs(inputs, float64=self.float64)
+        return _scatter(len(observations), active, _split_rows(actions, counts))
+
+    def _local(self, observations: np.ndarray) -> np.ndarray:
+        observations = np.asarray(observations, dtype=np.float32)
+        if observations.ndim != 2 or observations.shape[1] != self.actor.obs_dim:
+            raise ValueError(f"controller {self.name!r}: each scene's observations must be "
+                             f"(N, {self.actor.obs_dim}), got {observations.shape}")
+        return observations
+
+    def _latents(self, active: list[int], maps: np.ndarray | None) -> np.ndarray:
+        """h (len(active), latent_dim) of the playing scenes, by `h_mode`."""
+        map_to_h = self.actor.map_to_h
+        if self.h_mode == "zeros":
+            return np.zeros((len(active), map_to_h.latent_dim), np.float32)
+        if maps is None or len(maps) != self._n_scenes:
+            raise ValueError(f"controller {self.name!r} needs the (B={self._n_scenes}, S, S, 3)"
+                             " maps of all scenes of the batch")
+        sources = np.asarray(active)
+        if self.h_mode == "shuffled":
+            sources = (sources + 1) % self._n_scenes
+        return map_to_h.encode_maps(np.asarray(maps)[sources])
+
+
+def default_trained_name(layout: str, h_mode: str = "real") -> str:
+    """The name `controller_from_spec` gives a trained actor: its layout (+ "-<h_mode>")."""
+    return layout if h_mode == "real" else f"{layout}-{h_mode}"
+
+
+def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
+                         name: str | None = None,
+                         env_options: dict[str, Any] | None = None,
+                         encoder_path: str | os.PathLike | None = None,
+                         device: str = "cpu") -> Controller:
+    """The controller that `spec` names.
+
+    Args:
+        spec: "random", "heuristic", or the path of a run folder / model zip of
+            `sb3_ext.train` (loaded without unpickling by `sb3_ext.loading.load_actor`).
+        h_mode: "real", "zeros" or "shuffled" ("wm-mappo" runs only; see `TrainedController`).
+        name: the name in the results; default "random", "heuristic", or the run's layout
+            (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").
+        env_options: the evaluation's env options, which the heuristic reads its LIDAR from.
+        encoder_path, device: passed to `load_actor`.
+    """
+    if h_mode not in H_MODES:
+        raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
+    if spec in ("random", "heuristic"):
+        if h_mode != "real":
+            raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' runs only, not to "
+                             f"{spec!r}")
+        if spec == "random":
+            return RandomController(name or "random")
+        return HeuristicController(env_options or {}, name or "heuristic")
+    from sb3_ext.loading import load_actor  # needs the rl extra (torch, SB3)
+
+    path = Path(spec)
+    if not path.exists():
+        raise ValueError(f"controller spec {str(spec)!r} is neither 'random', 'heuristic' nor "
+                         "an existing run folder or model zip")
+    loaded = load_actor(path, encoder_path=encoder_path, device=device)
+    resumed = [int(resume["num_timesteps"]) for resume in loaded.run.get("resumes", [])]
+    return TrainedController(loaded.actor, name or default_trained_name(loaded.layout, h_mode),
+                             h_mode, run_config=loaded.config, resumed_steps=resumed)

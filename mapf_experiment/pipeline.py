@@ -1,0 +1,308 @@
+"""The thesis experiment end to end, resumable: world model → policies → sweep → results.
+
+`run_experiment` runs these stages into one folder, skipping whatever a previous run of the
+same budget already finished (every file is written atomically, so an interrupted stage is
+simply redone or, for the resumable trainers, continued)::
+
+    out/budget.json                          the Budget (a different one refuses to resume)
+    out/world_model/data/                    wm_encoder.collect: random-policy maps (§3.2)
+    out/world_model/ae_skip/, ae_noskip/     wm_encoder.train: the autoencoders (§4)
+    out/world_model/encoder_skip.pt, ...     wm_encoder.export: the frozen encoders
+    out/runs/<algo>_n<N>_seed<s>/            sb3_ext.train: the swept policies (N = 20)
+    out/return_runs/<algo>_n<N>_seed<s>/     sb3_ext.train: the Fig 5.3 policies, one per N
+    out/eval/sweep/<controller>_seed<s>.json per-episode rows of the generalization sweep
+    out/eval/return/<algo>_n<N>_seed<s>.json per-episode rows of each Fig 5.3 policy at its N
+    out/videos/                              episode 0 of each main variant at every N
+    out/results/                             rows (CSV), summaries (CSV/JSON), figures (PNG)
+    out/results.md                           tables, figures, the configuration and seeds
+    out/timings.json                         wall time of every stage (0 when skipped)
+
+**What is compared.** Swept controllers, each evaluated on ``eval_agents`` over
+``eval_episodes`` episodes per N with deterministic actions and evaluation seeds disjoint
+from training (`mapf_experiment.sweep`): "ippo", "mappo", "wm-mappo" (skip-connection
+encoder, as in the thesis), the ablations "wm-mappo (h = 0)" (h replaced by zeros),
+"wm-mappo (shuffled h)" (the h of another scene of the same batch) and "wm-mappo (no-skip
+encoder)" (trained on the encoder of the autoencoder without skips), and the references
+"heuristic" (`mapf_env.heuristic`) and "random". Trained controllers are summarized with one
+sample per training seed (the 95% interval is across seeds); heuristic and random, which have
+no training seed, across episodes.
+
+**Figures.** ``success_vs_agents.png`` (episode success, Fig 5.4 analogue),
+``agent_success_vs_agents.png`` and ``return_vs_agents.png`` (mean episode return per agent
+of policies trained and evaluated at each N: Fig 5.3 analogue).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from mapf_experiment.budgets import ALGOS, Budget, budget
+from mapf_experiment.figures import plot_vs_agents
+from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
+from mapf_experiment.stats import summarize
+from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
+
+WM_VARIANTS = {"skip": True, "noskip": False}  # autoencoder name -> skip connections
+ZEROS, SHUFFLED, NO_SKIP = "wm-mappo (h = 0)", "wm-mappo (shuffled h)", \
+    "wm-mappo (no-skip encoder)"
+
+
+def run_experiment(plan: Budget | str, out_dir: str | Path, *, progress: bool = True,
+                   log: Callable[[str], None] = print) -> Path:
+    """Run (or finish) the experiment of budget `plan` in `out_dir`; return results.md.
+
+    ValueError (before any work) for an unknown budget name or a folder holding another
+    budget's experiment.
+    """
+    plan = budget(plan) if isinstance(plan, str) else plan
+    out = Path(out_dir)
+    _claim_folder(out, plan)
+    timings: dict[str, float] = {}
+
+    @contextmanager
+    def stage(name: str) -> Iterator[None]:
+        log(f"[{plan.name}] {name} ...")
+        start = time.perf_counter()
+        yield
+        timings[name] = round(time.perf_counter() - start, 1)
+        log(f"[{plan.name}] {name} done in {timings[name]:.1f} s")
+
+    with stage("collect world-model data"):
+        data = collect_maps(plan, out, progress)
+    encoders = {}
+    for variant in (WM_VARIANTS if plan.ablations else {"skip": True}):
+        with stage(f"train autoencoder ({variant})"):
+            encoders[variant] = train_world_model(plan, out, data, variant, progress)
+    runs = {}
+    for seed in plan.seeds:
+        for algo in (*ALGOS, NO_SKIP) if plan.ablations else ALGOS:
+            with stage(f"train {algo} N={plan.train_agents} seed {seed}"):
+                runs[algo, seed] = train_policy(plan, out / "runs", algo, plan.train_agents,
+                                                seed, plan.ppo_steps, encoders, progress)
+    return_runs = {}
+    for n_agents in plan.return_agents:
+        for seed in plan.return_seeds:
+            for algo in ALGOS:
+                reuse = runs.get((algo, seed))
+                if n_agents == plan.train_agents and plan.return_ppo_steps == plan.ppo_steps \
+                        and reuse is not None:
+                    return_runs[algo, n_agents, seed] = reuse
+                    continue
+                with stage(f"train {algo} N={n_agents} seed {seed} (Fig 5.3)"):
+                    return_runs[algo, n_agents, seed] = train_policy(
+                        plan, out / "return_runs", algo, n_agents, seed,
+                        plan.return_ppo_steps, encoders, progress)
+
+    sweep_rows: list[dict[str, Any]] = []
+    for label, spec, h_mode, seed in sweep_controllers(plan, runs):
+        with stage(f"evaluate {label}" + ("" if seed is None else f" seed {seed}")):
+            sweep_rows += evaluate_cached(
+                out / "eval" / "sweep" / f"{_slug(label)}_seed{seed}.json", spec, label,
+                h_mode, seed, plan, plan.eval_agents,
+                videos=out / "videos" if label in ALGOS and seed == plan.seeds[0] else None)
+    return_rows: list[dict[str, Any]] = []
+    for (algo, n_agents, seed), run_dir in return_runs.items():
+        with stage(f"evaluate {algo} N={n_agents} seed {seed} (Fig 5.3)"):
+            return_rows += evaluate_cached(
+                out / "eval" / "return" / f"{algo}_n{n_agents}_seed{seed}.json", run_dir,
+                algo, "real", seed, plan, (n_agents,))
+    with stage("write results"):
+        results = write_results(plan, out, sweep_rows, return_rows)
+    _record_timings(out, timings)
+    return results
+
+
+def _claim_folder(out: Path, plan: Budget) -> None:
+    """Write out/budget.json, or check that the one there is this budget."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "budget.json"
+    wanted = json.loads(json.dumps(plan.to_dict()))
+    if path.exists():
+        stored = json.loads(path.read_text(encoding="utf-8"))
+        if stored != wanted:
+            changed = sorted(k for k in wanted if stored.get(k) != wanted[k])
+            raise ValueError(f"{out} holds an experiment of another budget "
+                             f"({stored.get('name')!r}; differs in {changed}); choose "
+                             "another folder")
+        return
+    write_json(path, wanted)
+
+
+def collect_maps(plan: Budget, out: Path, progress: bool) -> Path:
+    """The world-model data (`wm_encoder.collect`, itself resumable)."""
+    import dataclasses
+
+    from wm_encoder.collect import collect
+
+    root = out / "world_model" / "data"
+    config = dataclasses.replace(plan.collect,
+                                 env_options={**plan.collect.env_options, **plan.env_options})
+    collect(config, root, progress=progress)
+    return root
+
+
+def train_world_model(plan: Budget, out: Path, data: Path, variant: str,
+                      progress: bool) -> Path:
+    """Train (or finish) one autoencoder and export its frozen encoder; the encoder file."""
+    from wm_encoder.config import ModelConfig, TrainConfig
+    from wm_encoder.export import export_encoder
+    from wm_encoder.train import train_on_dataset
+
+    encoder_file = out / "world_model" / f"encoder_{variant}.pt"
+    if encoder_file.exists():
+        return encoder_file
+    steps = plan.autoencoder_steps
+    resolution = plan.env_options.get("map_resolution", ModelConfig().map_size)
+    model_config = ModelConfig(map_size=resolution, skip_connections=WM_VARIANTS[variant])
+    train_config = TrainConfig(steps=steps, batch_size=plan.autoencoder_batch,
+                               eval_every=max(1, steps // 10), checkpoint_every=steps,
+                               figure_steps=(), device="auto")
+    ae_dir = out / "world_model" / f"ae_{variant}"
+    train_on_dataset(model_config, train_config, data, ae_dir, progress=progress)
+    return export_encoder(ae_dir / "checkpoint.pt", encoder_file)
+
+
+def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, steps: int,
+                 encoders: dict[str, Path], progress: bool) -> Path:
+    """Train (or finish) one PPO run with `sb3_ext.train`; its run folder.
+
+    `algo` is "ippo", "mappo", "wm-mappo" (skip encoder) or `NO_SKIP` (WM-MAPPO on the
+    no-skip encoder). A run whose model.zip already has `steps` is not touched.
+    """
+    from sb3_ext.config import PPOConfig
+    from sb3_ext.train import MODEL_FILE, model_timesteps, train
+
+    encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
+    layout = "wm-mappo" if algo == NO_SKIP else algo
+    run_dir = root / f"{_slug(algo)}_n{n_agents}_seed{seed}"
+    model = run_dir / MODEL_FILE
+    if model.exists() and model_timesteps(model) >= steps:
+        return run_dir
+    config = PPOConfig(algo=layout, n_agents=n_agents, total_steps=steps, seed=seed,
+                       encoder_path=str(encoder.resolve()) if layout == "wm-mappo" else None,
+                       n_envs=plan.n_envs, env_options=dict(plan.env_options),
+                       checkpoint_every=max(steps // 4, 1))
+    train(config, run_dir, progress_bar=progress)
+    return run_dir
+
+
+def sweep_controllers(plan: Budget, runs: dict[tuple[str, int], Path]
+                      ) -> list[tuple[str, str, str, int | None]]:
+    """(label, controller spec, h_mode, training seed) of every swept controller."""
+    controllers: list[tuple[str, str, str, int | None]] = []
+    for seed in plan.seeds:
+        controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in ALGOS]
+        if plan.ablations:
+            wm = str(runs["wm-mappo", seed])
+            controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
+                            (NO_SKIP, str(runs[NO_SKIP, seed]), "real", seed)]
+    return [*controllers, ("heuristic", "heuristic", "real", None),
+            ("random", "random", "real", None)]
+
+
+def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed: int | None,
+                    plan: Budget, agent_counts: tuple[int, ...],
+                    videos: Path | None = None) -> list[dict[str, Any]]:
+    """The sweep rows of one controller: read from `path` if a previous run wrote them, else
+    evaluated (`mapf_experiment.sweep.evaluate_sweep`) and written there."""
+    if path.exists():
+        return json.loads(path.read_text(encoding="utf-8"))
+    from mapf_experiment.controllers import controller_from_spec
+    from mapf_experiment.sweep import evaluate_sweep
+
+    controller = controller_from_spec(str(spec), h_mode=h_mode, name=label,
+                                      env_options=plan.env_options)
+    rows = evaluate_sweep(controller, agent_counts, plan.eval_episodes,
+                          env_options=dict(plan.env_options),
+                          video_dir=videos, video_episodes=(0,) if videos else (),
+                          extra={"train_seed": seed, "h_mode": h_mode})
+    write_json(path, rows)
+    return rows
+
+
+def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
+                  return_rows: list[dict[str, Any]]) -> Path:
+    """Rows, summaries, figures and results.md (always rewritten: cheap)."""
+    results = out / "results"
+    sweep = summarize(sweep_rows, unit="train_seed")
+    write_csv(results / "sweep_rows.csv", sweep_rows)
+    write_csv(results / "sweep_summary.csv", sweep)
+    write_json(results / "sweep_summary.json", sweep)
+    figures = {
+        "success_vs_agents.png": plot_vs_agents(
+            sweep, "episode_success", results / "success_vs_agents.png",
+            title=f"Episode success vs N (trained on N={plan.train_agents})",
+            ylabel="episode success (all robots on goal)", ylim=(-0.02, 1.02)),
+        "agent_success_vs_agents.png": plot_vs_agents(
+            sweep, "agent_success", results / "agent_success_vs_agents.png",
+            title=f"Agent success vs N (trained on N={plan.train_agents})",
+            ylabel="agent success (fraction of robots)", ylim=(-0.02, 1.02)),
+    }
+    returns: list[dict[str, Any]] = []
+    if return_rows:
+        returns = summarize(return_rows, unit="train_seed")
+        write_csv(results / "return_rows.csv", return_rows)
+        write_csv(results / "return_summary.csv", returns)
+        write_json(results / "return_summary.json", returns)
+        figures["return_vs_agents.png"] = plot_vs_agents(
+            returns, "return_per_agent", results / "return_vs_agents.png",
+            title="Mean episode return per agent, trained and evaluated at N",
+            ylabel="return per agent")
+    text = results_markdown(plan, out, sweep, returns, figures)
+    return write_text(out / "results.md", text)
+
+
+def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
+                     returns: list[dict[str, Any]], figures: dict[str, Path]) -> str:
+    """results.md: what was run (budget, seeds, versions), the tables and the figures."""
+    from sb3_ext.train import versions
+
+    lines = [
+        f"# Experiment results: budget `{plan.name}`", "",
+        f"Produced by `mapf-experiment --budget {plan.name} --out {out}` "
+        f"on {platform.platform()} ({platform.processor() or 'cpu'}).", "",
+        "## Generalization sweep (Fig 5.4 analogue)", "",
+        f"Policies trained on N={plan.train_agents} for {plan.ppo_steps:,} agent-steps, "
+        f"seeds {list(plan.seeds)}; evaluated on N={list(plan.eval_agents)}, "
+        f"{plan.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
+        "[95% interval]; trained controllers: across training seeds (one mean per seed), "
+        "heuristic and random: across episodes (Wilson interval for episode success).", "",
+        markdown_table(sweep), "",
+    ]
+    if returns:
+        lines += ["## Return per agent when trained at N (Fig 5.3 analogue)", "",
+                  f"Policies trained at each N for {plan.return_ppo_steps:,} agent-steps "
+                  f"(seeds {list(plan.return_seeds)}) and evaluated at the same N.", "",
+                  markdown_table(returns), ""]
+    lines += ["## Figures", ""] + [f"![{name}](results/{name})" for name in figures] + [""]
+    lines += [
+        "## Seeds", "",
+        f"- Training: run seed s resets scene k with seed s + k (sb3_ext.train); "
+        f"seeds {list(plan.seeds)} (sweep), {list(plan.return_seeds)} (Fig 5.3).",
+        f"- Evaluation: episode i with N agents uses seed {EVAL_SEED:,} + N·{SEED_STRIDE:,}"
+        " + i (mapf_experiment.sweep.episode_seed), disjoint from every training seed.",
+        "- World model: collection seed "
+        f"{plan.collect.seed}, autoencoder seed 0 (wm_encoder.config.TrainConfig).", "",
+        "## Budget", "", "```json", json.dumps(plan.to_dict(), indent=2), "```", "",
+        "## Versions", "", "```json", json.dumps(versions(), indent=2), "```", "",
+    ]
+    return "\n".join(lines)
+
+
+def _record_timings(out: Path, timings: dict[str, float]) -> None:
+    """Merge this run's stage times into out/timings.json (a skipped stage takes ~0 s)."""
+    path = out / "timings.json"
+    runs = json.loads(path.read_text(encoding="utf-8")) if path.exists() else []
+    write_json(path, [*runs, timings])
+
+
+def _slug(label: str) -> str:
+    """A file-name form of a controller label: "wm-mappo (h = 0)" → "wm-mappo_h_0"."""
+    cleaned = "".join(c if c.isalnum() or c in "-_" else "_" for c in label)
+    return "_".join(part for part in cleaned.split("_") if part)

@@ -1,0 +1,81 @@
+"""The thesis pipeline at the ``smoke`` budget, end to end, and its resumability."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from mapf_experiment.budgets import BUDGETS, Budget, budget
+from mapf_experiment.cli import experiment_main
+from mapf_experiment.pipeline import NO_SKIP, SHUFFLED, ZEROS, _slug, run_experiment
+
+SMOKE = BUDGETS["smoke"]
+CONTROLLERS = {"ippo", "mappo", "wm-mappo", ZEROS, SHUFFLED, NO_SKIP, "heuristic", "random"}
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One smoke experiment, run through the CLI."""
+    out = tmp_path_factory.mktemp("experiment") / "smoke"
+    assert experiment_main(["--budget", "smoke", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path) -> None:
+    results = (smoke / "results.md").read_text(encoding="utf-8")
+    for name in ("success_vs_agents.png", "agent_success_vs_agents.png", "return_vs_agents.png"):
+        png = smoke / "results" / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"results/{name}" in results
+    summary = json.loads((smoke / "results" / "sweep_summary.json").read_text())
+    assert {(row["controller"], row["n_agents"]) for row in summary} == {
+        (c, n) for c in CONTROLLERS for n in SMOKE.eval_agents}
+    for row in summary:  # trained controllers: one sample per training seed
+        units = len(SMOKE.seeds) if row["controller"] not in ("heuristic", "random") \
+            else SMOKE.eval_episodes
+        assert row["n_units"] == units and row["n_episodes"] == SMOKE.eval_episodes
+        assert 0.0 <= row["agent_success"] <= 1.0
+    returns = json.loads((smoke / "results" / "return_summary.json").read_text())
+    assert {(row["controller"], row["n_agents"]) for row in returns} == {
+        (a, n) for a in ("ippo", "mappo", "wm-mappo") for n in SMOKE.return_agents}
+    assert "| wm-mappo (h = 0) | 4 |" in results and '"name": "smoke"' in results
+    assert "1,000,000,000 + N·1,000,000 + i" in results  # the evaluation seeds are stated
+    rows = (smoke / "results" / "sweep_rows.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(CONTROLLERS) * len(SMOKE.eval_agents) * SMOKE.eval_episodes
+    assert json.loads((smoke / "budget.json").read_text()) == json.loads(
+        json.dumps(SMOKE.to_dict()))
+    for algo in ("ippo", "mappo", "wm-mappo", NO_SKIP):
+        assert (smoke / "runs" / f"{_slug(algo)}_n4_seed0" / "model.zip").is_file()
+
+
+def test_rerun_skips_finished_stages(smoke: Path) -> None:
+    models = sorted(smoke.glob("*runs/*/model.zip"))
+    evaluations = sorted((smoke / "eval").rglob("*.json"))
+    stamps = {p: p.stat().st_mtime_ns for p in [*models, *evaluations]}
+    messages: list[str] = []
+    run_experiment("smoke", smoke, progress=False, log=messages.append)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing retrained/re-run
+    timings = json.loads((smoke / "timings.json").read_text())
+    assert len(timings) == 2 and sum(timings[1].values()) < sum(timings[0].values()) / 4
+
+
+def test_another_budget_in_the_same_folder_is_refused(smoke: Path) -> None:
+    other = dataclasses.replace(SMOKE, eval_episodes=5)
+    with pytest.raises(ValueError, match=r"another budget.*eval_episodes"):
+        run_experiment(other, smoke, progress=False, log=lambda _: None)
+
+
+def test_budgets_are_validated() -> None:
+    assert budget("cpu").train_agents == 20 and budget("full").eval_episodes == 128
+    assert budget("full").eval_agents == (20, 40, 60, 80, 100)
+    with pytest.raises(ValueError, match=r"unknown budget 'tiny'; choose one of"):
+        budget("tiny")
+    with pytest.raises(ValueError, match="ppo_steps must be an int >= 1"):
+        dataclasses.replace(SMOKE, ppo_steps=0)
+    with pytest.raises(ValueError, match="seeds holds duplicates"):
+        dataclasses.replace(SMOKE, seeds=(0, 0))
+    with pytest.raises(ValueError, match="eval_agents must be a tuple"):
+        dataclasses.replace(SMOKE, eval_agents=[4, 8])
+    assert isinstance(SMOKE, Budget)
