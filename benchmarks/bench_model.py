@@ -9,7 +9,8 @@ objective, backward, Adam, with the loop's CPU settings: denormals flushed) at b
 and without skip connections. Each figure is measured with torch's default thread count and
 with 1 thread, after a warm-up, for about `--seconds` each. The maps are 64 real global maps
 of 32-robot scenes; the weights are fresh (sparse maps make many activations tiny, and
-denormal floats are slow on CPUs, so real maps matter for the figure).
+denormal floats are slow on CPUs, so real maps matter for the figure). A second table
+compares float32 and bfloat16 inference (`FrozenEncoder.with_precision`) at batch 1–64.
 """
 
 from __future__ import annotations
@@ -23,8 +24,14 @@ import torch
 
 import mapf_env
 from wm_encoder.config import ModelConfig, TrainConfig
-from wm_encoder.export import FrozenEncoder
-from wm_encoder.model import MapAutoencoder, MapEncoder, count_parameters, maps_to_tensor
+from wm_encoder.export import FrozenEncoder, native_bfloat16
+from wm_encoder.model import (
+    MapAutoencoder,
+    MapEncoder,
+    count_parameters,
+    denormals_flushed,
+    maps_to_tensor,
+)
 from wm_encoder.train import reconstruction_loss, training_numerics
 
 
@@ -52,10 +59,28 @@ def env_maps(count: int, n_agents: int = 32) -> np.ndarray:
     return np.stack(maps)
 
 
-def inference_rate(maps: np.ndarray, batch: int, seconds: float) -> float:
-    """Maps/s through FrozenEncoder.encode at `batch` maps a call."""
-    encoder = FrozenEncoder(MapEncoder(ModelConfig()))
+def inference_rate(maps: np.ndarray, batch: int, seconds: float,
+                   precision: str = "float32") -> float:
+    """Maps/s through FrozenEncoder.encode at `batch` maps a call, in `precision`."""
+    encoder = FrozenEncoder(MapEncoder(ModelConfig())).with_precision(precision)
     return rate(lambda: encoder.encode(maps[:batch]), batch, seconds)
+
+
+def print_precision_table(maps: np.ndarray, seconds: float) -> None:
+    """float32 vs bfloat16 encode rates at the batch sizes training uses (one map per scene),
+    denormals flushed as `sb3_ext.extractors.MapToLatent` runs it, and the h difference."""
+    encoder = FrozenEncoder(MapEncoder(ModelConfig()))
+    exact, fast = encoder.encode(maps), encoder.with_precision("bfloat16").encode(maps)
+    error = float(np.abs(fast - exact).max() / np.abs(exact).max())
+    print(f"\nbfloat16 natively supported: {native_bfloat16()}; max |h_bf16 - h_fp32| / "
+          f"max |h_fp32| = {error:.4f}\n")
+    print("| batch | float32 maps/s | bfloat16 maps/s | speed-up |")
+    print("|---|---|---|---|")
+    with denormals_flushed():
+        for batch in (1, 4, 8, 16, 64):
+            fp32 = inference_rate(maps, batch, seconds)
+            bf16 = inference_rate(maps, batch, seconds, "bfloat16")
+            print(f"| {batch} | {fp32:,.0f} | {bf16:,.0f} | {bf16 / fp32:.2f}× |", flush=True)
 
 
 def training_rate(maps: np.ndarray, skips: bool, seconds: float) -> float:
@@ -97,6 +122,7 @@ def main() -> None:
                    training_rate(maps, False, args.seconds))
         print(f"| {threads} | " + " | ".join(f"{f:,.0f}" for f in figures) + " |")
     torch.set_num_threads(default_threads)
+    print_precision_table(maps, args.seconds)
 
 
 if __name__ == "__main__":

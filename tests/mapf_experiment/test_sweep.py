@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-from gymnasium import spaces
 
 import mapf_env
 from mapf_env.rollout import random_policy, run_episode
@@ -28,51 +26,12 @@ from mapf_experiment.sweep import (
     training_seed_range,
 )
 from sb3_ext.config import PPOConfig
-from sb3_ext.evaluate import ActorPolicy, evaluate
-from sb3_ext.extractors import MapToLatent
-from sb3_ext.observations import layout_dim
-from sb3_ext.policies import ThesisPolicy
-from sb3_ext.representations import DownsampledMap
+from sb3_ext.evaluate import evaluate
 from sb3_ext.train import train
-from wm_encoder.config import ModelConfig
-from wm_encoder.export import FrozenEncoder
-from wm_encoder.model import MapEncoder
+from tests.mapf_experiment.actors import SMALL_MAP, make_actor
 
-D = 14
-SMALL_MAP = 16
 SHORT = {"max_cycles": 24}
 WM_OPTIONS = {"max_cycles": 24, "map_resolution": SMALL_MAP}
-TINY = ModelConfig(map_size=SMALL_MAP, channels=(4, 8, 8, 8), hidden_dim=16, latent_dim=8)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread() -> Iterator[None]:
-    """The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
-    up to 100x when the machine's cores are busy with other work."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def make_actor(layout: str, encoder: str = "pooled") -> ActorPolicy:
-    """An untrained actor with PyTorch's default init (so actions, and h, matter). Encoder
-    "pooled": the average-pooled map (h differs a lot between scenes); "conv": an untrained
-    frozen encoder (its float rounding changes with the batch size)."""
-    torch.manual_seed(1)
-    map_to_h = None
-    if layout == "wm-mappo":
-        map_to_h = MapToLatent(DownsampledMap(4, SMALL_MAP) if encoder == "pooled"
-                               else FrozenEncoder(MapEncoder(TINY)))
-    torch.manual_seed(0)
-    context_dim = map_to_h.latent_dim if map_to_h is not None else 0
-    size = layout_dim(layout, D, 3, context_dim)
-    kwargs: dict = {"obs_dim": D, "context_dim": context_dim, "ortho_init": False}
-    if layout == "mappo":
-        kwargs["critic_slice"] = (D, size)
-    policy = ThesisPolicy(spaces.Box(-np.inf, np.inf, (size,), np.float32),
-                          spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 3e-4, **kwargs)
-    return ActorPolicy(policy.eval(), layout, map_to_h)
 
 
 def _controller(kind: str):

@@ -24,13 +24,11 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.loading import LoadedActor, load_actor, run_dir_of
 from sb3_ext.train import CONFIG_FILE, MODEL_FILE, read_run, train
-from wm_encoder.config import ModelConfig, TrainConfig
+from wm_encoder.config import ModelConfig
 from wm_encoder.export import export_encoder, load_encoder
-from wm_encoder.sources import ArrayMapSource
-from wm_encoder.train import train as train_world_model
 
 N = 3
-SMALL_MAP = 16
+SMALL_MAP = 16  # the map size of conftest's encoder_file
 TINY = ModelConfig(map_size=SMALL_MAP, channels=(4, 8, 8, 8), hidden_dim=16, latent_dim=8)
 ROLLOUT = 16 * N  # n_steps=16, one scene: one PPO update
 
@@ -43,19 +41,6 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def encoder_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny frozen-encoder file for 16x16 maps: one wm_encoder training step, exported."""
-    out = tmp_path_factory.mktemp("world_model")
-    env = mapf_env.parallel_env(n_agents=N, map_resolution=SMALL_MAP)
-    env.reset(seed=0)
-    source = ArrayMapSource(np.stack([env.state()] * 4))
-    config = TrainConfig(steps=1, batch_size=2, eval_every=1, eval_batches=1,
-                         checkpoint_every=1, figure_steps=(), device="cpu")
-    train_world_model(TINY, config, source, source, out, progress=False)
-    return export_encoder(out / "checkpoint.pt", out / "encoder.pt")
 
 
 def _options(layout: str) -> dict:

@@ -19,14 +19,11 @@ from sb3_ext.callbacks import METRICS
 from sb3_ext.config import PPOConfig
 from sb3_ext.train import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run, train
 from sb3_ext.vec_env import make_vec_env
-from wm_encoder.config import ModelConfig, TrainConfig
-from wm_encoder.export import export_encoder
-from wm_encoder.sources import ArrayMapSource
-from wm_encoder.train import train as train_world_model
+from wm_encoder.config import ModelConfig
 
 N, SCENES = 4, 2
 ROLLOUT = 128 * SCENES * N  # agent-steps per PPO update with the default n_steps
-SMALL_MAP = 16
+SMALL_MAP = 16  # the map size of conftest's encoder_file
 TINY = ModelConfig(map_size=SMALL_MAP, channels=(4, 8, 8, 8), hidden_dim=16, latent_dim=8)
 
 
@@ -36,19 +33,6 @@ def _config(algo: str = "ippo", **changes) -> PPOConfig:
     if algo == "wm-mappo":
         options.setdefault("env_options", {"map_resolution": SMALL_MAP})
     return PPOConfig(algo=algo, **options)
-
-
-@pytest.fixture(scope="module")
-def encoder_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny frozen-encoder file for 16x16 maps: one wm_encoder training step, exported."""
-    out = tmp_path_factory.mktemp("world_model")
-    env = mapf_env.parallel_env(n_agents=N, map_resolution=SMALL_MAP)
-    env.reset(seed=0)
-    source = ArrayMapSource(np.stack([env.state()] * 4))
-    config = TrainConfig(steps=1, batch_size=2, eval_every=1, eval_batches=1,
-                         checkpoint_every=1, figure_steps=(), device="cpu")
-    train_world_model(TINY, config, source, source, out, progress=False)
-    return export_encoder(out / "checkpoint.pt", out / "encoder.pt")
 
 
 @pytest.fixture(scope="module")

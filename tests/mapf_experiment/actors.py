@@ -1,0 +1,43 @@
+"""Untrained actors for the controller and sweep tests (imported as a plain module)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from sb3_ext.evaluate import ActorPolicy
+from sb3_ext.extractors import MapToLatent
+from sb3_ext.observations import layout_dim
+from sb3_ext.policies import ThesisPolicy
+from sb3_ext.representations import DownsampledMap
+from wm_encoder.config import ModelConfig
+from wm_encoder.export import FrozenEncoder
+from wm_encoder.model import MapEncoder
+
+D = 14
+SMALL_MAP = 16
+TINY = ModelConfig(map_size=SMALL_MAP, channels=(4, 8, 8, 8), hidden_dim=16, latent_dim=8)
+
+
+def make_encoder(kind: str) -> MapToLatent:
+    """"pooled": the map average-pooled (h varies a lot between scenes); "conv": an untrained
+    frozen encoder (h varies little, and with the batch size by float rounding)."""
+    torch.manual_seed(1)
+    if kind == "pooled":
+        return MapToLatent(DownsampledMap(cells=4, map_size=SMALL_MAP))
+    return MapToLatent(FrozenEncoder(MapEncoder(TINY)))
+
+
+def make_actor(layout: str, encoder: str = "pooled", seed: int = 0) -> ActorPolicy:
+    """An untrained actor with PyTorch's default init (actions far from 0, so h matters)."""
+    map_to_h = make_encoder(encoder) if layout == "wm-mappo" else None
+    torch.manual_seed(seed)
+    context_dim = map_to_h.latent_dim if map_to_h is not None else 0
+    size = layout_dim(layout, D, 3, context_dim)
+    kwargs: dict = {"obs_dim": D, "context_dim": context_dim, "ortho_init": False}
+    if layout == "mappo":
+        kwargs["critic_slice"] = (D, size)
+    policy = ThesisPolicy(spaces.Box(-np.inf, np.inf, (size,), np.float32),
+                          spaces.Box(-1.0, 1.0, (2,), np.float32), lambda _: 3e-4, **kwargs)
+    return ActorPolicy(policy.eval(), layout, map_to_h)
