@@ -56,6 +56,12 @@ class PPOConfig:
         "runs it natively, AVX512-BF16/AMX; float32 elsewhere), 'float32' or 'bfloat16'. "
         "bfloat16 h is within about 1% of float32 h and 2-3x faster to compute; the "
         "precision used is stored in config.json.", "ours (speed; the thesis trains on a GPU)")
+    normalize_h: bool = _field(
+        True, "WM-MAPPO: feed the policy (h - mean h) * scale, with the mean and scale fitted "
+        "on a few random-policy episodes of the training env so that h and the local "
+        "observation carry the same total variance (sb3_ext.latent_normalization; stored in "
+        "config.json). Raw h is about 50x larger than the observation and WM-MAPPO does not "
+        "learn on it.", "ours (the thesis concatenates h as it is)")
     env_options: dict = field(default_factory=dict, metadata={
         "doc": "Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
                "must be JSON data (stored in config.json).", "source": "ours"})

@@ -47,6 +47,7 @@ from torch import nn
 from wm_encoder.model import denormals_flushed
 
 if TYPE_CHECKING:
+    from sb3_ext.latent_normalization import LatentNormalization
     from sb3_ext.observations import MapEncoderLike
 
 
@@ -64,6 +65,8 @@ class MapToLatent:
             float32 elsewhere; ``wm_encoder.export.resolve_precision``), "float32" or
             "bfloat16". Encoders without it compute as they do; only "auto" and "float32"
             are accepted for them. ``precision`` then holds what is used.
+        normalization: a `sb3_ext.latent_normalization.LatentNormalization` applied to every
+            h (``(h - shift) · scale``), or None for the encoder's raw h.
 
     ``n_calls`` and ``n_maps`` count `encode_maps` calls and maps encoded by this object (a
     copy made by pickling, e.g. SuperSuit's one copy per scene, counts on its own).
@@ -72,7 +75,8 @@ class MapToLatent:
     """
 
     def __init__(self, encoder: MapEncoderLike, *, flush_denormal: bool = True,
-                 precision: str = "auto") -> None:
+                 precision: str = "auto",
+                 normalization: LatentNormalization | None = None) -> None:
         if isinstance(encoder, MapToLatent | FrozenEncoderExtractor):
             raise TypeError("use MapToLatent.of(...) to reuse an existing MapToLatent")
         missing = [name for name in ("latent_dim", "map_size", "encode")
@@ -88,6 +92,10 @@ class MapToLatent:
         self.latent_dim = int(encoder.latent_dim)
         self.map_size = int(encoder.map_size)
         self.flush_denormal = flush_denormal
+        if normalization is not None and len(normalization.shift) != self.latent_dim:
+            raise ValueError(f"normalization has {len(normalization.shift)} dimensions, the "
+                             f"encoder's latent_dim is {self.latent_dim}")
+        self.normalization = normalization
         self.n_calls = 0
         self.n_maps = 0
 
@@ -110,6 +118,8 @@ class MapToLatent:
         if h.shape != (len(maps), self.latent_dim):
             raise ValueError(f"{type(self.encoder).__name__}.encode returned shape {h.shape} "
                              f"for {len(maps)} maps; expected ({len(maps)}, {self.latent_dim})")
+        if self.normalization is not None:
+            h = self.normalization.apply(h)
         self.n_calls += 1
         self.n_maps += len(maps)
         return h

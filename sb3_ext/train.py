@@ -47,6 +47,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
+from sb3_ext.extractors import MapToLatent
+from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 from wm_encoder.export import FrozenEncoder, load_encoder
@@ -95,6 +97,25 @@ def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
                          f"['map_resolution']={encoder.map_size} or use an encoder trained "
                          f"on {resolution}x{resolution} maps")
     return encoder.with_precision(config.encoder_precision)
+
+
+def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
+                      stored: dict[str, Any] | None = None) -> MapToLatent | None:
+    """The run's "map → h" (None without an encoder): `encoder` at its precision, with the
+    h normalization of ``normalize_h`` taken from `stored` (config.json's "encoder" block of
+    the run being resumed) or fitted on the training env
+    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``)."""
+    if encoder is None:
+        return None
+    raw = MapToLatent(encoder, precision=encoder.precision)
+    if not config.normalize_h:
+        return raw
+    if stored and stored.get("h_normalization"):
+        normalization = LatentNormalization.from_dict(stored["h_normalization"])
+    else:
+        normalization = fit_latent_normalization(raw, config.n_agents, config.env_options,
+                                                 seed=config.seed)
+    return MapToLatent(encoder, precision=encoder.precision, normalization=normalization)
 
 
 def model_timesteps(path: str | Path) -> int:
@@ -196,7 +217,7 @@ def _progress_bar_available(wanted: bool) -> bool:
     return wanted
 
 
-def build_env(config: PPOConfig, encoder: FrozenEncoder | None, seed: int,
+def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
               vecnormalize: Path | None = None) -> tuple[VecEnv, MapfVecEnv]:
     """(the env PPO gets, the `MapfVecEnv` inside it).
 
@@ -272,7 +293,7 @@ def save_vecnormalize(model: PPO, path: Path) -> Path | None:
 
 
 def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
-                  encoder: FrozenEncoder | None, encoder_sha: str | None,
+                  map_to_h: MapToLatent | None, encoder_sha: str | None,
                   resumes: list[dict]) -> None:
     data = {
         "format": RUN_FORMAT, "version": RUN_VERSION, "config": config.to_dict(),
@@ -280,9 +301,11 @@ def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
         "layout": {"algo": config.algo, "observation_size": int(venv.observation_space.shape[0]),
                    "obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
                    "slices": {k: [s.start, s.stop] for k, s in venv.slices.items()}},
-        "encoder": None if encoder is None else {"path": config.encoder_path,
-                                                 "sha256": encoder_sha,
-                                                 "precision": encoder.precision},
+        "encoder": None if map_to_h is None else {
+            "path": config.encoder_path, "sha256": encoder_sha,
+            "precision": map_to_h.precision,
+            "h_normalization": None if map_to_h.normalization is None
+            else map_to_h.normalization.to_dict()},
         "resumes": resumes,
     }
     text = json.dumps(data, indent=2) + "\n"
@@ -323,7 +346,9 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
         if not vecnormalize.is_file():
             raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
                              f"{vecnormalize} are missing")
-    env, venv = build_env(config, encoder, config.seed + start_steps, vecnormalize)
+    stored = read_run(out_dir).get("encoder") if start is not None else None
+    map_to_h = run_map_to_latent(config, encoder, stored)
+    env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
         if start is None:
             model = PPO(ThesisPolicy, env, **ppo_kwargs(config),
@@ -336,7 +361,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
             model.set_random_seed(config.seed + start_steps)
             resumes = [*resumes, {"from": str(start.relative_to(out_dir)),
                                   "num_timesteps": start_steps}]
-        _write_config(out_dir, config, venv, encoder, encoder_sha, resumes)
+        _write_config(out_dir, config, venv, map_to_h, encoder_sha, resumes)
         remaining = config.total_steps - model.num_timesteps
         if remaining > 0:
             extra = [AtomicCheckpointCallback(config.checkpoint_every,

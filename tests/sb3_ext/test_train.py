@@ -67,6 +67,8 @@ def test_each_variant_trains_saves_loads_and_predicts(algo: str, runs: dict[str,
     if algo == "wm-mappo":  # the precision "auto" resolved to on this machine is recorded
         from wm_encoder.export import resolve_precision
         assert run["encoder"]["precision"] == resolve_precision("auto")
+        normalization = run["encoder"]["h_normalization"]  # normalize_h: on by default
+        assert len(normalization["shift"]) == TINY.latent_dim and normalization["scale"] > 0
     assert run["layout"]["context_dim"] == (TINY.latent_dim if algo == "wm-mappo" else 0)
     model = PPO.load(path, device="cpu")
     observations = _obs_batch(algo, encoder_file)
@@ -102,6 +104,19 @@ def test_resume_continues_to_total_steps(tmp_path: Path) -> None:
     # a newer checkpoint than model.zip wins (as after an interrupted run)
     (out / MODEL_FILE).unlink()
     assert latest_model(out) == out / "checkpoints" / f"ppo_{2 * ROLLOUT}_steps.zip"
+
+
+def test_resumed_wm_mappo_keeps_its_h_normalization(tmp_path: Path,
+                                                   encoder_file: Path) -> None:
+    out = tmp_path / "wm"
+    train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=ROLLOUT), out,
+          progress_bar=False)
+    data = json.loads((out / CONFIG_FILE).read_text())
+    data["encoder"]["h_normalization"]["scale"] = 0.125  # a marker: refitting would change it
+    (out / CONFIG_FILE).write_text(json.dumps(data))
+    train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=2 * ROLLOUT), out,
+          progress_bar=False)
+    assert read_run(out)["encoder"]["h_normalization"]["scale"] == 0.125
 
 
 def test_resume_with_value_normalization(tmp_path: Path) -> None:
