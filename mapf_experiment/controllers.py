@@ -196,7 +196,9 @@ class TrainedController:
         actor: the deterministic actor (e.g. ``sb3_ext.loading.load_actor(run).actor``).
         name: the controller's name in the results.
         h_mode: what a "wm-mappo" actor gets as h (the ablations of the world model):
-            "real": h of the scene's own current map; "zeros": h = 0, no encoder call;
+            "real": h of the scene's own current map; "zeros": h = 0, no encoder call (with
+            the default h normalization, ``sb3_ext.latent_normalization``, 0 is the mean h of
+            random-policy scenes: an h that carries no information about this scene);
             "shuffled": scene k gets the h of scene (k + 1) mod B's current map (a real scene
             of the same distribution, just not its own; needs B >= 2). IPPO and MAPPO
             actors have no h and accept only "real".

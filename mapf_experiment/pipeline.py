@@ -10,7 +10,7 @@ simply redone or, for the resumable trainers, continued)::
     out/world_model/encoder_skip.pt, ...     wm_encoder.export: the frozen encoders
     out/runs/<algo>_n<N>_seed<s>/            sb3_ext.train: the swept policies (N = 20)
     out/return_runs/<algo>_n<N>_seed<s>/     sb3_ext.train: the Fig 5.3 policies, one per N
-    out/eval/sweep/<controller>_seed<s>.json per-episode rows of the generalization sweep
+    out/eval/sweep/<controller>[_seed<s>].json  per-episode rows of the generalization sweep
     out/eval/return/<algo>_n<N>_seed<s>.json per-episode rows of each Fig 5.3 policy at its N
     out/videos/                              episode 0 of each main variant at every N
     out/results/                             rows (CSV), summaries (CSV/JSON), figures (PNG)
@@ -20,7 +20,8 @@ simply redone or, for the resumable trainers, continued)::
 **What is compared.** Swept controllers, each evaluated on ``eval_agents`` over
 ``eval_episodes`` episodes per N with deterministic actions and evaluation seeds disjoint
 from training (`mapf_experiment.sweep`): "ippo", "mappo", "wm-mappo" (skip-connection
-encoder, as in the thesis), the ablations "wm-mappo (h = 0)" (h replaced by zeros),
+encoder, as in the thesis), the ablations "wm-mappo (h = 0)" (h replaced by zeros, i.e. by
+the mean h, since h is normalized: `sb3_ext.latent_normalization`),
 "wm-mappo (shuffled h)" (the h of another scene of the same batch) and "wm-mappo (no-skip
 encoder)" (trained on the encoder of the autoencoder without skips), and the references
 "heuristic" (`mapf_env.heuristic`) and "random". Trained controllers are summarized with one
@@ -103,7 +104,8 @@ def run_experiment(plan: Budget | str, out_dir: str | Path, *, progress: bool = 
     for label, spec, h_mode, seed in sweep_controllers(plan, runs):
         with stage(f"evaluate {label}" + ("" if seed is None else f" seed {seed}")):
             sweep_rows += evaluate_cached(
-                out / "eval" / "sweep" / f"{_slug(label)}_seed{seed}.json", spec, label,
+                out / "eval" / "sweep" / f"{_slug(label)}{_seed_suffix(seed)}.json", spec,
+                label,
                 h_mode, seed, plan, plan.eval_agents,
                 videos=out / "videos" if label in ALGOS and seed == plan.seeds[0] else None)
     return_rows: list[dict[str, Any]] = []
@@ -300,6 +302,11 @@ def _record_timings(out: Path, timings: dict[str, float]) -> None:
     path = out / "timings.json"
     runs = json.loads(path.read_text(encoding="utf-8")) if path.exists() else []
     write_json(path, [*runs, timings])
+
+
+def _seed_suffix(seed: int | None) -> str:
+    """"_seed<s>" for a trained controller's file, "" for heuristic and random."""
+    return "" if seed is None else f"_seed{seed}"
 
 
 def _slug(label: str) -> str:

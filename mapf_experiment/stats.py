@@ -48,6 +48,8 @@ METRICS: tuple[str, ...] = (
 
 # metrics that are 0 or 1 per episode: a proportion, whose episode-level interval is Wilson's
 BINARY_METRICS: frozenset[str] = frozenset({"episode_success"})
+RATE_METRICS: frozenset[str] = frozenset({"episode_success", "agent_success"})
+"""Metrics bounded by [0, 1]: their summary intervals are clipped to that range."""
 
 # above this many degrees of freedom the t quantile comes from its expansion in the normal
 # quantile (error below 1e-12 there) instead of the closed form, whose cost grows with df
@@ -341,8 +343,11 @@ def _summarize_group(rows: Sequence[Mapping], metrics: Sequence[str], unit: str 
             interval = _episode_interval(_metric_values(rows, metric), metric, confidence)
         else:
             interval = mean_interval(_unit_means(rows, metric, unit), confidence)
-        summary.update({metric: interval.mean, f"{metric}_low": interval.low,
-                        f"{metric}_high": interval.high})
+        low, high = interval.low, interval.high
+        if metric in RATE_METRICS:  # a t interval knows no range: clip it to [0, 1]
+            low, high = max(low, 0.0), min(high, 1.0)  # (a nan bound stays nan)
+        summary.update({metric: interval.mean, f"{metric}_low": low,
+                        f"{metric}_high": high})
     return summary
 
 

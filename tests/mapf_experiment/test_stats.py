@@ -224,7 +224,7 @@ def test_summarize_with_episodes_as_samples():
     half = 2.7764 * math.sqrt(0.05) / math.sqrt(5)
     assert ppo2["agent_success"] == pytest.approx(0.85)
     assert ppo2["agent_success_low"] == pytest.approx(0.85 - half, abs=1e-4)
-    assert ppo2["agent_success_high"] == pytest.approx(0.85 + half, abs=1e-4)
+    assert ppo2["agent_success_high"] == 1.0  # 0.85 + 0.278 = 1.128, clipped to the rate's range
     assert "n_units" not in ppo2 and "unit" not in ppo2
     assert set(ppo2) == {"controller", "n_agents", "n_episodes", *TWO,
                          *(f"{m}_low" for m in TWO), *(f"{m}_high" for m in TWO)}
@@ -235,13 +235,16 @@ def test_summarize_with_train_seed_units_averages_within_seeds_first():
     assert (ppo2["unit"], ppo2["n_units"], ppo2["n_episodes"]) == ("train_seed", 2, 5)
     # seed means of episode success: 1/2 and 2/3 (not the pooled 3/5: each seed weighs the
     # same); t interval over two values a, b: mean ± t_{0.975,1} · |a - b| / 2
+    # (7/12 ± 1.0589 = [-0.48, 1.64]: rates are clipped to [0, 1])
     assert ppo2["episode_success"] == pytest.approx(7 / 12)
-    assert ppo2["episode_success_low"] == pytest.approx(7 / 12 - 12.7062 / 12, abs=1e-4)
-    assert ppo2["episode_success_high"] == pytest.approx(7 / 12 + 12.7062 / 12, abs=1e-4)
-    # seed means of agent success: .75 and 11/12
+    assert (ppo2["episode_success_low"], ppo2["episode_success_high"]) == (0.0, 1.0)
+    # seed means of agent success: .75 and 11/12: 0.833 ± 1.059, clipped to [0, 1] too
     assert ppo2["agent_success"] == pytest.approx((0.75 + 11 / 12) / 2)
-    assert ppo2["agent_success_high"] - ppo2["agent_success"] == pytest.approx(
-        12.7062 * (11 / 12 - 0.75) / 2, abs=1e-4)
+    assert (ppo2["agent_success_low"], ppo2["agent_success_high"]) == (0.0, 1.0)
+    unclipped = [{**row, "return_per_agent": 10 * row["agent_success"]} for row in ROWS]
+    returns = summarize(unclipped, metrics=("return_per_agent",), unit="train_seed")[1]
+    assert returns["return_per_agent_high"] == pytest.approx(  # not a rate: not clipped
+        10 * (0.75 + 11 / 12) / 2 + 10 * 12.7062 * (11 / 12 - 0.75) / 2, abs=1e-3)
 
 
 def test_summarize_untrained_controller_falls_back_to_episode_units():
