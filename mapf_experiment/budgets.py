@@ -45,7 +45,9 @@ class Budget:
                          "(empty: skip). train_agents reuses the swept policy."})
     return_ppo_steps: int = field(metadata={"doc": "Agent-steps per Fig 5.3 policy."})
     return_seeds: tuple[int, ...] = field(metadata={"doc": "Training seeds of Fig 5.3."})
-    n_envs: int = field(default=8, metadata={"doc": "Scenes per PPO vec env."})
+    n_envs: int = field(default=8, metadata={
+        "doc": "Scenes per PPO vec env at train_agents; fewer at larger N "
+               "(mapf_experiment.pipeline.scenes_for: the same agents per update)."})
     ablations: bool = field(
         default=True, metadata={"doc": "Evaluate WM-MAPPO with h = 0, with a shuffled scene's "
                                        "h, and trained on the no-skip encoder."})
@@ -99,7 +101,7 @@ BUDGETS: dict[str, Budget] = {
         autoencoder_steps=1500, autoencoder_batch=64,
         train_agents=20, ppo_steps=1_500_000, seeds=(0, 1),
         eval_agents=(20, 40, 60, 80, 100), eval_episodes=32,
-        return_agents=(20, 40, 60, 80, 100), return_ppo_steps=600_000, return_seeds=(0,)),
+        return_agents=(20, 40, 60, 80, 100), return_ppo_steps=1_000_000, return_seeds=(0,)),
     "full": Budget(
         name="full",
         collect=COLLECT_PRESETS["thesis"],

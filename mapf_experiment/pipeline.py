@@ -170,12 +170,20 @@ def train_world_model(plan: Budget, out: Path, data: Path, variant: str,
     return export_encoder(ae_dir / "checkpoint.pt", encoder_file)
 
 
+def scenes_for(plan: Budget, n_agents: int) -> int:
+    """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N,
+    so that every PPO update sees about the same number of agents (n_envs · train_agents)
+    and a fixed agent-step budget gives about the same number of updates at every N."""
+    return max(1, round(plan.n_envs * plan.train_agents / n_agents))
+
+
 def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, steps: int,
                  encoders: dict[str, Path], progress: bool) -> Path:
     """Train (or finish) one PPO run with `sb3_ext.train`; its run folder.
 
     `algo` is "ippo", "mappo", "wm-mappo" (skip encoder) or `NO_SKIP` (WM-MAPPO on the
-    no-skip encoder). A run whose model.zip already has `steps` is not touched.
+    no-skip encoder); the run has `scenes_for` scenes. A run whose model.zip already has
+    `steps` is not touched.
     """
     from sb3_ext.config import PPOConfig
     from sb3_ext.train import MODEL_FILE, model_timesteps, train
@@ -188,7 +196,7 @@ def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, 
         return run_dir
     config = PPOConfig(algo=layout, n_agents=n_agents, total_steps=steps, seed=seed,
                        encoder_path=str(encoder.resolve()) if layout == "wm-mappo" else None,
-                       n_envs=plan.n_envs, env_options=dict(plan.env_options),
+                       n_envs=scenes_for(plan, n_agents), env_options=dict(plan.env_options),
                        checkpoint_every=max(steps // 4, 1))
     train(config, run_dir, progress_bar=progress)
     return run_dir

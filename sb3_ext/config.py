@@ -54,7 +54,7 @@ class PPOConfig:
     encoder_precision: str = _field(
         "auto", "Inference precision of the frozen encoder: 'auto' (bfloat16 where the CPU "
         "runs it natively, AVX512-BF16/AMX; float32 elsewhere), 'float32' or 'bfloat16'. "
-        "bfloat16 h is within about 1% of float32 h and 2-3x faster to compute; the "
+        "bfloat16 h is within about 0.5% of float32 h and 1.6-2.5x faster to compute; the "
         "precision used is stored in config.json.", "ours (speed; the thesis trains on a GPU)")
     normalize_h: bool = _field(
         True, "WM-MAPPO: feed the policy (h - mean h) * scale, with the mean and scale fitted "
@@ -70,7 +70,7 @@ class PPOConfig:
     total_steps: int = _field(
         2_000_000, "Agent-steps to train for. SB3 collects whole rollouts, so a run stops at "
         "the first multiple of n_steps·n_envs·n_agents at or above it.", "ours", 1)
-    n_envs: int = _field(4, "Independent scenes stepped together (SB3 sees n_envs·n_agents "
+    n_envs: int = _field(8, "Independent scenes stepped together (SB3 sees n_envs·n_agents "
                          "sub-envs).", "ours (2 CPU cores: 4 scenes keep the batch large)", 1)
     num_cpus: int = _field(0, "Worker processes for the scenes (0: all in this process).",
                            "ours", 0)

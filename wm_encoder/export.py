@@ -27,9 +27,9 @@ checks every part against the architecture, raising `ValueError` naming the file
 **Inference precision.** `encode` runs in float32 by default. ``with_precision("bfloat16")``
 gives an encoder whose `encode` runs a bfloat16, channels-last copy of the same weights (the
 float32 weights stay untouched) and returns float32 h. On CPUs with native bfloat16 (AVX512-BF16
-or AMX, where oneDNN runs it) this is 2.3× faster at batch 8 and 3.6× at batch 64 on our 2-core
-machine (``benchmarks/bench_model.py``), for h within about 1% of the float32 h (bfloat16
-keeps 8 significant bits); elsewhere bfloat16 is emulated and slower, which is what
+or AMX, where oneDNN runs it) this is 1.6× faster at batch 8 and 2.5× at batch 64 on our
+2-core machine (``benchmarks/bench_model.py``), for h within about 0.5% of the float32 h
+(bfloat16 keeps 8 significant bits); elsewhere bfloat16 is emulated and slower, which is what
 ``resolve_precision("auto")`` decides from (`native_bfloat16`). The float32 path is the
 reference: training, probes and the latent report use it.
 """
