@@ -152,7 +152,7 @@ def test_config_round_trips_and_cites_its_sources() -> None:
     defaults = PPOConfig()
     assert (defaults.clip_range, defaults.gamma, defaults.gae_lambda, defaults.ent_coef,
             defaults.n_epochs, defaults.n_minibatches) == (0.2, 0.9, 0.9, 1e-4, 5, 2)
-    assert defaults.batch_size == 128 * 4 * 20 // 2
+    assert defaults.batch_size == 128 * 8 * 20 // 2
     assert all(source for *_, source in PPOConfig.describe())
     with pytest.raises(ValueError, match="unknown PPOConfig keys"):
         PPOConfig.from_dict({"algo": "ippo", "lr": 1.0})
