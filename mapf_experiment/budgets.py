@@ -5,7 +5,7 @@ presets differ in numbers only and a results file can record exactly what was ru
 
 | budget | for | world model | policies (N = train_agents) | sweep |
 |---|---|---|---|---|
-| ``smoke`` | the CI test, about a minute | 128 maps, 8 steps | N = 4, 2 rollouts | N = 4, 8 × 4 |
+| ``smoke`` | the CI test, ~30 s | 128 maps, 8 steps | N = 4, 2 rollouts | N = 4, 8 × 4 |
 | ``cpu`` | ~1 h on 2 cores | 24,576 maps, 1,500 steps | N = 20, 1.5 M, 2 seeds | 20…100 × 32 |
 | ``full`` | thesis scale | 1,032,192 maps, 100 k steps | N = 20, 20 M, 5 seeds | 20…100 × 128 |
 
