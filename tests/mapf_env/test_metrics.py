@@ -47,3 +47,32 @@ def test_collisions_and_returns_per_agent() -> None:
     agents = tracker.agent_summaries()
     assert agents[0] == {"return": 3.0, "reached_goal": False, "cost": 3.0,
                          "collision_steps": 2}
+
+
+def _scripted_episode(agents, goals, max_cycles: int) -> dict[str, float]:
+    """A whole env episode from a scripted layout with zero forces; its end-of-episode
+    metrics (the robots never move: drag only)."""
+    import mapf_env
+
+    env = mapf_env.parallel_env(n_agents=len(agents), max_cycles=max_cycles)
+    env.reset(seed=0, options={"agent_positions": agents, "goal_positions": goals})
+    while True:
+        *_, terminations, truncations, infos = env.step(
+            {agent: np.zeros(2) for agent in env.possible_agents})
+        if terminations["agent_0"] or truncations["agent_0"]:
+            return infos["agent_0"]["metrics"]
+
+
+def test_env_episode_everyone_starting_on_goal_ends_at_step_1() -> None:
+    metrics = _scripted_episode([[-0.5, 0.0], [0.5, 0.0]], [[-0.5, 0.0], [0.5, 0.0]], 20)
+    assert metrics["episode_success"] == 1.0 and metrics["agent_success"] == 1.0
+    assert (metrics["makespan"], metrics["sum_of_costs"], metrics["episode_length"]) == (
+        1.0, 2.0, 1.0)
+
+
+def test_env_episode_with_a_robot_that_never_arrives() -> None:
+    # robot 0 sits on its goal from the first step; robot 1 never reaches its goal
+    metrics = _scripted_episode([[-0.5, 0.0], [0.5, 0.0]], [[-0.5, 0.0], [0.5, 0.6]], 20)
+    assert metrics["episode_success"] == 0.0 and metrics["agent_success"] == 0.5
+    assert metrics["episode_length"] == 20.0  # truncated at max_cycles
+    assert (metrics["makespan"], metrics["sum_of_costs"]) == (20.0, 1.0 + 20.0)
