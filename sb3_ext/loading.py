@@ -35,9 +35,15 @@ from gymnasium import spaces
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.extractors import MapToLatent, extractor_kwargs
-from sb3_ext.latent_normalization import LatentNormalization
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.train import CHECKPOINT_DIR, CONFIG_FILE, MODEL_FILE, policy_kwargs, read_run
+from sb3_ext.train import (
+    CHECKPOINT_DIR,
+    CONFIG_FILE,
+    MODEL_FILE,
+    policy_kwargs,
+    read_run,
+    run_map_to_latent,
+)
 from wm_encoder.export import FrozenEncoder, load_encoder
 from wm_encoder.files import file_sha256
 
@@ -132,13 +138,10 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
     if config.algo == "wm-mappo":
         encoder_file, sha256 = _encoder_file(run, run_dir, encoder_path)
         encoder = _checked_encoder(encoder_file, sha256, config, layout, device)
-        # the precision training used (config.json); older runs: the config's setting
+        # the precision and h normalization training used, as config.json records them
         block = run.get("encoder") or {}
-        precision = block.get("precision", config.encoder_precision)
-        normalization = block.get("h_normalization")
-        map_to_h = MapToLatent(encoder, precision=precision, normalization=None
-                               if not normalization
-                               else LatentNormalization.from_dict(normalization))
+        encoder = encoder.with_precision(block.get("precision", config.encoder_precision))
+        map_to_h = run_map_to_latent(config, encoder, block)
     policy = build_policy(config, layout, map_to_h)
     policy.load_state_dict(_read_weights(model_path, policy), strict=True)
     policy.to(device)

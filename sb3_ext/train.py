@@ -101,20 +101,23 @@ def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
 
 def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
                       stored: dict[str, Any] | None = None) -> MapToLatent | None:
-    """The run's "map → h" (None without an encoder): `encoder` at its precision, with the
-    h normalization of ``normalize_h`` taken from `stored` (config.json's "encoder" block of
-    the run being resumed) or fitted on the training env
+    """The run's "map → h" (None without an encoder): `encoder` at its precision, with an h
+    normalization. `stored` is config.json's "encoder" block of an existing run (resumed or
+    evaluated): its normalization is used as stored (none in it: raw h, as in runs from
+    before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
     (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``)."""
     if encoder is None:
         return None
     raw = MapToLatent(encoder, precision=encoder.precision)
-    if not config.normalize_h:
-        return raw
-    if stored and stored.get("h_normalization"):
+    if stored is not None:
+        if not stored.get("h_normalization"):
+            return raw
         normalization = LatentNormalization.from_dict(stored["h_normalization"])
-    else:
+    elif config.normalize_h:
         normalization = fit_latent_normalization(raw, config.n_agents, config.env_options,
                                                  seed=config.seed)
+    else:
+        return raw
     return MapToLatent(encoder, precision=encoder.precision, normalization=normalization)
 
 
@@ -181,10 +184,11 @@ def read_run(out_dir: str | Path) -> dict[str, Any]:
 
 
 def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: str | None
-                  ) -> tuple[Path | None, list[dict]]:
-    """(model to continue from or None, earlier resumes); ValueError if the folder clashes."""
+                  ) -> tuple[Path | None, list[dict], dict | None]:
+    """(model to continue from or None, earlier resumes, the stored "encoder" block of
+    config.json or None); ValueError if the folder clashes."""
     if not (out_dir / CONFIG_FILE).exists():
-        return None, []
+        return None, [], None
     run = read_run(out_dir)
     stored: PPOConfig = run["config"]
     if stored.algo != config.algo or stored.n_agents != config.n_agents:
@@ -205,7 +209,7 @@ def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: s
     if stored_sha != encoder_sha:
         raise ValueError(f"{out_dir}: the encoder file {config.encoder_path} differs from the "
                          "one this run was trained with (sha256 mismatch)")
-    return latest_model(out_dir), list(run.get("resumes", []))
+    return latest_model(out_dir), list(run.get("resumes", [])), run.get("encoder")
 
 
 def _progress_bar_available(wanted: bool) -> bool:
@@ -336,7 +340,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
         raise ValueError(f"out_dir {out_dir} exists and is not a folder")
     encoder = load_run_encoder(config)
     encoder_sha = None if encoder is None else file_sha256(config.encoder_path)
-    start, resumes = _resume_point(config, out_dir, resume, encoder_sha)
+    start, resumes, stored_encoder = _resume_point(config, out_dir, resume, encoder_sha)
     progress_bar = _progress_bar_available(progress_bar)
 
     start_steps = 0 if start is None else model_timesteps(start)
@@ -346,8 +350,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
         if not vecnormalize.is_file():
             raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
                              f"{vecnormalize} are missing")
-    stored = read_run(out_dir).get("encoder") if start is not None else None
-    map_to_h = run_map_to_latent(config, encoder, stored)
+    map_to_h = run_map_to_latent(config, encoder, stored_encoder)
     env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
         if start is None:
