@@ -1,7 +1,7 @@
 """Training throughput of IPPO, MAPPO and WM-MAPPO side by side (agent-steps/s of PPO).
 
-    python benchmarks/bench_train.py [--agents 20] [--envs 4 8] [--threads 0]
-                                     [--rollouts 2] [--encoder encoder.pt]
+    python benchmarks/bench_train.py [--agents 20] [--envs 8] [--threads 0] [--rollouts 2]
+                                     [--rounds 3] [--encoder encoder.pt]
 
 PPO(ThesisPolicy) with the training defaults (``PPOConfig``: width 128 for IPPO/MAPPO, i.e.
 the hidden width of WM-MAPPO's 2·dim(h) layers) and the Table 5.1 settings (n_epochs 5,
@@ -14,14 +14,18 @@ updates. Variants: "ippo", "mappo", "wm-mappo" with the world-model encoder (the
 meaningless h) at the precision training uses by default (``encoder_precision="auto"``:
 bfloat16 where the CPU runs it natively) and, for comparison, in float32, and "wm-mappo" with
 `DownsampledMap`.
-``--threads 0`` keeps torch's default thread count. Prints a markdown table with the ratios
-to IPPO of the same n_envs and threads, and the split between rollout and update time.
+``--threads 0`` keeps torch's default thread count. The variants run one after another in
+``--rounds`` interleaved rounds, and the table gives the median and range over the rounds of
+agent-steps/s, of the ratio to IPPO *of the same round* (so a slow spell of a shared machine
+moves both), and of the share of the time spent collecting rollouts (the rest is PPO's
+update).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from statistics import median
 from typing import Any
 
 import torch as th
@@ -95,10 +99,12 @@ def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=20)
-    parser.add_argument("--envs", type=int, nargs="+", default=[4, 8])
+    parser.add_argument("--envs", type=int, nargs="+", default=[8])
     parser.add_argument("--threads", type=int, nargs="+", default=[0],
                         help="torch threads; 0 = torch's default")
     parser.add_argument("--rollouts", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="interleaved rounds of all variants (figures are medians)")
     parser.add_argument("--encoder", default=None, help="frozen-encoder file (wm-mappo)")
     args = parser.parse_args(argv)
     default_threads = th.get_num_threads()
@@ -111,22 +117,27 @@ def main(argv: list[str] | None = None) -> None:
         variants.append(("wm-mappo (FrozenEncoder, float32)",
                          MapToLatent(encoder, precision="float32")))
     variants.append(("wm-mappo (DownsampledMap)", DownsampledMap(cells=4)))
-    print(f"N={args.agents}, n_steps={N_STEPS}, {args.rollouts} timed rollouts+updates, "
-          f"Table 5.1 PPO settings, torch default threads={default_threads}\n")
+    print(f"N={args.agents}, n_steps={N_STEPS}, {args.rollouts} timed rollouts+updates per "
+          f"measurement, {args.rounds} interleaved rounds, Table 5.1 PPO settings, torch "
+          f"default threads={default_threads}. Figures: median over rounds [min, max]; the "
+          "ratio is taken to IPPO of the same round.\n")
     print("| variant | n_envs | torch threads | agent-steps/s | vs IPPO | rollout share |")
     print("|---|---|---|---|---|---|")
     for threads in args.threads:
         th.set_num_threads(threads or default_threads)
         for n_envs in args.envs:
-            ippo = None
-            for name, encoder in variants:
-                layout = name.split()[0]
-                result = measure(layout, args.agents, n_envs, args.rollouts, encoder)
-                ippo = ippo or result["agent_steps_s"]
+            rounds = [{name: measure(name.split()[0], args.agents, n_envs, args.rollouts,
+                                     map_to_h)
+                       for name, map_to_h in variants} for _ in range(args.rounds)]
+            for name, _ in variants:
+                speeds = [r[name]["agent_steps_s"] for r in rounds]
+                ratios = [r[name]["agent_steps_s"] / r["ippo"]["agent_steps_s"]
+                          for r in rounds]
+                shares = [r[name]["rollout_share"] for r in rounds]
                 print(f"| {name} | {n_envs} | {threads or default_threads} | "
-                      f"{result['agent_steps_s']:,.0f} | "
-                      f"{result['agent_steps_s'] / ippo:.2f} | "
-                      f"{result['rollout_share']:.0%} |", flush=True)
+                      f"{median(speeds):,.0f} [{min(speeds):,.0f}, {max(speeds):,.0f}] | "
+                      f"{median(ratios):.2f} [{min(ratios):.2f}, {max(ratios):.2f}] | "
+                      f"{median(shares):.0%} |", flush=True)
     th.set_num_threads(default_threads)
 
 

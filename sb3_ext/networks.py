@@ -32,6 +32,8 @@ centralized critic can read a part the actor never sees. The critic's value laye
 
 from __future__ import annotations
 
+import inspect
+
 import torch as th
 from torch import nn
 
@@ -79,7 +81,7 @@ class ThesisTrunk(nn.Module):
         self.fc1 = nn.Linear(obs_dim, self.embed_dim)
         self.fc2 = nn.Linear(self.out_dim, self.out_dim)
         self.fc3 = nn.Linear(self.out_dim, self.out_dim)
-        self.act1, self.act2, self.act3 = activation_fn(), activation_fn(), activation_fn()
+        self.act1, self.act2, self.act3 = (_in_place(activation_fn) for _ in range(3))
 
     @property
     def in_dim(self) -> int:
@@ -90,9 +92,13 @@ class ThesisTrunk(nn.Module):
         """Map ``[obs | h]`` of shape ``(..., in_dim)`` to a latent of shape ``(..., out_dim)``."""
         if x.shape[-1] != self.in_dim:
             raise ValueError(f"expected last axis {self.in_dim}, got shape {tuple(x.shape)}")
+        # Activations and the residual add work in place on each layer's fresh output (a
+        # Linear's backward needs its input, not its output): same values and gradients as
+        # the out-of-place form, without allocating and streaming through another
+        # (batch, width) tensor per op, which is a few % of a 10k-row PPO minibatch.
         embedded = self.act1(self.fc1(x[..., : self.obs_dim]))
         z = th.cat((embedded, x[..., self.obs_dim :]), dim=-1) if self.context_dim else embedded
-        return self.act3(self.fc3(self.act2(self.fc2(z))) + z)
+        return self.act3(self.fc3(self.act2(self.fc2(z))).add_(z))
 
 
 class ThesisExtractor(nn.Module):
@@ -158,6 +164,14 @@ class ThesisExtractor(nn.Module):
         """Critic latent from the critic slice of ``features``."""
         start, stop = self.critic_slice
         return self.critic(features[..., start:stop])
+
+
+def _in_place(activation_fn: type[nn.Module]) -> nn.Module:
+    """``activation_fn(inplace=True)`` when the class takes ``inplace`` (LeakyReLU, ReLU, ELU...),
+    else ``activation_fn()``."""
+    if "inplace" in inspect.signature(activation_fn).parameters:
+        return activation_fn(inplace=True)
+    return activation_fn()
 
 
 def _check_slice(name: str, index_range: FeatureSlice, features_dim: int) -> None:

@@ -49,6 +49,28 @@ def test_trunk_computes_the_documented_residual() -> None:
     th.testing.assert_close(trunk(x), act(trunk.fc3(act(trunk.fc2(z))) + z))
 
 
+@pytest.mark.parametrize("context_dim", [0, 8])
+def test_in_place_trunk_has_the_out_of_place_values_and_gradients(context_dim: int) -> None:
+    trunk = ThesisTrunk(D, context_dim, width=16)
+    x = th.randn(9, D + context_dim, requires_grad=True)
+    x_before = x.detach().clone()
+    act = th.nn.functional.leaky_relu
+
+    def reference(inputs: th.Tensor) -> th.Tensor:
+        embedded = act(trunk.fc1(inputs[:, :D]))
+        z = th.cat((embedded, inputs[:, D:]), dim=1) if context_dim else embedded
+        return act(trunk.fc3(act(trunk.fc2(z))) + z)
+
+    weights = th.randn(9, trunk.out_dim)
+    grads = th.autograd.grad((trunk(x) * weights).sum(), [x, *trunk.parameters()])
+    expected = th.autograd.grad((reference(x) * weights).sum(), [x, *trunk.parameters()])
+    assert th.equal(x.detach(), x_before)  # the input is never written to
+    for got, want in zip(grads, expected, strict=True):
+        th.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)
+    assert all(layer.inplace for layer in (trunk.act1, trunk.act2, trunk.act3))
+    assert not hasattr(ThesisTrunk(D, 0, 8, th.nn.Tanh).act1, "inplace")  # no such option
+
+
 def test_residual_passes_the_input_through_when_the_layers_are_zero() -> None:
     trunk = ThesisTrunk(D, 8)
     for layer in (trunk.fc2, trunk.fc3):
