@@ -82,9 +82,12 @@ class _DiscStencil:
             # Per-axis squared offsets of the stencil's pixel centres from the disc centre, × 255².
             d2 = np.square((start + 0.5 - pixels)[:, :, None] + self._offsets) * 65025.0
             dist = np.sqrt(d2[:, 1, :, None] + d2[:, 0, None, :])  # (N, K, K), 255 × distance
-            value = np.clip(np.subtract(self._top, dist, out=dist), 0.5, 255.5, out=dist)
+            # In-place ufunc pairs rather than np.clip, whose Python wrapper costs more here.
+            value = np.subtract(self._top, dist, out=dist)
+            np.minimum(np.maximum(value, 0.5, out=value), 255.5, out=value)
             # Stencil pixels outside the image land on the canvas border, cut away below.
-            at = np.clip(start[:, :, None] + self._offsets, -1.0, s).astype(np.intp)
+            at = start[:, :, None] + self._offsets
+            at = np.minimum(np.maximum(at, -1.0, out=at), s, out=at).astype(np.intp)
             index = (at[:, 1, :, None] * w + (w + 1)) + at[:, 0, None, :]
             np.maximum.at(canvas, index.ravel(), value.astype(np.uint8).ravel())
         return canvas.reshape(w, w)[1:-1, 1:-1]

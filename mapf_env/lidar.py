@@ -21,6 +21,8 @@ the environment trains with is a fixed number of numpy calls.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from mapf_env.neighbors import self_pairs
@@ -72,16 +74,43 @@ def _wall_hits(positions: np.ndarray, directions: np.ndarray, half_size: float) 
     reciprocal _HUGE makes that distance huge, and half_size > 0 keeps it positive). Outside
     the square is solid, so a robot whose centre has left it reads 0 on every ray.
     """
-    inv = 1.0 / np.maximum(np.abs(directions), 1.0 / _HUGE)  # (R, 2)
-    rate = np.sign(directions) * inv
-    reach = half_size * inv
-    # One (N, R) array per axis: 2-D broadcasting is much cheaper than an (N, R, 2) array.
-    t = np.minimum(reach[:, 0] - positions[:, :1] * rate[:, 0],
-                   reach[:, 1] - positions[:, 1:] * rate[:, 1])
+    rates, reaches = _wall_coefficients(directions.tobytes(), float(half_size).hex())
+    n_rays = len(directions)
+    # Both axes' products p_k * rate_k in one (N, 2R) matmul (x in the first R columns): one
+    # numpy call instead of two broadcasts. In an x column the y term is p_y * 0, a zero, so
+    # the sum is exactly p_x * rate_x, with or without fused multiply-adds; only the sign of a
+    # zero product may change, which reach - 0 = reach erases (reach > 0). So every column is
+    # bit for bit reach_k - p_k * rate_k.
+    t = reaches - positions @ rates
+    t = np.minimum(t[:, :n_rays], t[:, n_rays:])
     magnitude = np.abs(positions)
     if magnitude.max() > half_size:  # rare: checked globally first, per robot only if needed
         t[magnitude.max(axis=1) > half_size] = 0.0
     return t
+
+
+@functools.lru_cache(maxsize=64)
+def _wall_coefficients(direction_bytes: bytes, half_size_hex: str
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The per-ray terms of `_wall_hits`, read-only: rates (2, 2R) and reaches (2R,).
+
+    With inv_k = 1 / |u_k|: rates holds sign(u_x) * inv_x in row 0 of the first R columns and
+    sign(u_y) * inv_y in row 1 of the last R (zeros elsewhere); reaches holds half_size * inv_x,
+    then half_size * inv_y. They depend only on the rays and the square, which the environment
+    keeps for a whole episode, so they are computed once and cached; the key is the rays'
+    float64 bytes and ``half_size.hex()`` (exact, unlike a rounded decimal).
+    """
+    directions = np.frombuffer(direction_bytes, dtype=np.float64).reshape(-1, 2)
+    n_rays = len(directions)
+    inv = 1.0 / np.maximum(np.abs(directions), 1.0 / _HUGE)  # (R, 2)
+    rate = np.sign(directions) * inv
+    rates = np.zeros((2, 2 * n_rays))
+    rates[0, :n_rays] = rate[:, 0]
+    rates[1, n_rays:] = rate[:, 1]
+    reaches = (float.fromhex(half_size_hex) * inv).T.ravel()  # x for every ray, then y
+    rates.flags.writeable = False
+    reaches.flags.writeable = False
+    return rates, reaches
 
 
 def _cast_disc_obstacles(out: np.ndarray, positions: np.ndarray, dirs_t: np.ndarray,
@@ -165,7 +194,8 @@ def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarra
         if out.size == 0:
             return out
     else:
-        out = np.minimum(_wall_hits(positions, directions, float(half_size)), max_range)
+        out = _wall_hits(positions, directions, float(half_size))
+        np.minimum(out, max_range, out=out)
     dirs_t = directions.T
 
     discs = np.asarray(disc_obstacles, dtype=np.float64).reshape(-1, 3)
@@ -175,16 +205,18 @@ def cast_lidar(positions: np.ndarray, agent_radius: float, directions: np.ndarra
     if len(boxes):
         _cast_box_obstacles(out, positions, directions, boxes, max_range)
 
-    r_sq = float(agent_radius) ** 2
     if pairs is None:
         i, j = self_pairs(positions, max_range + agent_radius)
     else:
         i = np.asarray(pairs[0], dtype=np.int64)
         j = np.asarray(pairs[1], dtype=np.int64)
-        # A robot never sees itself: an infinite cc makes every ray of a self pair miss.
-        r_sq = np.where(i == j, -np.inf, r_sq)
-    if len(i):
+    if len(i):  # often no robot is near another: then nothing below runs
+        r_sq = float(agent_radius) ** 2
+        if pairs is not None:
+            # A robot never sees itself: an infinite cc makes every ray of a self pair miss.
+            r_sq = np.where(i == j, -np.inf, r_sq)
         offsets = positions[j] - positions[i]  # (P, 2)
-        cc = np.einsum("pk,pk->p", offsets, offsets) - r_sq
+        squares = offsets * offsets  # |offset|^2 as x^2 + y^2: cheaper than np.einsum here
+        cc = squares[:, 0] + squares[:, 1] - r_sq
         np.minimum.at(out, i, _disc_hits(offsets @ dirs_t, cc[:, None], max_range))
     return out

@@ -257,7 +257,8 @@ class NavigationEnv(ParallelEnv):
                             0.0, cfg.lidar_range)
         self._lidar = lidar
         self._displacement = self.goals - positions
-        self._distance = np.sqrt(np.einsum("nk,nk->n", self._displacement, self._displacement))
+        squares = self._displacement * self._displacement  # x^2 + y^2: cheaper than np.einsum
+        self._distance = np.sqrt(squares[:, 0] + squares[:, 1])
         self._on_goal = self._distance <= cfg.goal_radius
         self._in_collision = collision_flags(positions, pair_i, pair_j,
                                              2 * cfg.agent_radius + cfg.collision_margin)
@@ -266,7 +267,7 @@ class NavigationEnv(ParallelEnv):
         parts = [self._displacement, self._lidar]
         if self.config.observe_velocity:
             parts.append(self._world.velocities)
-        observations = np.concatenate(parts, axis=1).astype(np.float32)
+        observations = np.concatenate(parts, axis=1, dtype=np.float32)
         return dict(zip(self.possible_agents, observations, strict=True))
 
     def _infos(self, terms: RewardTerms, truncated: bool, episode_over: bool
@@ -313,7 +314,10 @@ class NavigationEnv(ParallelEnv):
         if not np.isfinite(stacked).all():
             bad = [self.possible_agents[i] for i in np.flatnonzero(~np.isfinite(stacked).all(1))]
             raise ValueError(f"actions must be finite; NaN or inf for {bad[:5]}")
-        return np.clip(stacked, -1.0, 1.0) * self.config.force_multiplier
+        np.maximum(stacked, -1.0, out=stacked)  # clip in place (np.clip's wrapper is slower)
+        np.minimum(stacked, 1.0, out=stacked)
+        stacked *= self.config.force_multiplier
+        return stacked
 
     def _scripted_layout(self, options: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
         """Start and goal positions given in ``reset(options=...)``, validated, or None."""

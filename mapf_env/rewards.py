@@ -40,9 +40,12 @@ def collision_flags(positions: np.ndarray, pair_i: np.ndarray, pair_j: np.ndarra
     `pair_i, pair_j` are candidate pairs from a neighbour search with a cutoff of at least
     `contact_distance`; farther candidates are filtered here.
     """
-    offset = positions[pair_j] - positions[pair_i]
-    touching = np.einsum("pk,pk->p", offset, offset) < contact_distance * contact_distance
     flags = np.zeros(len(positions), dtype=bool)
+    if not len(pair_i):  # no candidates at all, common in sparse scenes: skip the gathers
+        return flags
+    offset = positions[pair_j] - positions[pair_i]
+    squares = offset * offset  # squared distance as x^2 + y^2: cheaper than np.einsum here
+    touching = squares[:, 0] + squares[:, 1] < contact_distance * contact_distance
     flags[pair_i[touching]] = True
     return flags
 

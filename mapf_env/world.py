@@ -68,8 +68,8 @@ class PhysicsWorld:
         between contacts, continues identically.
         """
         state = self.__dict__.copy()
-        for key in ("_rows", "_n_records", "_force_records", "_state_layout", "_read_buffer",
-                    "_write_buffer"):
+        for key in ("_rows", "_n_records", "_force_records", "_position_index",
+                    "_velocity_index", "_read_buffer", "_write_buffer"):
             del state[key]
         return state
 
@@ -78,35 +78,40 @@ class PhysicsWorld:
         self._attach_batch_buffers()
 
     def _attach_batch_buffers(self) -> None:
-        """Map robots to pymunk's native body order and allocate the batch buffers."""
+        """Map robots to pymunk's native body order and allocate the batch buffers.
+
+        The write buffer is bound once to ``_force_records``, so a step only fills that array;
+        pymunk reads it again in every substep. The read buffer is filled by pymunk and never
+        given external memory (pymunk may reallocate it).
+        """
         self._rows = self._agent_rows(self._bodies)
         self._force_records = np.zeros((self._n_records, 2))
-        self._state_layout = batch.get_body_layout(_STATE_FIELDS)
-        self._read_buffer = batch.Buffer()  # filled by pymunk; never given external memory
-        self._write_buffer = batch.Buffer()  # holds our force records
+        self._write_buffer = batch.Buffer()
+        self._write_buffer.set_float_buf(self._force_records)
+        self._read_buffer = batch.Buffer()
+        # Flat indices of each robot's (x, y) position and velocity in the state records.
+        layout = batch.get_body_layout(_STATE_FIELDS)
+        first = self._rows[:, None] * layout.float_stride + np.arange(2)
+        self._position_index = first + layout[batch.BodyFields.POSITION][0]
+        self._velocity_index = first + layout[batch.BodyFields.VELOCITY][0]
 
     def step(self, forces: np.ndarray) -> None:
         """Apply `forces` (N, 2) during every substep, then refresh positions and velocities."""
         self._force_records[self._rows] = forces
-        records = self._force_records.tobytes()
         dt = self.config.substep_dt
         for _ in range(self.config.substeps):
             # pymunk clears body forces after each step, so they are set before each substep.
-            self._write_buffer.set_float_buf(records)
             batch.set_space_bodies(self.space, _FORCE_FIELDS, self._write_buffer)
             self.space.step(dt)
         self._read_state()
 
     def _read_state(self) -> None:
+        """Copy every robot's position and velocity out of pymunk, one gather each."""
         self._read_buffer.clear()
         batch.get_space_bodies(self.space, _STATE_FIELDS, self._read_buffer)
-        layout = self._state_layout
         records = np.frombuffer(self._read_buffer.float_buf(), dtype=np.float64)
-        records = records.reshape(self._n_records, layout.float_stride)[self._rows]
-        p0 = layout[batch.BodyFields.POSITION][0]
-        v0 = layout[batch.BodyFields.VELOCITY][0]
-        self.positions = records[:, p0:p0 + 2].copy()
-        self.velocities = records[:, v0:v0 + 2].copy()
+        self.positions = records[self._position_index]
+        self.velocities = records[self._velocity_index]
 
     def _agent_rows(self, bodies: list[pymunk.Body]) -> np.ndarray:
         """Row of each robot (by index) in pymunk's native body order used by pymunk.batch."""

@@ -70,8 +70,10 @@ class PPOConfig:
     total_steps: int = _field(
         2_000_000, "Agent-steps to train for. SB3 collects whole rollouts, so a run stops at "
         "the first multiple of n_steps·n_envs·n_agents at or above it.", "ours", 1)
-    n_envs: int = _field(8, "Independent scenes stepped together (SB3 sees n_envs·n_agents "
-                         "sub-envs).", "ours (2 CPU cores: 4 scenes keep the batch large)", 1)
+    n_envs: int = _field(
+        8, "Independent scenes stepped together (SB3 sees n_envs·n_agents sub-envs).",
+        "ours (one policy forward and one encoder call per step serve 8 scenes, 160 robots "
+        "at N=20)", 1)
     num_cpus: int = _field(0, "Worker processes for the scenes (0: all in this process).",
                            "ours", 0)
     n_steps: int = _field(

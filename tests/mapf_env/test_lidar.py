@@ -132,6 +132,19 @@ def test_wall() -> None:
     np.testing.assert_allclose(out, [[0.0] * 4, [1.0, 2.0, 1.0, 0.0]], atol=1e-12)
 
 
+def test_wall_terms_are_cached_per_rays_and_half_size() -> None:
+    centre = np.zeros((1, 2))
+    for half in (1.0, 2.0, 1.0, 0.5):  # the same rays with another square must not reuse terms
+        out = _cast(centre, 0.02, ray_directions(4), 5.0, half_size=half)
+        np.testing.assert_array_equal(out[0], [half] * 4)
+    axis_rays = ray_directions(8)[::2]  # a non-contiguous view: keyed by value, not memory
+    np.testing.assert_array_equal(_cast(centre, 0.02, axis_rays, 5.0, half_size=1.0)[0],
+                                  [1.0] * 4)
+    diagonals = ray_directions(8)[1::2]
+    np.testing.assert_allclose(_cast(centre, 0.02, diagonals, 5.0, half_size=1.0)[0],
+                               [math.sqrt(2)] * 4, atol=1e-12)
+
+
 def test_nothing_in_range() -> None:
     out = _cast(np.array([[0.0, 0.0], [0.5, 0.0]]), 0.02, ray_directions(12), 0.1,
                 half_size=1.0, discs=np.array([[0.0, 0.5, 0.1]]),
