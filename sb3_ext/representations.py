@@ -39,7 +39,11 @@ class DownsampledMap:
         if maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[1:] != (size, size, 3):
             raise ValueError(f"maps must be uint8 of shape (B, {size}, {size}, 3), got "
                              f"{maps.dtype} {maps.shape}")
-        block = size // self.cells
-        pooled = maps.reshape(len(maps), self.cells, block, self.cells, block, 3).mean(
-            axis=(2, 4), dtype=np.float32)
-        return (pooled / np.float32(255.0)).reshape(len(maps), self.latent_dim)
+        block, count, cells = size // self.cells, len(maps), self.cells
+        # Exact integer block sums, one contiguous axis at a time (a float mean over two
+        # strided axes at once is ~9x slower), then one correctly rounded division: the sums
+        # (at most 255 * S²) are exact in float32.
+        rows = maps.reshape(count, cells, block, size * 3).sum(axis=2, dtype=np.uint32)
+        sums = rows.reshape(count, cells, cells, block, 3).sum(axis=3)
+        return (sums.astype(np.float32) / np.float32(255 * block * block)).reshape(
+            count, self.latent_dim)

@@ -191,7 +191,17 @@ def test_downsampled_map() -> None:
     np.testing.assert_allclose(grid[1, 2, :, 2], 0.2, rtol=1e-6)
     assert grid[1].sum() == pytest.approx(0.8)
     np.testing.assert_array_equal(encoder.encode(maps[0]), h[:1])
+
     with pytest.raises(ValueError, match="uint8"):
         encoder.encode(maps.astype(np.float32))
     with pytest.raises(ValueError, match="multiple"):
         DownsampledMap(cells=5)
+
+
+@pytest.mark.parametrize(("cells", "map_size"), [(4, 64), (8, 64), (3, 48), (1, 16)])
+def test_downsampled_map_is_the_block_mean_over_255(cells: int, map_size: int) -> None:
+    maps = np.random.default_rng(cells).integers(0, 256, (5, map_size, map_size, 3), np.uint8)
+    block = map_size // cells
+    expected = maps.reshape(5, cells, block, cells, block, 3).mean(axis=(2, 4)) / 255.0
+    h = DownsampledMap(cells, map_size).encode(maps)
+    np.testing.assert_allclose(h, expected.reshape(5, -1), rtol=1e-7, atol=0)
