@@ -72,9 +72,9 @@ def world_model_encoder(path: str | None) -> Any:
     return load_encoder(path) if path else FrozenEncoder(MapEncoder(ModelConfig()))
 
 
-def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
-            encoder: Any = None) -> dict[str, float]:
-    """agent-steps/s of `rollouts` PPO rollouts + updates after one warm-up."""
+def warmed_up_model(layout: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
+    """PPO(ThesisPolicy) with the training width and the Table 5.1 settings on a fresh vec env
+    of `n_envs` scenes, after one warm-up rollout + update."""
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
     kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "width": WIDTH}
@@ -85,13 +85,21 @@ def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
     per_rollout = N_STEPS * venv.num_envs
     model = PPO(ThesisPolicy, venv, n_steps=N_STEPS, batch_size=per_rollout // 2, seed=0,
                 policy_kwargs=kwargs, device="cpu", **TABLE_5_1)
-    model.learn(total_timesteps=per_rollout)  # warm-up
+    model.learn(total_timesteps=per_rollout)
+    return model
+
+
+def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
+            encoder: Any = None) -> dict[str, float]:
+    """agent-steps/s of `rollouts` PPO rollouts + updates after one warm-up."""
+    model = warmed_up_model(layout, n_agents, n_envs, encoder)
+    per_rollout = N_STEPS * model.env.num_envs
     clock = _RolloutClock()
     start = time.perf_counter()
     model.learn(total_timesteps=rollouts * per_rollout, reset_num_timesteps=False,
                 callback=clock)
     seconds = time.perf_counter() - start
-    venv.close()
+    model.env.close()
     return {"agent_steps_s": rollouts * per_rollout / seconds,
             "rollout_share": clock.rollout_s / seconds}
 

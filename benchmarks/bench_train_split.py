@@ -2,12 +2,12 @@
 
     python benchmarks/bench_train_split.py [--agents 20] [--envs 8] [--rounds 4]
 
-The companion of ``bench_train.py`` (same models: ``PPOConfig`` width, Table 5.1 settings,
-n_steps 128, one process). Each variant is built once and warmed up with one rollout +
-update; then the variants take turns for ``--rounds`` rounds of one rollout + one update
-each, with timers around the functions below. The table gives, per variant, the median over
-the rounds of the milliseconds spent per rollout + update of ``n_steps · n_envs · n_agents``
-agent-steps:
+The companion of ``bench_train.py`` (the same models, from its ``warmed_up_model``:
+``PPOConfig`` width, Table 5.1 settings, n_steps 128, one process). Each variant is built once
+and warmed up with one rollout + update; then the variants take turns for ``--rounds`` rounds
+of one rollout + one update each, with timers around the functions below. The table gives, per
+variant, the median over the rounds of the milliseconds spent per rollout + update of ``n_steps
+· n_envs · n_agents`` agent-steps:
 
 - **env**: ``mapf_env.NavigationEnv.step`` (physics, LIDAR, rewards, dicts), all scenes;
 - **map**: ``NavigationEnv.state`` (drawing the global map; WM-MAPPO only);
@@ -32,16 +32,16 @@ from collections.abc import Callable
 from statistics import median
 from typing import Any
 
-from bench_train import N_STEPS, TABLE_5_1, WIDTH, world_model_encoder
+from bench_train import N_STEPS, warmed_up_model, world_model_encoder
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from mapf_env.navigation import NavigationEnv
-from sb3_ext.extractors import MapToLatent, extractor_kwargs
+from sb3_ext.extractors import MapToLatent
 from sb3_ext.observations import LayoutWrapper
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.vec_env import MapfVecEnv, make_vec_env
+from sb3_ext.vec_env import MapfVecEnv
 from wm_encoder.export import resolve_precision
 
 TIMED = {  # part name -> (class, method)
@@ -89,21 +89,6 @@ class Timers:
         return timed
 
 
-def build(layout: str, n_agents: int, n_envs: int, map_to_h: MapToLatent | None) -> PPO:
-    """The PPO model of bench_train.measure, warmed up with one rollout + update."""
-    venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
-    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "width": WIDTH}
-    if layout == "mappo":
-        kwargs["critic_slice"] = venv.slices["critic"]
-    if map_to_h is not None:
-        kwargs.update(context_dim=venv.context_dim, **extractor_kwargs(map_to_h))
-    per_rollout = N_STEPS * venv.num_envs
-    model = PPO(ThesisPolicy, venv, n_steps=N_STEPS, batch_size=per_rollout // 2, seed=0,
-                policy_kwargs=kwargs, device="cpu", **TABLE_5_1)
-    model.learn(total_timesteps=per_rollout)
-    return model
-
-
 def one_round(model: PPO, timers: Timers) -> dict[str, float]:
     """Milliseconds per part of one rollout + update (the COLUMNS)."""
     timers.seconds.clear()
@@ -131,9 +116,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     precision = resolve_precision("auto")
     map_to_h = MapToLatent(world_model_encoder(args.encoder), precision=precision)
-    models = {"ippo": build("ippo", args.agents, args.envs, None),
-              "mappo": build("mappo", args.agents, args.envs, None),
-              f"wm-mappo ({precision})": build("wm-mappo", args.agents, args.envs, map_to_h)}
+    models = {"ippo": warmed_up_model("ippo", args.agents, args.envs),
+              "mappo": warmed_up_model("mappo", args.agents, args.envs),
+              f"wm-mappo ({precision})": warmed_up_model("wm-mappo", args.agents, args.envs,
+                                                         map_to_h)}
     timers = Timers()
     timers.install()
     try:
