@@ -163,10 +163,8 @@ class FrozenEncoder(nn.Module):
         maps = check_maps(maps, self.map_size, allow_single=True)
         with torch.inference_mode():
             if self.precision == "bfloat16":
-                # (B, S, S, 3) uint8 seen as (B, 3, S, S) *is* channels-last: convert in that
-                # layout (the same values as maps_to_tensor, without its two layout copies)
-                x = torch.from_numpy(np.ascontiguousarray(maps)).to(self.device)
-                x = x.permute(0, 3, 1, 2).to(torch.float32).div_(255.0).to(torch.bfloat16)
+                # converted in channels-last layout, which the bfloat16 copy computes in
+                x = maps_to_tensor(maps, self.device, channels_last=True).to(torch.bfloat16)
                 h = self._bfloat16_copy()(x)
             else:
                 h = self.encoder(maps_to_tensor(maps, self.device))

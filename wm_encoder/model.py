@@ -79,16 +79,21 @@ def check_maps(maps: object, map_size: int | None = None, *,
     return maps
 
 
-def maps_to_tensor(maps: np.ndarray, device: torch.device | str | None = None) -> Tensor:
+def maps_to_tensor(maps: np.ndarray, device: torch.device | str | None = None,
+                   channels_last: bool = False) -> Tensor:
     """uint8 maps (B, S, S, 3) → float32 tensor (B, 3, S, S) in [0, 1] on `device`.
 
     The uint8 array is moved before the conversion, so a GPU transfer carries 1 byte a value.
+    With `channels_last` the result keeps the maps' own (B, S, S, 3) memory order, which is
+    torch's channels-last layout of (B, 3, S, S) (what oneDNN's bfloat16 convolutions want);
+    otherwise it is made contiguous. The values are the same either way.
     """
     maps = check_maps(maps)
     x = torch.from_numpy(np.ascontiguousarray(maps))
     if device is not None:
         x = x.to(device)
-    return x.permute(0, 3, 1, 2).to(torch.float32).div_(255.0).contiguous()
+    x = x.permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
+    return x if channels_last else x.contiguous()
 
 
 def feature_shapes(config: ModelConfig) -> list[tuple[int, int, int]]:

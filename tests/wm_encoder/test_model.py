@@ -108,6 +108,9 @@ def test_maps_to_tensor_scales_and_permutes() -> None:
     assert x.dtype == torch.float32 and x.shape == (2, 3, 16, 16) and x.is_contiguous()
     assert x[1, 2, 3, 5] == 1.0 and x[0, 0, 0, 0] == pytest.approx(0.2)
     assert float(x.sum()) == pytest.approx(1.2)
+    channels_last = maps_to_tensor(maps, channels_last=True)
+    assert channels_last.is_contiguous(memory_format=torch.channels_last)
+    assert not channels_last.is_contiguous() and torch.equal(channels_last, x)
     with pytest.raises(ValueError, match="uint8"):
         maps_to_tensor(maps.astype(np.float32))
     with pytest.raises(ValueError, match="uint8"):
