@@ -60,27 +60,37 @@ def env_maps(count: int, n_agents: int = 32) -> np.ndarray:
 
 
 def inference_rate(maps: np.ndarray, batch: int, seconds: float,
-                   precision: str = "float32") -> float:
-    """Maps/s through FrozenEncoder.encode at `batch` maps a call, in `precision`."""
-    encoder = FrozenEncoder(MapEncoder(ModelConfig())).with_precision(precision)
+                   precision: str = "float32", packed: bool = True) -> float:
+    """Maps/s through FrozenEncoder.encode at `batch` maps a call, in `precision` (bfloat16:
+    the prepacked program, or with `packed` False the eager bfloat16 module)."""
+    encoder = FrozenEncoder(MapEncoder(ModelConfig())).with_precision(precision, packed)
     return rate(lambda: encoder.encode(maps[:batch]), batch, seconds)
 
 
 def print_precision_table(maps: np.ndarray, seconds: float) -> None:
     """float32 vs bfloat16 encode rates at the batch sizes training uses (one map per scene),
-    denormals flushed as `sb3_ext.extractors.MapToLatent` runs it, and the h difference."""
+    denormals flushed as `sb3_ext.extractors.MapToLatent` runs it, and the h differences.
+    bfloat16 is measured as the eager module copy and as the prepacked oneDNN program
+    (`wm_encoder.packed`, what ``encode`` runs where it is available)."""
     encoder = FrozenEncoder(MapEncoder(ModelConfig()))
-    exact, fast = encoder.encode(maps), encoder.with_precision("bfloat16").encode(maps)
-    error = float(np.abs(fast - exact).max() / np.abs(exact).max())
-    print(f"\nbfloat16 natively supported: {native_bfloat16()}; max |h_bf16 - h_fp32| / "
-          f"max |h_fp32| = {error:.4f}\n")
-    print("| batch | float32 maps/s | bfloat16 maps/s | speed-up |")
-    print("|---|---|---|---|")
+    exact = encoder.encode(maps)
+    packed = encoder.with_precision("bfloat16")
+    eager = encoder.with_precision("bfloat16", packed=False)
+    print(f"\nbfloat16 natively supported: {native_bfloat16()}; prepacked program in use: "
+          f"{packed._packed(8) is not None}")
+    for name, variant in (("eager", eager), ("packed", packed)):
+        error = float(np.abs(variant.encode(maps) - exact).max() / np.abs(exact).max())
+        print(f"max |h_bf16 - h_fp32| / max |h_fp32|, {name}: {error:.4f}")
+    print("\n| batch | float32 maps/s | bfloat16 eager maps/s | bfloat16 packed maps/s | "
+          "packed vs float32 | packed vs eager |")
+    print("|---|---|---|---|---|---|")
     with denormals_flushed():
         for batch in (1, 4, 8, 16, 64):
             fp32 = inference_rate(maps, batch, seconds)
-            bf16 = inference_rate(maps, batch, seconds, "bfloat16")
-            print(f"| {batch} | {fp32:,.0f} | {bf16:,.0f} | {bf16 / fp32:.2f}× |", flush=True)
+            bf16 = inference_rate(maps, batch, seconds, "bfloat16", packed=False)
+            fast = inference_rate(maps, batch, seconds, "bfloat16")
+            print(f"| {batch} | {fp32:,.0f} | {bf16:,.0f} | {fast:,.0f} | {fast / fp32:.2f}× | "
+                  f"{fast / bf16:.2f}× |", flush=True)
 
 
 def training_rate(maps: np.ndarray, skips: bool, seconds: float) -> float:

@@ -25,11 +25,13 @@ An encoder file (`export_encoder`) is ``torch.save`` of a plain dict::
 checks every part against the architecture, raising `ValueError` naming the file otherwise.
 
 **Inference precision.** `encode` runs in float32 by default. ``with_precision("bfloat16")``
-gives an encoder whose `encode` runs a bfloat16, channels-last copy of the same weights (the
-float32 weights stay untouched) and returns float32 h. On CPUs with native bfloat16 (AVX512-BF16
-or AMX, where oneDNN runs it) this is 1.6× faster at batch 8 and 2.5× at batch 64 on our
-2-core machine (``benchmarks/bench_model.py``), for h within about 0.5% of the float32 h
-(bfloat16 keeps 8 significant bits); elsewhere bfloat16 is emulated and slower, which is what
+gives an encoder whose `encode` computes in bfloat16 from the same weights (the float32 weights
+stay untouched) and returns float32 h, within about 0.5% of the float32 h (bfloat16 keeps 8
+significant bits). On CPUs with native bfloat16 (AVX512-BF16 or AMX, where oneDNN runs it) it
+runs the prepacked oneDNN program of `wm_encoder.packed` (weights reordered once, LeakyReLU
+fused), falling back to a bfloat16, channels-last copy of the module where that program is
+unavailable (``packed=False`` asks for the copy); ``benchmarks/bench_model.py`` gives the
+speeds of the three. Elsewhere bfloat16 is emulated and slower, which is what
 ``resolve_precision("auto")`` decides from (`native_bfloat16`). The float32 path is the
 reference: training, probes and the latent report use it.
 """
@@ -38,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +51,7 @@ from torch import Tensor, nn
 from wm_encoder.config import ModelConfig
 from wm_encoder.files import write_atomic
 from wm_encoder.model import MapEncoder, check_maps, maps_to_tensor
+from wm_encoder.packed import PackedBFloat16Encoder, PackingUnavailableError
 from wm_encoder.train import load_checkpoint, plain_data, safe_torch_load, torch_bytes
 
 ENCODER_FORMAT = "mapf-wm-encoder"
@@ -107,6 +111,9 @@ class FrozenEncoder(nn.Module):
     ``module.train()`` on every submodule and would otherwise flip it.
 
     ``precision`` is the precision `encode` computes in ("float32"; see `with_precision`).
+    ``packed`` (bfloat16 on the CPU only): run the prepacked oneDNN program of
+    `wm_encoder.packed` where it builds and passes its check (True, the default), or always
+    the eager bfloat16 copy of the module (False).
     """
 
     def __init__(self, encoder: MapEncoder, data_summary: dict[str, Any] | None = None,
@@ -119,25 +126,28 @@ class FrozenEncoder(nn.Module):
         self.data_summary: dict[str, Any] = dict(data_summary or {})
         self.train_summary: dict[str, Any] = dict(train_summary or {})
         self.precision: str = "float32"
+        self.packed: bool = True
         for parameter in self.parameters():
             parameter.requires_grad_(False)
         super().train(False)
 
-    def with_precision(self, precision: str) -> FrozenEncoder:
+    def with_precision(self, precision: str, packed: bool = True) -> FrozenEncoder:
         """An encoder whose `encode` computes in `precision` ("auto" resolved by
-        `resolve_precision`): itself when it already does, else a new `FrozenEncoder` sharing
-        these float32 weights (the bfloat16 copy is made at its first `encode`)."""
+        `resolve_precision`), with ``packed`` as given (see the class docstring): itself when
+        it already does, else a new `FrozenEncoder` sharing these float32 weights (the
+        bfloat16 copy or program is made at its first `encode`)."""
         precision = resolve_precision(precision)
-        if precision == self.precision:
+        if precision == self.precision and packed == self.packed:
             return self
         other = FrozenEncoder(self.encoder, self.data_summary, self.train_summary)
-        other.precision = precision
+        other.precision, other.packed = precision, bool(packed)
         return other
 
     def __getstate__(self) -> dict[str, Any]:
-        """Pickle without the bfloat16 copy (rebuilt at the next `encode`)."""
+        """Pickle without the bfloat16 copy or program (rebuilt at the next `encode`)."""
         state = self.__dict__.copy()
         state.pop("_bfloat16_encoder", None)
+        state.pop("_packed_program", None)
         return state
 
     def train(self, mode: bool = True) -> FrozenEncoder:
@@ -162,13 +172,33 @@ class FrozenEncoder(nn.Module):
         """
         maps = check_maps(maps, self.map_size, allow_single=True)
         with torch.inference_mode():
-            if self.precision == "bfloat16":
+            program = self._packed(len(maps)) if self.precision == "bfloat16" else None
+            if program is not None:
+                h = program(torch.from_numpy(np.ascontiguousarray(maps)))
+            elif self.precision == "bfloat16":
                 # converted in channels-last layout, which the bfloat16 copy computes in
                 x = maps_to_tensor(maps, self.device, channels_last=True).to(torch.bfloat16)
                 h = self._bfloat16_copy()(x)
             else:
                 h = self.encoder(maps_to_tensor(maps, self.device))
         return h.to("cpu", torch.float32).numpy()
+
+    def _packed(self, batch_hint: int) -> PackedBFloat16Encoder | None:
+        """The prepacked oneDNN bfloat16 program (`wm_encoder.packed`), built at the first
+        bfloat16 `encode` on a CPU with native bfloat16 for that call's batch size; None where
+        it does not run or failed its check (the eager `_bfloat16_copy` is used then)."""
+        if not getattr(self, "packed", True) or self.device.type != "cpu":  # older pickles
+            return None
+        if "_packed_program" not in self.__dict__:
+            program = None
+            if native_bfloat16():
+                try:
+                    program = PackedBFloat16Encoder.build(self.encoder, batch_hint)
+                except PackingUnavailableError as error:
+                    warnings.warn(f"bfloat16 encoding falls back to the eager module: {error}",
+                                  RuntimeWarning, stacklevel=3)
+            self.__dict__["_packed_program"] = program
+        return self.__dict__["_packed_program"]
 
     def _bfloat16_copy(self) -> MapEncoder:
         """The bfloat16, channels-last copy of the weights, kept outside the module tree (a
