@@ -19,6 +19,10 @@ variant, the median over the rounds of the milliseconds spent per rollout + upda
 - **SB3 rollout rest**: the rest of ``collect_rollouts`` (buffer, infos, bootstrapping);
 - **update**: ``PPO.train`` (5 epochs × 2 minibatches).
 
+Variants: IPPO, MAPPO, WM-MAPPO with the frozen encoder (the ``--encoder`` file, else an
+untrained default one: same cost) at the "auto" precision, and WM-MAPPO with `DownsampledMap`,
+which is WM-MAPPO's pipeline (map, layout, one call per step) with an almost free encoder.
+
 The timers cost a few percent; ``bench_train.py`` gives the uninstrumented throughput. The
 machine's noise shows in the [min, max] of the total.
 """
@@ -41,6 +45,7 @@ from mapf_env.navigation import NavigationEnv
 from sb3_ext.extractors import MapToLatent
 from sb3_ext.observations import LayoutWrapper
 from sb3_ext.policies import ThesisPolicy
+from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import MapfVecEnv
 from wm_encoder.export import resolve_precision
 
@@ -119,7 +124,9 @@ def main(argv: list[str] | None = None) -> None:
     models = {"ippo": warmed_up_model("ippo", args.agents, args.envs),
               "mappo": warmed_up_model("mappo", args.agents, args.envs),
               f"wm-mappo ({precision})": warmed_up_model("wm-mappo", args.agents, args.envs,
-                                                         map_to_h)}
+                                                         map_to_h),
+              "wm-mappo (DownsampledMap)": warmed_up_model("wm-mappo", args.agents, args.envs,
+                                                           DownsampledMap(cells=4))}
     timers = Timers()
     timers.install()
     try:
