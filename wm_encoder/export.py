@@ -185,11 +185,14 @@ class FrozenEncoder(nn.Module):
 
     def _packed(self, batch_hint: int) -> PackedBFloat16Encoder | None:
         """The prepacked oneDNN bfloat16 program (`wm_encoder.packed`), built at the first
-        bfloat16 `encode` on a CPU with native bfloat16 for that call's batch size; None where
-        it does not run or failed its check (the eager `_bfloat16_copy` is used then)."""
+        bfloat16 `encode` on a CPU with native bfloat16 for that call's batch size (and again
+        when the weights change); None where it does not run or failed its check (the eager
+        `_bfloat16_copy` is used then)."""
         if not getattr(self, "packed", True) or self.device.type != "cpu":  # older pickles
             return None
-        if "_packed_program" not in self.__dict__:
+        key = self._weights_key()
+        cached = self.__dict__.get("_packed_program")
+        if cached is None or cached[0] != key:
             program = None
             if native_bfloat16():
                 try:
@@ -197,18 +200,26 @@ class FrozenEncoder(nn.Module):
                 except PackingUnavailableError as error:
                     warnings.warn(f"bfloat16 encoding falls back to the eager module: {error}",
                                   RuntimeWarning, stacklevel=3)
-            self.__dict__["_packed_program"] = program
-        return self.__dict__["_packed_program"]
+            cached = self.__dict__["_packed_program"] = (key, program)
+        return cached[1]
 
     def _bfloat16_copy(self) -> MapEncoder:
         """The bfloat16, channels-last copy of the weights, kept outside the module tree (a
-        plain ``__dict__`` entry: not a submodule, so not in ``state_dict`` or ``.to``)."""
+        plain ``__dict__`` entry: not a submodule, so not in ``state_dict`` or ``.to``), made
+        again when the weights change."""
+        key = self._weights_key()
         cached = self.__dict__.get("_bfloat16_encoder")
-        if cached is None or next(cached.parameters()).device != self.device:
-            cached = copy.deepcopy(self.encoder).to(torch.bfloat16)
-            cached = cached.to(memory_format=torch.channels_last).eval()
-            self.__dict__["_bfloat16_encoder"] = cached
-        return cached
+        if cached is None or cached[0] != key:
+            copied = copy.deepcopy(self.encoder).to(torch.bfloat16)
+            copied = copied.to(memory_format=torch.channels_last).eval()
+            cached = self.__dict__["_bfloat16_encoder"] = (key, copied)
+        return cached[1]
+
+    def _weights_key(self) -> tuple:
+        """What the bfloat16 copy and program are derived from: the weights' device, storage
+        and in-place version counters, which ``load_state_dict``, ``.to`` or an in-place edit
+        change, so a stale copy is never used."""
+        return (self.device, *((p.data_ptr(), p._version) for p in self.encoder.parameters()))
 
 
 def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLike,

@@ -100,3 +100,17 @@ def test_the_probe_check_rejects_a_program_that_disagrees(
 def test_packing_needs_a_positive_batch_hint() -> None:
     with pytest.raises(ValueError, match="batch_hint must be >= 1, got 0"):
         PackedBFloat16Encoder(_encoder(), batch_hint=0)
+
+
+@pytest.mark.parametrize("packed", [True, False])
+def test_the_bfloat16_copy_follows_new_weights(packed: bool) -> None:
+    frozen = FrozenEncoder(_encoder())
+    fast = frozen.with_precision("bfloat16", packed=packed)
+    maps = _env_maps(4)
+    before = fast.encode(maps)
+    torch.manual_seed(11)
+    frozen.encoder.load_state_dict(MapEncoder(CONFIG).state_dict())  # shared weights, in place
+    after = fast.encode(maps)
+    exact = frozen.encode(maps)
+    assert not np.allclose(after, before)
+    np.testing.assert_allclose(after, exact, atol=0.02 * np.abs(exact).max())
