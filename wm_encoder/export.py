@@ -26,14 +26,15 @@ checks every part against the architecture, raising `ValueError` naming the file
 
 **Inference precision.** `encode` runs in float32 by default. ``with_precision("bfloat16")``
 gives an encoder whose `encode` computes in bfloat16 from the same weights (the float32 weights
-stay untouched) and returns float32 h, within about 0.5% of the float32 h (bfloat16 keeps 8
-significant bits). On CPUs with native bfloat16 (AVX512-BF16 or AMX, where oneDNN runs it) it
-runs the prepacked oneDNN program of `wm_encoder.packed` (weights reordered once, LeakyReLU
-fused), falling back to a bfloat16, channels-last copy of the module where that program is
-unavailable (``packed=False`` asks for the copy); ``benchmarks/bench_model.py`` gives the
-speeds of the three. Elsewhere bfloat16 is emulated and slower, which is what
-``resolve_precision("auto")`` decides from (`native_bfloat16`). The float32 path is the
-reference: training, probes and the latent report use it.
+stay untouched) and returns float32 h, within about 0.5% of max |h| of the float32 h
+(bfloat16 keeps 8 significant bits). On CPUs with native bfloat16 (AVX512-BF16 or AMX, where
+oneDNN runs it) it runs the prepacked oneDNN program of `wm_encoder.packed` (weights reordered
+once, LeakyReLU fused, last layer in float32: about 0.1%), falling back to a bfloat16,
+channels-last copy of the module where that program is unavailable (``packed=False`` asks for
+the copy); ``benchmarks/bench_model.py`` gives the speeds and deviations of the three.
+Elsewhere bfloat16 is emulated and slower, which is what ``resolve_precision("auto")`` decides
+from (`native_bfloat16`). The float32 path is the reference: training, probes and the latent
+report use it.
 """
 
 from __future__ import annotations

@@ -4,10 +4,14 @@
 an eager bfloat16 copy of the module. It computes the same function, h = encoder(maps / 255),
 with three changes that only move work out of every call:
 
-- **Prepacked weights.** Each convolution's and linear layer's bfloat16 weights are reordered
-  once, at build time, into the blocked layout oneDNN computes in (for the batch size of the
-  first call); the eager module reorders them on every call, which for this small batch (one
-  map per scene) is a large part of the work.
+- **Prepacked weights.** The convolutions' and the first linear layer's bfloat16 weights are
+  reordered once, at build time, into the blocked layout oneDNN computes in (for the batch
+  size of the first call); the eager module reorders them on every call, which for this small
+  batch (one map per scene) is a large part of the work. The first linear layer's columns are
+  also permuted to the channels-last order the convolutions leave their output in, so the
+  flatten copies nothing. The last linear layer (hidden → h, 33k weights) runs in float32:
+  at this size it costs the same as a oneDNN bfloat16 call (measured), and leaving h
+  unrounded cuts its deviation from the float32 h from about 0.5% to 0.1% of max |h|.
 - **Fused activations.** Every conv and the first linear layer carry their LeakyReLU as a oneDNN
   post-op (``torch.ops.mkldnn._convolution_pointwise`` / ``_linear_pointwise``, the kernels
   ``torch.compile`` uses on CPU), so the activations are not written and read again.
@@ -16,8 +20,8 @@ with three changes that only move work out of every call:
   float32, then rounded to bfloat16 like every other weight).
 
 Measured on our 2-core CPU at batch 8 (``benchmarks/bench_model.py``): see the README. The
-result is bfloat16-accurate like the eager copy (within about 0.5% of the float32 h), not bit
-identical to it.
+result is bfloat16-accurate (within about 0.1% of the float32 h, against 0.5% for the eager
+copy, whose last layer rounds h to bfloat16), not bit identical to either.
 
 These are private PyTorch operators, so `PackedBFloat16Encoder.build` checks the program
 against the float32 module on a fixed probe batch and raises `PackingUnavailableError` when the
@@ -76,11 +80,15 @@ class PackedBFloat16Encoder:
                 channels = conv.out_channels
                 side = (side + 2 * padding[0] - dilation[0] * (conv.kernel_size[0] - 1)
                         - 1) // stride[0] + 1
-            self._linears = [
-                (mkldnn._reorder_linear_weight(fc.weight.detach().to(torch.bfloat16),
-                                               batch_hint),
-                 fc.bias.detach().to(torch.bfloat16))
-                for fc in (encoder.fc1, encoder.fc2)]
+            # fc1 reads the last conv's output in its channels-last memory order (h, w, c),
+            # so its weight columns are permuted from PyTorch's (c, h, w) flatten order once.
+            hidden = encoder.fc1.out_features
+            fc1 = encoder.fc1.weight.detach().view(hidden, channels, side, side)
+            fc1 = fc1.permute(0, 2, 3, 1).reshape(hidden, -1).to(torch.bfloat16)
+            self._fc1 = (mkldnn._reorder_linear_weight(fc1, batch_hint),
+                         encoder.fc1.bias.detach().to(torch.bfloat16))
+            # fc2 (hidden → h) is tiny: float32 costs no more and leaves h unrounded
+            self._fc2 = (encoder.fc2.weight.detach().float(), encoder.fc2.bias.detach().float())
 
     @classmethod
     def build(cls, encoder: MapEncoder, batch_hint: int) -> PackedBFloat16Encoder:
@@ -116,9 +124,10 @@ class PackedBFloat16Encoder:
         for weight, bias, padding, stride, dilation, groups in self._convs:
             x = mkldnn._convolution_pointwise(x, weight, bias, padding, stride, dilation,
                                               groups, "leaky_relu", slope, "")
-        (w1, b1), (w2, b2) = self._linears
-        x = mkldnn._linear_pointwise(x.flatten(1), w1, b1, "leaky_relu", slope, "")
-        return mkldnn._linear_pointwise(x, w2, b2, "none", [], "").float()
+        (w1, b1), (w2, b2) = self._fc1, self._fc2
+        x = x.permute(0, 2, 3, 1).reshape(len(x), -1)  # (h, w, c) order: a view, no copy
+        x = mkldnn._linear_pointwise(x, w1, b1, "leaky_relu", slope, "")
+        return torch.nn.functional.linear(x.float(), w2, b2)
 
 
 def _probe_maps(map_size: int, count: int) -> np.ndarray:
