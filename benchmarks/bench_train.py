@@ -3,10 +3,11 @@
     python benchmarks/bench_train.py [--agents 20] [--envs 8] [--threads 0] [--rollouts 2]
                                      [--rounds 3] [--encoder encoder.pt]
 
-PPO(ThesisPolicy) with the training defaults (``PPOConfig``: width 128 for IPPO/MAPPO, i.e.
-the hidden width of WM-MAPPO's 2·dim(h) layers) and the Table 5.1 settings (n_epochs 5,
-2 minibatches, γ 0.9, λ 0.9, clip 0.2, entropy 1e-4), ``n_steps`` 128, in one process
-(``num_cpus=0``). Each variant first runs one rollout + update as warm-up, then
+PPO(ThesisPolicy) with the training defaults (``PPOConfig`` through
+``sb3_ext.train.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
+2·dim(h) layers; the Table 5.1 settings n_epochs 5, 2 minibatches, γ 0.9, λ 0.9, clip 0.2,
+entropy 1e-4; value clipping 0.2; ``n_steps`` 128; `sb3_ext.buffers.GatherRolloutBuffer`), in
+one process (``num_cpus=0``). Each variant first runs one rollout + update as warm-up, then
 ``--rollouts`` timed rollouts + updates; agent-steps/s = timed agent steps / wall time, so it
 includes the env, the policy forward in the rollout, the encoder (WM-MAPPO) and the PPO
 updates. Variants: "ippo", "mappo", "wm-mappo" with the world-model encoder (the file given by
@@ -36,13 +37,12 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.extractors import MapToLatent, extractor_kwargs
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
+from sb3_ext.train import ppo_kwargs
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.export import resolve_precision
 
-N_STEPS = 128
+N_STEPS = PPOConfig().n_steps  # the training default (one 128-step episode)
 WIDTH = PPOConfig().width  # the training default (capacity matched: 2·dim(h))
-TABLE_5_1 = {"n_epochs": 5, "gamma": 0.9, "gae_lambda": 0.9, "clip_range": 0.2,
-             "ent_coef": 1e-4}
 
 
 class _RolloutClock(BaseCallback):
@@ -82,10 +82,10 @@ def warmed_up_model(layout: str, n_agents: int, n_envs: int, encoder: Any = None
         kwargs["critic_slice"] = venv.slices["critic"]
     if map_to_h is not None:
         kwargs.update(context_dim=venv.context_dim, **extractor_kwargs(map_to_h))
-    per_rollout = N_STEPS * venv.num_envs
-    model = PPO(ThesisPolicy, venv, n_steps=N_STEPS, batch_size=per_rollout // 2, seed=0,
-                policy_kwargs=kwargs, device="cpu", **TABLE_5_1)
-    model.learn(total_timesteps=per_rollout)
+    config = PPOConfig(n_agents=n_agents, n_envs=n_envs)  # Table 5.1 and our defaults
+    model = PPO(ThesisPolicy, venv, seed=0, policy_kwargs=kwargs, device="cpu",
+                **ppo_kwargs(config))
+    model.learn(total_timesteps=config.rollout_size)
     return model
 
 

@@ -45,6 +45,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
+from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.extractors import MapToLatent
@@ -251,8 +252,10 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv) -> dict[str, Any]:
 
 
 def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
-    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate)."""
-    return {"n_steps": config.n_steps, "batch_size": config.batch_size,
+    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate) and
+    the `sb3_ext.buffers.GatherRolloutBuffer` (same samples, fewer copies)."""
+    return {"rollout_buffer_class": GatherRolloutBuffer,
+            "n_steps": config.n_steps, "batch_size": config.batch_size,
             "n_epochs": config.n_epochs, "gamma": config.gamma,
             "gae_lambda": config.gae_lambda, "clip_range": config.clip_range,
             "clip_range_vf": config.clip_range_vf, "ent_coef": config.ent_coef,
