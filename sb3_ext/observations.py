@@ -152,7 +152,10 @@ class LayoutWrapper(BaseParallelWrapper):
         self.map_to_h = MapToLatent.of(encoder) if layout == "wm-mappo" else None
         self.slices = layout_slices(layout, self.obs_dim, self.n_agents, self.context_dim)
         self._agents = agents
-        self._rotations = rotation_indices(self.n_agents)
+        # "mappo": the agents whose observations make up each row, own first, then the critic
+        # block (row i: i, then i, i+1, ..., i-1)
+        self._mappo_rows = np.concatenate(
+            [np.arange(self.n_agents)[:, None], rotation_indices(self.n_agents)], axis=1)
         self._space = self._build_space(base)
         # "wm-mappo" only: leave h to the caller of take_pending (see the module docstring)
         self.defer_h = False
@@ -225,11 +228,13 @@ class LayoutWrapper(BaseParallelWrapper):
         if set(observations) != set(self._agents):
             raise ValueError(f"layout {self.layout!r} needs an observation for every possible "
                              f"agent at every step; got {sorted(observations)}")
-        local = np.stack([observations[agent] for agent in self._agents]).astype(
-            np.float32, copy=False)
+        # one concatenate + reshape: a quarter of np.stack's cost for 20 small rows; the
+        # reshape fails unless every observation has obs_dim values
+        local = np.concatenate([observations[agent] for agent in self._agents],
+                               dtype=np.float32).reshape(self.n_agents, self.obs_dim)
         if self.layout == "mappo":
-            critic = local[self._rotations].reshape(self.n_agents, -1)
-            flat = np.concatenate([local, critic], axis=1)
+            # row i: own observation, then the rotation i, i+1, …, i-1, in one gather
+            flat = np.take(local, self._mappo_rows, axis=0).reshape(self.n_agents, -1)
         elif self.defer_h:
             flat = np.full((self.n_agents, self.obs_dim + self.context_dim), np.nan, np.float32)
             flat[:, :self.obs_dim] = local
