@@ -189,7 +189,8 @@ class FrozenEncoder(nn.Module):
         bfloat16 `encode` on a CPU with native bfloat16 for that call's batch size (and again
         when the weights change); None where it does not run or failed its check (the eager
         `_bfloat16_copy` is used then)."""
-        if not getattr(self, "packed", True) or self.device.type != "cpu":  # older pickles
+        packed = getattr(self, "packed", True)  # absent from encoders pickled before it existed
+        if not packed or self.device.type != "cpu":
             return None
         key = self._weights_key()
         cached = self.__dict__.get("_packed_program")

@@ -112,8 +112,8 @@ class PackedBFloat16Encoder:
         scale = float(exact.abs().max())
         error = float((packed - exact).abs().max())
         if not np.isfinite(error) or error > PROBE_TOLERANCE * max(scale, 1e-12):
-            raise PackingUnavailableError(f"packed program differs from the float32 encoder by "
-                                     f"{error:.3g} (largest |h| {scale:.3g})")
+            raise PackingUnavailableError(f"packed program differs from the float32 encoder "
+                                          f"by {error:.3g} (largest |h| {scale:.3g})")
         return program
 
     def __call__(self, maps: Tensor) -> Tensor:
