@@ -73,8 +73,8 @@ def world_model_encoder(path: str | None) -> Any:
 
 
 def warmed_up_model(layout: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
-    """PPO(ThesisPolicy) with the training width and the Table 5.1 settings on a fresh vec env
-    of `n_envs` scenes, after one warm-up rollout + update."""
+    """PPO(ThesisPolicy) as training builds it (`ppo_kwargs` of the default `PPOConfig`,
+    training width) on a fresh vec env of `n_envs` scenes, after one warm-up rollout + update."""
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
     kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "width": WIDTH}
