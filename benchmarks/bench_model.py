@@ -69,7 +69,7 @@ def inference_rate(maps: np.ndarray, batch: int, seconds: float,
 
 def print_precision_table(maps: np.ndarray, seconds: float) -> None:
     """float32 vs bfloat16 encode rates at the batch sizes training uses (one map per scene),
-    denormals flushed as `sb3_ext.extractors.MapToLatent` runs it, and the h differences.
+    denormals flushed as `sb3_ext.map_to_latent.MapToLatent` runs it, and the h differences.
     bfloat16 is measured as the eager module copy and as the prepacked oneDNN program
     (`wm_encoder.packed`, what ``encode`` runs where it is available)."""
     encoder = FrozenEncoder(MapEncoder(ModelConfig()))

@@ -34,7 +34,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_ext.config import PPOConfig
-from sb3_ext.extractors import MapToLatent, extractor_kwargs
+from sb3_ext.extractors import extractor_kwargs
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.train import ppo_kwargs

@@ -42,7 +42,7 @@ from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from mapf_env.navigation import NavigationEnv
-from sb3_ext.extractors import MapToLatent
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.observations import LayoutWrapper
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap

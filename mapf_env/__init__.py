@@ -7,7 +7,13 @@
 (14,)
 >>> env.state().shape
 (64, 64, 3)
+
+The submodules `mapf_env.rollout` (whole episodes with a batch policy) and `mapf_env.video`
+(mp4/gif writing, which loads OpenCV) are attributes of the package, imported on first use.
 """
+
+import importlib
+from types import ModuleType
 
 from mapf_env.config import NavigationConfig
 from mapf_env.heuristic import HeuristicController
@@ -19,6 +25,17 @@ register_all()
 
 __version__ = "0.1.0"
 
+_LAZY_SUBMODULES = ("rollout", "video")
+
+
+def __getattr__(name: str) -> ModuleType:
+    """`mapf_env.rollout` and `mapf_env.video` on first access (PEP 562), so that
+    ``import mapf_env`` stays light (video loads OpenCV)."""
+    if name in _LAZY_SUBMODULES:
+        return importlib.import_module(f"mapf_env.{name}")
+    raise AttributeError(f"module 'mapf_env' has no attribute {name!r}")
+
+
 __all__ = [
     "GYMNASIUM_ID",
     "PETTINGZOO_ID",
@@ -28,4 +45,6 @@ __all__ = [
     "__version__",
     "env",
     "parallel_env",
+    "rollout",
+    "video",
 ]

@@ -24,8 +24,6 @@ from typing import Any
 
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
 
-ALGOS = ("ippo", "mappo", "wm-mappo")
-
 
 @dataclass(frozen=True)
 class Budget:

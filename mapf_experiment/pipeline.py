@@ -43,11 +43,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from mapf_experiment.budgets import ALGOS, Budget, budget
+from mapf_experiment.budgets import Budget, budget
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
 from mapf_experiment.stats import summarize
 from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
+from sb3_ext.algos import ALGOS
 
 WM_VARIANTS = {"skip": True, "noskip": False}  # autoencoder name -> skip connections
 ZEROS, SHUFFLED, NO_SKIP = "wm-mappo (h = 0)", "wm-mappo (shuffled h)", \

@@ -13,7 +13,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from sb3_ext.config import ALGOS, ENCODER_PRECISIONS, PPOConfig
+from sb3_ext.algos import ALGOS
+from sb3_ext.config import ENCODER_PRECISIONS, PPOConfig
 
 _DEFAULTS = PPOConfig()
 

@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mapf_env.config import NavigationConfig
+from sb3_ext.algos import check_algo
 
-ALGOS = ("ippo", "mappo", "wm-mappo")
 ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
 
 
@@ -125,8 +125,7 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         _validate_types(self)
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
+        check_algo(self.algo)
         if self.encoder_precision not in ENCODER_PRECISIONS:
             raise ValueError(f"encoder_precision must be one of {list(ENCODER_PRECISIONS)}, "
                              f"got {self.encoder_precision!r}")

@@ -7,7 +7,7 @@ only the local observation (IPPO, MAPPO) or ``[local | h]`` (WM-MAPPO), which ex
 `sb3_ext.policies.ThesisPolicy` (``mlp_extractor.forward_actor`` then ``action_net``), giving
 the deterministic action ``tanh(mean)`` — what ``model.predict(obs, deterministic=True)``
 returns on the full observation. For WM-MAPPO, h comes from the scene's global map through the
-same `sb3_ext.extractors.MapToLatent` as in training: one encoder call per step for the scene.
+same `sb3_ext.map_to_latent.MapToLatent` as in training: one encoder call per step for the scene.
 
 `evaluate` plays whole ``mapf_env`` episodes with it through ``mapf_env.rollout.run_episode``
 and returns each episode's team metrics.
@@ -25,8 +25,9 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 import mapf_env
 from mapf_env.rollout import run_episode
-from sb3_ext.extractors import FrozenEncoderExtractor, MapToLatent
-from sb3_ext.observations import MapEncoderLike, check_layout
+from sb3_ext.algos import check_algo
+from sb3_ext.extractors import FrozenEncoderExtractor
+from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent
 from sb3_ext.policies import ThesisPolicy
 
 
@@ -53,7 +54,7 @@ class ActorPolicy:
         policy = model.policy if isinstance(model, BaseAlgorithm) else model
         if not isinstance(policy, ThesisPolicy):
             raise ValueError(f"ActorPolicy needs a ThesisPolicy, got {type(policy).__name__}")
-        self.layout = check_layout(layout)
+        self.layout = check_algo(layout)
         self.policy = policy
         start, stop = policy.mlp_extractor.actor_slice
         extractor = policy.pi_features_extractor
@@ -157,7 +158,7 @@ def evaluate(model: BaseAlgorithm | ThesisPolicy | ActorPolicy, layout: str, n_a
     is ``mapf_env``'s end-of-episode ``metrics`` plus ``"seed"`` and ``"n_agents"``.
     """
     actor = model if isinstance(model, ActorPolicy) else ActorPolicy(model, layout, encoder)
-    if actor.layout != check_layout(layout):
+    if actor.layout != check_algo(layout):
         raise ValueError(f"the ActorPolicy was built for {actor.layout!r}, not {layout!r}")
     options = dict(env_options or {})
     if "n_agents" in options:

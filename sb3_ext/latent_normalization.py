@@ -71,7 +71,7 @@ def fit_latent_normalization(map_to_h: Any, n_agents: int, env_options: dict | N
                              ) -> LatentNormalization:
     """Fit the normalization on `episodes` × `steps` random-policy steps of the env.
 
-    `map_to_h` is the (un-normalized) `sb3_ext.extractors.MapToLatent`; the env is
+    `map_to_h` is the (un-normalized) `sb3_ext.map_to_latent.MapToLatent`; the env is
     ``mapf_env.parallel_env(n_agents, **env_options)`` reset with seeds ``seed + e``, actions
     drawn from ``default_rng(seed)``. Deterministic for fixed arguments.
     """

@@ -34,7 +34,8 @@ from gymnasium import spaces
 
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
-from sb3_ext.extractors import MapToLatent, extractor_kwargs
+from sb3_ext.extractors import extractor_kwargs
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.train import (
     CHECKPOINT_DIR,

@@ -23,57 +23,31 @@ vec env encodes the maps of all scenes in one batched call and writes h in after
 `layout_slices` tells a policy which slice of the flat vector its actor and its critic read;
 the actor never reads the MAPPO critic block, so a trained actor runs with any N.
 
-The encoder is anything satisfying `MapEncoderLike`: this is the plug-in interface of
-WM-MAPPO's communication block (``wm_encoder.export.FrozenEncoder`` is the trained one;
-``sb3_ext.representations.DownsampledMap`` a trivial baseline). `LayoutWrapper` encodes
-through `sb3_ext.extractors.MapToLatent`, the one home of "map → h" (wrapping the encoder
-unless it is given one).
+The encoder is anything satisfying `sb3_ext.map_to_latent.MapEncoderLike`: the plug-in
+interface of WM-MAPPO's communication block (``wm_encoder.export.FrozenEncoder`` is the trained
+one; ``sb3_ext.representations.DownsampledMap`` a trivial baseline). `LayoutWrapper` encodes
+through `sb3_ext.map_to_latent.MapToLatent`, the one home of "map → h" (wrapping the encoder
+unless it is given one). This module needs neither Stable-Baselines3 nor torch.
 """
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from sb3_ext.extractors import MapToLatent
-
-LAYOUTS = ("ippo", "mappo", "wm-mappo")
+from sb3_ext.algos import check_algo
+from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent, check_map_encoder
 
 AgentID = str
 
 
-@runtime_checkable
-class MapEncoderLike(Protocol):
-    """The plug-in interface of WM-MAPPO's communication block: global map → h.
-
-    ``map_size``: side S of the square maps it accepts (must equal the env's ``state()``
-    size). ``latent_dim``: length of h. ``encode(maps)``: uint8 maps (B, S, S, 3) with values
-    0..255 → float32 array (B, latent_dim). It must be deterministic and must not need
-    gradients: h is part of the observation and is stored in SB3's rollout buffer.
-    """
-
-    latent_dim: int
-    map_size: int
-
-    def encode(self, maps: np.ndarray) -> np.ndarray:
-        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3)."""
-        ...
-
-
-def check_layout(layout: str) -> str:
-    """`layout` itself if it is one of `LAYOUTS`; ValueError listing them otherwise."""
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}; allowed layouts: {list(LAYOUTS)}")
-    return layout
-
-
 def layout_dim(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> int:
     """Length of the flat per-agent observation of `layout`."""
-    check_layout(layout)
+    check_algo(layout)
     if layout == "mappo":
         return obs_dim + obs_dim * n_agents
     if layout == "wm-mappo":
@@ -96,7 +70,7 @@ def layout_slices(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0
     or h; empty for IPPO), so a network can split local and h inside the actor's slice.
     `context_dim` is ``latent_dim`` for "wm-mappo" (must be ≥ 1) and ignored otherwise.
     """
-    check_layout(layout)
+    check_algo(layout)
     if obs_dim < 1 or n_agents < 1:
         raise ValueError(f"obs_dim and n_agents must be >= 1, got {obs_dim}, {n_agents}")
     if layout == "wm-mappo" and context_dim < 1:
@@ -125,7 +99,7 @@ class LayoutWrapper(BaseParallelWrapper):
             and that returns an observation for every possible agent at every step (as
             ``mapf_env.NavigationEnv`` does: agents stay until the episode ends). For
             "wm-mappo" it must have ``state()`` and a ``state_space`` of shape (S, S, 3).
-        layout: one of `LAYOUTS` (see the module docstring).
+        layout: one of `sb3_ext.algos.ALGOS` (see the module docstring).
         encoder: a `MapEncoderLike`, required for "wm-mappo" and ignored otherwise.
 
     Rewards, terminations, truncations and infos are passed through untouched (the same
@@ -137,7 +111,7 @@ class LayoutWrapper(BaseParallelWrapper):
     def __init__(self, par_env: ParallelEnv, layout: str, encoder: MapEncoderLike | None = None
                  ) -> None:
         super().__init__(par_env)
-        self.layout = check_layout(layout)
+        self.layout = check_algo(layout)
         agents = list(par_env.possible_agents)
         base = par_env.observation_space(agents[0])
         if not isinstance(base, gymnasium.spaces.Box) or len(base.shape) != 1:
@@ -148,7 +122,7 @@ class LayoutWrapper(BaseParallelWrapper):
         self.obs_dim = int(base.shape[0])
         self.encoder = encoder if layout == "wm-mappo" else None
         self.context_dim = self._check_encoder(par_env, encoder) if layout == "wm-mappo" else 0
-        # the one home of "map -> h" (sb3_ext.extractors): every encoding goes through it
+        # the one home of "map -> h" (sb3_ext.map_to_latent): every encoding goes through it
         self.map_to_h = MapToLatent.of(encoder) if layout == "wm-mappo" else None
         self.slices = layout_slices(layout, self.obs_dim, self.n_agents, self.context_dim)
         self._agents = agents
@@ -166,11 +140,7 @@ class LayoutWrapper(BaseParallelWrapper):
             raise ValueError("layout 'wm-mappo' needs an encoder (a MapEncoderLike such as "
                              "wm_encoder.export.FrozenEncoder or "
                              "sb3_ext.representations.DownsampledMap)")
-        missing = [name for name in ("latent_dim", "map_size", "encode")
-                   if not hasattr(encoder, name)]
-        if missing:
-            raise ValueError(f"encoder {type(encoder).__name__} lacks {missing} of "
-                             "MapEncoderLike (latent_dim, map_size, encode)")
+        check_map_encoder(encoder)
         state_space = getattr(par_env, "state_space", None)
         shape = getattr(state_space, "shape", None)
         if shape is None or len(shape) != 3 or shape[0] != shape[1] or shape[2] != 3:

@@ -48,8 +48,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
-from sb3_ext.extractors import MapToLatent
 from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 from wm_encoder.export import FrozenEncoder, load_encoder

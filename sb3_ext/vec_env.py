@@ -63,7 +63,9 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 from supersuit.vector import ConcatVecEnv, ProcConcatVec
 
 import mapf_env
-from sb3_ext.observations import LayoutWrapper, MapEncoderLike, check_layout
+from sb3_ext.algos import check_algo
+from sb3_ext.map_to_latent import MapEncoderLike
+from sb3_ext.observations import LayoutWrapper
 
 
 class MapfVecEnv(VecEnvWrapper):
@@ -195,7 +197,7 @@ def make_vec_env(layout: str, n_agents: int, n_envs: int = 1, *,
         batch_maps: "wm-mappo" in-process: encode the maps of all scenes in one call per
             step (the default); False lets each scene encode its own map (batch 1).
     """
-    check_layout(layout)
+    check_algo(layout)
     if n_agents < 1 or n_envs < 1 or num_cpus < 0:
         raise ValueError(f"n_agents and n_envs must be >= 1 and num_cpus >= 0, got "
                          f"{n_agents}, {n_envs}, {num_cpus}")

@@ -36,3 +36,61 @@ def test_wm_encoder_imports_mapf_env_only_to_collect() -> None:
     offenders = {f: deps for f, deps in _imports_by_file("wm_encoder").items()
                  if deps and (f != "wm_encoder/collect.py" or deps != {"mapf_env"})}
     assert not offenders, offenders
+
+
+def _module_name(path: pathlib.Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _statements_outside_functions(tree: ast.Module) -> list[ast.stmt]:
+    """Every statement of a module that is not inside a function (imports at module level,
+    under ``if TYPE_CHECKING:``, in ``try``, in class bodies)."""
+    out, todo = [], list(tree.body)
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            todo.extend(child for child in ast.iter_child_nodes(node)
+                        if isinstance(child, ast.stmt))
+    return out
+
+
+def _top_level_imports(path: pathlib.Path) -> set[str]:
+    """Our modules `path` refers to outside its functions: at module level and under ``if
+    TYPE_CHECKING:`` (a type-only import still ties the two modules into one unit)."""
+    names: set[str] = set()
+    for node in _statements_outside_functions(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return {name for name in names if name.split(".")[0] in (*OURS, "mapf_experiment")}
+
+
+def test_no_import_cycles() -> None:
+    """No module of ours refers (outside functions) to a module that refers back to it."""
+    paths = [p for package in (*OURS, "mapf_experiment") for p in (ROOT / package).rglob("*.py")]
+    modules = {_module_name(p): p for p in paths}
+    graph = {name: {m for m in _top_level_imports(path) if m in modules and m != name}
+             for name, path in modules.items()}
+    # a package's __init__ is imported before its submodules; ignore edges into packages
+    packages = {name for name, path in modules.items() if path.name == "__init__.py"}
+    graph = {name: deps - packages for name, deps in graph.items()}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(name: str, path: list[str]) -> list[str] | None:
+        state[name] = 1
+        for dep in sorted(graph[name]):
+            if state.get(dep) == 1:
+                return [*path, name, dep]
+            if dep not in state and (cycle := visit(dep, [*path, name])):
+                return cycle
+        state[name] = 2
+        return None
+
+    for name in sorted(graph):
+        if name not in state:
+            cycle = visit(name, [])
+            assert cycle is None, " -> ".join(cycle)

@@ -2,8 +2,45 @@
 
 Collect global maps from random-policy rollouts of `mapf_env` (`wm_encoder.collect`), train a
 convolutional autoencoder with skip connections on them (`wm_encoder.train`), export its frozen
-encoder (`wm_encoder.export.load_encoder`), which turns a map into a context vector h, and
-check what h carries (`wm_encoder.probe`). The ``wm-encoder`` command wraps all four.
+encoder (`wm_encoder.export`), which turns a map into a context vector h, and check what h
+carries (`wm_encoder.probe`). The ``wm-encoder`` command wraps all four.
 
-Submodules are imported on demand; only `wm_encoder.collect` imports `mapf_env`.
+What users call is importable from the package itself::
+
+    from wm_encoder import load_encoder
+    encoder = load_encoder("encoder.pt")        # a FrozenEncoder
+    h = encoder.encode(maps)                    # uint8 (B, 64, 64, 3) -> float32 (B, 64)
+
+These names are resolved on first use (PEP 562), so ``import wm_encoder`` loads neither torch
+nor `mapf_env`; only `wm_encoder.collect` imports `mapf_env`.
 """
+
+import importlib
+from typing import Any
+
+_PUBLIC = {
+    "CollectConfig": "wm_encoder.config",
+    "ModelConfig": "wm_encoder.config",
+    "TrainConfig": "wm_encoder.config",
+    "MapDataset": "wm_encoder.dataset",
+    "MapAutoencoder": "wm_encoder.model",
+    "train_on_dataset": "wm_encoder.train",
+    "export_encoder": "wm_encoder.export",
+    "load_encoder": "wm_encoder.export",
+    "FrozenEncoder": "wm_encoder.export",
+    "probe_report": "wm_encoder.probe",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """The public names above, imported from their modules on first access."""
+    if name in _PUBLIC:
+        return getattr(importlib.import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'wm_encoder' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_PUBLIC])
+
+
+__all__ = sorted(_PUBLIC)

@@ -7,7 +7,7 @@ import torch
 from gymnasium import spaces
 
 from sb3_ext.evaluate import ActorPolicy
-from sb3_ext.extractors import MapToLatent
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.observations import layout_dim
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap

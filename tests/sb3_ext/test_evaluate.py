@@ -8,7 +8,8 @@ from stable_baselines3 import PPO
 
 import mapf_env
 from sb3_ext.evaluate import ActorPolicy, actor_policy, evaluate
-from sb3_ext.extractors import MapToLatent, extractor_kwargs
+from sb3_ext.extractors import extractor_kwargs
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.observations import LayoutWrapper
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
@@ -109,5 +110,5 @@ def test_errors(mappo: PPO) -> None:
         evaluate(mappo, "mappo", 2, [0], env_options={"n_agents": 3})
     with pytest.raises(ValueError, match=r"\(N, >= 14\)"):
         ActorPolicy(mappo, "mappo")(np.zeros((3, 5), np.float32))
-    with pytest.raises(ValueError, match="allowed layouts"):
+    with pytest.raises(ValueError, match="algo must be one of"):
         ActorPolicy(mappo, "qmix")

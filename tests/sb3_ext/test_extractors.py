@@ -1,4 +1,4 @@
-"""The one home of "map → h" (sb3_ext.extractors): frozen under PPO, one call per env step."""
+"""Map → h through the run's MapToLatent and its SB3 extractor: frozen, one call per env step."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_ext.extractors import FrozenEncoderExtractor, MapToLatent, extractor_kwargs, freeze
-from sb3_ext.observations import MapEncoderLike
+from sb3_ext.extractors import FrozenEncoderExtractor, extractor_kwargs
+from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent, freeze
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env

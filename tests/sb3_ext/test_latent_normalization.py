@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import mapf_env
-from sb3_ext.extractors import MapToLatent
 from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
+from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.representations import DownsampledMap
 
 

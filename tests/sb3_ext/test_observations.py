@@ -10,8 +10,8 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 import mapf_env
+from sb3_ext.algos import ALGOS
 from sb3_ext.observations import (
-    LAYOUTS,
     LayoutWrapper,
     MapEncoderLike,
     layout_slices,
@@ -134,7 +134,7 @@ def test_wm_mappo_with_the_frozen_encoder() -> None:
 
 
 def test_errors() -> None:
-    with pytest.raises(ValueError, match=r"allowed layouts.*ippo.*mappo.*wm-mappo"):
+    with pytest.raises(ValueError, match=r"algo must be one of.*ippo.*mappo.*wm-mappo"):
         LayoutWrapper(_env(), "qmix")
     with pytest.raises(ValueError, match="needs an encoder"):
         LayoutWrapper(_env(), "wm-mappo")
@@ -144,7 +144,7 @@ def test_errors() -> None:
         LayoutWrapper(_env(map_resolution=32), "wm-mappo", DownsampledMap())
     with pytest.raises(ValueError, match="context_dim"):
         layout_slices("wm-mappo", D, N)
-    with pytest.raises(ValueError, match="allowed layouts"):
+    with pytest.raises(ValueError, match="algo must be one of"):
         layout_slices("vdn", D, N)
 
 
@@ -160,14 +160,14 @@ def test_layout_slices() -> None:
     assert env.slices == mappo and env.observation_space("agent_0").shape == (D + N * D,)
 
 
-@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("layout", ALGOS)
 def test_parallel_api(layout: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         parallel_api_test(_wrapped(layout), num_cycles=40)
 
 
-@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("layout", ALGOS)
 def test_pickled_copy_behaves_the_same(layout: str) -> None:
     env = _wrapped(layout)
     copy = cloudpickle.loads(cloudpickle.dumps(env))

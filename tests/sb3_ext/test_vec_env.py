@@ -7,7 +7,7 @@ import pytest
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_ext.observations import LAYOUTS
+from sb3_ext.algos import ALGOS
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_vec_env
 
@@ -104,7 +104,7 @@ def test_termination_by_reaching_goals_is_not_truncation() -> None:
     venv.close()
 
 
-@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("layout", ALGOS)
 def test_same_seed_same_trajectories(layout: str) -> None:
     def build(seed: int):
         return make_vec_env(layout, 3, 2, env_options={"max_cycles": 20}, seed=seed,
@@ -146,7 +146,7 @@ def test_multiprocess_matches_in_process() -> None:
 
 
 def test_bad_arguments() -> None:
-    with pytest.raises(ValueError, match=r"allowed layouts.*'ippo', 'mappo', 'wm-mappo'"):
+    with pytest.raises(ValueError, match=r"algo must be one of.*'ippo', 'mappo', 'wm-mappo'"):
         make_vec_env("maddpg", 2)
     with pytest.raises(ValueError, match="needs an encoder"):
         make_vec_env("wm-mappo", 2)

@@ -1,0 +1,34 @@
+"""The package faces of wm_encoder and sb3_ext, and what their light modules import."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+
+def _run(code: str) -> str:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout
+
+
+def test_observation_layouts_import_without_sb3_or_torch() -> None:
+    """The env-side wrapper needs neither SB3 nor torch (no import of the extractor)."""
+    out = _run("import sys, sb3_ext.observations, sb3_ext.config, sb3_ext.representations; "
+               "print('stable_baselines3' in sys.modules, 'torch' in sys.modules)")
+    assert out.split() == ["False", "False"]
+
+
+def test_package_faces_export_what_users_call() -> None:
+    out = _run("from wm_encoder import load_encoder, FrozenEncoder, CollectConfig; "
+               "from sb3_ext import make_vec_env, PPOConfig, load_actor, ActorPolicy; "
+               "print(load_encoder.__module__, FrozenEncoder.__module__, "
+               "make_vec_env.__module__, PPOConfig.__module__, load_actor.__module__, "
+               "ActorPolicy.__module__)")
+    assert out.split() == ["wm_encoder.export", "wm_encoder.export", "sb3_ext.vec_env",
+                           "sb3_ext.config", "sb3_ext.loading", "sb3_ext.evaluate"]
+
+
+def test_package_faces_load_nothing_heavy_until_used() -> None:
+    out = _run("import sys, wm_encoder, sb3_ext; "
+               "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)")
+    assert out.split() == ["False", "False"]
