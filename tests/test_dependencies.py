@@ -94,3 +94,18 @@ def test_no_import_cycles() -> None:
         if name not in state:
             cycle = visit(name, [])
             assert cycle is None, " -> ".join(cycle)
+
+
+def test_loading_an_encoder_imports_no_training_code() -> None:
+    """``import wm_encoder.export`` loads neither tqdm, matplotlib, TensorBoard nor the training
+    loop beyond what ``import torch`` loads itself (torch.hub imports tqdm when installed):
+    file formats live outside the trainers (issue #11)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torch; base = set(sys.modules); import wm_encoder.export; "
+            "print(sorted(m for m in set(sys.modules) - base if m.split('.')[0] in "
+            "('tqdm', 'matplotlib', 'tensorboard') or m == 'wm_encoder.train'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    assert out.stdout.strip() == "[]"

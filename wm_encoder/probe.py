@@ -29,11 +29,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from wm_encoder.checkpoints import load_checkpoint
 from wm_encoder.config import ModelConfig
 from wm_encoder.dataset import MapDataset, MapSubset
 from wm_encoder.files import write_atomic
 from wm_encoder.model import MapAutoencoder, MapDecoder, maps_to_tensor
-from wm_encoder.train import load_checkpoint
 
 TARGETS = ("n_agents", "occupancy", "mean_goal_distance")
 _RIDGE_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)

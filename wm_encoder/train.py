@@ -1,4 +1,4 @@
-"""Training of the map autoencoder (thesis §4.3): MSE reconstruction loss, Adam, resumable.
+"""Training of the map autoencoder (thesis §4.3): BCE (or the thesis' MSE) loss, Adam, resumable.
 
 `train` runs ``train_config.steps`` optimizer steps; the batch of step t is
 ``train_source.batch(t, batch_size, seed)`` (see `wm_encoder.sources`), so the data order is
@@ -23,8 +23,8 @@ Everything a run writes lives under ``out_dir``:
   wrote after its last checkpoint disappear on resume and are written again.
 - ``tensorboard/``: the same scalars (loss/train, loss/val, throughput/images_per_s).
 - ``checkpoints/step_{t:07d}.pt`` every ``checkpoint_every`` steps and at the end, and
-  ``checkpoint.pt``, the latest. Each is a plain dict (see `load_checkpoint`) loaded with
-  ``weights_only=True``: no arbitrary objects are ever unpickled.
+  ``checkpoint.pt``, the latest. Each is a plain dict (the format of
+  `wm_encoder.checkpoints`) loaded with ``weights_only=True``: nothing is ever unpickled.
 - ``figures/reconstructions_step_{t:07d}.png`` at ``figure_steps`` and at the end (8 fixed
   validation maps above their reconstructions, thesis Fig 4.2) and ``figures/loss_curves.png``
   at the end (Fig 4.3).
@@ -52,20 +52,22 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from wm_encoder.checkpoints import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    load_checkpoint,
+    plain_data,
+    torch_bytes,
+)
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
 from wm_encoder.files import write_atomic
 from wm_encoder.model import MapAutoencoder, denormals_flushed, maps_to_tensor
 from wm_encoder.sources import MapSource
 
-CHECKPOINT_FORMAT = "mapf-wm-checkpoint"
-CHECKPOINT_VERSION = 1
 LOG_COLUMNS = ("step", "train_loss", "val_loss", "images_per_s", "seconds")
 VAL_SEED_OFFSET = 10_000  # validation batches use seed 10_000 + train_config.seed
 FIGURE_MAPS = 8
-_CHECKPOINT_KEYS = ("format", "version", "step", "model_state", "optimizer_state",
-                    "model_config", "train_config", "data_summary", "rng_state", "history",
-                    "running", "seconds")
 
 
 def resolve_device(name: str) -> torch.device:
@@ -77,78 +79,6 @@ def resolve_device(name: str) -> torch.device:
     if name not in ("cpu", "cuda"):
         raise ValueError(f"device={name!r}; allowed 'auto', 'cpu', 'cuda'")
     return torch.device(name)
-
-
-def plain_data(obj: Any, what: str = "data_summary") -> Any:
-    """`obj` as plain dicts (str keys), lists, ints, floats, bools, str and None.
-
-    Tuples and numpy arrays become lists, numpy scalars Python scalars; anything else raises
-    `ValueError`, so that files stay loadable with ``weights_only=True``.
-    """
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (list, tuple)):
-        return [plain_data(v, what) for v in obj]
-    if isinstance(obj, dict):
-        out = {}
-        for key, value in obj.items():
-            if not isinstance(key, str):
-                raise ValueError(f"{what}: keys must be str, got {key!r}")
-            out[key] = plain_data(value, f"{what}[{key!r}]")
-        return out
-    raise ValueError(f"{what} must hold only plain data (dict, list, int, float, str, bool, "
-                     f"None), got {type(obj).__name__}")
-
-
-def torch_bytes(obj: Any) -> bytes:
-    """The bytes `torch.save` writes for `obj`."""
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    return buffer.getvalue()
-
-
-def safe_torch_load(path: Path, what: str) -> Any:
-    """``torch.load(path, map_location="cpu", weights_only=True)``; any failure (missing,
-    not a torch file, a pickled object that is not plain data) → `ValueError` naming it."""
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises many types here: pickle, zip, OS errors
-        raise ValueError(f"{path}: not a readable {what} file ({type(error).__name__}: "
-                         f"{error})") from error
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Load and validate a training checkpoint (tensors on CPU).
-
-    A checkpoint is a dict: format "mapf-wm-checkpoint", version 1, step, model_state,
-    optimizer_state, model_config (ModelConfig.to_dict), train_config (TrainConfig.to_dict),
-    data_summary, rng_state {"torch": ByteTensor, "cuda": [ByteTensor] or []}, history (the
-    log.csv rows so far), running (the sums since the last row) and seconds (wall time).
-    Anything else raises `ValueError` naming the file.
-    """
-    path = Path(path)
-    data = safe_torch_load(path, "checkpoint")
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise ValueError(f"{path}: not a wm_encoder checkpoint (expected format "
-                         f"{CHECKPOINT_FORMAT!r}, found {found!r})")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')!r} "
-                         f"(supported: {CHECKPOINT_VERSION})")
-    missing = [key for key in _CHECKPOINT_KEYS if key not in data]
-    if missing:
-        raise ValueError(f"{path}: checkpoint lacks {missing}")
-    if not isinstance(data["step"], int) or data["step"] < 0:
-        raise ValueError(f"{path}: bad step {data['step']!r}")
-    try:
-        ModelConfig.from_dict(data["model_config"])
-    except (ValueError, TypeError, AttributeError) as error:
-        raise ValueError(f"{path}: invalid model_config ({error})") from error
-    return data
 
 
 def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
