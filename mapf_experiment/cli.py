@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mapf_experiment.budgets import BUDGETS
+from mapf_experiment.controllers import H_MODES
 from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
 
 
@@ -52,7 +53,7 @@ def eval_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=128, help="episodes per N")
     parser.add_argument("--seed", type=int, default=EVAL_SEED,
                         help="base evaluation seed (keep the default: disjoint from training)")
-    parser.add_argument("--h-mode", choices=("real", "zeros", "shuffled"), default="real",
+    parser.add_argument("--h-mode", choices=H_MODES, default="real",
                         help="wm-mappo ablations: h of the scene, zeros, or another scene's")
     parser.add_argument("--batch-scenes", type=int, default=8,
                         help="episodes played in lockstep (speed only)")

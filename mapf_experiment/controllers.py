@@ -14,9 +14,10 @@ whole batch of scenes at once:
 - ``check_env(env)`` raises ValueError when the controller cannot act in that env (another
   LIDAR, another observation size or map size), before any episode is played.
 
-Implementations: `RandomController`, `HeuristicController`, `TrainedController` (with the
-world-model ablations "zeros" and "shuffled"), and `controller_from_spec` to pick one by name
-or by run folder.
+Implementations: `RandomBatchController`, `HeuristicBatchController` (the batch form of
+`mapf_env.HeuristicController`), `TrainedBatchController` (with the world-model ablations
+"zeros" and "shuffled", `H_MODES`), and `controller_from_spec` to pick one by name or by run
+folder.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from mapf_env.config import NavigationConfig
-from mapf_env.heuristic import HeuristicController as _Heuristic
+from mapf_env.heuristic import HeuristicController
 from mapf_env.navigation import NavigationEnv
 
 if TYPE_CHECKING:  # trained actors need the rl extra; random and heuristic need mapf_env only
@@ -95,7 +96,7 @@ def _check_batch(name: str, observations: Sequence[np.ndarray | None], n_scenes:
                          f"of the batch ({n_scenes}), got {len(observations)}")
 
 
-class RandomController:
+class RandomBatchController:
     """Uniform random forces in [-1, 1]^2, one generator per episode.
 
     Scene k's actions come from ``np.random.default_rng(episode_seeds[k])``, drawn exactly as
@@ -126,7 +127,7 @@ class RandomController:
                 for rng, obs in zip(self._rngs, observations, strict=True)]
 
 
-class HeuristicController:
+class HeuristicBatchController:
     """`mapf_env.heuristic.HeuristicController` (goal attraction + LIDAR repulsion) on B scenes.
 
     Args:
@@ -147,7 +148,7 @@ class HeuristicController:
                  name: str = "heuristic", *, gain: float = 8.0, repulsion: float = 1.0) -> None:
         self.config = _navigation_config(config_or_options)
         self.name = _checked_name(name)
-        self.heuristic = _Heuristic(self.config, gain=gain, repulsion=repulsion)
+        self.heuristic = HeuristicController(self.config, gain=gain, repulsion=repulsion)
         self._n_scenes = 0
 
     def check_env(self, env: NavigationEnv) -> None:
@@ -189,7 +190,7 @@ def _navigation_config(config_or_options: NavigationConfig | Mapping[str, Any] |
     return NavigationConfig.from_options(**options)
 
 
-class TrainedController:
+class TrainedBatchController:
     """A trained actor (`sb3_ext.evaluate.ActorPolicy`) on B scenes, with world-model ablations.
 
     Args:
@@ -319,7 +320,7 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
     Args:
         spec: "random", "heuristic", or the path of a run folder / model zip of
             `sb3_ext.train` (loaded without unpickling by `sb3_ext.loading.load_actor`).
-        h_mode: "real", "zeros" or "shuffled" ("wm-mappo" runs only; see `TrainedController`).
+        h_mode: "real", "zeros" or "shuffled" ("wm-mappo" runs only; see `TrainedBatchController`).
         name: the name in the results; default "random", "heuristic", or the run's layout
             (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").
         env_options: the evaluation's env options, which the heuristic reads its LIDAR from.
@@ -332,8 +333,8 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
             raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' runs only, not to "
                              f"{spec!r}")
         if spec == "random":
-            return RandomController(name or "random")
-        return HeuristicController(env_options or {}, name or "heuristic")
+            return RandomBatchController(name or "random")
+        return HeuristicBatchController(env_options or {}, name or "heuristic")
     from sb3_ext.loading import load_actor  # needs the rl extra (torch, SB3)
 
     path = Path(spec)
@@ -342,5 +343,5 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
                          "an existing run folder or model zip")
     loaded = load_actor(path, encoder_path=encoder_path, device=device)
     resumed = [int(resume["num_timesteps"]) for resume in loaded.run.get("resumes", [])]
-    return TrainedController(loaded.actor, name or default_trained_name(loaded.layout, h_mode),
+    return TrainedBatchController(loaded.actor, name or default_trained_name(loaded.layout, h_mode),
                              h_mode, run_config=loaded.config, resumed_steps=resumed)

@@ -11,9 +11,9 @@ import mapf_env
 from mapf_env.rollout import random_policy
 from mapf_experiment.controllers import (
     Controller,
-    HeuristicController,
-    RandomController,
-    TrainedController,
+    HeuristicBatchController,
+    RandomBatchController,
+    TrainedBatchController,
     controller_from_spec,
 )
 from sb3_ext.config import PPOConfig
@@ -36,7 +36,7 @@ def scenes(n_agents: int, seeds: list[int], **options) -> tuple[list[np.ndarray]
 
 def test_random_draws_per_episode_like_random_policy() -> None:
     observations, _ = scenes(4, [1, 2, 3])
-    controller = RandomController()
+    controller = RandomBatchController()
     assert isinstance(controller, Controller) and not controller.needs_maps
     controller.start([10, 11, 12])
     first = controller.act(observations, None)
@@ -53,7 +53,7 @@ def test_random_draws_per_episode_like_random_policy() -> None:
 
 def test_heuristic_acts_on_all_scenes_in_one_call() -> None:
     observations, _ = scenes(5, [1, 2, 3])
-    controller = HeuristicController({"n_agents": 5, "max_cycles": 9})
+    controller = HeuristicBatchController({"n_agents": 5, "max_cycles": 9})
     controller.start([0, 1, 2])
     reference = mapf_env.HeuristicController(mapf_env.NavigationConfig())
     calls = []
@@ -68,7 +68,7 @@ def test_heuristic_acts_on_all_scenes_in_one_call() -> None:
     with pytest.raises(ValueError, match=r"lidar_range = \(12, 0\.1\), the env has \(8"):
         controller.check_env(mapf_env.parallel_env(n_agents=2, n_lidar_rays=8))
     with pytest.raises(ValueError, match="config_or_options"):
-        HeuristicController("heuristic")  # type: ignore[arg-type]
+        HeuristicBatchController("heuristic")  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(("layout", "encoder"), [("ippo", ""), ("mappo", ""),
@@ -77,7 +77,7 @@ def test_trained_real_equals_the_actor_per_scene(layout: str, encoder: str) -> N
     actor = make_actor(layout, encoder)
     options = MAP_OPTIONS if layout == "wm-mappo" else {}
     observations, maps = scenes(3, [4, 5, 6], **options)
-    controller = TrainedController(actor, layout)
+    controller = TrainedBatchController(actor, layout)
     assert controller.needs_maps == (layout == "wm-mappo")
     controller.check_env(mapf_env.parallel_env(n_agents=9, **options))
     controller.start([0, 1, 2])
@@ -90,7 +90,7 @@ def test_trained_real_equals_the_actor_per_scene(layout: str, encoder: str) -> N
         state_map = maps[k] if layout == "wm-mappo" else None
         assert actions[k].shape == (3, 2) and actions[k].dtype == np.float32
         np.testing.assert_allclose(actions[k], actor(observations[k], state_map), atol=1e-6)
-    alone = TrainedController(actor, layout)  # a scene's actions do not depend on the batch
+    alone = TrainedBatchController(actor, layout)  # a scene's actions do not depend on the batch
     alone.start([1])
     lone = alone.act(observations[1:2], maps[1:2] if controller.needs_maps else None)[0]
     if encoder == "conv":  # the encoder's rounding changes with the batch size (~1e-7)
@@ -103,7 +103,7 @@ def test_ablations_of_h() -> None:
     actor = make_actor("wm-mappo")
     map_to_h = actor.map_to_h
     observations, maps = scenes(3, [4, 5, 6], **MAP_OPTIONS)
-    real, zeros, shuffled = (TrainedController(actor, "wm", mode)
+    real, zeros, shuffled = (TrainedBatchController(actor, "wm", mode)
                              for mode in ("real", "zeros", "shuffled"))
     assert (real.needs_maps, zeros.needs_maps, shuffled.needs_maps) == (True, False, True)
     for controller in (real, zeros, shuffled):
@@ -139,21 +139,21 @@ def test_ablations_of_h() -> None:
 def test_bad_controllers_are_refused() -> None:
     wm, ippo = make_actor("wm-mappo"), make_actor("ippo")
     with pytest.raises(ValueError, match=r"actor must be an sb3_ext\.evaluate\.ActorPolicy"):
-        TrainedController(ippo.policy, "ippo")  # type: ignore[arg-type]
+        TrainedBatchController(ippo.policy, "ippo")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="name must be a non-empty str"):
-        TrainedController(ippo, "")
+        TrainedBatchController(ippo, "")
     with pytest.raises(ValueError, match=r"h_mode must be one of \['real', 'zeros', 'shuffled'\]"):
-        TrainedController(wm, "wm", "noise")
+        TrainedBatchController(wm, "wm", "noise")
     with pytest.raises(ValueError, match=r"needs a 'wm-mappo' actor; this one is 'ippo'"):
-        TrainedController(ippo, "ippo", "zeros")
+        TrainedBatchController(ippo, "ippo", "zeros")
     with pytest.raises(ValueError, match=r"batches of >= 2 scenes"):
-        TrainedController(wm, "wm", "shuffled").start([0])
+        TrainedBatchController(wm, "wm", "shuffled").start([0])
     with pytest.raises(ValueError, match=r"obs_dim=14.*size 18"):
-        TrainedController(ippo, "ippo").check_env(
+        TrainedBatchController(ippo, "ippo").check_env(
             mapf_env.parallel_env(n_agents=2, observe_velocity=True, n_lidar_rays=14))
     with pytest.raises(ValueError, match=r"map_size=16 does not match the env's map size 64"):
-        TrainedController(wm, "wm").check_env(mapf_env.parallel_env(n_agents=2))
-    controller = TrainedController(ippo, "ippo")
+        TrainedBatchController(wm, "wm").check_env(mapf_env.parallel_env(n_agents=2))
+    controller = TrainedBatchController(ippo, "ippo")
     with pytest.raises(RuntimeError, match="start"):
         controller.act([np.zeros((2, D))], None)
     controller.start([0, 1])
@@ -161,7 +161,7 @@ def test_bad_controllers_are_refused() -> None:
         controller.act([np.zeros((2, D))], None)
     with pytest.raises(ValueError, match=r"\(N, 14\)"):
         controller.act([np.zeros((2, 5)), None], None)
-    real = TrainedController(wm, "wm")
+    real = TrainedBatchController(wm, "wm")
     real.start([0, 1])
     with pytest.raises(ValueError, match="maps"):
         real.act([np.zeros((2, D)), None], None)
@@ -175,13 +175,13 @@ def ippo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_controller_from_spec(ippo_run: Path) -> None:
-    assert isinstance(controller_from_spec("random"), RandomController)
+    assert isinstance(controller_from_spec("random"), RandomBatchController)
     heuristic = controller_from_spec("heuristic", env_options={"n_lidar_rays": 8},
                                      name="h8")
-    assert isinstance(heuristic, HeuristicController) and heuristic.name == "h8"
+    assert isinstance(heuristic, HeuristicBatchController) and heuristic.name == "h8"
     heuristic.check_env(mapf_env.parallel_env(n_agents=2, n_lidar_rays=8))
     trained = controller_from_spec(ippo_run)
-    assert isinstance(trained, TrainedController) and trained.name == "ippo"
+    assert isinstance(trained, TrainedBatchController) and trained.name == "ippo"
     assert trained.run_config.seed == 0 and trained.resumed_steps == ()
     observations, _ = scenes(4, [3])
     trained.start([3])

@@ -12,9 +12,9 @@ import pytest
 import mapf_env
 from mapf_env.rollout import random_policy, run_episode
 from mapf_experiment.controllers import (
-    HeuristicController,
-    RandomController,
-    TrainedController,
+    HeuristicBatchController,
+    RandomBatchController,
+    TrainedBatchController,
     controller_from_spec,
 )
 from mapf_experiment.sweep import (
@@ -36,13 +36,13 @@ WM_OPTIONS = {"max_cycles": 24, "map_resolution": SMALL_MAP}
 
 def _controller(kind: str):
     if kind == "random":
-        return RandomController(), SHORT
+        return RandomBatchController(), SHORT
     if kind == "heuristic":
-        return HeuristicController(SHORT), SHORT
+        return HeuristicBatchController(SHORT), SHORT
     layout, _, rest = kind.partition(":")
     encoder, _, h_mode = rest.partition(":")
     options = WM_OPTIONS if layout == "wm-mappo" else SHORT
-    return TrainedController(make_actor(layout, encoder), kind, h_mode or "real"), options
+    return TrainedBatchController(make_actor(layout, encoder), kind, h_mode or "real"), options
 
 
 def _numbers(rows: list[dict]) -> np.ndarray:
@@ -72,12 +72,13 @@ def test_deterministic_and_independent_of_the_batch_size(kind: str) -> None:
 
 
 def test_rows_hold_the_metrics_of_run_episode() -> None:
-    heuristic = HeuristicController(SHORT)
+    heuristic = HeuristicBatchController(SHORT)
     actor = make_actor("ippo")
-    trained = TrainedController(actor, "ippo")
+    trained = TrainedBatchController(actor, "ippo")
     env = mapf_env.parallel_env(n_agents=3, **SHORT)
     policies = {
-        "random": (RandomController(), lambda seed: random_policy(np.random.default_rng(seed))),
+        "random": (RandomBatchController(),
+                   lambda seed: random_policy(np.random.default_rng(seed))),
         "heuristic": (heuristic, lambda seed: heuristic.heuristic.act_batch),
         "ippo": (trained, lambda seed: lambda obs: actor.act_inputs(obs, float64=True)),
     }
@@ -99,20 +100,20 @@ def test_heuristic_beats_random_at_small_n() -> None:
         rows = evaluate_sweep(controller, (4,), 8, env_options={"max_cycles": 96})
         return float(np.mean([row["agent_success"] for row in rows]))
 
-    heuristic, random = success(HeuristicController()), success(RandomController())
+    heuristic, random = success(HeuristicBatchController()), success(RandomBatchController())
     assert heuristic >= random + 0.5 and heuristic >= 0.8
 
 
 def test_world_model_ablations_change_the_episodes() -> None:
     actor = make_actor("wm-mappo")
-    rows = {mode: evaluate_sweep(TrainedController(actor, "wm", mode), (3,), 4,
+    rows = {mode: evaluate_sweep(TrainedBatchController(actor, "wm", mode), (3,), 4,
                                  env_options=WM_OPTIONS, batch_scenes=4)
             for mode in ("real", "zeros", "shuffled")}
     real = _numbers(rows["real"])
     for mode in ("zeros", "shuffled"):
         assert [r["seed"] for r in rows[mode]] == [r["seed"] for r in rows["real"]]
         assert np.abs(_numbers(rows[mode]) - real).max() > 1e-3, mode
-    shuffled = TrainedController(actor, "wm", "shuffled")
+    shuffled = TrainedBatchController(actor, "wm", "shuffled")
     with pytest.raises(ValueError, match=r"batches of >= 2 scenes.*batch of 1"):
         evaluate_sweep(shuffled, (3,), 4, env_options=WM_OPTIONS, batch_scenes=1)
     with pytest.raises(ValueError, match=r"episodes=3 in batches of up to 2 scenes"):
@@ -122,7 +123,7 @@ def test_world_model_ablations_change_the_episodes() -> None:
                               batch_scenes=8)) == 9
 
 
-class Recorder(RandomController):
+class Recorder(RandomBatchController):
     """Random forces, counting the batches started and the steps acted."""
 
     def __init__(self) -> None:
@@ -147,14 +148,14 @@ def test_too_many_agents_fail_before_any_episode() -> None:
 
 
 def test_layout_mismatch_and_bad_input_are_refused(tmp_path: Path) -> None:
-    ippo = TrainedController(make_actor("ippo"), "ippo")
+    ippo = TrainedBatchController(make_actor("ippo"), "ippo")
     with pytest.raises(ValueError, match=r"obs_dim=14, the env's have size 10"):
         evaluate_sweep(ippo, (2,), 1, env_options={"n_lidar_rays": 8})
     with pytest.raises(ValueError, match=r"encoder map_size=16 does not match .* 64"):
-        evaluate_sweep(TrainedController(make_actor("wm-mappo"), "wm"), (2,), 1)
+        evaluate_sweep(TrainedBatchController(make_actor("wm-mappo"), "wm"), (2,), 1)
     with pytest.raises(ValueError, match="h_mode must be one of"):
-        TrainedController(make_actor("wm-mappo"), "wm", "blind")
-    random = RandomController()
+        TrainedBatchController(make_actor("wm-mappo"), "wm", "blind")
+    random = RandomBatchController()
     bad = [({"agent_counts": ()}, "agent_counts must be a non-empty"),
            ({"agent_counts": (2, 0)}, "agent_counts must be a non-empty"),
            ({"agent_counts": (2, 2)}, "agent_counts must be distinct"),
@@ -194,7 +195,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds(ippo_run: Path) -> No
     trained = controller_from_spec(ippo_run)
     rows = evaluate_sweep(trained, (2, 4), 2, env_options=SHORT)
     assert [r["controller"] for r in rows] == ["ippo"] * 4
-    clashing = TrainedController(trained.actor, "ippo", run_config=PPOConfig(
+    clashing = TrainedBatchController(trained.actor, "ippo", run_config=PPOConfig(
         seed=EVAL_SEED + 2 * 1_000_000 - 10, total_steps=100))  # trained on the N=2 seeds
     with pytest.raises(ValueError, match="overlap the run's training seeds"):
         evaluate_sweep(clashing, (2, 4), 2, env_options=SHORT)
@@ -203,7 +204,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds(ippo_run: Path) -> No
 
 def test_videos_are_written_and_change_nothing(tmp_path: Path) -> None:
     options = {"max_cycles": 6, "render_resolution": 64}
-    controller = HeuristicController(options, name="runs/heuristic")
+    controller = HeuristicBatchController(options, name="runs/heuristic")
     plain = evaluate_sweep(controller, (2, 3), 2, env_options=options)
     rows = evaluate_sweep(controller, (2, 3), 2, env_options=options,
                           video_dir=tmp_path / "videos", video_episodes=[1])
