@@ -12,12 +12,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from mapf_env.heuristic import HeuristicController
+from mapf_env.metrics import METRICS
 from mapf_env.navigation_v0 import parallel_env
 from mapf_env.rollout import random_policy, run_episode
 from mapf_env.video import write_video
-
-_COLUMNS = ("episode_success", "agent_success", "collisions_per_agent", "makespan",
-            "sum_of_costs", "return_per_agent")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -34,14 +32,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     env = parallel_env(n_agents=args.agents, render_mode="rgb_array")
     controllers = {"heuristic": HeuristicController(env.config).act_batch,
                    "random": random_policy(np.random.default_rng(args.seed))}
-    print(f"{'controller':<10} {'episode':>7} " + " ".join(f"{c:>20}" for c in _COLUMNS))
+    print(f"{'controller':<10} {'episode':>7} " + " ".join(f"{c:>20}" for c in METRICS))
     for name, policy in controllers.items():
         for episode in range(args.episodes):
             frames: list[np.ndarray] | None = [] if (name == "heuristic" and episode == 0) \
                 else None
             metrics = run_episode(env, policy, seed=args.seed + episode, frames=frames)
             print(f"{name:<10} {episode:>7} " + " ".join(f"{metrics[c]:>20.3f}"
-                                                          for c in _COLUMNS))
+                                                          for c in METRICS))
             if frames is not None:
                 path = write_video(frames, args.video, fps=env.metadata["render_fps"])
                 print(f"{'':<10} wrote {path} ({len(frames)} frames)")

@@ -20,6 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
+METRICS: tuple[str, ...] = ("episode_success", "agent_success", "collisions_per_agent",
+                            "makespan", "sum_of_costs", "return_per_agent")
+"""The team metrics of an episode (the module table), in reporting order: the one list that
+the demo, SB3's TensorBoard callback and the experiment's tables use."""
+
 
 class EpisodeTracker:
     """Accumulates one episode's per-robot statistics, one `update` per environment step."""

@@ -16,8 +16,7 @@ from collections import defaultdict
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-METRICS = ("episode_success", "agent_success", "collisions_per_agent", "makespan",
-           "sum_of_costs", "return_per_agent")
+from mapf_env.metrics import METRICS
 
 
 class MapfMetricsCallback(BaseCallback):

@@ -76,3 +76,12 @@ def test_env_episode_with_a_robot_that_never_arrives() -> None:
     assert metrics["episode_success"] == 0.0 and metrics["agent_success"] == 0.5
     assert metrics["episode_length"] == 20.0  # truncated at max_cycles
     assert (metrics["makespan"], metrics["sum_of_costs"]) == (20.0, 1.0 + 20.0)
+
+
+def test_metric_list_names_every_summary_entry() -> None:
+    """`mapf_env.metrics.METRICS`, the one list reporters use, is the summary's metrics."""
+    from mapf_env.metrics import METRICS, EpisodeTracker
+
+    tracker = EpisodeTracker(2)
+    tracker.update(np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
+    assert set(tracker.summary()) - {"episode_length"} == set(METRICS)
