@@ -53,10 +53,10 @@ def agent_colors(n: int) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0]
 
 
-def draw_frame(resolution: int, half_size: float, positions: np.ndarray, goals: np.ndarray,
+def draw_frame(*, resolution: int, half_size: float, positions: np.ndarray, goals: np.ndarray,
                agent_radius: float, goal_radius: float, lidar: np.ndarray | None,
                lidar_directions: np.ndarray, on_goal: np.ndarray, walls: bool,
-               disc_obstacles: np.ndarray, box_obstacles: np.ndarray, *,
+               disc_obstacles: np.ndarray, box_obstacles: np.ndarray,
                lidar_range: float | None = None) -> np.ndarray:
     """(resolution, resolution, 3) uint8 RGB frame of the world; see the module docstring.
 

@@ -33,8 +33,9 @@ Discs and anti-aliasing
 A disc of radius r px covers a pixel by clip(r + 0.5 - d, 0, 1), d being the distance from the
 pixel centre to the disc centre: a one-pixel linear ramp centred on the rim, whose total
 coverage is close to the true area π r². Robots and goals are drawn with radius
-max(radius in px, min_radius_px) so that none vanishes between pixels; min_radius_px ≥ 0.71
-guarantees that the pixel nearest to each centre reaches at least 128.
+max(radius in px, min_radius_px) so that none vanishes between pixels; min_radius_px ≥ 0.75 (the
+config's lower bound, with a margin over the exact threshold √2/2 + 0.002 ≈ 0.71) guarantees
+that the pixel nearest to each centre, at most √2/2 px away, reaches at least 128.
 
 Why numpy and not OpenCV: cv2.circle costs about 2 µs per anti-aliased disc, too slow for
 100-1000 robots every step, so robots and goals use a vectorized stencil rasterizer (a K×K
@@ -107,7 +108,7 @@ class GlobalMapRenderer:
         box_obstacles: (K, 4) rows (x_min, y_min, x_max, y_max) in world units; K may be 0.
     """
 
-    def __init__(self, resolution: int, half_size: float, agent_radius: float,
+    def __init__(self, *, resolution: int, half_size: float, agent_radius: float,
                  goal_radius: float, min_radius_px: float, walls: bool,
                  disc_obstacles: np.ndarray, box_obstacles: np.ndarray) -> None:
         if resolution < 1:

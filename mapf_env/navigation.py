@@ -127,8 +127,10 @@ class NavigationEnv(ParallelEnv):
         self.state_space = gymnasium.spaces.Box(
             0, 255, (cfg.map_resolution, cfg.map_resolution, 3), np.uint8)
         self._map_renderer = GlobalMapRenderer(
-            cfg.map_resolution, cfg.half_size, cfg.agent_radius, cfg.goal_radius,
-            cfg.min_map_radius_px, cfg.walls, self._discs, self._boxes)
+            resolution=cfg.map_resolution, half_size=cfg.half_size,
+            agent_radius=cfg.agent_radius, goal_radius=cfg.goal_radius,
+            min_radius_px=cfg.min_map_radius_px, walls=cfg.walls,
+            disc_obstacles=self._discs, box_obstacles=self._boxes)
         self.np_random, _ = seeding.np_random()
         self._world: PhysicsWorld | None = None
 
@@ -218,9 +220,11 @@ class NavigationEnv(ParallelEnv):
 
         cfg = self.config
         return draw_frame(
-            cfg.render_resolution, cfg.half_size, self._world.positions, self.goals,
-            cfg.agent_radius, cfg.goal_radius, self._lidar, self._lidar_directions,
-            self._on_goal, cfg.walls, self._discs, self._boxes, lidar_range=cfg.lidar_range)
+            resolution=cfg.render_resolution, half_size=cfg.half_size,
+            positions=self._world.positions, goals=self.goals, agent_radius=cfg.agent_radius,
+            goal_radius=cfg.goal_radius, lidar=self._lidar,
+            lidar_directions=self._lidar_directions, on_goal=self._on_goal, walls=cfg.walls,
+            disc_obstacles=self._discs, box_obstacles=self._boxes, lidar_range=cfg.lidar_range)
 
     def close(self) -> None:
         """Nothing to release: no window, no files."""

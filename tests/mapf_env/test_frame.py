@@ -20,10 +20,13 @@ def frame(*, positions: np.ndarray | None = None, goals: np.ndarray | None = Non
     positions = np.array([[0.0, 0.0]]) if positions is None else positions
     goals = np.array([[0.5, 0.5]]) if goals is None else goals
     n = len(positions)
-    return draw_frame(S, 1.0, positions, goals, 0.05, 0.05, lidar, DIRECTIONS,
-                      np.zeros(n, bool) if on_goal is None else on_goal, walls,
-                      np.zeros((0, 3)) if discs is None else discs,
-                      np.zeros((0, 4)) if boxes is None else boxes, lidar_range=lidar_range)
+    return draw_frame(resolution=S, half_size=1.0, positions=positions, goals=goals,
+                      agent_radius=0.05, goal_radius=0.05, lidar=lidar,
+                      lidar_directions=DIRECTIONS,
+                      on_goal=np.zeros(n, bool) if on_goal is None else on_goal, walls=walls,
+                      disc_obstacles=np.zeros((0, 3)) if discs is None else discs,
+                      box_obstacles=np.zeros((0, 4)) if boxes is None else boxes,
+                      lidar_range=lidar_range)
 
 
 def test_shape_dtype_and_white_background() -> None:

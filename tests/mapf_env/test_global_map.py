@@ -16,8 +16,9 @@ def make(*, resolution: int = S, agent_radius: float = 0.02, goal_radius: float 
          min_radius_px: float = 1.0, walls: bool = False, discs: np.ndarray = NO_DISCS,
          boxes: np.ndarray = NO_BOXES) -> GlobalMapRenderer:
     """A renderer of the [-1, 1]^2 world."""
-    return GlobalMapRenderer(resolution, 1.0, agent_radius, goal_radius, min_radius_px, walls,
-                             discs, boxes)
+    return GlobalMapRenderer(resolution=resolution, half_size=1.0, agent_radius=agent_radius,
+                             goal_radius=goal_radius, min_radius_px=min_radius_px, walls=walls,
+                             disc_obstacles=discs, box_obstacles=boxes)
 
 
 def world_at_pixel_centre(row: int, col: int) -> np.ndarray:
