@@ -8,16 +8,18 @@ import mapf_env
 
 
 def _trajectory(seed: int, steps: int = 120, **options) -> list[tuple]:
-    env = mapf_env.parallel_env(n_agents=12, max_cycles=500, lidar_noise_std=0.01, **options)
+    """Per step: observations, rewards, the global map and the collision flags."""
+    options = {"n_agents": 12, "max_cycles": 500, "lidar_noise_std": 0.01, **options}
+    env = mapf_env.parallel_env(**options)
     observations, _ = env.reset(seed=seed)
     action_rng = np.random.default_rng(1234)  # the same actions for every trajectory
     record = [(np.stack(list(observations.values())), env.state())]
     for _ in range(steps):
         forces = action_rng.uniform(-1, 1, (len(env.agents), 2))
         actions = dict(zip(env.agents, forces, strict=True))
-        observations, rewards, _, _, _ = env.step(actions)
+        observations, rewards, _, _, infos = env.step(actions)
         record.append((np.stack(list(observations.values())), np.array(list(rewards.values())),
-                       env.state()))
+                       env.state(), np.array([info["in_collision"] for info in infos.values()])))
     return record
 
 
@@ -28,9 +30,11 @@ def _identical(a: list[tuple], b: list[tuple]) -> bool:
 
 def test_same_seed_bit_identical_over_120_steps() -> None:
     first = _trajectory(seed=7)
-    assert _identical(first, _trajectory(seed=7))
-    # the collisions and noise really happened, so the test exercises contacts and RNG
-    assert len(first) == 121
+    assert len(first) == 121 and _identical(first, _trajectory(seed=7))
+    # contacts and LIDAR noise really happened, so the test exercises both
+    assert sum(int(step[3].sum()) for step in first[1:]) > 0, "no collision in 120 steps"
+    noiseless = _trajectory(seed=7, lidar_noise_std=0.0)
+    assert not np.array_equal(first[-1][0], noiseless[-1][0]), "the noise changed nothing"
 
 
 def test_different_seeds_differ() -> None:
