@@ -4,7 +4,7 @@
 
 Inference goes through `FrozenEncoder.encode` on uint8 (B, 64, 64, 3) maps, as the policy
 will call it (conversion to float included), at batch 1 (one env.state() per call) and 64.
-Training is the step of `wm_encoder.train` (uint8 → float, forward, the default BCE
+Training is the step of `wm_encoder.training` (uint8 → float, forward, the default BCE
 objective, backward, Adam, with the loop's CPU settings: denormals flushed) at batch 64, with
 and without skip connections. Each figure is measured with torch's default thread count and
 with 1 thread, after a warm-up, for about `--seconds` each. The maps are 64 real global maps
@@ -32,7 +32,7 @@ from wm_encoder.model import (
     denormals_flushed,
     maps_to_tensor,
 )
-from wm_encoder.train import reconstruction_loss, training_numerics
+from wm_encoder.training import reconstruction_loss, training_numerics
 
 
 def rate(work: Callable[[], None], items: int, seconds: float) -> float:

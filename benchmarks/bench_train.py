@@ -4,7 +4,7 @@
                                      [--rounds 3] [--encoder encoder.pt]
 
 PPO(ThesisPolicy) with the training defaults (``PPOConfig`` through
-``sb3_ext.train.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
+``sb3_ext.training.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
 2·dim(h) layers; the Table 5.1 settings n_epochs 5, 2 minibatches, γ 0.9, λ 0.9, clip 0.2,
 entropy 1e-4; value clipping 0.2; ``n_steps`` 128; `sb3_ext.buffers.GatherRolloutBuffer`), in
 one process (``num_cpus=0``). Each variant first runs one rollout + update as warm-up, then
@@ -38,7 +38,7 @@ from sb3_ext.extractors import extractor_kwargs
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.train import ppo_kwargs
+from sb3_ext.training import ppo_kwargs
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.export import resolve_precision
 

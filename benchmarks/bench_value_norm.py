@@ -23,7 +23,7 @@ import numpy as np
 from mapf_experiment.controllers import controller_from_spec
 from mapf_experiment.sweep import evaluate_sweep
 from sb3_ext.config import PPOConfig
-from sb3_ext.train import train
+from sb3_ext.training import train
 
 
 def measure(algo: str, n_agents: int, steps: int, seed: int, normalize: bool, episodes: int,

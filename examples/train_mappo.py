@@ -4,7 +4,7 @@
 
 Each agent's observation is ``[local (14) | all agents' local obs, own first (N·14)]``; the
 actor reads the first slice, the centralized critic the second (``venv.slices``), so the
-trained actor runs with any number of agents. `sb3_ext.train.train` does the same with
+trained actor runs with any number of agents. `sb3_ext.training.train` does the same with
 checkpoints, resuming and the mapf/* TensorBoard scalars.
 """
 

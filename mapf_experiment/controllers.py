@@ -319,7 +319,7 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
 
     Args:
         spec: "random", "heuristic", or the path of a run folder / model zip of
-            `sb3_ext.train` (loaded without unpickling by `sb3_ext.loading.load_actor`).
+            `sb3_ext.training` (loaded without unpickling by `sb3_ext.loading.load_actor`).
         h_mode: "real", "zeros" or "shuffled" ("wm-mappo" runs only; see `TrainedBatchController`).
         name: the name in the results; default "random", "heuristic", or the run's layout
             (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").

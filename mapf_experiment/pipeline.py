@@ -6,10 +6,10 @@ simply redone or, for the resumable trainers, continued)::
 
     out/budget.json                          the Budget (a different one refuses to resume)
     out/world_model/data/                    wm_encoder.collect: random-policy maps (§3.2)
-    out/world_model/ae_skip/, ae_noskip/     wm_encoder.train: the autoencoders (§4)
+    out/world_model/ae_skip/, ae_noskip/     wm_encoder.training: the autoencoders (§4)
     out/world_model/encoder_skip.pt, ...     wm_encoder.export: the frozen encoders
-    out/runs/<algo>_n<N>_seed<s>/            sb3_ext.train: the swept policies (N = 20)
-    out/return_runs/<algo>_n<N>_seed<s>/     sb3_ext.train: the Fig 5.3 policies, one per N
+    out/runs/<algo>_n<N>_seed<s>/            sb3_ext.training: the swept policies (N = 20)
+    out/return_runs/<algo>_n<N>_seed<s>/     sb3_ext.training: the Fig 5.3 policies, one per N
     out/eval/sweep/<controller>[_seed<s>].json  per-episode rows of the generalization sweep
     out/eval/return/<algo>_n<N>_seed<s>.json per-episode rows of each Fig 5.3 policy at its N
     out/videos/                              episode 0 of each main variant at every N
@@ -155,7 +155,7 @@ def train_world_model(plan: Budget, out: Path, data: Path, variant: str,
     """Train (or finish) one autoencoder and export its frozen encoder; the encoder file."""
     from wm_encoder.config import ModelConfig, TrainConfig
     from wm_encoder.export import export_encoder
-    from wm_encoder.train import train_on_dataset
+    from wm_encoder.training import train_on_dataset
 
     encoder_file = out / "world_model" / f"encoder_{variant}.pt"
     if encoder_file.exists():
@@ -180,14 +180,14 @@ def scenes_for(plan: Budget, n_agents: int) -> int:
 
 def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, steps: int,
                  encoders: dict[str, Path], progress: bool) -> Path:
-    """Train (or finish) one PPO run with `sb3_ext.train`; its run folder.
+    """Train (or finish) one PPO run with `sb3_ext.training`; its run folder.
 
     `algo` is "ippo", "mappo", "wm-mappo" (skip encoder) or `NO_SKIP` (WM-MAPPO on the
     no-skip encoder); the run has `scenes_for` scenes. A run whose model.zip already has
     `steps` is not touched.
     """
     from sb3_ext.config import PPOConfig
-    from sb3_ext.train import MODEL_FILE, model_timesteps, train
+    from sb3_ext.training import MODEL_FILE, model_timesteps, train
 
     encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
     layout = "wm-mappo" if algo == NO_SKIP else algo
@@ -272,7 +272,7 @@ def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
 def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
                      returns: list[dict[str, Any]], figures: dict[str, Path]) -> str:
     """results.md: what was run (budget, seeds, versions), the tables and the figures."""
-    from sb3_ext.train import versions
+    from sb3_ext.training import versions
 
     lines = [
         f"# Experiment results: budget `{plan.name}`", "",
@@ -294,7 +294,7 @@ def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
     lines += ["## Figures", ""] + [f"![{name}](results/{name})" for name in figures] + [""]
     lines += [
         "## Seeds", "",
-        f"- Training: run seed s resets scene k with seed s + k (sb3_ext.train); "
+        f"- Training: run seed s resets scene k with seed s + k (sb3_ext.training); "
         f"seeds {list(plan.seeds)} (sweep), {list(plan.return_seeds)} (Fig 5.3).",
         f"- Evaluation: episode i with N agents uses seed {EVAL_SEED:,} + N·{SEED_STRIDE:,}"
         " + i (mapf_experiment.sweep.episode_seed), disjoint from every training seed.",

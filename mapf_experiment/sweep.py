@@ -10,7 +10,7 @@ with the env's own end-of-episode team metrics (``infos[agent]["metrics"]``, see
 
 **Seeds.** Episode i with N agents is ``reset(seed=episode_seed(seed, N, i))`` =
 ``seed + N·1_000_000 + i``, so every (N, i) has its own scene and the same seed gives the same
-sweep. `EVAL_SEED` = 10⁹ keeps evaluation apart from training: `sb3_ext.train` resets scene k
+sweep. `EVAL_SEED` = 10⁹ keeps evaluation apart from training: `sb3_ext.training` resets scene k
 of a run with seed ``config.seed + k`` (``config.seed + num_timesteps + k`` after a resume)
 and later episodes continue those generators, so a run only ever seeds resets with the small
 integers of `training_seed_range`. `check_disjoint` raises if a run's range could meet the
@@ -83,7 +83,7 @@ def evaluation_seed_range(seed: int, agent_counts: Iterable[int], episodes: int)
 
 
 def training_seed_range(config: PPOConfig, resumed_steps: Iterable[int] = ()) -> range:
-    """A range holding every reset seed a run of `sb3_ext.train` can have used.
+    """A range holding every reset seed a run of `sb3_ext.training` can have used.
 
     Scene k's first reset has seed ``config.seed + k``; a resume from s steps resets scene k
     with ``config.seed + s + k``; a resume that trains starts below ``total_steps``.

@@ -28,7 +28,7 @@ _PUBLIC = {
     "DownsampledMap": "sb3_ext.representations",
     "ThesisPolicy": "sb3_ext.policies",
     "TanhNormal": "sb3_ext.distributions",
-    "train": "sb3_ext.train",
+    "train": "sb3_ext.training",
     "load_actor": "sb3_ext.loading",
     "ActorPolicy": "sb3_ext.evaluate",
 }

@@ -1,4 +1,4 @@
-"""``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.train`).
+"""``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.training`).
 
     mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
 
@@ -65,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                            normalize_values=args.normalize_values)
     except ValueError as error:
         parser.error(str(error))
-    from sb3_ext.train import train  # SB3 and torch load only once the options are valid
+    from sb3_ext.training import train  # SB3 and torch load only once the options are valid
 
     try:
         path = train(config, args.out, progress_bar=not args.no_progress,

@@ -1,4 +1,4 @@
-"""`PPOConfig`: every option of a PPO training run of `sb3_ext.train`, validated, cited.
+"""`PPOConfig`: every option of a PPO training run of `sb3_ext.training`, validated, cited.
 
 One frozen dataclass holds every default in one place. Each field's metadata carries a
 description and its source: "thesis <ref>" is the WM-MAPPO thesis (UVic 2024; Table 5.1 for the

@@ -6,9 +6,9 @@ schedules are base64 pickles inside it, and SB3 unpickles every one of them on l
 zip from elsewhere can therefore run arbitrary code. Evaluation must not, so `load_actor`
 never reads "data" at all; it rebuilds the policy from our own plain files:
 
-- ``config.json`` (`sb3_ext.train.read_run`): the `PPOConfig` and the "layout" block that
-  `sb3_ext.train` writes before training (observation size, obs_dim, context_dim, slices);
-  the `ThesisPolicy` is rebuilt with the same kwargs as `sb3_ext.train.policy_kwargs`, on the
+- ``config.json`` (`sb3_ext.training.read_run`): the `PPOConfig` and the "layout" block that
+  `sb3_ext.training` writes before training (observation size, obs_dim, context_dim, slices);
+  the `ThesisPolicy` is rebuilt with the same kwargs as `sb3_ext.training.policy_kwargs`, on the
   action space ``Box(-1, 1, (2,), float32)`` of ``mapf_env`` and an unbounded float32
   observation ``Box`` of the stored size (the bounds play no part in the actor's forward);
 - the zip's "policy.pth" entry: SB3 writes ``policy.state_dict()`` there with ``torch.save``;
@@ -16,7 +16,7 @@ never reads "data" at all; it rebuilds the policy from our own plain files:
 - for "wm-mappo", the frozen-encoder file (`wm_encoder.export.load_encoder`, also
   ``weights_only``), whose sha256 must equal the one config.json recorded at training time.
 
-What a run folder looks like is described in `sb3_ext.train`.
+What a run folder looks like is described in `sb3_ext.training`.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.extractors import extractor_kwargs
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.train import (
+from sb3_ext.training import (
     CHECKPOINT_DIR,
     CONFIG_FILE,
     MODEL_FILE,
@@ -76,7 +76,7 @@ class LoadedActor:
 class StoredLayout:
     """The observation layout of a run as config.json's "layout" block records it.
 
-    It has the attributes `sb3_ext.train.policy_kwargs` reads from a `MapfVecEnv`
+    It has the attributes `sb3_ext.training.policy_kwargs` reads from a `MapfVecEnv`
     (``obs_dim``, ``context_dim``, ``slices``), so the policy is rebuilt with exactly the
     kwargs it was trained with.
     """
@@ -153,7 +153,7 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
 
 def build_policy(config: PPOConfig, layout: StoredLayout,
                  map_to_h: MapToLatent | None = None) -> ThesisPolicy:
-    """An untrained `ThesisPolicy` of the run's architecture (``sb3_ext.train``'s kwargs).
+    """An untrained `ThesisPolicy` of the run's architecture (``sb3_ext.training``'s kwargs).
 
     For "wm-mappo" its extractor is a `FrozenEncoderExtractor` holding `map_to_h`; it has no
     parameters, like the ``FlattenExtractor`` training uses, so the state dicts agree.

@@ -105,7 +105,8 @@ def test_loading_an_encoder_imports_no_training_code() -> None:
 
     code = ("import sys, torch; base = set(sys.modules); import wm_encoder.export; "
             "print(sorted(m for m in set(sys.modules) - base if m.split('.')[0] in "
-            "('tqdm', 'matplotlib', 'tensorboard') or m == 'wm_encoder.train'))")
+            "('tqdm', 'matplotlib', 'tensorboard') or m == 'wm_encoder.training'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
+

@@ -1,7 +1,7 @@
 """wm_encoder: the world model of WM-MAPPO.
 
 Collect global maps from random-policy rollouts of `mapf_env` (`wm_encoder.collect`), train a
-convolutional autoencoder with skip connections on them (`wm_encoder.train`), export its frozen
+convolutional autoencoder with skip connections on them (`wm_encoder.training`), export its frozen
 encoder (`wm_encoder.export`), which turns a map into a context vector h, and check what h
 carries (`wm_encoder.probe`). The ``wm-encoder`` command wraps all four.
 
@@ -24,7 +24,7 @@ _PUBLIC = {
     "TrainConfig": "wm_encoder.config",
     "MapDataset": "wm_encoder.dataset",
     "MapAutoencoder": "wm_encoder.model",
-    "train_on_dataset": "wm_encoder.train",
+    "train_on_dataset": "wm_encoder.training",
     "export_encoder": "wm_encoder.export",
     "load_encoder": "wm_encoder.export",
     "FrozenEncoder": "wm_encoder.export",

@@ -1,6 +1,6 @@
 """The autoencoder's checkpoint file format, and safe torch file reading for all of wm_encoder.
 
-A training checkpoint (written by `wm_encoder.train`, read by training on resume, by
+A training checkpoint (written by `wm_encoder.training`, read by training on resume, by
 `wm_encoder.export` and by `wm_encoder.probe`) is a plain dict saved with ``torch.save``:
 tensors, and otherwise only dicts, lists, numbers, strings, booleans and None, so that it loads
 with ``torch.load(weights_only=True)``: no arbitrary object is ever unpickled. This module is the

@@ -83,7 +83,7 @@ def _collect(args: argparse.Namespace) -> None:
 
 
 def _train(args: argparse.Namespace) -> None:
-    from wm_encoder.train import train_on_dataset
+    from wm_encoder.training import train_on_dataset
 
     model_config = ModelConfig(latent_dim=args.latent_dim, skip_connections=not args.no_skip)
     train_config = TrainConfig(

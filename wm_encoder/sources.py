@@ -1,6 +1,6 @@
 """Where training maps come from: the `MapSource` protocol and an in-memory implementation.
 
-`wm_encoder.train` never iterates over a data loader; it asks its source for the batch of
+`wm_encoder.training` never iterates over a data loader; it asks its source for the batch of
 step t, ``source.batch(t, batch_size, seed)``. Because that batch is a deterministic function
 of its arguments, a run resumed at step k sees exactly the batches an uninterrupted run would
 have seen, with no sampler state to checkpoint. The on-disk dataset (`wm_encoder.dataset`)

@@ -17,7 +17,7 @@ from mapf_experiment.controllers import (
     controller_from_spec,
 )
 from sb3_ext.config import PPOConfig
-from sb3_ext.train import train
+from sb3_ext.training import train
 from tests.mapf_experiment.actors import SMALL_MAP, D, make_actor
 
 MAP_OPTIONS = {"map_resolution": SMALL_MAP}

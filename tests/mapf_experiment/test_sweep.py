@@ -27,7 +27,7 @@ from mapf_experiment.sweep import (
 )
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import evaluate
-from sb3_ext.train import train
+from sb3_ext.training import train
 from tests.mapf_experiment.actors import SMALL_MAP, make_actor
 
 SHORT = {"max_cycles": 24}

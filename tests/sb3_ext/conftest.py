@@ -11,7 +11,7 @@ import mapf_env
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.export import export_encoder
 from wm_encoder.sources import ArrayMapSource
-from wm_encoder.train import train as train_world_model
+from wm_encoder.training import train as train_world_model
 
 TINY_MAP = 16
 """Map size of the tiny encoder (env option ``map_resolution``)."""

@@ -1,4 +1,4 @@
-"""PPO training (sb3_ext.train, config, callbacks, cli): every variant, resume, bad input,
+"""PPO training (sb3_ext.training, config, callbacks, cli): every variant, resume, bad input,
 TensorBoard metrics, and one learning test (IPPO beats random actions by a wide margin)."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from mapf_env.rollout import random_policy, run_episode
 from sb3_ext import cli
 from sb3_ext.callbacks import METRICS
 from sb3_ext.config import PPOConfig
-from sb3_ext.train import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run, train
+from sb3_ext.training import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run, train
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.config import ModelConfig
 

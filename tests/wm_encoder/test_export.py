@@ -18,7 +18,7 @@ from wm_encoder.export import (
 )
 from wm_encoder.model import MapAutoencoder, MapEncoder, maps_to_tensor
 from wm_encoder.sources import ArrayMapSource
-from wm_encoder.train import train
+from wm_encoder.training import train
 
 SMALL = ModelConfig(map_size=16, channels=(8, 16, 32, 64), hidden_dim=64, latent_dim=16)
 MAPS = np.random.default_rng(0).integers(0, 256, (24, 16, 16, 3), dtype=np.uint8)

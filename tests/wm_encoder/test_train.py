@@ -14,7 +14,7 @@ from matplotlib.image import imread
 from wm_encoder.checkpoints import load_checkpoint
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.sources import ArrayMapSource
-from wm_encoder.train import LOG_COLUMNS, train
+from wm_encoder.training import LOG_COLUMNS, train
 
 SMALL = ModelConfig(map_size=16, channels=(8, 16, 32, 64), hidden_dim=64, latent_dim=16)
 
