@@ -19,13 +19,15 @@ def test_observation_layouts_import_without_sb3_or_torch() -> None:
 
 
 def test_package_faces_export_what_users_call() -> None:
+    # load_actor first: it imports the training module, which must not shadow `train`
     out = _run("from wm_encoder import load_encoder, FrozenEncoder, CollectConfig; "
-               "from sb3_ext import make_vec_env, PPOConfig, load_actor, ActorPolicy; "
+               "from sb3_ext import load_actor, make_vec_env, PPOConfig, train, ActorPolicy; "
                "print(load_encoder.__module__, FrozenEncoder.__module__, "
                "make_vec_env.__module__, PPOConfig.__module__, load_actor.__module__, "
-               "ActorPolicy.__module__)")
+               "train.__module__, callable(train), ActorPolicy.__module__)")
     assert out.split() == ["wm_encoder.export", "wm_encoder.export", "sb3_ext.vec_env",
-                           "sb3_ext.config", "sb3_ext.loading", "sb3_ext.evaluate"]
+                           "sb3_ext.config", "sb3_ext.loading", "sb3_ext.training", "True",
+                           "sb3_ext.evaluate"]
 
 
 def test_package_faces_load_nothing_heavy_until_used() -> None:
