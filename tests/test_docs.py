@@ -26,3 +26,31 @@ def test_readme_options_table_matches_the_config() -> None:
 def test_package_docstring_example_runs() -> None:
     failures, attempted = doctest.testmod(mapf_env, verbose=False)
     assert attempted > 0 and failures == 0
+
+
+def _readme_layout() -> dict[str, set[str]]:
+    """The README's Layout block as {package folder: the modules it lists, one per line}."""
+    block = README.read_text().split("\n## Layout\n", 1)[1].split("```", 2)[1]
+    listed: dict[str, set[str]] = {}
+    folder = None
+    for line in block.splitlines():
+        if re.match(r"^[a-z_]+/\s*$", line):
+            folder = line.strip().rstrip("/")
+            listed[folder] = set()
+        elif folder and (match := re.match(r"^  ([a-z_0-9]+\.py)\s", line + " ")):
+            listed[folder].add(match.group(1))
+        elif not line.startswith("  "):
+            folder = None
+    return listed
+
+
+def test_readme_layout_lists_every_module() -> None:
+    """Every module of the four packages has its line in the README's Layout, and every
+    listed module exists (issue #11)."""
+    root = README.parent
+    listed = _readme_layout()
+    for package in ("mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
+        present = {p.name for p in (root / package).glob("*.py") if p.name != "__init__.py"}
+        assert listed.get(package) == present, (
+            package, "missing:", sorted(present - listed.get(package, set())),
+            "stale:", sorted(listed.get(package, set()) - present))
