@@ -34,7 +34,7 @@ def _readme_layout() -> dict[str, set[str]]:
     listed: dict[str, set[str]] = {}
     folder = None
     for line in block.splitlines():
-        if re.match(r"^[a-z_]+/\s*$", line):
+        if re.match(r"^[a-z_0-9]+/\s*$", line):
             folder = line.strip().rstrip("/")
             listed[folder] = set()
         elif folder and (match := re.match(r"^  ([a-z_0-9]+\.py)\s", line + " ")):
