@@ -1,7 +1,7 @@
 """Result tables and files: markdown tables of the summaries, and atomic CSV, JSON and text
 writers.
 
-Every file goes through `wm_encoder.files.write_atomic`, and the content is fully built in
+Every file goes through `mapf_env.files.write_atomic`, and the content is fully built in
 memory first, so a write that fails (an unserializable value, a full disk, an interruption)
 leaves any previous file at the path as it was.
 """
@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from mapf_env.files import write_atomic
 from mapf_experiment.stats import METRICS
-from wm_encoder.files import write_atomic
 
 # readable column headers of the metrics and of the usual key columns
 METRIC_LABELS: dict[str, str] = {

@@ -32,6 +32,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from mapf_env.files import file_sha256
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.extractors import MapToLatent, extractor_kwargs
@@ -45,7 +46,6 @@ from sb3_ext.train import (
     run_map_to_latent,
 )
 from wm_encoder.export import FrozenEncoder, load_encoder
-from wm_encoder.files import file_sha256
 
 POLICY_ENTRY = "policy.pth"  # SB3's name for th.save(policy.state_dict()) inside a model zip
 ACTION_SPACE = spaces.Box(-1.0, 1.0, (2,), np.float32)  # mapf_env's per-agent action space

@@ -9,7 +9,7 @@ What a run folder holds::
     out_dir/model.zip                   # the final model
     out_dir/vecnormalize.pkl            # only with normalize_values (and one per checkpoint)
 
-Every file is written atomically (`wm_encoder.files.write_atomic`). Our own file, config.json,
+Every file is written atomically (`mapf_env.files.write_atomic`). Our own file, config.json,
 is plain JSON. The ``.zip`` models and ``.pkl`` statistics are SB3's own formats:
 ``PPO.load`` and ``VecNormalize.load`` **unpickle** parts of them, so only resume from or load
 folders you trust. A model's step count is read from the zip's plain-JSON "data" entry, without
@@ -45,6 +45,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
+from mapf_env.files import file_sha256, write_atomic
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
@@ -53,7 +54,6 @@ from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normali
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 from wm_encoder.export import FrozenEncoder, load_encoder
-from wm_encoder.files import file_sha256, write_atomic
 
 RUN_FORMAT = "mapf-sb3-run"
 RUN_VERSION = 1

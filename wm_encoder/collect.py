@@ -176,7 +176,7 @@ def collect(config: CollectConfig, root: str | Path, progress: bool = True) -> d
     root.mkdir(parents=True, exist_ok=True)
     done = _resume(config, root)
     for stale in [*root.glob(".shard-*.tmp"), *root.glob(f".{MANIFEST_NAME}.*.tmp")]:
-        stale.unlink()  # temporary files of an interrupted write (see files.write_atomic)
+        stale.unlink()  # temporary files of an interrupted write (see mapf_env.files.write_atomic)
     plan = plan_shards(config)
     env_config = mapf_env.NavigationConfig.from_options(
         n_agents=config.agent_counts[0], max_cycles=config.steps_per_episode,

@@ -49,8 +49,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from mapf_env.files import write_atomic
 from wm_encoder.config import ModelConfig
-from wm_encoder.files import write_atomic
 from wm_encoder.model import MapEncoder, check_maps, maps_to_tensor
 from wm_encoder.packed import PackedBFloat16Encoder, PackingUnavailableError
 from wm_encoder.train import load_checkpoint, plain_data, safe_torch_load, torch_bytes

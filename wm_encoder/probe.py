@@ -29,9 +29,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from mapf_env.files import write_atomic
 from wm_encoder.config import ModelConfig
 from wm_encoder.dataset import MapDataset, MapSubset
-from wm_encoder.files import write_atomic
 from wm_encoder.model import MapAutoencoder, MapDecoder, maps_to_tensor
 from wm_encoder.train import load_checkpoint
 

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from wm_encoder.files import file_sha256, write_atomic
+from mapf_env.files import file_sha256, write_atomic
 
 __all__ = [
     "COMPRESS_LEVEL",

@@ -52,9 +52,9 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from mapf_env.files import write_atomic
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
-from wm_encoder.files import write_atomic
 from wm_encoder.model import MapAutoencoder, denormals_flushed, maps_to_tensor
 from wm_encoder.sources import MapSource
 
