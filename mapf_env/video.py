@@ -1,29 +1,36 @@
 """Headless video writing: RGB frames (e.g. from ``render()``) to an .mp4 or a .gif file.
 
-Writing is atomic: frames go to a temporary file in the destination folder, which is moved
-onto the destination with ``os.replace`` only after the last frame is written, so the
-destination is never a half-written file and an existing one survives a failed write.
+Writing is atomic and checked (`mapf_env.files.replace_atomically`): frames go to a temporary
+file beside the destination, which is read back and must hold every frame; only then is it
+moved onto the destination with ``os.replace``. So the destination is never a half-written
+file, an existing video survives a failed write, and a write the encoder got wrong (a full
+disk, a codec that silently drops frames) is an error rather than a "wrote 83 frames" over an
+unreadable file. A symlink destination is written through; a device, FIFO or folder there is
+refused before any frame is encoded.
 
 - .mp4 uses OpenCV's ``cv2.VideoWriter`` with the 'mp4v' codec (part of the core
   dependency opencv-python-headless). It picks its container from the file's suffix, so the
   temporary file keeps the real suffix (``.name.XXXX.tmp.mp4``). The codec stores even
-  sizes only: an odd height or width comes back one pixel smaller.
-- .gif uses imageio, which is not a core dependency: it is imported only when a .gif is asked
-  for, and its absence raises ImportError with an install hint.
+  sizes only: an odd height or width comes back one pixel smaller. Read back with
+  ``cv2.VideoCapture``.
+- .gif uses imageio, which is not a core dependency (the ``video`` extra): it is imported only
+  when a .gif is asked for, and its absence raises ModuleNotFoundError with an install hint.
+  Read back with imageio.
 """
 
 from __future__ import annotations
 
 import os
 import pathlib
-import secrets
 import types
 from collections.abc import Iterable, Iterator
 
 import cv2
 import numpy as np
 
-__all__ = ["SUFFIXES", "write_video"]
+from mapf_env.files import check_writable_target, replace_atomically, write_target
+
+__all__ = ["SUFFIXES", "check_video_path", "write_video"]
 
 SUFFIXES = (".mp4", ".gif")
 
@@ -44,31 +51,48 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike,
     Raises:
         ValueError: an unsupported suffix, fps <= 0, no frames, a frame that is not an
             (H, W, 3) uint8 array, or frames of differing shapes. Nothing is left behind.
-        ImportError: a .gif was asked for and imageio is not installed.
+        mapf_env.files.UnsafeTargetError: `path` is a device, FIFO, socket or folder (a
+            ValueError, raised before any frame is encoded).
+        ModuleNotFoundError: a .gif was asked for and imageio is not installed.
         FileNotFoundError: the destination's folder does not exist.
-        OSError: OpenCV could not open a video writer for the file.
+        OSError: the encoder could not open the file, or the file it wrote does not read back
+            with every frame (a full disk, for one). Any existing video is left as it was.
+    """
+    path = pathlib.Path(path)
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    suffix = check_video_path(path)  # before touching the disk or encoding anything
+    writer, reader = (_write_gif, _count_gif) if suffix == ".gif" else (_write_mp4, _count_mp4)
+    target = write_target(path)
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"folder {str(path.parent)!r} for {str(path)!r} does not exist")
+    with replace_atomically(path, suffix=suffix) as tmp:
+        written = writer(_checked(frames), tmp, float(fps))
+        readable = reader(tmp)
+        if readable != written:
+            kept = "the existing file is unchanged" if target.exists() else "nothing was written"
+            raise OSError(f"writing video {path} failed: {written} frames were encoded but the "
+                          f"file reads back {readable} (is the disk full?); {kept}")
+    return path
+
+
+def check_video_path(path: str | os.PathLike) -> str:
+    """Check, writing nothing, that a video can be written to `path`; its lower-case suffix.
+
+    For commands to call before the episodes whose video they will write. Raises ValueError
+    for a suffix other than .mp4/.gif, `mapf_env.files.UnsafeTargetError` for a device, FIFO,
+    socket or folder at `path`, PermissionError for a folder that cannot be written, and
+    ModuleNotFoundError for a .gif without imageio.
     """
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise ValueError(f"unsupported video suffix {path.suffix!r} in {str(path)!r}; "
                          f"allowed: {', '.join(SUFFIXES)}")
-    if not fps > 0:
-        raise ValueError(f"fps must be > 0, got {fps}")
-    writer = _write_gif if suffix == ".gif" else _write_mp4
     if suffix == ".gif":
-        _import_imageio()  # fail before touching the disk
-
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"folder {str(path.parent)!r} for {str(path)!r} does not exist")
-    # A fresh random name rather than tempfile.mkstemp, whose 0600 mode would stick to the video.
-    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(8)}.tmp{suffix}")
-    try:
-        writer(_checked(frames), tmp, float(fps))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+        _import_imageio()
+    check_writable_target(path)
+    return suffix
 
 
 def _checked(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
@@ -88,9 +112,10 @@ def _checked(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
         raise ValueError("no frames to write")
 
 
-def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> None:
-    """Stream frames through cv2.VideoWriter, opened once the first frame's size is known."""
-    writer = None
+def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> int:
+    """Stream frames through cv2.VideoWriter, opened once the first frame's size is known;
+    the number of frames given to it."""
+    writer, count = None, 0
     try:
         for frame in frames:
             if writer is None:
@@ -101,25 +126,48 @@ def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> N
                     raise OSError(f"OpenCV could not open an 'mp4v' video writer for {tmp} "
                                   f"({width}x{height} at {fps} fps)")
             writer.write(np.ascontiguousarray(frame[..., ::-1]))  # OpenCV wants BGR
+            count += 1
     finally:
         if writer is not None:
             writer.release()
-    if not tmp.is_file() or tmp.stat().st_size == 0:
-        raise OSError(f"OpenCV wrote no video data to {tmp}")
+    return count
 
 
-def _write_gif(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> None:
-    """Collect the frames and write them as a looping gif with imageio."""
+def _count_mp4(tmp: pathlib.Path) -> int:
+    """Frames that decode from the video file (0 when OpenCV cannot open it)."""
+    capture = cv2.VideoCapture(str(tmp))
+    count = 0
+    try:
+        while capture.isOpened() and capture.grab():
+            count += 1
+    finally:
+        capture.release()
+    return count
+
+
+def _write_gif(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> int:
+    """Collect the frames and write them as a looping gif with imageio; their number."""
     imageio = _import_imageio()
     stack = np.stack(list(frames))
     imageio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=0)
+    return len(stack)
+
+
+def _count_gif(tmp: pathlib.Path) -> int:
+    """Frames that decode from the gif file (0 when imageio cannot read it)."""
+    imageio = _import_imageio()
+    try:
+        return sum(1 for _ in imageio.imiter(tmp, extension=".gif"))
+    except Exception:  # imageio raises many types for a broken file; any means unreadable
+        return 0
 
 
 def _import_imageio() -> types.ModuleType:
-    """imageio.v3, or ImportError saying how to install it."""
+    """imageio.v3, or ModuleNotFoundError saying how to install it."""
     try:
         import imageio.v3 as iio
     except ImportError as error:
-        raise ImportError("writing .gif videos needs imageio: pip install imageio "
-                          "(or write an .mp4, which needs only OpenCV)") from error
+        raise ModuleNotFoundError("writing .gif videos needs imageio: pip install imageio "
+                                  "(or write an .mp4, which needs only OpenCV)",
+                                  name="imageio") from error
     return iio

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
+import stat
 import sys
 from collections.abc import Iterator
 
@@ -124,3 +126,117 @@ def test_existing_file_replaced_only_on_success(tmp_path: pathlib.Path) -> None:
     write_video(frames(), path)
     assert len(read_mp4(path)) == 5
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
+
+
+class _DroppingWriter:
+    """cv2.VideoWriter that stops storing frames after `keep` of them, as a full disk does
+    (OpenCV reports nothing): the file is valid but short."""
+
+    keep = 2
+
+    def __init__(self, *args: object) -> None:
+        self._writer = _REAL_WRITER(*args)
+        self._count = 0
+
+    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+        return self._writer.isOpened()
+
+    def write(self, frame: np.ndarray) -> None:
+        self._count += 1
+        if self._count <= self.keep:
+            self._writer.write(frame)
+
+    def release(self) -> None:
+        self._writer.release()
+
+
+class _GarbageWriter(_DroppingWriter):
+    """cv2.VideoWriter whose file ends up unreadable (truncated to its first bytes)."""
+
+    def __init__(self, filename: str, *args: object) -> None:
+        super().__init__(filename, *args)
+        self._filename = filename
+
+    def write(self, frame: np.ndarray) -> None:
+        self._writer.write(frame)
+
+    def release(self) -> None:
+        self._writer.release()
+        with open(self._filename, "r+b") as handle:
+            handle.truncate(64)
+
+
+_REAL_WRITER = cv2.VideoWriter
+
+
+@pytest.mark.parametrize("writer", [_DroppingWriter, _GarbageWriter])
+def test_failed_encoder_write_raises_and_keeps_the_old_video(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, writer: type) -> None:
+    path = tmp_path / "run.mp4"
+    write_video(frames(4), path)
+    before = path.read_bytes()
+    monkeypatch.setattr(cv2, "VideoWriter", writer)
+    with pytest.raises(OSError, match=r"writing video .*run\.mp4 failed: 5 frames were "
+                                      r"encoded but the file reads back [02].*unchanged"):
+        write_video(frames(5), path)
+    assert path.read_bytes() == before and len(read_mp4(path)) == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
+
+
+def test_failed_gif_write_raises_and_keeps_the_old_video(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    iio = pytest.importorskip("imageio.v3")
+    path = tmp_path / "run.gif"
+    write_video(frames(3), path)
+    before = path.read_bytes()
+    real = iio.imwrite
+
+    def truncating(uri, image, **kwargs):
+        real(uri, image, **kwargs)
+        with open(uri, "r+b") as handle:
+            handle.truncate(20)
+
+    monkeypatch.setattr(iio, "imwrite", truncating)
+    with pytest.raises(OSError, match=r"run\.gif failed: 5 frames were encoded but the file "
+                                      r"reads back 0"):
+        write_video(frames(5), path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.gif"]
+
+
+def test_a_fifo_or_a_symlinked_device_is_refused_before_encoding(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real_replace = os.replace
+
+    def guarded(source: str, destination: str) -> None:  # a broken check must not hit /dev
+        assert pathlib.Path(os.path.realpath(destination)).is_relative_to(tmp_path.resolve())
+        real_replace(source, destination)
+
+    monkeypatch.setattr(os, "replace", guarded)
+    fifo = tmp_path / "fifo.mp4"
+    os.mkfifo(fifo)
+    consumed = []
+
+    def watched() -> Iterator[np.ndarray]:
+        for frame in frames(2):
+            consumed.append(frame)
+            yield frame
+
+    with pytest.raises(ValueError, match=r"refusing to replace .*fifo\.mp4: it is a FIFO"):
+        write_video(watched(), fifo)
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and not consumed
+    if os.path.exists("/dev/null"):
+        link = tmp_path / "null.mp4"
+        link.symlink_to("/dev/null")
+        with pytest.raises(ValueError, match="character device"):
+            write_video(frames(2), link)
+        assert link.is_symlink() and stat.S_ISCHR(os.stat("/dev/null").st_mode)
+
+
+def test_symlinked_video_is_written_through(tmp_path: pathlib.Path) -> None:
+    target = tmp_path / "videos" / "real.mp4"
+    target.parent.mkdir()
+    link = tmp_path / "latest.mp4"
+    link.symlink_to(target)
+    write_video(frames(3), link)
+    assert link.is_symlink() and len(read_mp4(target)) == 3
