@@ -14,7 +14,7 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OURS = ("mapf_env", "wm_encoder", "sb3_ext")
-SHARED_HELPERS = ("mapf_env.files",)
+SHARED_HELPERS = ("mapf_env.files", "mapf_env.folder_lock", "mapf_env.command_line")
 
 
 def _imported_modules(path: pathlib.Path) -> set[str]:

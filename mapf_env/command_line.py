@@ -1,0 +1,110 @@
+"""The error contract shared by every command (``mapf-env-demo``, ``wm-encoder``,
+``mapf-train``, ``mapf-eval``, ``mapf-experiment``).
+
+An expected failure (bad input, an unusable or busy path, a missing optional dependency) ends a
+command with **one line on stderr**, ``prog: error: message``, and exit status 2, as argparse
+does for bad options; no traceback. Expected failures are:
+
+- `ValueError` (bad input; `mapf_env.files.UnsafeTargetError` is one),
+- `OSError` (missing files, permissions, a full disk, ...),
+- `mapf_env.folder_lock.FolderInUseError` (another writer holds the output folder),
+- `ModuleNotFoundError` of a module that an optional extra provides (torch, tqdm, SB3, ...):
+  the line names the extras the command needs and the pip command that installs them.
+
+Anything else (TypeError, AssertionError, an ImportError of a broken install, ...) is a bug or
+an environment problem worth a traceback and propagates. Setting ``MAPF_TRACEBACK=1`` makes
+expected failures propagate too, with their traceback, for debugging.
+
+Commands must import lightly for this to work: a module-level ``import torch`` in a command's
+module fails before the command runs. Heavy imports belong inside the functions.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from collections.abc import Callable, Sequence
+
+from mapf_env.folder_lock import FolderInUseError
+
+__all__ = ["EXTRA_OF_MODULE", "TRACEBACK_VARIABLE", "command", "error_message",
+           "missing_extra_message"]
+
+EXTRA_OF_MODULE: dict[str, str] = {
+    "torch": "world-model",
+    "tqdm": "world-model",
+    "tensorboard": "world-model",
+    "matplotlib": "world-model",
+    "stable_baselines3": "rl",
+    "supersuit": "rl",
+    "rich": "rl",
+    "imageio": "video",
+}
+"""Top-level modules of the optional extras (pyproject.toml) and the extra providing each."""
+
+TORCH_HINT = ("install the CPU build of torch first: pip install torch --index-url "
+              "https://download.pytorch.org/whl/cpu")
+TRACEBACK_VARIABLE = "MAPF_TRACEBACK"
+
+Main = Callable[[Sequence[str] | None], "int | None"]
+
+
+def missing_extra_message(module: str, extras: Sequence[str]) -> str:
+    """What to install when `module` is missing, for a command needing `extras`.
+
+    The extra providing `module` is added to `extras` if it is not among them.
+    """
+    needed = list(dict.fromkeys([*extras, EXTRA_OF_MODULE.get(module, extras[-1]
+                                                               if extras else "")]))
+    needed = [extra for extra in needed if extra]
+    names = " and ".join(f'"{extra}"' for extra in needed)
+    message = (f"No module named {module!r}: this command needs the {names} "
+               f"extra{'s' if len(needed) > 1 else ''}: pip install "
+               f'"mapf-env[{",".join(needed)}]"')
+    if "world-model" in needed:
+        message += f" ({TORCH_HINT})"
+    return message
+
+
+def _one_line(text: str) -> str:
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+def error_message(error: BaseException, extras: Sequence[str] = ()) -> str | None:
+    """The one-line message of an expected failure; None for anything else (a bug)."""
+    if isinstance(error, ModuleNotFoundError):
+        module = (error.name or "").split(".")[0]
+        return missing_extra_message(module, extras) if module in EXTRA_OF_MODULE else None
+    if isinstance(error, OSError) and error.strerror and error.filename is not None:
+        where = str(error.filename) + (f" -> {error.filename2}" if error.filename2 else "")
+        return _one_line(f"{where}: {error.strerror}")
+    if isinstance(error, (ValueError, OSError, FolderInUseError)):
+        return _one_line(str(error)) or type(error).__name__
+    return None
+
+
+def command(prog: str, extras: Sequence[str] = ()) -> Callable[[Main], Callable[..., int]]:
+    """Decorator for a command's ``main(argv=None)``: the shared error contract.
+
+    The decorated function returns the exit status: `main`'s (None counts as 0), or 2 after
+    printing ``prog: error: message`` to stderr for an expected failure (`error_message`).
+    `extras` are the optional extras the command needs, named when a module is missing.
+    argparse's own exits (``--help``, bad options) pass through as ``SystemExit``.
+    """
+    def decorate(main: Main) -> Callable[..., int]:
+        @functools.wraps(main)
+        def run(argv: Sequence[str] | None = None) -> int:
+            try:
+                status = main(argv)
+            except Exception as error:
+                message = error_message(error, extras)
+                if message is None or os.environ.get(TRACEBACK_VARIABLE, "") not in ("", "0"):
+                    raise
+                print(f"{prog}: error: {message}", file=sys.stderr)
+                return 2
+            return 0 if status is None else int(status)
+
+        return run
+
+    return decorate

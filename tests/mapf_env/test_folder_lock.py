@@ -1,0 +1,123 @@
+"""The writer lock: a second writer refused with the holder's pid, released however the
+holder ends, nested and re-entered locks, nothing left behind."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from mapf_env.files import UnsafeTargetError
+from mapf_env.folder_lock import LOCK_NAME, FolderInUseError, folder_lock, holds_folder_lock
+
+ROOT = Path(__file__).resolve().parents[2]
+HOLDER = ("import sys, time\nfrom mapf_env.folder_lock import folder_lock\n"
+          "with folder_lock(sys.argv[1]):\n    print('locked', flush=True)\n    time.sleep(120)\n")
+
+
+def hold_in_subprocess(folder: Path) -> subprocess.Popen:
+    """A process that takes the lock of `folder` and sleeps; returns once it holds it."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    process = subprocess.Popen([sys.executable, "-c", HOLDER, str(folder)], env=env,
+                               stdout=subprocess.PIPE, text=True)
+    assert process.stdout.readline().strip() == "locked"
+    return process
+
+
+@pytest.fixture
+def holder(tmp_path: Path) -> Iterator[tuple[Path, subprocess.Popen]]:
+    folder = tmp_path / "runs" / "x"
+    process = hold_in_subprocess(folder)
+    yield folder, process
+    if process.poll() is None:
+        process.kill()
+    process.wait()
+
+
+def test_second_writer_is_refused_with_the_holders_pid(
+        holder: tuple[Path, subprocess.Popen]) -> None:
+    folder, process = holder
+    message = rf"{folder} is in use by another writer \(pid {process.pid}\); wait for it"
+    with pytest.raises(FolderInUseError, match=message) as error, folder_lock(folder):
+        raise AssertionError("the body must not run")
+    assert error.value.pid == process.pid and error.value.folder == folder
+    assert (folder / LOCK_NAME).read_text().strip() == str(process.pid)  # still the holder's
+
+
+def test_lock_is_free_again_after_the_holder_is_killed(
+        holder: tuple[Path, subprocess.Popen]) -> None:
+    folder, process = holder
+    (folder / "config.json").write_text("{}")
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert (folder / LOCK_NAME).exists()  # a stale lock file, no longer locked
+    with folder_lock(folder):
+        assert (folder / LOCK_NAME).read_text().strip() == str(os.getpid())
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json"]
+
+
+def test_released_on_exception_and_nothing_left_behind(tmp_path: Path) -> None:
+    folder = tmp_path / "a" / "b"
+    with pytest.raises(RuntimeError), folder_lock(folder):
+        assert (folder / LOCK_NAME).is_file()
+        raise RuntimeError("crash")
+    assert not (tmp_path / "a").exists()  # created by the lock, left empty: removed
+    with folder_lock(tmp_path):
+        (tmp_path / "kept.txt").write_text("x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.txt"]
+
+
+def test_nested_folders_and_reentry_in_one_thread(tmp_path: Path) -> None:
+    with folder_lock(tmp_path) as outer:
+        with folder_lock(tmp_path / "runs" / "a"), folder_lock(tmp_path / "runs" / "b"):
+            pass
+        with folder_lock(tmp_path):  # the same thread again: re-entered, not deadlocked
+            pass
+        assert (outer / LOCK_NAME).is_file()  # the inner exit did not release it
+    assert not (tmp_path / LOCK_NAME).exists()
+
+
+def test_another_thread_is_refused(tmp_path: Path) -> None:
+    errors: list[BaseException] = []
+
+    def second() -> None:
+        try:
+            with folder_lock(tmp_path):
+                pass
+        except FolderInUseError as error:
+            errors.append(error)
+
+    with folder_lock(tmp_path):
+        thread = threading.Thread(target=second)
+        thread.start()
+        thread.join()
+    assert len(errors) == 1 and "this process" in str(errors[0])
+
+
+def test_unusable_folders_are_refused(tmp_path: Path) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(UnsafeTargetError, match="as a folder"), folder_lock(afile):
+        pass
+    with pytest.raises(UnsafeTargetError, match="is a regular file, not a folder"), \
+            folder_lock(afile / "run"):
+        pass
+    assert afile.read_text() == "x"
+
+
+def test_decorator_locks_the_named_argument(tmp_path: Path) -> None:
+    @holds_folder_lock("out_dir")
+    def write(config: int, out_dir: Path, *, flag: bool = False) -> str:
+        return (out_dir / LOCK_NAME).read_text().strip()
+
+    assert write(1, tmp_path) == str(os.getpid())
+    assert write(1, out_dir=tmp_path / "new", flag=True) == str(os.getpid())
+    assert not (tmp_path / LOCK_NAME).exists()
+    with pytest.raises(TypeError, match="no parameter 'folder'"):
+        holds_folder_lock("folder")(write.__wrapped__)
