@@ -6,23 +6,31 @@
     wm-encoder export --checkpoint runs/ae-skip/checkpoint.pt --out encoder.pt
     wm-encoder probe --data data/small --model skip=runs/ae-skip/checkpoint.pt \
         --model no-skip=runs/ae-noskip/checkpoint.pt --out reports/latent
+    wm-encoder verify --data data/small
 
 Every command is a thin layer over an importable function (`collect`, `train_on_dataset`,
-`export_encoder`, `probe_report`); see ``wm-encoder COMMAND --help``.
+`export_encoder`, `probe_report`, `verify_collection`); see ``wm-encoder COMMAND --help``.
+Errors follow the shared contract (`mapf_env.command_line`): one ``wm-encoder: error: ...``
+line on stderr and exit status 2, before any work where the input allows it. The torch-based
+modules are imported inside the commands, so ``--help`` works without the world-model extra.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from mapf_env.command_line import command
+from mapf_env.files import check_writable_target
 from wm_encoder.config import COLLECT_PRESETS, ModelConfig, TrainConfig
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """Entry point of ``wm-encoder``."""
+@command("wm-encoder", extras=("world-model",))
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``wm-encoder``; returns the exit status."""
     parser = argparse.ArgumentParser(prog="wm-encoder", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
 
@@ -64,9 +72,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     probe.add_argument("--max-val-frames", type=int, default=5_000)
     probe.add_argument("--decoder-steps", type=int, default=1_000)
 
+    verify = commands.add_parser(
+        "verify", help="check every shard of a collection against its manifest's sha256")
+    verify.add_argument("--data", required=True, type=Path, help="dataset folder")
+
     args = parser.parse_args(argv)
-    {"collect": _collect, "train": _train, "export": _export, "probe": _probe}[args.command](
-        args)
+    return {"collect": _collect, "train": _train, "export": _export, "probe": _probe,
+            "verify": _verify}[args.command](args) or 0
+
+
+def _log(message: str) -> None:
+    print(f"wm-encoder: {message}", file=sys.stderr)
 
 
 def _collect(args: argparse.Namespace) -> None:
@@ -77,7 +93,7 @@ def _collect(args: argparse.Namespace) -> None:
                  "episodes_per_count": args.episodes, "steps_per_episode": args.steps,
                  "seed": args.seed}
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
-    manifest = collect(config, args.out, progress=not args.no_progress)
+    manifest = collect(config, args.out, progress=not args.no_progress, log=_log)
     frames = sum(shard["n_frames"] for shard in manifest["shards"])
     print(f"{args.out}: {frames} maps in {len(manifest['shards'])} shards")
 
@@ -108,8 +124,9 @@ def _probe(args: argparse.Namespace) -> None:
     for item in args.model:
         label, sep, path = item.partition("=")
         if not sep or not label or not path:
-            raise SystemExit(f"--model expects LABEL=CHECKPOINT, got {item!r}")
+            raise ValueError(f"--model expects LABEL=CHECKPOINT, got {item!r}")
         checkpoints[label] = Path(path)
+    check_writable_target(args.out, kind="folder")  # before the probes' minutes of work
     report = probe_report(args.data, checkpoints, max_train_frames=args.max_train_frames,
                           max_val_frames=args.max_val_frames, decoder_steps=args.decoder_steps)
     json_path, md_path = write_report(report, args.out)
@@ -117,5 +134,22 @@ def _probe(args: argparse.Namespace) -> None:
     print(f"wrote {json_path} and {md_path}")
 
 
+def _verify(args: argparse.Namespace) -> None:
+    from wm_encoder.shards import MANIFEST_NAME, verify_collection
+
+    manifest, faults = verify_collection(args.data)
+    shards = manifest["shards"]
+    if faults:
+        listed = "; ".join(f"{name} ({fault})" for name, fault in faults.items())
+        raise ValueError(f"{args.data}: {len(faults)} of {len(shards)} shards do not match "
+                         f"{MANIFEST_NAME}: {listed}; rerun the wm-encoder collect command that "
+                         "made it to collect them again")
+    frames = sum(shard["n_frames"] for shard in shards)
+    state = "complete" if manifest["complete"] else \
+        "incomplete (rerun the wm-encoder collect command that made it to finish it)"
+    print(f"{args.data}: {len(shards)} shards, {frames} maps, every size and sha256 matches "
+          f"{MANIFEST_NAME}; the collection is {state}")
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

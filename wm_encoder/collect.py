@@ -14,8 +14,12 @@ episode that ends early (all robots on their goals at once) simply records fewer
 
 After each shard, the shard file and then ``manifest.json`` are written atomically, so an
 interruption loses at most the shard in progress. Calling `collect` again with the same
-config skips the shards the manifest lists (when their files are present with the recorded
-size) and recollects the rest; a different config raises ``ValueError``.
+config skips the shards the manifest lists when their files are present with the recorded
+size and sha256 (hashing the whole collection: about 0.11 s per 100 MB here, under a second
+for the thesis' 0.8 GB once cached), and recollects the rest, saying which and why: a
+recollected shard has exactly the content it should have had, since every episode is a
+function of (seed, N, episode). A different config raises ``ValueError``. The folder is
+locked for the whole collection (`mapf_env.folder_lock`): a second collector is refused.
 
 This is the only module of `wm_encoder` that imports `mapf_env`.
 """
@@ -23,6 +27,8 @@ This is the only module of `wm_encoder` that imports `mapf_env`.
 from __future__ import annotations
 
 import json
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +36,7 @@ import numpy as np
 from tqdm import tqdm
 
 import mapf_env
+from mapf_env.folder_lock import holds_folder_lock
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
 from wm_encoder.shards import (
     FORMAT_NAME,
@@ -143,8 +150,14 @@ def _same_config(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
 
 
-def _resume(config: CollectConfig, root: Path) -> dict[str, dict[str, Any]]:
-    """Entries of shards already done (listed, present, size-matching), by file name."""
+def _to_stderr(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def _resume(config: CollectConfig, root: Path, log: Callable[[str], None]
+            ) -> dict[str, dict[str, Any]]:
+    """Entries of shards already done (listed, present, with the recorded size and sha256), by
+    file name; each listed shard that is not is logged as being collected again."""
     if not (root / MANIFEST_NAME).exists():
         return {}
     manifest = read_manifest(root)
@@ -157,24 +170,33 @@ def _resume(config: CollectConfig, root: Path) -> dict[str, dict[str, Any]]:
     done = {}
     for entry in manifest["shards"]:
         plan = planned.get(entry["file"])
-        if plan and entry["episode_ids"] == plan["episode_ids"] \
-                and shard_problem(root, entry) is None:
+        if not plan or entry["episode_ids"] != plan["episode_ids"]:
+            continue
+        problem = shard_problem(root, entry, verify=True)
+        if problem is None:
             done[entry["file"]] = entry
+        else:
+            log(f"{problem}; collecting it again")
     return done
 
 
-def collect(config: CollectConfig, root: str | Path, progress: bool = True) -> dict[str, Any]:
+@holds_folder_lock("root")
+def collect(config: CollectConfig, root: str | Path, progress: bool = True,
+            log: Callable[[str], None] = _to_stderr) -> dict[str, Any]:
     """Collect (or finish collecting) `config`'s maps into folder `root`; return the manifest.
 
     The manifest (also in ``root/manifest.json``) holds the config, the format name and
     version, the map size, the occupancy grid size, whether the collection is complete, and
     per shard: file name, N, episode ids, frames per episode, frames, byte size and sha256.
+    `log` receives a line for every listed shard found missing or corrupted (collected again).
+    Holds `root`'s writer lock throughout: `mapf_env.folder_lock.FolderInUseError` if another
+    writer has it.
     """
     if not isinstance(config, CollectConfig):
         raise ValueError(f"config must be a CollectConfig, got {type(config).__name__}")
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    done = _resume(config, root)
+    done = _resume(config, root, log)
     for stale in [*root.glob(".shard-*.tmp"), *root.glob(f".{MANIFEST_NAME}.*.tmp")]:
         stale.unlink()  # temporary files of an interrupted write (see mapf_env.files.write_atomic)
     plan = plan_shards(config)

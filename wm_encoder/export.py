@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mapf_env.files import write_atomic
+from mapf_env.files import check_writable_target, write_atomic
 from wm_encoder.config import ModelConfig
 from wm_encoder.model import MapEncoder, check_maps, maps_to_tensor
 from wm_encoder.packed import PackedBFloat16Encoder, PackingUnavailableError
@@ -228,9 +228,12 @@ def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLi
                    data_summary: dict | None = None) -> Path:
     """Write the encoder half of a training checkpoint as a frozen-encoder file (atomically).
 
-    `data_summary` None keeps the checkpoint's. Returns `out_path` as a Path.
+    `data_summary` None keeps the checkpoint's. Returns `out_path` as a Path. An `out_path`
+    that cannot be written (a device, a FIFO, a folder, an unwritable location) is refused
+    before the checkpoint is read; a symlink is written through (`mapf_env.files`).
     """
     checkpoint_path, out_path = Path(checkpoint_path), Path(out_path)
+    check_writable_target(out_path)
     checkpoint = load_checkpoint(checkpoint_path)
     config = ModelConfig.from_dict(checkpoint["model_config"])
     state = {k[len(_PREFIX):]: v.detach().cpu().clone()

@@ -30,7 +30,8 @@ Everything a run writes lives under ``out_dir``:
   at the end (Fig 4.3).
 
 Every file is written to a temporary name and renamed into place, so a crash never leaves a
-half-written file behind.
+half-written file behind. The run folder is locked while `train` runs
+(`mapf_env.folder_lock`): a second writer of the same ``out_dir`` is refused at once.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from mapf_env.files import write_atomic
+from mapf_env.folder_lock import holds_folder_lock
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
 from wm_encoder.model import MapAutoencoder, denormals_flushed, maps_to_tensor
@@ -223,6 +225,7 @@ def _metrics(history: list[dict[str, Any]], checkpoint: Path, device: torch.devi
     return last
 
 
+@holds_folder_lock("out_dir")
 def train(model_config: ModelConfig, train_config: TrainConfig, train_source: MapSource,
           val_source: MapSource, out_dir: str | os.PathLike, *, resume: bool = True,
           progress: bool = True, data_summary: dict | None = None) -> dict[str, Any]:
@@ -233,7 +236,8 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
     ``out_dir/checkpoint.pt``, training continues from its step (a finished run does nothing);
     a checkpoint of a different model config raises `ValueError` naming the file and keys.
     `data_summary` (plain data describing the training set) is stored in every checkpoint;
-    None on resume keeps the checkpoint's.
+    None on resume keeps the checkpoint's. Holds `out_dir`'s writer lock throughout
+    (`mapf_env.folder_lock.FolderInUseError` if another writer has it).
     """
     out_dir = Path(out_dir)
     latest = out_dir / "checkpoint.pt"
@@ -266,6 +270,7 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
                     checkpoint, summary, progress)
 
 
+@holds_folder_lock("out_dir")  # before the dataset is opened; `train` re-enters it
 def train_on_dataset(model_config: ModelConfig, train_config: TrainConfig,
                      data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
                      resume: bool = True, progress: bool = True) -> dict[str, Any]:

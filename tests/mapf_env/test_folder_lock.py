@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,29 +14,15 @@ import pytest
 
 from mapf_env.files import UnsafeTargetError
 from mapf_env.folder_lock import LOCK_NAME, FolderInUseError, folder_lock, holds_folder_lock
-
-ROOT = Path(__file__).resolve().parents[2]
-HOLDER = ("import sys, time\nfrom mapf_env.folder_lock import folder_lock\n"
-          "with folder_lock(sys.argv[1]):\n    print('locked', flush=True)\n    time.sleep(120)\n")
-
-
-def hold_in_subprocess(folder: Path) -> subprocess.Popen:
-    """A process that takes the lock of `folder` and sleeps; returns once it holds it."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    process = subprocess.Popen([sys.executable, "-c", HOLDER, str(folder)], env=env,
-                               stdout=subprocess.PIPE, text=True)
-    assert process.stdout.readline().strip() == "locked"
-    return process
+from tests.commands import hold_lock, release
 
 
 @pytest.fixture
 def holder(tmp_path: Path) -> Iterator[tuple[Path, subprocess.Popen]]:
     folder = tmp_path / "runs" / "x"
-    process = hold_in_subprocess(folder)
+    process = hold_lock(folder)
     yield folder, process
-    if process.poll() is None:
-        process.kill()
-    process.wait()
+    release(process)
 
 
 def test_second_writer_is_refused_with_the_holders_pid(

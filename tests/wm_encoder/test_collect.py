@@ -161,6 +161,28 @@ def test_resume_recollects_missing_and_unlisted_shards(reference: Path, tmp_path
     assert (tmp_path / dropped["file"]).stat().st_ino != stats[dropped["file"]].st_ino
 
 
+def test_resume_recollects_a_corrupted_shard_of_the_same_size(reference: Path,
+                                                              tmp_path: Path) -> None:
+    collect(TINY, tmp_path, progress=False)
+    manifest = read_manifest(tmp_path)
+    bad = tmp_path / manifest["shards"][2]["file"]
+    good = tmp_path / manifest["shards"][0]["file"]
+    good_stat = good.stat()
+    data = bytearray(bad.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size: the old size check passed it as complete
+    bad.write_bytes(bytes(data))
+    messages: list[str] = []
+    resumed = collect(TINY, tmp_path, progress=False, log=messages.append)
+    assert len(messages) == 1
+    assert messages[0].startswith(f"shard {bad} listed in manifest.json: checksum mismatch")
+    assert messages[0].endswith("; collecting it again")
+    assert resumed["complete"] and resumed == read_manifest(reference)
+    assert file_sha256(bad) == resumed["shards"][2]["sha256"]
+    _assert_same(_arrays(tmp_path), _arrays(reference))
+    assert (good.stat().st_ino, good.stat().st_mtime_ns) == (good_stat.st_ino,
+                                                             good_stat.st_mtime_ns)
+
+
 def test_complete_collection_is_left_alone(tmp_path: Path) -> None:
     collect(TINY, tmp_path, progress=False)
     stats = {p.name: p.stat().st_mtime_ns for p in tmp_path.glob("*.npz")}

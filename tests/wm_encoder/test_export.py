@@ -47,6 +47,16 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return out / "checkpoint.pt", export_encoder(out / "checkpoint.pt", out / "encoder.pt")
 
 
+def test_export_writes_through_a_symlink(trained: tuple[Path, Path], tmp_path: Path) -> None:
+    checkpoint, _ = trained
+    target = tmp_path / "encoders" / "encoder_v2.pt"
+    target.parent.mkdir()
+    link = tmp_path / "encoder.pt"
+    link.symlink_to(target)
+    assert export_encoder(checkpoint, link) == link
+    assert link.is_symlink() and load_encoder(target).latent_dim == SMALL.latent_dim
+
+
 def test_exported_encoder_matches_the_trained_one(trained: tuple[Path, Path]) -> None:
     checkpoint, path = trained
     model = MapAutoencoder(SMALL)

@@ -19,14 +19,14 @@ from wm_encoder.export import load_encoder
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("pipeline")
     data = root / "data"
-    cli(["collect", "--preset", "small", "--out", str(data), "--agent-counts", "4", "24",
-         "--episodes", "10", "--steps", "16", "--no-progress"])
+    assert cli(["collect", "--preset", "small", "--out", str(data), "--agent-counts", "4",
+                "24", "--episodes", "10", "--steps", "16", "--no-progress"]) == 0
     runs = {"data": data}
     for label, extra in (("skip", []), ("no-skip", ["--no-skip"])):
         runs[label] = root / label
-        cli(["train", "--data", str(data), "--out", str(runs[label]), "--steps", "120",
-             "--batch-size", "16", "--eval-every", "40", "--checkpoint-every", "60",
-             "--learning-rate", "0.002", "--no-progress", *extra])
+        assert cli(["train", "--data", str(data), "--out", str(runs[label]), "--steps", "120",
+                    "--batch-size", "16", "--eval-every", "40", "--checkpoint-every", "60",
+                    "--learning-rate", "0.002", "--no-progress", *extra]) == 0
     return runs
 
 
@@ -45,7 +45,8 @@ def test_training_on_real_maps_lowers_validation_loss(runs: dict[str, Path], lab
 
 def test_exported_encoder_encodes_env_maps(runs: dict[str, Path], tmp_path: Path) -> None:
     path = tmp_path / "encoder.pt"
-    cli(["export", "--checkpoint", str(runs["skip"] / "checkpoint.pt"), "--out", str(path)])
+    assert cli(["export", "--checkpoint", str(runs["skip"] / "checkpoint.pt"),
+                "--out", str(path)]) == 0
     encoder = load_encoder(path)
     env = mapf_env.parallel_env(n_agents=30)
     env.reset(seed=123)
@@ -57,10 +58,11 @@ def test_exported_encoder_encodes_env_maps(runs: dict[str, Path], tmp_path: Path
 
 def test_probe_report_for_skip_and_no_skip(runs: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "report"
-    cli(["probe", "--data", str(runs["data"]), "--model",
-         f"skip={runs['skip'] / 'checkpoint.pt'}", "--model",
-         f"no-skip={runs['no-skip'] / 'checkpoint.pt'}", "--out", str(out),
-         "--decoder-steps", "30", "--max-train-frames", "200", "--max-val-frames", "100"])
+    assert cli(["probe", "--data", str(runs["data"]), "--model",
+                f"skip={runs['skip'] / 'checkpoint.pt'}", "--model",
+                f"no-skip={runs['no-skip'] / 'checkpoint.pt'}", "--out", str(out),
+                "--decoder-steps", "30", "--max-train-frames", "200",
+                "--max-val-frames", "100"]) == 0
     report = json.loads((out / "latent_report.json").read_text())
     models = report["models"]
     assert set(models) == {"skip", "no-skip", "random encoder (reference)"}
