@@ -22,6 +22,7 @@ module fails before the command runs. Heavy imports belong inside the functions.
 from __future__ import annotations
 
 import functools
+import importlib.util
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -29,7 +30,7 @@ from collections.abc import Callable, Sequence
 from mapf_env.folder_lock import FolderInUseError
 
 __all__ = ["EXTRA_OF_MODULE", "TRACEBACK_VARIABLE", "command", "error_message",
-           "missing_extra_message"]
+           "missing_extra_message", "require_modules"]
 
 EXTRA_OF_MODULE: dict[str, str] = {
     "torch": "world-model",
@@ -65,6 +66,18 @@ def missing_extra_message(module: str, extras: Sequence[str]) -> str:
     if "world-model" in needed:
         message += f" ({TORCH_HINT})"
     return message
+
+
+def require_modules(*modules: str) -> None:
+    """Raise ModuleNotFoundError for the first of `modules` that cannot be imported.
+
+    For commands whose later stages need an extra: checking up front makes a missing extra an
+    error before any work (`command` turns it into the one-line install hint) rather than
+    after the first stages ran.
+    """
+    for module in modules:
+        if importlib.util.find_spec(module) is None:
+            raise ModuleNotFoundError(f"No module named {module!r}", name=module)
 
 
 def _one_line(text: str) -> str:

@@ -8,8 +8,11 @@
 ``mapf-eval`` writes ``rows.csv`` and ``rows.json`` (one row per episode), ``summary.csv`` /
 ``summary.json`` (per N: mean and 95% interval of every metric across episodes) and
 ``summary.md`` (the markdown table, also printed). Bad input (an unknown model file, a model
-whose layout does not fit the env options, an N that cannot be spawned) is reported before any
-episode runs, with exit status 2.
+whose layout does not fit the env options, an N that cannot be spawned, an ``--out`` that is a
+file, a device or not writable, or that another writer holds) is reported before any episode
+runs. Both commands follow the shared error contract (`mapf_env.command_line`): one
+``prog: error: ...`` line on stderr and exit status 2, a missing extra included. Each holds
+its output folder's writer lock (`mapf_env.folder_lock`) while it writes there.
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
+from mapf_env.command_line import command, require_modules
+from mapf_env.folder_lock import folder_lock
 from mapf_experiment.budgets import BUDGETS
 from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
 
@@ -67,40 +71,40 @@ def eval_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@command("mapf-eval", extras=("world-model", "rl"))
 def eval_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mapf-eval``; returns the exit status."""
     args = eval_parser().parse_args(argv)
-    try:
-        result = evaluate_to_folder(args)
-    except ValueError as error:
-        print(f"mapf-eval: error: {error}", file=sys.stderr)
-        return 2
-    print(result)
+    print(evaluate_to_folder(args))
     return 0
 
 
 def evaluate_to_folder(args: argparse.Namespace) -> str:
-    """Run the sweep of `args` and write its files; the markdown summary."""
+    """Run the sweep of `args` and write its files; the markdown summary.
+
+    The output folder is checked and locked first, so an unusable or busy ``--out`` is an
+    error before the controller is loaded or any episode runs, not after the sweep.
+    """
     from mapf_experiment.controllers import controller_from_spec
     from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
     from mapf_experiment.stats import summarize
     from mapf_experiment.sweep import evaluate_sweep
 
     options = _env_options(args.env_option)
-    controller = controller_from_spec(args.controller, h_mode=args.h_mode, name=args.name,
-                                      env_options=options, encoder_path=args.encoder)
-    out = Path(args.out)
-    rows = evaluate_sweep(controller, args.agents, args.episodes, seed=args.seed,
-                          env_options=options, batch_scenes=args.batch_scenes,
-                          video_dir=out / "videos" if args.videos else None,
-                          video_episodes=args.videos)
-    summary = summarize(rows)
-    write_csv(out / "rows.csv", rows)
-    write_json(out / "rows.json", rows)
-    write_csv(out / "summary.csv", summary)
-    write_json(out / "summary.json", summary)
-    table = markdown_table(summary)
-    write_text(out / "summary.md", table + "\n")
+    with folder_lock(args.out) as out:
+        controller = controller_from_spec(args.controller, h_mode=args.h_mode, name=args.name,
+                                          env_options=options, encoder_path=args.encoder)
+        rows = evaluate_sweep(controller, args.agents, args.episodes, seed=args.seed,
+                              env_options=options, batch_scenes=args.batch_scenes,
+                              video_dir=out / "videos" if args.videos else None,
+                              video_episodes=args.videos)
+        summary = summarize(rows)
+        write_csv(out / "rows.csv", rows)
+        write_json(out / "rows.json", rows)
+        write_csv(out / "summary.csv", summary)
+        write_json(out / "summary.json", summary)
+        table = markdown_table(summary)
+        write_text(out / "summary.md", table + "\n")
     return table
 
 
@@ -118,16 +122,19 @@ def experiment_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXPERIMENT_MODULES = ("torch", "tqdm", "tensorboard", "matplotlib", "stable_baselines3",
+                      "supersuit")
+"""What the pipeline's stages import; checked before the first stage starts."""
+
+
+@command("mapf-experiment", extras=("world-model", "rl"))
 def experiment_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mapf-experiment``; returns the exit status."""
     args = experiment_parser().parse_args(argv)
+    require_modules(*EXPERIMENT_MODULES)  # not after an hour of stages
     from mapf_experiment.pipeline import run_experiment
 
-    try:
-        results = run_experiment(args.budget, args.out, progress=not args.no_progress)
-    except ValueError as error:
-        print(f"mapf-experiment: error: {error}", file=sys.stderr)
-        return 2
+    results = run_experiment(args.budget, args.out, progress=not args.no_progress)
     print(f"results written to {results}")
     return 0
 

@@ -43,6 +43,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from mapf_env.folder_lock import holds_folder_lock
 from mapf_experiment.budgets import ALGOS, Budget, budget
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
@@ -54,6 +55,7 @@ ZEROS, SHUFFLED, NO_SKIP = "wm-mappo (h = 0)", "wm-mappo (shuffled h)", \
     "wm-mappo (no-skip encoder)"
 
 
+@holds_folder_lock("out_dir")  # one experiment per folder; stages lock their own sub-folders
 def run_experiment(plan: Budget | str, out_dir: str | Path, *, progress: bool = True,
                    log: Callable[[str], None] = print) -> Path:
     """Run (or finish) the experiment of budget `plan` in `out_dir`; return results.md.

@@ -4,7 +4,10 @@
 
 Defaults not given as options come from `sb3_ext.config.PPOConfig` (thesis Table 5.1). Running
 the same command again continues the run in ``--out`` up to ``--steps``. Bad options exit with
-status 2 and the config's message, before any training.
+status 2 and the config's message, before any training; so does an unusable ``--out`` (a
+file, a device, a read-only location) and one another writer holds (`mapf_env.folder_lock`).
+Every error is one ``mapf-train: error: ...`` line (`mapf_env.command_line`), a missing torch
+or SB3 included. This module imports neither, so ``--help`` works without them.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from mapf_env.command_line import command
+from mapf_env.files import check_writable_target
 from sb3_ext.config import ALGOS, ENCODER_PRECISIONS, PPOConfig
 
 _DEFAULTS = PPOConfig()
@@ -50,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@command("mapf-train", extras=("world-model", "rl"))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
@@ -64,14 +70,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                            normalize_values=args.normalize_values)
     except ValueError as error:
         parser.error(str(error))
+    check_writable_target(args.out, kind="folder")  # before the seconds SB3 takes to import
     from sb3_ext.train import train  # SB3 and torch load only once the options are valid
 
-    try:
-        path = train(config, args.out, progress_bar=not args.no_progress,
-                     resume=not args.no_resume, verbose=1 if args.no_progress else 0)
-    except ValueError as error:
-        print(f"mapf-train: error: {error}", file=sys.stderr)
-        return 2
+    path = train(config, args.out, progress_bar=not args.no_progress,
+                 resume=not args.no_resume, verbose=1 if args.no_progress else 0)
     print(f"model saved to {path}")
     return 0
 

@@ -46,6 +46,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from mapf_env.files import file_sha256, write_atomic
+from mapf_env.folder_lock import holds_folder_lock
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
@@ -319,6 +320,7 @@ def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
     write_atomic(out_dir / CONFIG_FILE, text.encode("utf-8"))
 
 
+@holds_folder_lock("out_dir")  # one writer per run folder, from before the resume point is read
 def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
           resume: bool = True, verbose: int = 0,
           callbacks: list[BaseCallback] | None = None) -> Path:

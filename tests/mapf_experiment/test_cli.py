@@ -1,13 +1,16 @@
-"""The ``mapf-eval`` command: files written, bad input refused before any episode."""
+"""The ``mapf-eval`` and ``mapf-experiment`` commands: files written, bad input (an unusable
+or busy ``--out`` included) refused before any episode with one line, missing extras named."""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
-from mapf_experiment.cli import eval_main
+from mapf_experiment.cli import eval_main, experiment_main
+from tests.commands import NO_TORCH, hold_lock, release, run_command
 
 
 def test_eval_writes_rows_summaries_and_the_table(tmp_path: Path,
@@ -41,3 +44,88 @@ def test_eval_refuses_bad_input_before_running(argv: list[str], message: str, tm
     assert eval_main([*argv, "--episodes", "1", "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def _one_error_line(prog: str, err: str) -> str:
+    assert err.count("\n") == 1 and err.startswith(f"{prog}: error: "), err
+    return err.removeprefix(f"{prog}: error: ").rstrip("\n")
+
+
+def _no_episodes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make any evaluation fail the test: the output must be checked before it."""
+    def forbidden(*args, **kwargs):
+        raise AssertionError("an episode ran before --out was checked")
+
+    monkeypatch.setattr("mapf_experiment.sweep.evaluate_sweep", forbidden)
+    monkeypatch.setattr("mapf_experiment.controllers.controller_from_spec", forbidden)
+
+
+def _read_only_folder() -> Path | None:
+    return next((Path(p) for p in ("/proc/sys", "/sys")
+                 if os.path.isdir(p) and not os.access(p, os.W_OK)), None)
+
+
+@pytest.mark.parametrize("kind", ["file", "under a file", "device", "read-only"])
+def test_eval_refuses_an_unusable_out_before_any_episode(
+        kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "afile").write_text("x")
+    out, expected = {
+        "file": (tmp_path / "afile", "as a folder: it is a regular file"),
+        "under a file": (tmp_path / "afile" / "eval", "afile is a regular file, not a folder"),
+        "device": (Path("/dev/null"), "cannot use /dev/null as a folder: it is a character "
+                                      "device"),
+        "read-only": ((_read_only_folder() or Path("/nonexistent")) / "eval", "is not writable"),
+    }[kind]
+    if kind == "device" and not os.path.exists("/dev/null"):
+        pytest.skip("no /dev/null here")
+    if kind == "read-only" and _read_only_folder() is None:
+        pytest.skip("no read-only folder here")  # chmod 0555 does not stop root
+    _no_episodes(monkeypatch)
+    assert eval_main(["heuristic", "--agents", "2", "--episodes", "1", "--out", str(out)]) == 2
+    assert expected in _one_error_line("mapf-eval", capsys.readouterr().err)
+    assert (tmp_path / "afile").read_text() == "x"
+
+
+def test_eval_and_experiment_refuse_a_folder_another_writer_holds(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "busy"
+    holder = hold_lock(out)
+    try:
+        _no_episodes(monkeypatch)
+        assert eval_main(["heuristic", "--agents", "2", "--episodes", "1", "--out",
+                          str(out)]) == 2
+        assert _one_error_line("mapf-eval", capsys.readouterr().err) == (
+            f"{out} is in use by another writer (pid {holder.pid}); wait for it to finish or "
+            "choose another output folder")
+        assert experiment_main(["--budget", "smoke", "--out", str(out), "--no-progress"]) == 2
+        captured = capsys.readouterr()
+        assert f"(pid {holder.pid})" in _one_error_line("mapf-experiment", captured.err)
+        assert captured.out == ""  # no stage started
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]
+    finally:
+        release(holder)
+
+
+def test_without_the_extras(tmp_path: Path) -> None:
+    fine = run_command("mapf_experiment.cli:eval_main",
+                       ["heuristic", "--agents", "2", "--episodes", "1", "--out",
+                        tmp_path / "heuristic", "--env-option", "max_cycles=8"],
+                       missing=NO_TORCH)
+    assert fine.returncode == 0, fine.stderr  # heuristic and random need no extra
+    extras = ('this command needs the "world-model" and "rl" extras: pip install '
+              '"mapf-env[world-model,rl]" (install the CPU build of torch first: ')
+    trained = run_command("mapf_experiment.cli:eval_main",
+                          [tmp_path / "heuristic", "--out", tmp_path / "eval"],
+                          missing=NO_TORCH)
+    assert trained.returncode == 2 and extras in _one_error_line("mapf-eval", trained.stderr)
+    for args in (["--help"], ["--budget", "smoke", "--out", tmp_path / "experiment"]):
+        result = run_command("mapf_experiment.cli:experiment_main", args, missing=NO_TORCH)
+        if args == ["--help"]:
+            assert result.returncode == 0 and "--budget" in result.stdout
+            continue
+        assert result.returncode == 2
+        assert _one_error_line("mapf-experiment", result.stderr).startswith(
+            f"No module named 'torch': {extras}")
+    assert not (tmp_path / "eval").exists() and not (tmp_path / "experiment").exists()

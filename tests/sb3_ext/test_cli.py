@@ -1,0 +1,87 @@
+"""``mapf-train``'s error contract: unusable or busy ``--out`` refused before training with
+one line, the writer lock, ``--help`` and a missing extra without torch."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from mapf_env.folder_lock import FolderInUseError
+from sb3_ext import cli
+from sb3_ext.config import PPOConfig
+from sb3_ext.train import train
+from tests.commands import NO_TORCH, hold_lock, release, run_command
+
+ARGS = ["--algo", "ippo", "--agents", "2", "--steps", "8", "--n-envs", "1", "--no-progress",
+        "--checkpoint-every", "0"]
+
+
+def _one_error_line(err: str) -> str:
+    assert err.count("\n") == 1 and err.startswith("mapf-train: error: "), err
+    return err.removeprefix("mapf-train: error: ").rstrip("\n")
+
+
+def test_out_under_a_file_is_one_line(tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "afile").write_text("x")
+    out = tmp_path / "afile" / "run"
+    assert cli.main([*ARGS, "--out", str(out)]) == 2
+    assert _one_error_line(capsys.readouterr().err) == (
+        f"cannot create folder {out}: {tmp_path / 'afile'} is a regular file, not a folder")
+    assert (tmp_path / "afile").read_text() == "x"
+
+
+def test_out_on_a_read_only_location_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    folder = next((Path(p) for p in ("/proc/sys", "/sys")
+                   if os.path.isdir(p) and not os.access(p, os.W_OK)), None)
+    if folder is None:
+        pytest.skip("no read-only folder here")  # chmod 0555 does not stop root
+    assert cli.main([*ARGS, "--out", str(folder / "run")]) == 2
+    assert _one_error_line(capsys.readouterr().err).startswith(
+        f"cannot write folder {folder / 'run'}: {folder} is not writable")
+
+
+def test_out_that_is_a_device_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    if not os.path.exists("/dev/null"):
+        pytest.skip("no /dev/null here")
+    assert cli.main([*ARGS, "--out", "/dev/null"]) == 2
+    assert _one_error_line(capsys.readouterr().err) == (
+        "cannot use /dev/null as a folder: it is a character device")
+
+
+def test_a_second_trainer_on_one_folder_is_refused(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    holder = hold_lock(run)
+    try:
+        assert cli.main([*ARGS, "--out", str(run)]) == 2
+        assert _one_error_line(capsys.readouterr().err) == (
+            f"{run} is in use by another writer (pid {holder.pid}); wait for it to finish or "
+            "choose another output folder")
+        with pytest.raises(FolderInUseError, match=f"pid {holder.pid}"):
+            train(PPOConfig(algo="ippo", n_agents=2, total_steps=8, n_envs=1), run,
+                  progress_bar=False)
+        assert sorted(p.name for p in run.iterdir()) == [".lock"]  # nothing of a second run
+    finally:
+        release(holder)
+    assert cli.main([*ARGS, "--out", str(run)]) == 0  # the killed holder's lock is gone
+    assert (run / "model.zip").is_file() and not (run / ".lock").exists()
+
+
+def test_help_and_a_missing_extra_without_torch(tmp_path: Path) -> None:
+    shown = run_command("sb3_ext.cli:main", ["--help"], missing=NO_TORCH)
+    assert shown.returncode == 0 and "--algo" in shown.stdout, shown.stderr
+    result = run_command("sb3_ext.cli:main", [*ARGS, "--out", tmp_path / "run"],
+                         missing=NO_TORCH)
+    assert result.returncode == 2
+    assert result.stderr == (
+        "mapf-train: error: No module named 'stable_baselines3': this command needs the "
+        '"world-model" and "rl" extras: pip install "mapf-env[world-model,rl]" (install the '
+        "CPU build of torch first: pip install torch --index-url "
+        "https://download.pytorch.org/whl/cpu)\n")
+    only_torch = run_command("sb3_ext.cli:main", [*ARGS, "--out", tmp_path / "run"],
+                             missing=("torch",))
+    assert only_torch.returncode == 2 and "No module named 'torch'" in only_torch.stderr
+    assert not (tmp_path / "run").exists()
