@@ -26,3 +26,19 @@ def test_readme_options_table_matches_the_config() -> None:
 def test_package_docstring_example_runs() -> None:
     failures, attempted = doctest.testmod(mapf_env, verbose=False)
     assert attempted > 0 and failures == 0
+
+
+def test_readme_layout_lists_only_existing_modules() -> None:
+    """Every ``name.py`` in the README's Layout block exists in the folder it is listed under
+    (a module moved or deleted must leave the list too)."""
+    text = README.read_text()
+    block = text.split("\n## Layout\n", 1)[1].split("```", 2)[1]
+    root, folder, missing = README.parent, None, []
+    for line in block.splitlines():
+        heading = re.match(r"^(\S+)/", line)
+        if heading:
+            folder = root / heading.group(1)
+        for name in re.findall(r"\b([a-z_0-9]+\.py)\b", line):
+            if folder is None or not (folder / name).is_file():
+                missing.append(f"{folder}/{name}")
+    assert not missing, missing
