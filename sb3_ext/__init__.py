@@ -8,18 +8,22 @@ What users call is importable from the package itself::
 
     from sb3_ext import PPOConfig, train, load_actor
     train(PPOConfig(algo="ippo", n_agents=20, total_steps=1_500_000), "runs/ippo")
-    actor = load_actor("runs/ippo")              # an ActorPolicy, for any number of robots
+    actor = load_actor("runs/ippo").actor        # an ActorPolicy, for any number of robots
 
-The names are resolved on first use (PEP 562), so importing a light module such as
-`sb3_ext.config` or `sb3_ext.observations` does not load Stable-Baselines3 or torch.
+The names are imported on first use (PEP 562), not with the package, so that the light
+modules (`sb3_ext.config`, `sb3_ext.observations`, `sb3_ext.cli`'s argument parser) work
+without Stable-Baselines3 or torch: ``mapf-train --help`` does, and a missing extra is reported
+as one line rather than a traceback.
 """
+
+from __future__ import annotations
 
 import importlib
 from typing import Any
 
-_PUBLIC = {
-    "PPOConfig": "sb3_ext.config",
+_HOMES = {
     "ALGOS": "sb3_ext.algos",
+    "PPOConfig": "sb3_ext.config",
     "make_vec_env": "sb3_ext.vec_env",
     "MapfVecEnv": "sb3_ext.vec_env",
     "LayoutWrapper": "sb3_ext.observations",
@@ -33,16 +37,17 @@ _PUBLIC = {
     "ActorPolicy": "sb3_ext.evaluate",
 }
 
+__all__ = sorted(_HOMES)
+
 
 def __getattr__(name: str) -> Any:
-    """The public names above, imported from their modules on first access."""
-    if name in _PUBLIC:
-        return getattr(importlib.import_module(_PUBLIC[name]), name)
+    """``from sb3_ext import train`` and the like, imported when first asked for."""
+    if name in _HOMES:
+        value = getattr(importlib.import_module(_HOMES[name]), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'sb3_ext' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted([*globals(), *_PUBLIC])
-
-
-__all__ = sorted(_PUBLIC)
+    return sorted([*globals(), *_HOMES])

@@ -9,7 +9,7 @@ What a run folder holds::
     out_dir/model.zip                   # the final model
     out_dir/vecnormalize.pkl            # only with normalize_values (and one per checkpoint)
 
-Every file is written atomically (`wm_encoder.files.write_atomic`). Our own file, config.json,
+Every file is written atomically (`mapf_env.files.write_atomic`). Our own file, config.json,
 is plain JSON. The ``.zip`` models and ``.pkl`` statistics are SB3's own formats:
 ``PPO.load`` and ``VecNormalize.load`` **unpickle** parts of them, so only resume from or load
 folders you trust. A model's step count is read from the zip's plain-JSON "data" entry, without
@@ -45,6 +45,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
+from mapf_env.files import file_sha256, write_atomic
+from mapf_env.folder_lock import holds_folder_lock
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
@@ -53,7 +55,6 @@ from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 from wm_encoder.export import FrozenEncoder, load_encoder
-from wm_encoder.files import file_sha256, write_atomic
 
 RUN_FORMAT = "mapf-sb3-run"
 RUN_VERSION = 1
@@ -319,6 +320,7 @@ def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
     write_atomic(out_dir / CONFIG_FILE, text.encode("utf-8"))
 
 
+@holds_folder_lock("out_dir")  # one writer per run folder, from before the resume point is read
 def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
           resume: bool = True, verbose: int = 0,
           callbacks: list[BaseCallback] | None = None) -> Path:

@@ -35,7 +35,9 @@ _PUBLIC = {
 def __getattr__(name: str) -> Any:
     """The public names above, imported from their modules on first access."""
     if name in _PUBLIC:
-        return getattr(importlib.import_module(_PUBLIC[name]), name)
+        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'wm_encoder' has no attribute {name!r}")
 
 
