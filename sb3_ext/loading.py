@@ -6,6 +6,13 @@ schedules are base64 pickles inside it, and SB3 unpickles every one of them on l
 zip from elsewhere can therefore run arbitrary code. Evaluation must not, so `load_actor`
 never reads "data" at all; it rebuilds the policy from our own plain files:
 
+- the zip's ``mapf_run.json`` entry (`sb3_ext.model_files`): the training-relevant part of
+  config.json as it was when the weights were saved (`sb3_ext.train.training_snapshot`). If
+  config.json says otherwise now (another algorithm, other env options or hyper-parameters,
+  another layout or encoder), the load is refused with the differing fields: results under
+  the edited settings would be mislabelled. A zip without the entry (written before it
+  existed) is loaded with a warning;
+
 - ``config.json`` (`sb3_ext.train.read_run`): the `PPOConfig` and the "layout" block that
   `sb3_ext.train` writes before training (observation size, obs_dim, context_dim, slices);
   the `ThesisPolicy` is rebuilt with the same kwargs as `sb3_ext.train.policy_kwargs`, on the
@@ -35,6 +42,7 @@ from gymnasium import spaces
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.extractors import MapToLatent, extractor_kwargs
+from sb3_ext.model_files import check_training_config
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.train import (
     CHECKPOINT_DIR,
@@ -43,6 +51,7 @@ from sb3_ext.train import (
     policy_kwargs,
     read_run,
     run_map_to_latent,
+    training_snapshot,
 )
 from wm_encoder.export import FrozenEncoder, load_encoder
 from wm_encoder.files import file_sha256
@@ -125,13 +134,15 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
 
     Raises:
         ValueError (naming the path) when the path does not exist, the run folder has no
-        readable config.json of ours, the zip is not a zip or has no "policy.pth", the
+        readable config.json of ours, the zip is not a zip or has no "policy.pth", config.json
+        was edited after the zip was saved (its recorded training config differs), the
         weights do not fit the rebuilt policy, or the encoder file is missing, invalid or not
         the one the run was trained with.
     """
     device = _device(device)
     model_path, run_dir = _locate(Path(path))
     run = read_run(run_dir)
+    check_training_config(model_path, training_snapshot(run), run_dir / CONFIG_FILE)
     config: PPOConfig = run["config"]
     layout = StoredLayout.from_run(run, run_dir / CONFIG_FILE)
     encoder_file, map_to_h = None, None

@@ -3,29 +3,42 @@
 What a run folder holds::
 
     out_dir/config.json                 # written atomically BEFORE training: the PPOConfig,
-                                        # package versions, observation layout, encoder hash
+                                        # package versions, observation layout, encoder hash,
+                                        # source provenance (mapf_env.provenance)
     out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
     out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
     out_dir/model.zip                   # the final model
-    out_dir/vecnormalize.pkl            # only with normalize_values (and one per checkpoint)
+    out_dir/vecnormalize.json           # only with normalize_values (and one per checkpoint,
+                                        # checkpoints/ppo_vecnormalize_<n>_steps.json)
 
-Every file is written atomically (`wm_encoder.files.write_atomic`). Our own file, config.json,
-is plain JSON. The ``.zip`` models and ``.pkl`` statistics are SB3's own formats:
-``PPO.load`` and ``VecNormalize.load`` **unpickle** parts of them, so only resume from or load
-folders you trust. A model's step count is read from the zip's plain-JSON "data" entry, without
-unpickling anything.
+Every file is written atomically (`wm_encoder.files.write_atomic`). config.json and the value
+normalization statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
+JSON entry ``mapf_run.json``, the training-relevant part of config.json (`training_snapshot`)
+and its sha256, so that a config.json edited after training is refused (here on resume, and by
+`sb3_ext.loading.load_actor`) instead of silently changing what the weights are said to be.
+Nothing in a run folder is ever unpickled, here or in ``load_actor``
+(`sb3_ext.model_files`): ``PPO.load`` would unpickle the zip's "data" entry, so resuming does
+not use it.
 
 Resuming (``resume=True``, the default): when out_dir already holds config.json and a model or
-checkpoint, the one with the most steps is loaded and training continues to ``total_steps``
-(SB3's ``reset_num_timesteps=False``, same TensorBoard run). The stored config must equal the
-new one except for `RESUMABLE_FIELDS`; anything else (another algorithm, another number of
-agents, other hyper-parameters, another encoder file) raises `ValueError` before any training.
-config.json is then rewritten with the new values and a "resumes" entry (model, step count).
-Resumed scenes start from seed ``seed + num_timesteps`` so that they do not replay the first
-episodes.
+checkpoint, the one with the most steps is continued to ``total_steps`` (SB3's
+``reset_num_timesteps=False``, same TensorBoard run). The stored config must equal the new one
+except for `RESUMABLE_FIELDS`; anything else (another algorithm, another number of agents,
+other hyper-parameters, another encoder file) raises `ValueError` before any training. The PPO
+object is built from the run's own config exactly as a fresh run builds it, then given the
+zip's weights and optimizer state (``torch.load(weights_only=True)``) and its ``num_timesteps``
+and ``_n_updates`` (plain JSON of "data"); this trains bit-identically to SB3's ``PPO.load``
+(tested). config.json is then rewritten with the new values and a "resumes" entry (model, step
+count, provenance). Resumed scenes start from seed ``seed + num_timesteps`` so that they do not
+replay the first episodes.
+
+Runs written before these formats: a zip without ``mapf_run.json`` is resumed and loaded with
+a warning (its config.json cannot be checked); a ``vecnormalize.pkl`` (SB3's pickle) is not
+read, so such a run with ``normalize_values`` cannot be resumed (a clear error: train into a
+new folder).
 
 All input is checked before the first environment step: the config when it is built, the
-encoder file and its map size, the run folder, then SB3's own space check on load.
+encoder file and its map size, the run folder, the model's recorded config and its weights.
 """
 
 from __future__ import annotations
@@ -33,7 +46,6 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import json
-import pickle
 import platform
 import re
 import warnings
@@ -45,11 +57,20 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
+from mapf_env.provenance import provenance
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.extractors import MapToLatent
 from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
+from sb3_ext.model_files import (
+    check_training_config,
+    load_training_state,
+    load_vecnormalize,
+    read_training_state,
+    save_model_zip,
+    write_vecnormalize,
+)
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 from wm_encoder.export import FrozenEncoder, load_encoder
@@ -59,12 +80,16 @@ RUN_FORMAT = "mapf-sb3-run"
 RUN_VERSION = 1
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.zip"
-VECNORMALIZE_FILE = "vecnormalize.pkl"
+VECNORMALIZE_FILE = "vecnormalize.json"
+LEGACY_VECNORMALIZE_SUFFIX = ".pkl"  # SB3's pickle, written by versions before the JSON file
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_PREFIX = "ppo"
 TB_LOG_NAME = "PPO"
 # fields a resumed run may change: they do not alter what is being learned
 RESUMABLE_FIELDS = ("total_steps", "checkpoint_every", "num_cpus", "device")
+# config fields a model's record leaves out besides those: the encoder is identified by its
+# sha256 (the file may move), not by its path
+UNRECORDED_FIELDS = (*RESUMABLE_FIELDS, "encoder_path")
 _PACKAGES = ("mapf-env", "numpy", "torch", "stable_baselines3", "supersuit", "gymnasium",
              "pettingzoo")
 _CHECKPOINT_NAME = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
@@ -165,7 +190,30 @@ def _vecnormalize_path(model_path: Path) -> Path:
     match = _CHECKPOINT_NAME.fullmatch(model_path.name)
     if match is None:
         return model_path.with_name(VECNORMALIZE_FILE)
-    return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{match[1]}_steps.pkl")
+    return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{match[1]}_steps.json")
+
+
+def training_snapshot(run: dict[str, Any]) -> dict[str, Any]:
+    """The part of a run's config.json that decides what its weights mean, as JSON data.
+
+    `run` is config.json's content (its "config" a `PPOConfig` or its dict). Recorded in
+    every model zip (`sb3_ext.model_files`) and compared with config.json when the model is
+    resumed or loaded: "config" holds every `PPOConfig` field but `UNRECORDED_FIELDS`,
+    "layout" the observation layout, "encoder" the encoder's sha256 and h normalization
+    (None without an encoder). Not in it: what may change without changing the weights'
+    meaning (`RESUMABLE_FIELDS`, the encoder's path, its inference precision, versions).
+    """
+    config = run["config"]
+    if not isinstance(config, PPOConfig):
+        config = PPOConfig.from_dict(config)
+    encoder = run.get("encoder")
+    snapshot = {
+        "config": {k: v for k, v in config.to_dict().items() if k not in UNRECORDED_FIELDS},
+        "layout": run.get("layout"),
+        "encoder": None if not isinstance(encoder, dict) else {
+            "sha256": encoder.get("sha256"), "h_normalization": encoder.get("h_normalization")},
+    }
+    return json.loads(json.dumps(snapshot))
 
 
 def read_run(out_dir: str | Path) -> dict[str, Any]:
@@ -185,11 +233,12 @@ def read_run(out_dir: str | Path) -> dict[str, Any]:
 
 
 def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: str | None
-                  ) -> tuple[Path | None, list[dict], dict | None]:
+                  ) -> tuple[Path | None, list[dict], dict | None, dict | None]:
     """(model to continue from or None, earlier resumes, the stored "encoder" block of
-    config.json or None); ValueError if the folder clashes."""
+    config.json or None, the stored provenance or None); ValueError if the folder clashes or
+    its model was trained with another config.json than the one there now."""
     if not (out_dir / CONFIG_FILE).exists():
-        return None, [], None
+        return None, [], None, None
     run = read_run(out_dir)
     stored: PPOConfig = run["config"]
     if stored.algo != config.algo or stored.n_agents != config.n_agents:
@@ -210,7 +259,10 @@ def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: s
     if stored_sha != encoder_sha:
         raise ValueError(f"{out_dir}: the encoder file {config.encoder_path} differs from the "
                          "one this run was trained with (sha256 mismatch)")
-    return latest_model(out_dir), list(run.get("resumes", [])), run.get("encoder")
+    start = latest_model(out_dir)
+    if start is not None:
+        check_training_config(start, training_snapshot(run), out_dir / CONFIG_FILE)
+    return start, list(run.get("resumes", [])), run.get("encoder"), run.get("provenance")
 
 
 def _progress_bar_available(wanted: bool) -> bool:
@@ -236,7 +288,7 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
     env: VecEnv = VecMonitor(base)
     if config.normalize_values:
         if vecnormalize is not None:
-            env = VecNormalize.load(str(vecnormalize), env)
+            env = load_vecnormalize(vecnormalize, env)
         else:
             env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=config.gamma)
     return env, base
@@ -265,12 +317,15 @@ def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
 
 class AtomicCheckpointCallback(CheckpointCallback):
     """SB3's CheckpointCallback, saving whenever ``num_timesteps`` crosses a multiple of
-    `every` (so resumed runs keep the cadence) and writing each file atomically."""
+    `every` (so resumed runs keep the cadence) and writing each file atomically, each zip
+    with the run's `training_snapshot` (`training_config`) recorded."""
 
-    def __init__(self, every: int, save_path: str | Path, save_vecnormalize: bool) -> None:
+    def __init__(self, every: int, save_path: str | Path, save_vecnormalize: bool,
+                 training_config: dict[str, Any] | None = None) -> None:
         super().__init__(every, str(save_path), CHECKPOINT_PREFIX,
                          save_vecnormalize=save_vecnormalize)
         self.every = every
+        self.training_config = training_config
         self._last = 0
 
     def _on_training_start(self) -> None:
@@ -278,33 +333,38 @@ class AtomicCheckpointCallback(CheckpointCallback):
 
     def _on_step(self) -> bool:
         if self.num_timesteps // self.every > self._last // self.every:
-            save_model(self.model, Path(self._checkpoint_path(extension="zip")))
+            save_model(self.model, Path(self._checkpoint_path(extension="zip")),
+                       self.training_config)
             if self.save_vecnormalize:
                 save_vecnormalize(self.model, Path(self._checkpoint_path("vecnormalize_",
-                                                                         extension="pkl")))
+                                                                         extension="json")))
         self._last = self.num_timesteps
         return True
 
 
-def save_model(model: PPO, path: Path) -> Path:
-    """``model.save`` into `path` atomically (SB3's zip format)."""
-    return write_atomic(path, lambda handle: model.save(handle))
+def save_model(model: PPO, path: Path, training_config: dict[str, Any] | None = None) -> Path:
+    """``model.save`` into `path` atomically (SB3's zip format), recording `training_config`
+    (`training_snapshot`) inside it when given (`sb3_ext.model_files.save_model_zip`)."""
+    return save_model_zip(model, path, training_config)
 
 
 def save_vecnormalize(model: PPO, path: Path) -> Path | None:
-    """The model's VecNormalize statistics, atomically, as ``VecNormalize.save`` writes them."""
+    """The model's VecNormalize statistics, atomically, as plain JSON
+    (`sb3_ext.model_files.write_vecnormalize`); None without value normalization."""
     normalizer = model.get_vec_normalize_env()
     if normalizer is None:
         return None
-    return write_atomic(path, lambda handle: pickle.dump(normalizer, handle))
+    return write_vecnormalize(normalizer, path)
 
 
 def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
                   map_to_h: MapToLatent | None, encoder_sha: str | None,
-                  resumes: list[dict]) -> None:
+                  resumes: list[dict], source: dict | None) -> dict[str, Any]:
+    """Write config.json; return its content. `source` is the provenance of the code that
+    started the run (None: not recorded, a run started before provenance existed)."""
     data = {
         "format": RUN_FORMAT, "version": RUN_VERSION, "config": config.to_dict(),
-        "versions": versions(),
+        "versions": versions(), "provenance": source,
         "layout": {"algo": config.algo, "observation_size": int(venv.observation_space.shape[0]),
                    "obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
                    "slices": {k: [s.start, s.stop] for k, s in venv.slices.items()}},
@@ -317,6 +377,7 @@ def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
     }
     text = json.dumps(data, indent=2) + "\n"
     write_atomic(out_dir / CONFIG_FILE, text.encode("utf-8"))
+    return data
 
 
 def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
@@ -332,9 +393,10 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
         verbose: SB3's verbosity (1 prints its log table each rollout).
         callbacks: more SB3 callbacks, run after ours.
 
-    The model is ``out_dir/model.zip``; ``PPO.load(path, env=...)`` loads it (this unpickles:
-    SB3's format). If the run already reached ``total_steps``, nothing is trained and the
-    latest model is saved as model.zip.
+    The model is ``out_dir/model.zip``; `sb3_ext.loading.load_actor` loads its actor without
+    unpickling (SB3's ``PPO.load`` also reads it, unpickling its "data": trusted files only).
+    If the run already reached ``total_steps``, nothing is trained and the latest model is
+    saved as model.zip.
     """
     if not isinstance(config, PPOConfig):
         raise ValueError(f"config must be a PPOConfig, got {type(config).__name__}")
@@ -343,7 +405,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
         raise ValueError(f"out_dir {out_dir} exists and is not a folder")
     encoder = load_run_encoder(config)
     encoder_sha = None if encoder is None else file_sha256(config.encoder_path)
-    start, resumes, stored_encoder = _resume_point(config, out_dir, resume, encoder_sha)
+    start, resumes, stored_encoder, source = _resume_point(config, out_dir, resume,
+                                                            encoder_sha)
     progress_bar = _progress_bar_available(progress_bar)
 
     start_steps = 0 if start is None else model_timesteps(start)
@@ -351,34 +414,43 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     if start is not None and config.normalize_values:
         vecnormalize = _vecnormalize_path(start)
         if not vecnormalize.is_file():
+            legacy = vecnormalize.with_suffix(LEGACY_VECNORMALIZE_SUFFIX)
+            if legacy.is_file():
+                raise ValueError(f"cannot resume {start}: its VecNormalize statistics are "
+                                 f"{legacy}, a pickle written by an older version, which is "
+                                 "not read (unpickling runs whatever code a file holds); "
+                                 "train into a new out_dir")
             raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
                              f"{vecnormalize} are missing")
+    state = None if start is None else read_training_state(start)  # ValueError: unreadable
     map_to_h = run_map_to_latent(config, encoder, stored_encoder)
     env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
+        # as a fresh run builds it; a resumed run then gets the zip's state (no PPO.load)
+        model = PPO(ThesisPolicy, env, **ppo_kwargs(config),
+                    policy_kwargs=policy_kwargs(config, venv),
+                    tensorboard_log=str(out_dir / "tensorboard"), seed=config.seed,
+                    device=config.device, verbose=verbose)
         if start is None:
-            model = PPO(ThesisPolicy, env, **ppo_kwargs(config),
-                        policy_kwargs=policy_kwargs(config, venv),
-                        tensorboard_log=str(out_dir / "tensorboard"), seed=config.seed,
-                        device=config.device, verbose=verbose)
+            source = provenance()
         else:
-            model = PPO.load(start, env=env, device=config.device,
-                             tensorboard_log=str(out_dir / "tensorboard"), verbose=verbose)
+            load_training_state(model, state, start)
             model.set_random_seed(config.seed + start_steps)
             resumes = [*resumes, {"from": str(start.relative_to(out_dir)),
-                                  "num_timesteps": start_steps}]
-        _write_config(out_dir, config, venv, map_to_h, encoder_sha, resumes)
+                                  "num_timesteps": start_steps, "provenance": provenance()}]
+        snapshot = training_snapshot(_write_config(out_dir, config, venv, map_to_h,
+                                                   encoder_sha, resumes, source))
         remaining = config.total_steps - model.num_timesteps
         if remaining > 0:
             extra = [AtomicCheckpointCallback(config.checkpoint_every,
                                               out_dir / CHECKPOINT_DIR,
-                                              config.normalize_values)
+                                              config.normalize_values, snapshot)
                      ] if config.checkpoint_every else []
             model.learn(remaining, callback=[MapfMetricsCallback(config.n_agents), *extra,
                                              *(callbacks or [])],
                         tb_log_name=TB_LOG_NAME, reset_num_timesteps=start is None,
                         progress_bar=progress_bar)
-        model_path = save_model(model, out_dir / MODEL_FILE)
+        model_path = save_model(model, out_dir / MODEL_FILE, snapshot)
         save_vecnormalize(model, out_dir / VECNORMALIZE_FILE)
     finally:
         env.close()

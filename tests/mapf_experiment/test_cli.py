@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
 
 from mapf_experiment.cli import eval_main
+from sb3_ext.config import PPOConfig
+from sb3_ext.train import CONFIG_FILE, train
 
 
 def test_eval_writes_rows_summaries_and_the_table(tmp_path: Path,
@@ -41,3 +44,35 @@ def test_eval_refuses_bad_input_before_running(argv: list[str], message: str, tm
     assert eval_main([*argv, "--episodes", "1", "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny IPPO run: 3 robots, one 48-agent-step PPO update."""
+    config = PPOConfig(algo="ippo", n_agents=3, n_envs=1, n_steps=16, total_steps=48,
+                       checkpoint_every=0, env_options={"max_cycles": 16})
+    return train(config, tmp_path_factory.mktemp("runs") / "ippo", progress_bar=False).parent
+
+
+@pytest.mark.parametrize(("edit", "changed"), [
+    ({"algo": "mappo"}, "config.algo: trained with 'ippo', config.json has 'mappo'"),
+    ({"env_options": {"max_cycles": 200}}, "config.env_options: trained with {'max_cycles': 16}"),
+    ({}, None),
+])
+def test_eval_refuses_a_run_whose_config_json_was_edited(
+        trained_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: dict,
+        changed: str | None) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    data = json.loads((run / CONFIG_FILE).read_text())
+    data["config"].update(edit)
+    (run / CONFIG_FILE).write_text(json.dumps(data))
+    out = tmp_path / "out"
+    status = eval_main([str(run), "--agents", "3", "--episodes", "1", "--out", str(out),
+                        "--env-option", "max_cycles=16"])
+    if changed is None:  # untouched: evaluated
+        assert status == 0 and (out / "summary.json").is_file()
+        return
+    assert status == 2 and not out.exists()
+    error = capsys.readouterr().err
+    assert f"{run / CONFIG_FILE} was changed after training" in error and changed in error

@@ -23,6 +23,7 @@ import mapf_env
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.loading import LoadedActor, load_actor, run_dir_of
+from sb3_ext.model_files import RECORD_ENTRY
 from sb3_ext.train import CONFIG_FILE, MODEL_FILE, read_run, run_map_to_latent, train
 from wm_encoder.config import ModelConfig
 from wm_encoder.export import export_encoder, load_encoder
@@ -136,10 +137,13 @@ class _MakeDir:
         return (os.mkdir, (self.path,))
 
 
-def _rewrite_zip(source: Path, target: Path, replace: dict[str, bytes]) -> Path:
+def _rewrite_zip(source: Path, target: Path, replace: dict[str, bytes],
+                 drop: tuple[str, ...] = ()) -> Path:
     with zipfile.ZipFile(source) as old, zipfile.ZipFile(target, "w") as new:
         for item in old.infolist():
-            new.writestr(item.filename, replace.get(item.filename, old.read(item.filename)))
+            if item.filename not in drop:
+                new.writestr(item.filename, replace.get(item.filename,
+                                                        old.read(item.filename)))
     return target
 
 
@@ -203,11 +207,19 @@ def test_errors_name_the_path(tmp_path: Path, runs: dict[str, Path], encoder_fil
     empty = io.BytesIO()
     with zipfile.ZipFile(empty, "w") as archive:
         archive.writestr("data", "{}")
-    with pytest.raises(ValueError, match=r"no_weights.*'policy\.pth'"):
+    with pytest.raises(ValueError, match=r"no_weights.*'policy\.pth'"), \
+            pytest.warns(UserWarning, match="records no training config"):
         load_actor(_copy_run(ippo, tmp_path / "no_weights", model=empty.getvalue()))
     mappo_weights = (runs["mappo"] / MODEL_FILE).read_bytes()
-    with pytest.raises(ValueError, match=r"swapped.*do not fit.*mismatched \['mlp_extractor"):
-        load_actor(_copy_run(ippo, tmp_path / "swapped", model=mappo_weights))
+    swapped = _copy_run(ippo, tmp_path / "swapped", model=mappo_weights)
+    with pytest.raises(ValueError, match=r"swapped.config\.json was changed after training "
+                                         r"\(or model\.zip comes from another run\).*"
+                                         r"config\.algo: trained with 'mappo'"):
+        load_actor(swapped)
+    _rewrite_zip(runs["mappo"] / MODEL_FILE, swapped / MODEL_FILE, {}, drop=(RECORD_ENTRY,))
+    with pytest.warns(UserWarning, match="records no training config"), pytest.raises(
+            ValueError, match=r"swapped.*do not fit.*mismatched \['mlp_extractor"):
+        load_actor(swapped)  # a zip of an older version: the weights' shapes still checked
     with pytest.raises(ValueError, match="device"):
         load_actor(ippo, device="abacus")
 
@@ -229,3 +241,64 @@ def test_the_encoder_must_be_the_one_trained_with(tmp_path: Path, runs: dict[str
     with pytest.raises(ValueError, match=r"gone\.pt"):
         load_actor(moved)
     assert load_actor(moved, encoder_path=encoder_file).encoder_path == encoder_file
+
+
+def _edit_config(run_dir: Path, target: Path, edit) -> Path:
+    """A copy of `run_dir` (config.json, model.zip, checkpoints) whose config.json `edit`
+    changed after training."""
+    shutil.copytree(run_dir, target)
+    data = json.loads((target / CONFIG_FILE).read_text())
+    edit(data)
+    (target / CONFIG_FILE).write_text(json.dumps(data))
+    return target
+
+
+def _set_algo(data: dict) -> None:  # the edit keeps config.json self-consistent
+    data["config"]["algo"] = data["layout"]["algo"] = "ippo"
+
+
+@pytest.mark.parametrize(("layout", "edit", "changed"), [
+    ("mappo", _set_algo, "config.algo: trained with 'mappo', config.json has 'ippo'"),
+    ("ippo", lambda d: d["config"]["env_options"].update(max_cycles=64),
+     "config.env_options: trained with {'max_cycles': 16}, config.json has {'max_cycles': 64}"),
+    ("ippo", lambda d: d["config"].update(gamma=0.99), "config.gamma: trained with 0.9"),
+    ("wm-mappo", lambda d: d["encoder"]["h_normalization"].update(scale=0.125),
+     "encoder.h_normalization: trained with"),
+])
+def test_a_config_json_edited_after_training_is_refused(tmp_path: Path, runs: dict[str, Path],
+                                                       layout: str, edit, changed: str) -> None:
+    edited = _edit_config(runs[layout], tmp_path / "edited", edit)
+    for given in (edited, edited / "checkpoints" / f"ppo_{ROLLOUT}_steps.zip"):
+        with pytest.raises(ValueError) as error:
+            load_actor(given)
+        message = str(error.value)
+        assert message.startswith(f"{edited / CONFIG_FILE} was changed after training")
+        assert changed in message and str(given if given.is_file() else edited / MODEL_FILE) \
+            in message
+
+
+def test_an_untouched_or_harmlessly_edited_run_loads(tmp_path: Path, runs: dict[str, Path],
+                                                    encoder_file: Path) -> None:
+    def harmless(data: dict) -> None:  # what may change without changing the weights' meaning
+        data["config"].update(total_steps=10**6, checkpoint_every=0, device="cuda")
+        data["versions"] = {}
+
+    observations, _ = _scene("ippo", N, seed=2)
+    expected = load_actor(runs["ippo"]).actor(observations)
+    edited = _edit_config(runs["ippo"], tmp_path / "harmless", harmless)
+    np.testing.assert_array_equal(load_actor(edited).actor(observations), expected)
+    wm = _edit_config(runs["wm-mappo"], tmp_path / "wm",
+                      lambda d: d["config"].update(encoder_path="/moved/encoder.pt"))
+    assert load_actor(wm, encoder_path=encoder_file).layout == "wm-mappo"
+
+
+def test_a_model_of_an_older_version_loads_with_a_warning(tmp_path: Path,
+                                                         runs: dict[str, Path]) -> None:
+    old = _copy_run(runs["ippo"], tmp_path / "old")
+    _rewrite_zip(runs["ippo"] / MODEL_FILE, old / MODEL_FILE, {}, drop=(RECORD_ENTRY,))
+    with pytest.warns(UserWarning, match=r"model\.zip records no training config .* cannot "
+                                         r"check that .*config\.json was not edited"):
+        loaded = load_actor(old)
+    observations, _ = _scene("ippo", N, seed=3)
+    np.testing.assert_array_equal(loaded.actor(observations),
+                                  load_actor(runs["ippo"]).actor(observations))

@@ -3,20 +3,33 @@ TensorBoard metrics, and one learning test (IPPO beats random actions by a wide 
 
 from __future__ import annotations
 
+import base64
+import contextlib
+import io
 import json
+import os
+import pickle
+import shutil
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import mapf_env
+from mapf_env.provenance import provenance
 from mapf_env.rollout import random_policy, run_episode
 from sb3_ext import cli
-from sb3_ext.callbacks import METRICS
+from sb3_ext import train as train_module
+from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
+from sb3_ext.model_files import RECORD_ENTRY, read_record, read_training_state
 from sb3_ext.train import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run, train
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.config import ModelConfig
@@ -99,33 +112,237 @@ def test_resume_continues_to_total_steps(tmp_path: Path) -> None:
     assert model_timesteps(out / MODEL_FILE) == ROLLOUT
     train(_config(total_steps=2 * ROLLOUT), out, progress_bar=False)
     assert model_timesteps(out / MODEL_FILE) == 2 * ROLLOUT
-    assert read_run(out)["resumes"] == [{"from": MODEL_FILE, "num_timesteps": ROLLOUT}]
+    run = read_run(out)
+    assert [{k: r[k] for k in ("from", "num_timesteps")} for r in run["resumes"]] == [
+        {"from": MODEL_FILE, "num_timesteps": ROLLOUT}]
+    # the code of the first segment and of the resume (mapf_env.provenance)
+    assert run["provenance"] == run["resumes"][0]["provenance"] == provenance()
     assert [p.name for p in (out / "tensorboard").iterdir()] == ["PPO_1"]  # same TB run
     # a newer checkpoint than model.zip wins (as after an interrupted run)
     (out / MODEL_FILE).unlink()
     assert latest_model(out) == out / "checkpoints" / f"ppo_{2 * ROLLOUT}_steps.zip"
 
 
-def test_resumed_wm_mappo_keeps_its_h_normalization(tmp_path: Path,
-                                                   encoder_file: Path) -> None:
+def test_resumed_wm_mappo_keeps_its_h_normalization(tmp_path: Path, encoder_file: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "wm"
     train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=ROLLOUT), out,
           progress_bar=False)
-    data = json.loads((out / CONFIG_FILE).read_text())
-    data["encoder"]["h_normalization"]["scale"] = 0.125  # a marker: refitting would change it
-    (out / CONFIG_FILE).write_text(json.dumps(data))
+    stored = read_run(out)["encoder"]["h_normalization"]
+
+    def refit(*args, **kwargs):
+        raise AssertionError("a resumed run refitted its h normalization")
+
+    monkeypatch.setattr(train_module, "fit_latent_normalization", refit)
     train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=2 * ROLLOUT), out,
           progress_bar=False)
-    assert read_run(out)["encoder"]["h_normalization"]["scale"] == 0.125
+    assert read_run(out)["encoder"]["h_normalization"] == stored
+    assert model_timesteps(out / MODEL_FILE) == 2 * ROLLOUT
 
 
 def test_resume_with_value_normalization(tmp_path: Path) -> None:
     out = tmp_path / "run"
     train(_config(total_steps=ROLLOUT, normalize_values=True), out, progress_bar=False)
-    assert (out / "vecnormalize.pkl").is_file()
-    assert (out / "checkpoints" / f"ppo_vecnormalize_{ROLLOUT}_steps.pkl").is_file()
+    assert (out / "vecnormalize.json").is_file()  # plain JSON, no pickle (sb3_ext.model_files)
+    stats = json.loads((out / "checkpoints" / f"ppo_vecnormalize_{ROLLOUT}_steps.json")
+                       .read_text())
+    assert stats["ret_rms"]["count"] > 1 and stats["gamma"] == 0.9
+    assert not list(out.rglob("*.pkl"))
     train(_config(total_steps=2 * ROLLOUT, normalize_values=True), out, progress_bar=False)
     assert model_timesteps(out / MODEL_FILE) == 2 * ROLLOUT
+
+
+class _PickleVecNormalize(BaseCallback):
+    """At the end of training, pickles the VecNormalize as SB3's VecNormalize.save does: the
+    file the old resume read with VecNormalize.load."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        self.path = path
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        with open(self.path, "wb") as handle:
+            pickle.dump(self.model.get_vec_normalize_env(), handle)
+
+
+def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
+    """The resume as it was before: SB3's (unpickling) PPO.load and VecNormalize.load of our
+    own files, reseeded and continued like sb3_ext.train does."""
+    steps = model_timesteps(out / MODEL_FILE)
+    env = VecMonitor(make_vec_env(config.algo, config.n_agents, config.n_envs,
+                                  seed=config.seed + steps))
+    if vecnormalize is not None:
+        env = VecNormalize.load(str(vecnormalize), env)
+    model = PPO.load(out / MODEL_FILE, env=env, device="cpu",
+                     tensorboard_log=str(out / "tensorboard"))
+    model.set_random_seed(config.seed + steps)
+    model.learn(config.total_steps - steps, callback=[MapfMetricsCallback(config.n_agents)],
+                tb_log_name="PPO", reset_num_timesteps=False)
+    env.close()
+    return model
+
+
+@pytest.mark.parametrize(("algo", "normalize_values"), [("ippo", False), ("mappo", True)])
+def test_resume_trains_bit_identically_to_sb3s_ppo_load(tmp_path: Path, algo: str,
+                                                         normalize_values: bool) -> None:
+    """Resuming rebuilds PPO from the config and loads weights, optimizer state and
+    counters without unpickling: the continued run equals SB3's PPO.load resume exactly."""
+    first = _config(algo, total_steps=ROLLOUT, normalize_values=normalize_values,
+                    checkpoint_every=0)
+    ours, theirs = tmp_path / "ours", tmp_path / "theirs"
+    pickled = tmp_path / "vecnormalize.pkl"
+    train(first, ours, progress_bar=False,
+          callbacks=[_PickleVecNormalize(pickled)] if normalize_values else None)
+    shutil.copytree(ours, theirs)
+    second = _config(algo, total_steps=3 * ROLLOUT, normalize_values=normalize_values,
+                     checkpoint_every=0)
+    train(second, ours, progress_bar=False)
+    reference = _sb3_resume(theirs, second, pickled if normalize_values else None)
+
+    state = read_training_state(ours / MODEL_FILE)
+    assert (state.num_timesteps, state.n_updates) == (reference.num_timesteps,
+                                                      reference._n_updates)
+    assert state.num_timesteps == 3 * ROLLOUT
+    expected = reference.policy.state_dict()
+    assert set(state.policy) == set(expected)
+    for name, tensor in expected.items():
+        assert torch.equal(state.policy[name], tensor), name
+    optimizer = reference.policy.optimizer.state_dict()
+    assert state.optimizer["param_groups"] == optimizer["param_groups"]
+    for index, moments in optimizer["state"].items():
+        for key, value in moments.items():
+            assert torch.equal(state.optimizer["state"][index][key], value), (index, key)
+    if normalize_values:
+        stats = json.loads((ours / "vecnormalize.json").read_text())["ret_rms"]
+        rms = reference.get_vec_normalize_env().ret_rms
+        assert (stats["mean"], stats["var"], stats["count"]) == (rms.mean, rms.var, rms.count)
+
+
+class _MakeDir:
+    """Unpickling it calls os.mkdir(path): the marker of code run by a loader."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = str(path)
+
+    def __reduce__(self) -> tuple:
+        return (os.mkdir, (self.path,))
+
+
+def _rewrite_zip(path: Path, replace: dict[str, bytes], drop: tuple[str, ...] = ()) -> None:
+    with zipfile.ZipFile(path) as old:
+        entries = {item.filename: old.read(item.filename) for item in old.infolist()}
+    with zipfile.ZipFile(path, "w") as new:
+        for name, content in entries.items():
+            if name not in drop:
+                new.writestr(name, replace.get(name, content))
+
+
+def _poison_data(path: Path, payload: bytes) -> None:
+    """SB3 keeps callables as cloudpickled base64 in "data" (":serialized:"): put the payload
+    in the clip range schedule, the learning-rate schedule and the policy kwargs."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    encoded = base64.b64encode(payload).decode()
+    for key in ("clip_range", "lr_schedule", "observation_space"):
+        data[key][":serialized:"] = encoded
+    data["policy_kwargs"] = {":type:": "<class 'dict'>", ":serialized:": encoded}
+    _rewrite_zip(path, {"data": json.dumps(data).encode()})
+
+
+def test_resume_never_unpickles_the_run_folder(tmp_path: Path) -> None:
+    marker = tmp_path / "payload_ran"
+    payload = pickle.dumps(_MakeDir(marker))
+    out = tmp_path / "run"
+    train(_config(total_steps=ROLLOUT), out, progress_bar=False)
+    clean = tmp_path / "clean"
+    shutil.copytree(out, clean)
+    for model in (out / MODEL_FILE, *(out / "checkpoints").glob("*.zip")):
+        _poison_data(model, payload)
+    with contextlib.suppress(Exception):  # the payload is live: SB3's loader runs it
+        PPO.load(out / MODEL_FILE, device="cpu")
+    assert marker.is_dir()
+    marker.rmdir()
+
+    # mapf-train run again: resumes from the poisoned zip without running the payload ...
+    argv = ["--algo", "ippo", "--agents", str(N), "--n-envs", str(SCENES), "--steps",
+            str(2 * ROLLOUT), "--checkpoint-every", str(ROLLOUT), "--no-progress"]
+    assert cli.main([*argv, "--out", str(out)]) == 0
+    assert not marker.exists()
+    assert model_timesteps(out / MODEL_FILE) == 2 * ROLLOUT
+    # ... and trains exactly as from the clean folder
+    assert cli.main([*argv, "--out", str(clean)]) == 0
+    ours, reference = (read_training_state(run / MODEL_FILE) for run in (out, clean))
+    assert all(torch.equal(ours.policy[k], v) for k, v in reference.policy.items())
+
+    # a pickle in the weights or the optimizer state is refused, naming the file and entry
+    for entry in ("policy.pth", "policy.optimizer.pth"):
+        poisoned = tmp_path / f"weights_{entry}"
+        shutil.copytree(clean, poisoned)
+        buffer = io.BytesIO()
+        torch.save({"weights": _MakeDir(marker)}, buffer)
+        _rewrite_zip(poisoned / MODEL_FILE, {entry: buffer.getvalue()})
+        with pytest.raises(ValueError, match=rf"model\.zip: {entry} is not a plain tensor file"):
+            train(_config(total_steps=3 * ROLLOUT), poisoned, progress_bar=False)
+        assert not marker.exists()
+
+
+def test_resume_refuses_a_pickled_vecnormalize_of_an_older_version(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(_config(total_steps=ROLLOUT, normalize_values=True, checkpoint_every=0), out,
+          progress_bar=False)
+    (out / "vecnormalize.json").rename(out / "vecnormalize.pkl")  # as an older version left it
+    with pytest.raises(ValueError, match=r"vecnormalize\.pkl, a pickle written by an older "
+                                         r"version, which is not read"):
+        train(_config(total_steps=2 * ROLLOUT, normalize_values=True, checkpoint_every=0), out,
+              progress_bar=False)
+    (out / "vecnormalize.pkl").write_text("{}")
+    (out / "vecnormalize.pkl").rename(out / "vecnormalize.json")
+    with pytest.raises(ValueError, match=r"vecnormalize\.json: not a 'mapf-sb3-vecnormalize'"):
+        train(_config(total_steps=2 * ROLLOUT, normalize_values=True, checkpoint_every=0), out,
+              progress_bar=False)
+
+
+def test_every_model_records_its_training_config(runs: dict[str, Path]) -> None:
+    for algo, path in runs.items():
+        run = read_run(path.parent)
+        for model in (path, *(path.parent / "checkpoints").glob("*.zip")):
+            record = read_record(model)
+            assert record["training_config"] == train_module.training_snapshot(run), algo
+            assert len(record["config_sha256"]) == 64
+        snapshot = record["training_config"]
+        assert "total_steps" not in snapshot["config"] and snapshot["config"]["algo"] == algo
+        assert (snapshot["encoder"] is None) == (algo != "wm-mappo")
+
+
+@pytest.mark.parametrize(("block", "key", "value"), [
+    ("config", "learning_rate", 1e-3),
+    ("config", "env_options", {"max_cycles": 64}),
+    ("layout", "obs_dim", 13),
+])
+def test_resume_refuses_a_config_json_edited_after_training(tmp_path: Path, block: str,
+                                                            key: str, value) -> None:
+    out = tmp_path / "run"
+    train(_config(total_steps=ROLLOUT, checkpoint_every=0), out, progress_bar=False)
+    data = json.loads((out / CONFIG_FILE).read_text())
+    data[block][key] = value
+    (out / CONFIG_FILE).write_text(json.dumps(data))
+    edited = {k: v for k, v in data["config"].items() if k != "total_steps"}
+    with pytest.raises(ValueError, match=rf"config\.json was changed after training .*"
+                                         rf"{block}\.{key}: trained with"):
+        train(PPOConfig(**edited, total_steps=2 * ROLLOUT), out, progress_bar=False)
+    assert model_timesteps(out / MODEL_FILE) == ROLLOUT
+
+
+def test_a_model_of_an_older_version_resumes_with_a_warning(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(_config(total_steps=ROLLOUT, checkpoint_every=0), out, progress_bar=False)
+    _rewrite_zip(out / MODEL_FILE, {}, drop=(RECORD_ENTRY,))  # as written before records
+    with pytest.warns(UserWarning, match="records no training config"):
+        train(_config(total_steps=2 * ROLLOUT, checkpoint_every=0), out, progress_bar=False)
+    assert read_record(out / MODEL_FILE) is not None  # the new model.zip has one
 
 
 @pytest.mark.parametrize(("changes", "message"), [
