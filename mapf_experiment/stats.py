@@ -22,6 +22,17 @@ return_per_agent         mean undiscounted episode return per robot
 count) with a mean and a confidence interval per metric. The Student-t quantile it needs is
 computed exactly from the closed-form t distribution for integer degrees of freedom
 (`t_quantile`), so that the package does not depend on scipy.
+
+**Ranges.** Every metric has a declared range, `METRIC_RANGES`, the one place that says it:
+the success rates lie in [0, 1], collisions, makespan and sum of costs in [0, ∞), the return
+is unbounded. A Student-t interval knows no range, and with few samples (two training seeds,
+or four episodes) it easily reaches below zero for a count: ``mapf-eval heuristic --agents 20
+--episodes 4`` once reported collisions per agent 0.42 [-0.40, 1.25]. `summarize` therefore
+clips every interval to its metric's range (the Wilson interval of episode success is inside
+[0, 1] already). Clipping only removes values the metric cannot take, so the interval's
+coverage is unchanged; the interval just stops claiming impossible values. It stays a t
+interval (not symmetric any more after clipping), chosen over a bootstrap or a log scale
+for being simple, exact for normal data and the same rule as the rates' [0, 1].
 """
 
 from __future__ import annotations
@@ -46,10 +57,23 @@ METRICS: tuple[str, ...] = (
     "return_per_agent",
 )
 
+METRIC_RANGES: dict[str, tuple[float, float]] = {
+    "episode_success": (0.0, 1.0),
+    "agent_success": (0.0, 1.0),
+    "collisions_per_agent": (0.0, math.inf),
+    "makespan": (0.0, math.inf),
+    "sum_of_costs": (0.0, math.inf),
+    "return_per_agent": (-math.inf, math.inf),
+    "episode_length": (0.0, math.inf),
+}
+"""(low, high) every value of each metric lies in: summary intervals are clipped to it. A
+metric `summarize` is asked for must be declared here or passed in its ``ranges``."""
+
 # metrics that are 0 or 1 per episode: a proportion, whose episode-level interval is Wilson's
 BINARY_METRICS: frozenset[str] = frozenset({"episode_success"})
-RATE_METRICS: frozenset[str] = frozenset({"episode_success", "agent_success"})
-"""Metrics bounded by [0, 1]: their summary intervals are clipped to that range."""
+RATE_METRICS: frozenset[str] = frozenset(
+    metric for metric, bounds in METRIC_RANGES.items() if bounds == (0.0, 1.0))
+"""Metrics bounded by [0, 1] (from `METRIC_RANGES`)."""
 
 # above this many degrees of freedom the t quantile comes from its expansion in the normal
 # quantile (error below 1e-12 there) instead of the closed form, whose cost grows with df
@@ -325,8 +349,42 @@ def _unit_means(rows: Sequence[Mapping], metric: str, unit: str) -> list[float]:
     return [sum(values) / len(values) for values in by_unit.values()]
 
 
+def clip_interval(low: float, high: float, bounds: tuple[float, float]) -> tuple[float, float]:
+    """[low, high] clipped to the metric's range `bounds` (a nan bound stays nan)."""
+    lowest, highest = bounds
+    if not math.isnan(low):
+        low = min(max(low, lowest), highest)
+    if not math.isnan(high):
+        high = max(min(high, highest), lowest)
+    return low, high
+
+
+def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, float]] | None
+                   ) -> dict[str, tuple[float, float]]:
+    """The range of each of `metrics`: `ranges` over `METRIC_RANGES`; ValueError naming a
+    metric that has none, or a range that is not (low, high) with low <= high."""
+    known = {**METRIC_RANGES, **(ranges or {})}
+    out = {}
+    for metric in metrics:
+        if metric not in known:
+            raise ValueError(f"metric {metric!r} has no declared range: add it to "
+                             "mapf_experiment.stats.METRIC_RANGES or pass ranges="
+                             f"{{{metric!r}: (low, high)}}")
+        try:
+            low, high = (float(bound) for bound in known[metric])
+        except (TypeError, ValueError):
+            raise ValueError(f"the range of metric {metric!r} must be (low, high), got "
+                             f"{known[metric]!r}") from None
+        if not low <= high:  # also false for nan
+            raise ValueError(f"the range of metric {metric!r} must have low <= high, got "
+                             f"{known[metric]!r}")
+        out[metric] = (low, high)
+    return out
+
+
 def _summarize_group(rows: Sequence[Mapping], metrics: Sequence[str], unit: str | None,
-                     confidence: float) -> dict[str, Any]:
+                     confidence: float, ranges: Mapping[str, tuple[float, float]]
+                     ) -> dict[str, Any]:
     """The n_episodes, unit fields and per-metric mean/low/high of one group's rows."""
     summary: dict[str, Any] = {"n_episodes": len(rows)}
     unit_values = [row.get(unit) for row in rows] if unit is not None else []
@@ -339,13 +397,18 @@ def _summarize_group(rows: Sequence[Mapping], metrics: Sequence[str], unit: str 
                              f"not in others")
         summary.update(unit=unit, n_units=len(set(unit_values)))
     for metric in metrics:
+        values = _metric_values(rows, metric)
+        lowest, highest = ranges[metric]
+        outside = [value for value in values if not lowest <= value <= highest]
+        if outside:
+            raise ValueError(f"metric {metric!r} must lie in its declared range "
+                             f"[{lowest}, {highest}] (METRIC_RANGES), got {outside[0]!r}")
         if unit is None:
-            interval = _episode_interval(_metric_values(rows, metric), metric, confidence)
+            interval = _episode_interval(values, metric, confidence)
         else:
             interval = mean_interval(_unit_means(rows, metric, unit), confidence)
-        low, high = interval.low, interval.high
-        if metric in RATE_METRICS:  # a t interval knows no range: clip it to [0, 1]
-            low, high = max(low, 0.0), min(high, 1.0)  # (a nan bound stays nan)
+        # a t interval knows no range: clip it to the metric's (see the module docstring)
+        low, high = clip_interval(interval.low, interval.high, ranges[metric])
         summary.update({metric: interval.mean, f"{metric}_low": low,
                         f"{metric}_high": high})
     return summary
@@ -354,7 +417,9 @@ def _summarize_group(rows: Sequence[Mapping], metrics: Sequence[str], unit: str 
 def summarize(rows: Iterable[Mapping[str, Any]],
               group_by: Sequence[str] = ("controller", "n_agents"),
               metrics: Sequence[str] = METRICS, unit: str | None = None,
-              confidence: float = 0.95) -> list[dict[str, Any]]:
+              confidence: float = 0.95,
+              ranges: Mapping[str, tuple[float, float]] | None = None
+              ) -> list[dict[str, Any]]:
     """One summary dict per group of `rows`, with a confidence interval per metric.
 
     Groups are the distinct values of the `group_by` keys (a missing key counts as None),
@@ -374,9 +439,13 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     "random" controllers) falls back to episode-level intervals, with ``unit="episode"`` and
     ``n_units`` = its episode count; one unit gives nan bounds (see `mean_interval`).
 
+    Every interval is clipped to its metric's range (`METRIC_RANGES`, or `ranges` for
+    metrics of your own or to override one), so that e.g. collisions never get a negative
+    bound; the mean is never changed.
+
     Raises ValueError for no rows, a row missing a metric, a non-finite metric value, a
-    non-binary ``episode_success`` at episode level, or a unit present in only some rows of
-    a group.
+    metric without a declared range or a value outside it, a non-binary
+    ``episode_success`` at episode level, or a unit present in only some rows of a group.
     """
     rows = list(rows)
     if not rows:
@@ -388,12 +457,13 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     if unit is not None and unit in group_by:
         raise ValueError(f"unit {unit!r} must not be one of group_by {group_by}")
     confidence = _check_confidence(confidence)
+    bounds = _metric_ranges(metrics, ranges)
     groups: dict[tuple, list[Mapping]] = {}
     for row in rows:
         groups.setdefault(tuple(row.get(key) for key in group_by), []).append(row)
     summaries = []
     for key in sorted(groups, key=lambda values: tuple(_sort_key(v) for v in values)):
         summary: dict[str, Any] = dict(zip(group_by, key, strict=True))
-        summary.update(_summarize_group(groups[key], metrics, unit, confidence))
+        summary.update(_summarize_group(groups[key], metrics, unit, confidence, bounds))
         summaries.append(summary)
     return summaries

@@ -291,3 +291,85 @@ def test_summarize_rejects_a_row_missing_a_metric():
 def test_summarize_rejects_bad_input(rows, kwargs, message):
     with pytest.raises(ValueError, match=message):
         summarize(rows, **kwargs)
+
+
+# --------------------------------------------------------------------------------------------
+# declared ranges
+
+
+def test_every_metric_has_a_declared_range():
+    from mapf_experiment.sweep import METRIC_KEYS
+
+    assert set(METRICS) | set(METRIC_KEYS) <= set(stats.METRIC_RANGES)
+    assert {"episode_success", "agent_success"} == stats.RATE_METRICS
+    assert stats.METRIC_RANGES["return_per_agent"] == (-math.inf, math.inf)
+    for metric in ("collisions_per_agent", "makespan", "sum_of_costs"):
+        assert stats.METRIC_RANGES[metric] == (0.0, math.inf)
+
+
+def test_collisions_never_get_a_negative_bound():
+    """The reproduction: mapf-eval heuristic --agents 20 --episodes 4 gave these collisions
+    per agent and reported 0.42 [-0.40, 1.25]."""
+    values = [0.1, 0.2, 1.2, 0.2]
+    t = mean_interval(values)
+    assert t.low == pytest.approx(-0.40, abs=0.01) and t.high == pytest.approx(1.25, abs=0.01)
+    rows = [{"controller": "heuristic", "n_agents": 20, "collisions_per_agent": value}
+            for value in values]
+    (summary,) = summarize(rows, metrics=("collisions_per_agent",))
+    assert summary["collisions_per_agent"] == pytest.approx(0.425)
+    assert summary["collisions_per_agent_low"] == 0.0  # clipped to the range [0, inf)
+    assert summary["collisions_per_agent_high"] == t.high  # the side inside is unchanged
+
+
+def test_mapf_eval_heuristic_reports_no_negative_interval(tmp_path):
+    import json
+
+    from mapf_experiment.cli import eval_main
+
+    assert eval_main(["heuristic", "--agents", "20", "--episodes", "4",
+                      "--out", str(tmp_path)]) == 0
+    (summary,) = json.loads((tmp_path / "summary.json").read_text())
+    for metric, (low, high) in stats.METRIC_RANGES.items():
+        if metric in summary:
+            assert low <= summary[f"{metric}_low"] <= summary[metric] \
+                <= summary[f"{metric}_high"] <= high, metric
+
+
+@pytest.mark.parametrize("unit", [None, "train_seed"])
+def test_intervals_never_leave_the_declared_ranges(unit):
+    import random
+
+    generator = random.Random(0)
+    draws = {
+        "episode_success": lambda: float(generator.random() < 0.2),
+        "agent_success": lambda: min(1.0, generator.expovariate(1.0) / 8),
+        "collisions_per_agent": lambda: generator.expovariate(1.0) ** 3,
+        "makespan": lambda: generator.choice([3.0, 128.0]),
+        "sum_of_costs": lambda: generator.expovariate(0.01),
+        "return_per_agent": lambda: generator.gauss(0.0, 50.0),
+    }
+    for trial in range(40):
+        rows = [{"controller": "c", "n_agents": 2, "train_seed": episode % (2 + trial % 3),
+                 **{metric: draw() for metric, draw in draws.items()}}
+                for episode in range(2 + trial % 5)]
+        (summary,) = summarize(rows, unit=unit)
+        for metric, (low, high) in stats.METRIC_RANGES.items():
+            if metric not in summary:
+                continue
+            bounds = summary[f"{metric}_low"], summary[f"{metric}_high"]
+            if math.isnan(bounds[0]):  # one unit: no interval
+                continue
+            assert low <= bounds[0] <= summary[metric] <= bounds[1] <= high, (trial, metric)
+
+
+def test_ranges_can_be_given_and_must_be_declared():
+    rows = [{"controller": "c", "n_agents": 2, "speed": value} for value in (0.1, 0.2, 1.5)]
+    with pytest.raises(ValueError, match=r"metric 'speed' has no declared range.*METRIC_RANGES"):
+        summarize(rows, metrics=("speed",))
+    (summary,) = summarize(rows, metrics=("speed",), ranges={"speed": (0.0, 1.5)})
+    assert summary["speed_low"] == 0.0 and summary["speed_high"] == 1.5
+    with pytest.raises(ValueError, match=r"range of metric 'speed' must have low <= high"):
+        summarize(rows, metrics=("speed",), ranges={"speed": (1.0, 0.0)})
+    negative = [{"controller": "c", "n_agents": 2, "makespan": value} for value in (3.0, -1.0)]
+    with pytest.raises(ValueError, match=r"'makespan' must lie in its declared range"):
+        summarize(negative, metrics=("makespan",))
