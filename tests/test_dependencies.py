@@ -1,7 +1,7 @@
 """The dependency direction between our packages, checked on the import statements.
 
-mapf_env → nothing of ours; wm_encoder → mapf_env only in collect.py (data collection);
-sb3_ext may import both.
+mapf_env → nothing of ours; wm_encoder → mapf_env only in collect.py (data collection) and
+for the shared helpers in `SHARED`; sb3_ext may import both.
 """
 
 from __future__ import annotations
@@ -11,14 +11,17 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OURS = ("mapf_env", "wm_encoder", "sb3_ext")
+SHARED = frozenset({"mapf_env.provenance"})  # helpers of every package (no env code)
 
 
 def _imported_packages(path: pathlib.Path) -> set[str]:
     names: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
-            names.update(alias.name.split(".")[0] for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.update(alias.name.split(".")[0] for alias in node.names
+                         if alias.name not in SHARED)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 \
+                and node.module not in SHARED:
             names.add(node.module.split(".")[0])
     return names & set(OURS)
 

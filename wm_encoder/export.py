@@ -19,7 +19,8 @@ An encoder file (`export_encoder`) is ``torch.save`` of a plain dict::
      "model_config": ModelConfig.to_dict(),       # the whole autoencoder's config
      "state_dict": {name: tensor},                # MapEncoder weights only (no decoder)
      "data_summary": {...},                       # what it was trained on
-     "train_summary": {"step": int, "val_loss": float | None, "train_loss": float | None}}
+     "train_summary": {"step": int, "val_loss": float | None, "train_loss": float | None,
+                       "provenance": [...]}}      # the training code (wm_encoder.train)
 
 `load_encoder` reads it with ``weights_only=True`` (never unpickling arbitrary objects) and
 checks every part against the architecture, raising `ValueError` naming the file otherwise.
@@ -245,7 +246,8 @@ def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLi
         "data_summary": plain_data(summary if summary is not None else {}),
         "train_summary": {"step": checkpoint["step"],
                           "val_loss": last.get("val_loss"),
-                          "train_loss": last.get("train_loss")},
+                          "train_loss": last.get("train_loss"),
+                          "provenance": plain_data(checkpoint.get("provenance"), "provenance")},
     }
     write_atomic(out_path, torch_bytes(data))
     return out_path

@@ -24,7 +24,10 @@ Everything a run writes lives under ``out_dir``:
 - ``tensorboard/``: the same scalars (loss/train, loss/val, throughput/images_per_s).
 - ``checkpoints/step_{t:07d}.pt`` every ``checkpoint_every`` steps and at the end, and
   ``checkpoint.pt``, the latest. Each is a plain dict (see `load_checkpoint`) loaded with
-  ``weights_only=True``: no arbitrary objects are ever unpickled.
+  ``weights_only=True``: no arbitrary objects are ever unpickled. Its "provenance" lists the
+  code of every training segment: ``{"from_step": s, "version", "commit", "dirty"}``
+  (`mapf_env.provenance`; the first segment from step 0, one more per resume; checkpoints of
+  older versions have none).
 - ``figures/reconstructions_step_{t:07d}.png`` at ``figure_steps`` and at the end (8 fixed
   validation maps above their reconstructions, thesis Fig 4.2) and ``figures/loss_curves.png``
   at the end (Fig 4.3).
@@ -52,6 +55,7 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from mapf_env.provenance import provenance
 from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
 from wm_encoder.files import write_atomic
@@ -308,6 +312,7 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
     start, history, seconds_before = 0, [], 0.0
     running = {"loss_sum": 0.0, "steps": 0, "images": 0, "train_seconds": 0.0}
+    sources = list(checkpoint.get("provenance") or []) if checkpoint is not None else []
     if checkpoint is not None:
         model.load_state_dict(checkpoint["model_state"])
         optimizer.load_state_dict(checkpoint["optimizer_state"])
@@ -317,6 +322,7 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
         start, history = checkpoint["step"], list(checkpoint["history"])
         running = dict(checkpoint["running"])
         seconds_before = float(checkpoint["seconds"])
+    sources.append({"from_step": start, **provenance()})  # the code of this segment
 
     val_seed = VAL_SEED_OFFSET + cfg.seed
     val_batches = [val_source.batch(i, cfg.batch_size, val_seed) for i in range(cfg.eval_batches)]
@@ -339,6 +345,7 @@ def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
             "history": list(history),
             "running": dict(running),
             "seconds": seconds_before + time.perf_counter() - run_start,
+            "provenance": sources,
         }
         data = torch_bytes(state)
         write_atomic(out_dir / "checkpoints" / f"step_{step:07d}.pt", data)

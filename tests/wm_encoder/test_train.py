@@ -150,6 +150,21 @@ def test_k_steps_then_resume_to_2k_equals_2k_straight(tmp_path: Path) -> None:
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_checkpoints_record_the_code_of_every_segment(tmp_path: Path) -> None:
+    from mapf_env.provenance import provenance
+    from wm_encoder.export import export_encoder, load_encoder
+
+    train(SMALL, _config(steps=10), TRAIN, VAL, tmp_path, progress=False)
+    train(SMALL, _config(steps=20), TRAIN, VAL, tmp_path, progress=False)
+    here = provenance()
+    expected = [{"from_step": 0, **here}, {"from_step": 10, **here}]
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["provenance"] == expected
+    assert load_checkpoint(tmp_path / "checkpoints" / "step_0000010.pt")["provenance"] == \
+        expected[:1]
+    encoder = export_encoder(tmp_path / "checkpoint.pt", tmp_path / "encoder.pt")
+    assert load_encoder(encoder).train_summary["provenance"] == expected
+
+
 def test_finished_run_resumed_does_nothing(tmp_path: Path) -> None:
     first = train(SMALL, _config(steps=5), TRAIN, VAL, tmp_path, progress=False)
     before = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
