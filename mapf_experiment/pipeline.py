@@ -14,7 +14,10 @@ simply redone or, for the resumable trainers, continued)::
     out/eval/return/<algo>_n<N>_seed<s>.json per-episode rows of each Fig 5.3 policy at its N
     out/videos/                              episode 0 of each main variant at every N
     out/results/                             rows (CSV), summaries (CSV/JSON), figures (PNG)
-    out/results.md                           tables, figures, the configuration and seeds
+    out/results/provenance.json              the code that wrote the results and trained
+                                             each policy (`experiment_provenance`)
+    out/results.md                           tables, figures, the configuration, seeds and
+                                             source revisions
     out/timings.json                         wall time of every stage (0 when skipped)
 
 **What is compared.** Swept controllers, each evaluated on ``eval_agents`` over
@@ -28,6 +31,11 @@ encoder)" (trained on the encoder of the autoencoder without skips), and the ref
 sample per training seed (the 95% interval is across seeds); heuristic and random, which have
 no training seed, across episodes.
 
+**Provenance.** A resumed experiment may hold policies trained by older code: results.md's
+"Source" section and ``results/provenance.json`` say which commit wrote the results and which
+commits trained the policies (`mapf_env.provenance`, read from each run's config.json), with
+the dirty flag of each.
+
 **Figures.** ``success_vs_agents.png`` (episode success, Fig 5.4 analogue),
 ``agent_success_vs_agents.png`` and ``return_vs_agents.png`` (mean episode return per agent
 of policies trained and evaluated at each N: Fig 5.3 analogue).
@@ -38,11 +46,12 @@ from __future__ import annotations
 import json
 import platform
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from mapf_env.provenance import describe, provenance
 from mapf_experiment.budgets import ALGOS, Budget, budget
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
@@ -52,6 +61,7 @@ from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
 WM_VARIANTS = {"skip": True, "noskip": False}  # autoencoder name -> skip connections
 ZEROS, SHUFFLED, NO_SKIP = "wm-mappo (h = 0)", "wm-mappo (shuffled h)", \
     "wm-mappo (no-skip encoder)"
+PROVENANCE_FILE = "provenance.json"  # in out/results/
 
 
 def run_experiment(plan: Budget | str, out_dir: str | Path, *, progress: bool = True,
@@ -115,7 +125,8 @@ def run_experiment(plan: Budget | str, out_dir: str | Path, *, progress: bool = 
                 out / "eval" / "return" / f"{algo}_n{n_agents}_seed{seed}.json", run_dir,
                 algo, "real", seed, plan, (n_agents,))
     with stage("write results"):
-        results = write_results(plan, out, sweep_rows, return_rows)
+        results = write_results(plan, out, sweep_rows, return_rows,
+                                runs=[*runs.values(), *return_runs.values()])
     _record_timings(out, timings)
     return results
 
@@ -236,10 +247,50 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
     return rows
 
 
+def experiment_provenance(out: Path, runs: Iterable[Path] = ()) -> dict[str, Any]:
+    """The code behind an experiment's results: ``{"results": provenance of this process,
+    "runs": [{"run": folder relative to out, "provenance": ..., "resumes": [...]}, ...]}``,
+    the runs' entries read from their config.json (None where not recorded: a run trained by
+    a version that did not record it, or no readable config.json)."""
+    entries = []
+    for run_dir in sorted({Path(run) for run in runs}):
+        try:
+            data = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            data = {}
+        resumes = data.get("resumes") if isinstance(data, dict) else None
+        name = run_dir.relative_to(out) if run_dir.is_relative_to(out) else run_dir
+        entries.append({"run": str(name), "provenance": data.get("provenance"),
+                        "resumes": [r.get("provenance") for r in resumes or []
+                                    if isinstance(r, dict)]})
+    return {"results": provenance(), "runs": entries}
+
+
+def source_lines(record: dict[str, Any] | None) -> list[str]:
+    """Markdown list items saying which code wrote the results and trained the policies
+    (`experiment_provenance`'s record; None: not recorded)."""
+    if not isinstance(record, dict):
+        return ["- Source revision: not recorded (these results were written before the "
+                "commit and dirty flag were recorded; see Versions)."]
+    lines = [f"- Results written by {describe(record.get('results'))}."]
+    counts: dict[str, int] = {}
+    for run in record.get("runs") or []:
+        for segment in [run.get("provenance"), *(run.get("resumes") or [])]:
+            text = f"trained by {describe(segment)}" if isinstance(segment, dict) else \
+                "trained by a version that did not record its source revision"
+            counts[text] = counts.get(text, 0) + 1
+    lines += [f"- Policies {text}: {n} training segment{'s' * (n != 1)}."
+              for text, n in sorted(counts.items())]
+    return lines
+
+
 def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
-                  return_rows: list[dict[str, Any]]) -> Path:
-    """Rows, summaries, figures and results.md (always rewritten: cheap)."""
+                  return_rows: list[dict[str, Any]], runs: Iterable[Path] = ()) -> Path:
+    """Rows, summaries, figures, provenance.json and results.md (always rewritten: cheap).
+    `runs` are the trained run folders, whose provenance is gathered."""
     results = out / "results"
+    source = experiment_provenance(out, runs)
+    write_json(results / PROVENANCE_FILE, source)
     sweep = summarize(sweep_rows, unit="train_seed")
     write_csv(results / "sweep_rows.csv", sweep_rows)
     write_csv(results / "sweep_summary.csv", sweep)
@@ -264,13 +315,15 @@ def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
             returns, "return_per_agent", results / "return_vs_agents.png",
             title="Mean episode return per agent, trained and evaluated at N",
             ylabel="return per agent")
-    text = results_markdown(plan, out, sweep, returns, figures)
+    text = results_markdown(plan, out, sweep, returns, figures, source)
     return write_text(out / "results.md", text)
 
 
 def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
-                     returns: list[dict[str, Any]], figures: dict[str, Path]) -> str:
-    """results.md: what was run (budget, seeds, versions), the tables and the figures."""
+                     returns: list[dict[str, Any]], figures: dict[str, Path],
+                     source: dict[str, Any] | None = None) -> str:
+    """results.md: what was run (budget, seeds, source revisions, versions), the tables and
+    the figures. `source` is `experiment_provenance`'s record."""
     from sb3_ext.train import versions
 
     lines = [
@@ -281,8 +334,9 @@ def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
         f"Policies trained on N={plan.train_agents} for {plan.ppo_steps:,} agent-steps, "
         f"seeds {list(plan.seeds)}; evaluated on N={list(plan.eval_agents)}, "
         f"{plan.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
-        "[95% interval]; trained controllers: across training seeds (one mean per seed), "
-        "heuristic and random: across episodes (Wilson interval for episode success).", "",
+        "[95% interval, clipped to the metric's range]; trained controllers: across training "
+        "seeds (one mean per seed), heuristic and random: across episodes (Wilson interval "
+        "for episode success).", "",
         markdown_table(sweep), "",
     ]
     if returns:
@@ -299,6 +353,7 @@ def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
         " + i (mapf_experiment.sweep.episode_seed), disjoint from every training seed.",
         "- World model: collection seed "
         f"{plan.collect.seed}, autoencoder seed 0 (wm_encoder.config.TrainConfig).", "",
+        "## Source", "", *source_lines(source), "",
         "## Budget", "", "```json", json.dumps(plan.to_dict(), indent=2), "```", "",
         "## Versions", "", "```json", json.dumps(versions(), indent=2), "```", "",
     ]

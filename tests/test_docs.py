@@ -26,3 +26,31 @@ def test_readme_options_table_matches_the_config() -> None:
 def test_package_docstring_example_runs() -> None:
     failures, attempted = doctest.testmod(mapf_env, verbose=False)
     assert attempted > 0 and failures == 0
+
+
+EXPERIMENT = README.parent / "docs" / "experiment" / "cpu"
+
+
+def test_readme_result_tables_are_the_committed_experiment_files() -> None:
+    """The tables under "Results of the `cpu` budget" are generated from
+    docs/experiment/cpu (after a rerun: ``python -m mapf_experiment.readme_tables
+    docs/experiment/cpu --from <experiment folder> --write README.md``)."""
+    from mapf_experiment.readme_tables import readme_section, section_in
+
+    text = README.read_text()
+    results = text.index("### Results of the `cpu` budget")
+    block = section_in(text, "cpu")
+    assert text.index(block) > results, "the generated block is not in the cpu results section"
+    assert block == readme_section(EXPERIMENT)
+
+
+def test_committed_results_md_holds_the_tables_of_its_summaries() -> None:
+    """docs/experiment/cpu/results.md shows exactly the tables of the summaries beside it."""
+    import json
+
+    from mapf_experiment.report import markdown_table
+
+    results = (EXPERIMENT / "results.md").read_text()
+    for name in ("sweep_summary.json", "return_summary.json"):
+        summaries = json.loads((EXPERIMENT / name).read_text())
+        assert markdown_table(summaries) in results, name

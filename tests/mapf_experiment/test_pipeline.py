@@ -50,6 +50,35 @@ def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path)
         assert (smoke / "runs" / f"{_slug(algo)}_n4_seed0" / "model.zip").is_file()
 
 
+def test_results_record_the_code_that_made_them(smoke: Path, tmp_path: Path) -> None:
+    from mapf_env.provenance import describe, provenance
+    from mapf_experiment.readme_tables import publish, readme_section
+    from mapf_experiment.report import markdown_table
+
+    here = provenance()
+    record = json.loads((smoke / "results" / "provenance.json").read_text())
+    assert record["results"] == here
+    runs = {entry["run"] for entry in record["runs"]}
+    assert f"runs/{_slug(NO_SKIP)}_n4_seed0" in runs and "return_runs/ippo_n6_seed0" in runs
+    assert all(entry["provenance"] == here and entry["resumes"] == []
+               for entry in record["runs"])
+    results = (smoke / "results.md").read_text(encoding="utf-8")
+    assert f"## Source\n\n- Results written by {describe(here)}." in results
+    assert f"- Policies trained by {describe(here)}: {len(runs)} training segments." in results
+
+    docs = tmp_path / "docs" / "smoke"  # the copy that docs/experiment/<budget> is
+    publish(smoke, docs)
+    copied = (docs / "results.md").read_text(encoding="utf-8")
+    assert "](success_vs_agents.png)" in copied and "](results/" not in copied
+    assert (docs / "success_vs_agents.png").is_file() and (docs / "budget.json").is_file()
+    for name in ("sweep_summary.json", "return_summary.json"):
+        assert markdown_table(json.loads((docs / name).read_text())) in copied
+    section = readme_section(docs)
+    assert section == readme_section(smoke)  # the docs copy or the experiment folder alike
+    assert "| wm-mappo (no-skip encoder) |" in section and "N=8" in section
+    assert f"Source: results written by {describe(here)}" in " ".join(section.split("\n"))
+
+
 def test_rerun_skips_finished_stages(smoke: Path) -> None:
     models = sorted(smoke.glob("*runs/*/model.zip"))
     evaluations = sorted((smoke / "eval").rglob("*.json"))
