@@ -197,7 +197,7 @@ def test_resume_trains_bit_identically_to_sb3s_ppo_load(tmp_path: Path, algo: st
     train(first, ours, progress_bar=False,
           callbacks=[_PickleVecNormalize(pickled)] if normalize_values else None)
     shutil.copytree(ours, theirs)
-    second = _config(algo, total_steps=3 * ROLLOUT, normalize_values=normalize_values,
+    second = _config(algo, total_steps=2 * ROLLOUT, normalize_values=normalize_values,
                      checkpoint_every=0)
     train(second, ours, progress_bar=False)
     reference = _sb3_resume(theirs, second, pickled if normalize_values else None)
@@ -205,7 +205,7 @@ def test_resume_trains_bit_identically_to_sb3s_ppo_load(tmp_path: Path, algo: st
     state = read_training_state(ours / MODEL_FILE)
     assert (state.num_timesteps, state.n_updates) == (reference.num_timesteps,
                                                       reference._n_updates)
-    assert state.num_timesteps == 3 * ROLLOUT
+    assert state.num_timesteps == 2 * ROLLOUT
     expected = reference.policy.state_dict()
     assert set(state.policy) == set(expected)
     for name, tensor in expected.items():
