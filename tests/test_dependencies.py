@@ -2,7 +2,8 @@
 
 mapf_env → nothing of ours; wm_encoder → the environment only in collect.py (data
 collection), and everywhere to mapf_env's generic helpers (`SHARED_HELPERS`: atomic files, the
-folder lock, the command-line contract); sb3_ext may import both. The helpers never load torch.
+folder lock, the command-line contract, provenance); sb3_ext may import both. The helpers
+never load torch.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OURS = ("mapf_env", "wm_encoder", "sb3_ext")
-SHARED_HELPERS = ("mapf_env.files", "mapf_env.folder_lock", "mapf_env.command_line")
+SHARED_HELPERS = ("mapf_env.files", "mapf_env.folder_lock", "mapf_env.command_line",
+                  "mapf_env.provenance")
 
 
 def _imported_modules(path: pathlib.Path) -> set[str]:
