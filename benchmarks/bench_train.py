@@ -4,7 +4,7 @@
                                      [--rounds 3] [--encoder encoder.pt]
 
 PPO(ThesisPolicy) with the training defaults (``PPOConfig`` through
-``sb3_ext.training.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
+``sb3_ext.runs.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
 2·dim(h) layers; the Table 5.1 settings n_epochs 5, 2 minibatches, γ 0.9, λ 0.9, clip 0.2,
 entropy 1e-4; value clipping 0.2; ``n_steps`` 128; `sb3_ext.buffers.GatherRolloutBuffer`), in
 one process (``num_cpus=0``). Each variant first runs one rollout + update as warm-up, then
@@ -34,11 +34,10 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_ext.config import PPOConfig
-from sb3_ext.extractors import extractor_kwargs
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.training import ppo_kwargs
+from sb3_ext.runs import policy_kwargs, ppo_kwargs
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.export import resolve_precision
 
@@ -78,14 +77,11 @@ def warmed_up_model(layout: str, n_agents: int, n_envs: int, encoder: Any = None
     training width) on a fresh vec env of `n_envs` scenes, after one warm-up rollout + update."""
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
-    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "width": WIDTH}
-    if layout == "mappo":
-        kwargs["critic_slice"] = venv.slices["critic"]
-    if map_to_h is not None:
-        kwargs.update(context_dim=venv.context_dim, **extractor_kwargs(map_to_h))
-    config = PPOConfig(n_agents=n_agents, n_envs=n_envs)  # Table 5.1 and our defaults
-    model = PPO(ThesisPolicy, venv, seed=0, policy_kwargs=kwargs, device="cpu",
-                **ppo_kwargs(config))
+    # Table 5.1 and our defaults; the encoder here is in memory, not a file
+    config = PPOConfig(algo=layout, n_agents=n_agents, n_envs=n_envs,
+                       encoder_path="(in memory)" if layout == "wm-mappo" else None)
+    model = PPO(ThesisPolicy, venv, seed=0, policy_kwargs=policy_kwargs(config, venv),
+                device="cpu", **ppo_kwargs(config))
     model.learn(total_timesteps=config.rollout_size)
     return model
 

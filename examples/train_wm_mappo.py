@@ -16,7 +16,8 @@ from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.training import ppo_kwargs, train
+from sb3_ext.runs import ppo_kwargs
+from sb3_ext.training import train
 from sb3_ext.vec_env import make_vec_env
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

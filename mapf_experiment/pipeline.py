@@ -200,7 +200,8 @@ def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, 
     `steps` is not touched.
     """
     from sb3_ext.config import PPOConfig
-    from sb3_ext.training import MODEL_FILE, model_timesteps, train
+    from sb3_ext.runs import MODEL_FILE, model_timesteps
+    from sb3_ext.training import train
 
     encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
     layout = "wm-mappo" if algo == NO_SKIP else algo
@@ -327,7 +328,7 @@ def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
                      source: dict[str, Any] | None = None) -> str:
     """results.md: what was run (budget, seeds, source revisions, versions), the tables and
     the figures. `source` is `experiment_provenance`'s record."""
-    from sb3_ext.training import versions
+    from sb3_ext.runs import versions
 
     lines = [
         f"# Experiment results: budget `{plan.name}`", "",

@@ -9,7 +9,7 @@ flattened array as a tensor (``th.from_numpy``, no copy) and gathers the minibat
 order (tested), so training is unchanged; ``benchmarks/bench_buffer.py`` measures the gain.
 Other devices keep SB3's path.
 
-`sb3_ext.training.ppo_kwargs` passes it to ``PPO(rollout_buffer_class=...)``, SB3's documented
+`sb3_ext.runs.ppo_kwargs` passes it to ``PPO(rollout_buffer_class=...)``, SB3's documented
 hook for the rollout buffer.
 """
 

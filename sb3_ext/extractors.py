@@ -16,7 +16,7 @@ never recomputed. This module is the policy side:
   `FrozenEncoderExtractor.encode_maps` gives the actor-only evaluation path (`sb3_ext.evaluate`)
   the same "map → h" as training.
 
-Usage (`sb3_ext.training` builds every policy this way, through ``policy_kwargs``)::
+Usage (`sb3_ext.runs.policy_kwargs` builds these kwargs for training and loading)::
 
     map_to_h = MapToLatent(load_encoder("encoder.pt"))
     venv = make_vec_env("wm-mappo", n_agents, encoder=map_to_h)

@@ -7,15 +7,15 @@ zip from elsewhere can therefore run arbitrary code. Evaluation must not, so `lo
 never reads "data" at all; it rebuilds the policy from our own plain files:
 
 - the zip's ``mapf_run.json`` entry (`sb3_ext.model_files`): the training-relevant part of
-  config.json as it was when the weights were saved (`sb3_ext.training.training_snapshot`). If
+  config.json as it was when the weights were saved (`sb3_ext.runs.training_snapshot`). If
   config.json says otherwise now (another algorithm, other env options or hyper-parameters,
   another layout or encoder), the load is refused with the differing fields: results under
   the edited settings would be mislabelled. A zip without the entry (written before it
   existed) is loaded with a warning;
 
-- ``config.json`` (`sb3_ext.training.read_run`): the `PPOConfig` and the "layout" block that
+- ``config.json`` (`sb3_ext.runs.read_run`): the `PPOConfig` and the "layout" block that
   `sb3_ext.training` writes before training (observation size, obs_dim, context_dim, slices);
-  the `ThesisPolicy` is rebuilt with the same kwargs as `sb3_ext.training.policy_kwargs`, on the
+  the `ThesisPolicy` is rebuilt with the same kwargs as `sb3_ext.runs.policy_kwargs`, on the
   action space ``Box(-1, 1, (2,), float32)`` of ``mapf_env`` and an unbounded float32
   observation ``Box`` of the stored size (the bounds play no part in the actor's forward);
 - the zip's "policy.pth" entry: SB3 writes ``policy.state_dict()`` there with ``torch.save``;
@@ -23,7 +23,7 @@ never reads "data" at all; it rebuilds the policy from our own plain files:
 - for "wm-mappo", the frozen-encoder file (`wm_encoder.export.load_encoder`, also
   ``weights_only``), whose sha256 must equal the one config.json recorded at training time.
 
-What a run folder looks like is described in `sb3_ext.training`.
+What a run folder looks like is described in `sb3_ext.runs`.
 """
 
 from __future__ import annotations
@@ -42,11 +42,10 @@ from gymnasium import spaces
 from mapf_env.files import file_sha256
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
-from sb3_ext.extractors import extractor_kwargs
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import check_training_config
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.training import (
+from sb3_ext.runs import (
     CHECKPOINT_DIR,
     CONFIG_FILE,
     MODEL_FILE,
@@ -85,7 +84,7 @@ class LoadedActor:
 class StoredLayout:
     """The observation layout of a run as config.json's "layout" block records it.
 
-    It has the attributes `sb3_ext.training.policy_kwargs` reads from a `MapfVecEnv`
+    It has the attributes `sb3_ext.runs.policy_kwargs` reads from a `MapfVecEnv`
     (``obs_dim``, ``context_dim``, ``slices``), so the policy is rebuilt with exactly the
     kwargs it was trained with.
     """
@@ -164,14 +163,12 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
 
 def build_policy(config: PPOConfig, layout: StoredLayout,
                  map_to_h: MapToLatent | None = None) -> ThesisPolicy:
-    """An untrained `ThesisPolicy` of the run's architecture (``sb3_ext.training``'s kwargs).
+    """An untrained `ThesisPolicy` of the run's architecture (``sb3_ext.runs.policy_kwargs``).
 
     For "wm-mappo" its extractor is a `FrozenEncoderExtractor` holding `map_to_h`; it has no
     parameters, like the ``FlattenExtractor`` training uses, so the state dicts agree.
     """
-    kwargs = policy_kwargs(config, layout)  # type: ignore[arg-type]  # duck-typed MapfVecEnv
-    if map_to_h is not None:
-        kwargs.update(extractor_kwargs(map_to_h))
+    kwargs = policy_kwargs(config, layout, map_to_h)  # type: ignore[arg-type]  # a stored layout
     space = spaces.Box(-np.inf, np.inf, (layout.observation_size,), np.float32)
     learning_rate = config.learning_rate
     return ThesisPolicy(space, ACTION_SPACE, lambda _: learning_rate, use_sde=False, **kwargs)

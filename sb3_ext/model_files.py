@@ -22,7 +22,7 @@ Each zip written by `save_model_zip` also holds our own entry `RECORD_ENTRY`
      "training_config": {"config": {...}, "layout": {...}, "encoder": {...} | null}}
 
 ``training_config`` is the part of config.json that decides what the weights mean
-(`sb3_ext.training.training_snapshot`), so that a config.json edited after training is noticed
+(`sb3_ext.runs.training_snapshot`), so that a config.json edited after training is noticed
 (`check_training_config`) instead of relabelling the results. Being inside the zip, it is
 written in the same atomic rename as the weights and travels with them.
 
@@ -233,7 +233,7 @@ def _differences(trained: Mapping[str, Any], current: Mapping[str, Any]) -> list
 def check_training_config(path: str | os.PathLike, current: Mapping[str, Any],
                           config_path: str | os.PathLike) -> None:
     """Refuse a model zip whose recorded training config differs from `current` (what the
-    run's config.json says now, `sb3_ext.training.training_snapshot`).
+    run's config.json says now, `sb3_ext.runs.training_snapshot`).
 
     ValueError naming both files and every differing field. A zip without a record (written
     before records existed) is accepted with a warning, as nothing can be checked.

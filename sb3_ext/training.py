@@ -1,24 +1,6 @@
 """`train`: one IPPO / MAPPO / WM-MAPPO run with SB3's PPO, resumable, into one folder.
 
-What a run folder holds::
-
-    out_dir/config.json                 # written atomically BEFORE training: the PPOConfig,
-                                        # package versions, observation layout, encoder hash,
-                                        # source provenance (mapf_env.provenance)
-    out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
-    out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
-    out_dir/model.zip                   # the final model
-    out_dir/vecnormalize.json           # only with normalize_values (and one per checkpoint,
-                                        # checkpoints/ppo_vecnormalize_<n>_steps.json)
-
-Every file is written atomically (`mapf_env.files.write_atomic`). config.json and the value
-normalization statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
-JSON entry ``mapf_run.json``, the training-relevant part of config.json (`training_snapshot`)
-and its sha256, so that a config.json edited after training is refused (here on resume, and by
-`sb3_ext.loading.load_actor`) instead of silently changing what the weights are said to be.
-Nothing in a run folder is ever unpickled, here or in ``load_actor``
-(`sb3_ext.model_files`): ``PPO.load`` would unpickle the zip's "data" entry, so resuming does
-not use it.
+The run folder's format (config.json, model zips, value statistics) is `sb3_ext.runs`.
 
 Resuming (``resume=True``, the default): when out_dir already holds config.json and a model or
 checkpoint, the one with the most steps is continued to ``total_steps`` (SB3's
@@ -46,10 +28,7 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import json
-import platform
-import re
 import warnings
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -60,10 +39,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 from mapf_env.files import file_sha256, write_atomic
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import provenance
-from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
-from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import (
     check_training_config,
@@ -74,163 +51,29 @@ from sb3_ext.model_files import (
     write_vecnormalize,
 )
 from sb3_ext.policies import ThesisPolicy
+from sb3_ext.runs import (
+    CHECKPOINT_DIR,
+    CHECKPOINT_PREFIX,
+    CONFIG_FILE,
+    LEGACY_VECNORMALIZE_SUFFIX,
+    MODEL_FILE,
+    RESUMABLE_FIELDS,
+    RUN_FORMAT,
+    RUN_VERSION,
+    TB_LOG_NAME,
+    VECNORMALIZE_FILE,
+    latest_model,
+    load_run_encoder,
+    model_timesteps,
+    policy_kwargs,
+    ppo_kwargs,
+    read_run,
+    run_map_to_latent,
+    training_snapshot,
+    vecnormalize_path,
+    versions,
+)
 from sb3_ext.vec_env import MapfVecEnv, make_vec_env
-from wm_encoder.export import FrozenEncoder, load_encoder
-
-RUN_FORMAT = "mapf-sb3-run"
-RUN_VERSION = 1
-CONFIG_FILE = "config.json"
-MODEL_FILE = "model.zip"
-VECNORMALIZE_FILE = "vecnormalize.json"
-LEGACY_VECNORMALIZE_SUFFIX = ".pkl"  # SB3's pickle, written by versions before the JSON file
-CHECKPOINT_DIR = "checkpoints"
-CHECKPOINT_PREFIX = "ppo"
-TB_LOG_NAME = "PPO"
-# fields a resumed run may change: they do not alter what is being learned
-RESUMABLE_FIELDS = ("total_steps", "checkpoint_every", "num_cpus", "device")
-# config fields a model's record leaves out besides those: the encoder is identified by its
-# sha256 (the file may move), not by its path
-UNRECORDED_FIELDS = (*RESUMABLE_FIELDS, "encoder_path")
-_PACKAGES = ("mapf-env", "numpy", "torch", "stable_baselines3", "supersuit", "gymnasium",
-             "pettingzoo")
-_CHECKPOINT_NAME = re.compile(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
-
-
-def versions() -> dict[str, str]:
-    """Python's and the relevant packages' versions ("missing" where not installed)."""
-    out = {"python": platform.python_version()}
-    for name in _PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "missing"
-    return out
-
-
-def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
-    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked,
-    computing in the config's ``encoder_precision`` ("auto" resolved on this machine).
-
-    Raises ValueError when the file is not a valid encoder (`wm_encoder.export.load_encoder`)
-    or when its ``map_size`` differs from the env's ``map_resolution``.
-    """
-    if config.algo != "wm-mappo":
-        return None
-    encoder = load_encoder(config.encoder_path)
-    resolution = config.navigation.map_resolution
-    if encoder.map_size != resolution:
-        raise ValueError(f"encoder {config.encoder_path} has map_size={encoder.map_size} but "
-                         f"the env's map_resolution={resolution}; set env_options"
-                         f"['map_resolution']={encoder.map_size} or use an encoder trained "
-                         f"on {resolution}x{resolution} maps")
-    return encoder.with_precision(config.encoder_precision)
-
-
-def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
-                      stored: dict[str, Any] | None = None) -> MapToLatent | None:
-    """The run's "map → h" (None without an encoder): `encoder` at its precision, with an h
-    normalization. `stored` is config.json's "encoder" block of an existing run (resumed or
-    evaluated): its normalization is used as stored (none in it: raw h, as in runs from
-    before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
-    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``)."""
-    if encoder is None:
-        return None
-    raw = MapToLatent(encoder, precision=encoder.precision)
-    if stored is not None:
-        if not stored.get("h_normalization"):
-            return raw
-        normalization = LatentNormalization.from_dict(stored["h_normalization"])
-    elif config.normalize_h:
-        normalization = fit_latent_normalization(raw, config.n_agents, config.env_options,
-                                                 seed=config.seed)
-    else:
-        return raw
-    return MapToLatent(encoder, precision=encoder.precision, normalization=normalization)
-
-
-def model_timesteps(path: str | Path) -> int:
-    """``num_timesteps`` of an SB3 model zip, read from its JSON "data" entry (no unpickling).
-
-    ValueError when the file is not a readable SB3 zip.
-    """
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-        steps = data["num_timesteps"]
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-        raise ValueError(f"{path}: not a readable SB3 model zip ({error!r})") from error
-    if not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"{path}: bad num_timesteps {steps!r}")
-    return steps
-
-
-def latest_model(out_dir: str | Path) -> Path | None:
-    """The model of `out_dir` with the most steps: model.zip or a checkpoint; None if none.
-
-    Unreadable files are skipped (with a warning); on equal steps model.zip wins.
-    """
-    out_dir = Path(out_dir)
-    checkpoints = sorted((out_dir / CHECKPOINT_DIR).glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"))
-    best: tuple[int, int] | None = None
-    best_path = None
-    for rank, path in enumerate([out_dir / MODEL_FILE, *checkpoints]):
-        if not path.is_file():
-            continue
-        try:
-            steps = model_timesteps(path)
-        except ValueError as error:
-            warnings.warn(f"skipping {error}", stacklevel=2)
-            continue
-        if best is None or (steps, -rank) > best:
-            best, best_path = (steps, -rank), path
-    return best_path
-
-
-def _vecnormalize_path(model_path: Path) -> Path:
-    """Where the VecNormalize statistics belonging to `model_path` live."""
-    match = _CHECKPOINT_NAME.fullmatch(model_path.name)
-    if match is None:
-        return model_path.with_name(VECNORMALIZE_FILE)
-    return model_path.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{match[1]}_steps.json")
-
-
-def training_snapshot(run: dict[str, Any]) -> dict[str, Any]:
-    """The part of a run's config.json that decides what its weights mean, as JSON data.
-
-    `run` is config.json's content (its "config" a `PPOConfig` or its dict). Recorded in
-    every model zip (`sb3_ext.model_files`) and compared with config.json when the model is
-    resumed or loaded: "config" holds every `PPOConfig` field but `UNRECORDED_FIELDS`,
-    "layout" the observation layout, "encoder" the encoder's sha256 and h normalization
-    (None without an encoder). Not in it: what may change without changing the weights'
-    meaning (`RESUMABLE_FIELDS`, the encoder's path, its inference precision, versions).
-    """
-    config = run["config"]
-    if not isinstance(config, PPOConfig):
-        config = PPOConfig.from_dict(config)
-    encoder = run.get("encoder")
-    snapshot = {
-        "config": {k: v for k, v in config.to_dict().items() if k not in UNRECORDED_FIELDS},
-        "layout": run.get("layout"),
-        "encoder": None if not isinstance(encoder, dict) else {
-            "sha256": encoder.get("sha256"), "h_normalization": encoder.get("h_normalization")},
-    }
-    return json.loads(json.dumps(snapshot))
-
-
-def read_run(out_dir: str | Path) -> dict[str, Any]:
-    """The parsed config.json of a run folder; ValueError if it is not one of ours."""
-    path = Path(out_dir) / CONFIG_FILE
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:
-        raise ValueError(f"{path}: not a readable run config ({error!r})") from error
-    if not isinstance(data, dict) or data.get("format") != RUN_FORMAT:
-        raise ValueError(f"{path}: not an sb3_ext run config (expected format {RUN_FORMAT!r})")
-    if data.get("version") != RUN_VERSION:
-        raise ValueError(f"{path}: unsupported run config version {data.get('version')!r} "
-                         f"(supported: {RUN_VERSION})")
-    data["config"] = PPOConfig.from_dict(data.get("config", {}))
-    return data
 
 
 def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: str | None
@@ -295,31 +138,10 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
     return env, base
 
 
-def policy_kwargs(config: PPOConfig, venv: MapfVecEnv) -> dict[str, Any]:
-    """`ThesisPolicy` arguments for the env's layout (actor/critic slices, dim(h))."""
-    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
-                              "width": config.width, "log_std_init": config.log_std_init}
-    if config.algo == "mappo":
-        kwargs["critic_slice"] = venv.slices["critic"]
-    return kwargs
-
-
-def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
-    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate) and
-    the `sb3_ext.buffers.GatherRolloutBuffer` (same samples, fewer copies)."""
-    return {"rollout_buffer_class": GatherRolloutBuffer,
-            "n_steps": config.n_steps, "batch_size": config.batch_size,
-            "n_epochs": config.n_epochs, "gamma": config.gamma,
-            "gae_lambda": config.gae_lambda, "clip_range": config.clip_range,
-            "clip_range_vf": config.clip_range_vf, "ent_coef": config.ent_coef,
-            "vf_coef": config.vf_coef, "max_grad_norm": config.max_grad_norm,
-            "learning_rate": config.learning_rate}
-
-
 class AtomicCheckpointCallback(CheckpointCallback):
     """SB3's CheckpointCallback, saving whenever ``num_timesteps`` crosses a multiple of
     `every` (so resumed runs keep the cadence) and writing each file atomically, each zip
-    with the run's `training_snapshot` (`training_config`) recorded."""
+    with the run's `sb3_ext.runs.training_snapshot` (`training_config`) recorded."""
 
     def __init__(self, every: int, save_path: str | Path, save_vecnormalize: bool,
                  training_config: dict[str, Any] | None = None) -> None:
@@ -345,7 +167,8 @@ class AtomicCheckpointCallback(CheckpointCallback):
 
 def save_model(model: PPO, path: Path, training_config: dict[str, Any] | None = None) -> Path:
     """``model.save`` into `path` atomically (SB3's zip format), recording `training_config`
-    (`training_snapshot`) inside it when given (`sb3_ext.model_files.save_model_zip`)."""
+    (`sb3_ext.runs.training_snapshot`) inside it when given
+    (`sb3_ext.model_files.save_model_zip`)."""
     return save_model_zip(model, path, training_config)
 
 
@@ -414,7 +237,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     start_steps = 0 if start is None else model_timesteps(start)
     vecnormalize = None
     if start is not None and config.normalize_values:
-        vecnormalize = _vecnormalize_path(start)
+        vecnormalize = vecnormalize_path(start)
         if not vecnormalize.is_file():
             legacy = vecnormalize.with_suffix(LEGACY_VECNORMALIZE_SUFFIX)
             if legacy.is_file():

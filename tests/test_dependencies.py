@@ -129,3 +129,21 @@ def test_shared_helpers_do_not_import_torch() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
+
+
+TRAINERS = {"wm_encoder.training", "sb3_ext.training"}
+"""The training loops: only command lines and the experiment pipeline may import them."""
+
+
+def test_only_commands_and_the_pipeline_import_a_trainer() -> None:
+    allowed = {"wm_encoder.cli", "sb3_ext.cli", "mapf_experiment.pipeline",
+               "sb3_ext", "wm_encoder"}  # the package faces resolve names lazily, on use
+    paths = [p for package in (*OURS, "mapf_experiment") for p in (ROOT / package).rglob("*.py")]
+    offenders = {}
+    for path in paths:
+        name = _module_name(path)
+        imported = {m for m in _top_level_imports(path) if m in TRAINERS or
+                    m.rsplit(".", 1)[0] in TRAINERS}
+        if imported and name not in allowed | TRAINERS:
+            offenders[name] = sorted(imported)
+    assert not offenders, offenders

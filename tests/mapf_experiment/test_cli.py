@@ -12,7 +12,8 @@ import pytest
 
 from mapf_experiment.cli import eval_main, experiment_main
 from sb3_ext.config import PPOConfig
-from sb3_ext.training import CONFIG_FILE, train
+from sb3_ext.runs import CONFIG_FILE
+from sb3_ext.training import train
 from tests.commands import NO_TORCH, hold_lock, release, run_command
 
 

@@ -30,7 +30,8 @@ from sb3_ext import train as train_module
 from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.model_files import RECORD_ENTRY, read_record, read_training_state
-from sb3_ext.training import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run, train
+from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run
+from sb3_ext.training import train
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.config import ModelConfig
 
