@@ -26,7 +26,7 @@ import mapf_env
 from mapf_env.provenance import provenance
 from mapf_env.rollout import random_policy, run_episode
 from sb3_ext import cli
-from sb3_ext import train as train_module
+from sb3_ext import runs as runs_module
 from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.model_files import RECORD_ENTRY, read_record, read_training_state
@@ -134,7 +134,7 @@ def test_resumed_wm_mappo_keeps_its_h_normalization(tmp_path: Path, encoder_file
     def refit(*args, **kwargs):
         raise AssertionError("a resumed run refitted its h normalization")
 
-    monkeypatch.setattr(train_module, "fit_latent_normalization", refit)
+    monkeypatch.setattr(runs_module, "fit_latent_normalization", refit)
     train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=2 * ROLLOUT), out,
           progress_bar=False)
     assert read_run(out)["encoder"]["h_normalization"] == stored
@@ -311,7 +311,7 @@ def test_every_model_records_its_training_config(runs: dict[str, Path]) -> None:
         run = read_run(path.parent)
         for model in (path, *(path.parent / "checkpoints").glob("*.zip")):
             record = read_record(model)
-            assert record["training_config"] == train_module.training_snapshot(run), algo
+            assert record["training_config"] == runs_module.training_snapshot(run), algo
             assert len(record["config_sha256"]) == 64
         snapshot = record["training_config"]
         assert "total_steps" not in snapshot["config"] and snapshot["config"]["algo"] == algo
