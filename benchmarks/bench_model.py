@@ -4,7 +4,7 @@
 
 Inference goes through `FrozenEncoder.encode` on uint8 (B, 64, 64, 3) maps, as the policy
 will call it (conversion to float included), at batch 1 (one env.state() per call) and 64.
-Training is the step of `wm_encoder.train` (uint8 → float, forward, the default BCE
+Training is the step of `wm_encoder.training` (uint8 → float, forward, the default BCE
 objective, backward, Adam, with the loop's CPU settings: denormals flushed) at batch 64, with
 and without skip connections. Each figure is measured with torch's default thread count and
 with 1 thread, after a warm-up, for about `--seconds` each. The maps are 64 real global maps
@@ -32,7 +32,7 @@ from wm_encoder.model import (
     denormals_flushed,
     maps_to_tensor,
 )
-from wm_encoder.train import reconstruction_loss, training_numerics
+from wm_encoder.training import reconstruction_loss, training_numerics
 
 
 def rate(work: Callable[[], None], items: int, seconds: float) -> float:
@@ -69,7 +69,7 @@ def inference_rate(maps: np.ndarray, batch: int, seconds: float,
 
 def print_precision_table(maps: np.ndarray, seconds: float) -> None:
     """float32 vs bfloat16 encode rates at the batch sizes training uses (one map per scene),
-    denormals flushed as `sb3_ext.extractors.MapToLatent` runs it, and the h differences.
+    denormals flushed as `sb3_ext.map_to_latent.MapToLatent` runs it, and the h differences.
     bfloat16 is measured as the eager module copy and as the prepacked oneDNN program
     (`wm_encoder.packed`, what ``encode`` runs where it is available)."""
     encoder = FrozenEncoder(MapEncoder(ModelConfig()))

@@ -2,7 +2,7 @@
 the package version.
 
 `provenance` is recorded in every run's config.json (``mapf-train``), in every world-model
-checkpoint (``wm_encoder.train``) and in the experiment's results (``mapf-experiment``), so
+checkpoint (``wm_encoder.training``) and in the experiment's results (``mapf-experiment``), so
 that a result can be traced to the code that made it, and a table made by older code can be
 told from one made by the current code.
 

@@ -34,9 +34,9 @@ from pathlib import Path
 from typing import Any
 
 from mapf_env.provenance import describe
-from mapf_experiment.budgets import ALGOS
 from mapf_experiment.pipeline import NO_SKIP, PROVENANCE_FILE, SHUFFLED, ZEROS
 from mapf_experiment.report import METRIC_DIGITS, format_interval, write_text
+from sb3_ext.algos import ALGOS
 
 CONTROLLER_ORDER = (*ALGOS, ZEROS, SHUFFLED, NO_SKIP, "heuristic", "random")
 """Row order of the README tables (controllers not listed follow, sorted)."""

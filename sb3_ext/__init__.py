@@ -4,9 +4,16 @@ Extends SB3 through its documented hooks only: a Tanh-Normal action distribution
 (:mod:`sb3_ext.distributions`), the Fig 5.2 actor/critic trunks as an ``mlp_extractor``
 (:mod:`sb3_ext.networks`) and the policy wiring them together (:mod:`sb3_ext.policies`).
 
-The names below are imported on first use, not with the package, so that the light modules
-(`sb3_ext.config`, `sb3_ext.cli`'s argument parser) work without torch: ``mapf-train --help``
-does, and a missing extra is reported as one line rather than a traceback.
+What users call is importable from the package itself::
+
+    from sb3_ext import PPOConfig, train, load_actor
+    train(PPOConfig(algo="ippo", n_agents=20, total_steps=1_500_000), "runs/ippo")
+    actor = load_actor("runs/ippo").actor        # an ActorPolicy, for any number of robots
+
+The names are imported on first use (PEP 562), not with the package, so that the light
+modules (`sb3_ext.config`, `sb3_ext.observations`, `sb3_ext.cli`'s argument parser) work
+without Stable-Baselines3 or torch: ``mapf-train --help`` does, and a missing extra is reported
+as one line rather than a traceback.
 """
 
 from __future__ import annotations
@@ -15,19 +22,26 @@ import importlib
 from typing import Any
 
 _HOMES = {
-    "LOG_STD_MAX": "sb3_ext.distributions",
-    "LOG_STD_MIN": "sb3_ext.distributions",
-    "TanhNormal": "sb3_ext.distributions",
-    "ThesisExtractor": "sb3_ext.networks",
-    "ThesisTrunk": "sb3_ext.networks",
+    "ALGOS": "sb3_ext.algos",
+    "PPOConfig": "sb3_ext.config",
+    "make_vec_env": "sb3_ext.vec_env",
+    "MapfVecEnv": "sb3_ext.vec_env",
+    "LayoutWrapper": "sb3_ext.observations",
+    "MapEncoderLike": "sb3_ext.map_to_latent",
+    "MapToLatent": "sb3_ext.map_to_latent",
+    "DownsampledMap": "sb3_ext.representations",
     "ThesisPolicy": "sb3_ext.policies",
+    "TanhNormal": "sb3_ext.distributions",
+    "train": "sb3_ext.training",
+    "load_actor": "sb3_ext.loading",
+    "ActorPolicy": "sb3_ext.evaluate",
 }
 
 __all__ = sorted(_HOMES)
 
 
 def __getattr__(name: str) -> Any:
-    """``from sb3_ext import ThesisPolicy`` and the like, imported when first asked for."""
+    """``from sb3_ext import train`` and the like, imported when first asked for."""
     if name in _HOMES:
         value = getattr(importlib.import_module(_HOMES[name]), name)
         globals()[name] = value

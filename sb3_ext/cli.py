@@ -1,4 +1,4 @@
-"""``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.train`).
+"""``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.training`).
 
     mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
 
@@ -18,7 +18,8 @@ from collections.abc import Sequence
 
 from mapf_env.command_line import command
 from mapf_env.files import check_writable_target
-from sb3_ext.config import ALGOS, ENCODER_PRECISIONS, PPOConfig
+from sb3_ext.algos import ALGOS
+from sb3_ext.config import ENCODER_PRECISIONS, PPOConfig
 
 _DEFAULTS = PPOConfig()
 
@@ -71,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         parser.error(str(error))
     check_writable_target(args.out, kind="folder")  # before the seconds SB3 takes to import
-    from sb3_ext.train import train  # SB3 and torch load only once the options are valid
+    from sb3_ext.training import train  # SB3 and torch load only once the options are valid
 
     path = train(config, args.out, progress_bar=not args.no_progress,
                  resume=not args.no_resume, verbose=1 if args.no_progress else 0)

@@ -11,7 +11,7 @@ unpickles every one of them, so a model zip from elsewhere can run code. Here in
   strings; only plain values (``num_timesteps``, ``_n_updates``) are used;
 - `read_torch_entry` reads a ``.pth`` entry with ``torch.load(weights_only=True)``, which
   refuses anything but tensors and plain containers;
-- `read_training_state` gathers what resuming needs (`sb3_ext.train` rebuilds the PPO object
+- `read_training_state` gathers what resuming needs (`sb3_ext.training` rebuilds the PPO object
   from the run's own `PPOConfig` and loads these into it).
 
 Each zip written by `save_model_zip` also holds our own entry `RECORD_ENTRY`
@@ -22,7 +22,7 @@ Each zip written by `save_model_zip` also holds our own entry `RECORD_ENTRY`
      "training_config": {"config": {...}, "layout": {...}, "encoder": {...} | null}}
 
 ``training_config`` is the part of config.json that decides what the weights mean
-(`sb3_ext.train.training_snapshot`), so that a config.json edited after training is noticed
+(`sb3_ext.runs.training_snapshot`), so that a config.json edited after training is noticed
 (`check_training_config`) instead of relabelling the results. Being inside the zip, it is
 written in the same atomic rename as the weights and travels with them.
 
@@ -233,7 +233,7 @@ def _differences(trained: Mapping[str, Any], current: Mapping[str, Any]) -> list
 def check_training_config(path: str | os.PathLike, current: Mapping[str, Any],
                           config_path: str | os.PathLike) -> None:
     """Refuse a model zip whose recorded training config differs from `current` (what the
-    run's config.json says now, `sb3_ext.train.training_snapshot`).
+    run's config.json says now, `sb3_ext.runs.training_snapshot`).
 
     ValueError naming both files and every differing field. A zip without a record (written
     before records existed) is accepted with a warning, as nothing can be checked.
@@ -262,7 +262,7 @@ def check_training_config(path: str | os.PathLike, current: Mapping[str, Any],
 def vecnormalize_to_dict(normalizer: VecNormalize) -> dict[str, Any]:
     """The statistics and settings of `normalizer` (norm_obs=False) as JSON data."""
     if normalizer.norm_obs:
-        raise ValueError("only VecNormalize(norm_obs=False) is stored (sb3_ext.train's)")
+        raise ValueError("only VecNormalize(norm_obs=False) is stored (sb3_ext.training's)")
     rms = normalizer.ret_rms
     return {"format": VECNORMALIZE_FORMAT, "version": VECNORMALIZE_VERSION,
             "norm_obs": False, "norm_reward": bool(normalizer.norm_reward),

@@ -50,9 +50,100 @@ def test_wm_encoder_imports_mapf_env_only_to_collect() -> None:
     assert not offenders, offenders
 
 
+def _module_name(path: pathlib.Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _statements_outside_functions(tree: ast.Module) -> list[ast.stmt]:
+    """Every statement of a module that is not inside a function (imports at module level,
+    under ``if TYPE_CHECKING:``, in ``try``, in class bodies)."""
+    out, todo = [], list(tree.body)
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            todo.extend(child for child in ast.iter_child_nodes(node)
+                        if isinstance(child, ast.stmt))
+    return out
+
+
+def _top_level_imports(path: pathlib.Path) -> set[str]:
+    """Our modules `path` refers to outside its functions: at module level and under ``if
+    TYPE_CHECKING:`` (a type-only import still ties the two modules into one unit)."""
+    names: set[str] = set()
+    for node in _statements_outside_functions(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return {name for name in names if name.split(".")[0] in (*OURS, "mapf_experiment")}
+
+
+def test_no_import_cycles() -> None:
+    """No module of ours refers (outside functions) to a module that refers back to it."""
+    paths = [p for package in (*OURS, "mapf_experiment") for p in (ROOT / package).rglob("*.py")]
+    modules = {_module_name(p): p for p in paths}
+    graph = {name: {m for m in _top_level_imports(path) if m in modules and m != name}
+             for name, path in modules.items()}
+    # a package's __init__ is imported before its submodules; ignore edges into packages
+    packages = {name for name, path in modules.items() if path.name == "__init__.py"}
+    graph = {name: deps - packages for name, deps in graph.items()}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(name: str, path: list[str]) -> list[str] | None:
+        state[name] = 1
+        for dep in sorted(graph[name]):
+            if state.get(dep) == 1:
+                return [*path, name, dep]
+            if dep not in state and (cycle := visit(dep, [*path, name])):
+                return cycle
+        state[name] = 2
+        return None
+
+    for name in sorted(graph):
+        if name not in state:
+            cycle = visit(name, [])
+            assert cycle is None, " -> ".join(cycle)
+
+
+def test_loading_an_encoder_imports_no_training_code() -> None:
+    """``import wm_encoder.export`` loads neither tqdm, matplotlib, TensorBoard nor the training
+    loop beyond what ``import torch`` loads itself (torch.hub imports tqdm when installed):
+    file formats live outside the trainers (issue #11)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torch; base = set(sys.modules); import wm_encoder.export; "
+            "print(sorted(m for m in set(sys.modules) - base if m.split('.')[0] in "
+            "('tqdm', 'matplotlib', 'tensorboard') or m == 'wm_encoder.training'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    assert out.stdout.strip() == "[]"
+
+
 def test_shared_helpers_do_not_import_torch() -> None:
     code = (f"import sys; import {', '.join(SHARED_HELPERS)}; "
             "print(sorted(m for m in ('torch', 'tqdm', 'stable_baselines3') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
+
+
+TRAINERS = {"wm_encoder.training", "sb3_ext.training"}
+"""The training loops: only command lines and the experiment pipeline may import them."""
+
+
+def test_only_commands_and_the_pipeline_import_a_trainer() -> None:
+    allowed = {"wm_encoder.cli", "sb3_ext.cli", "mapf_experiment.pipeline",
+               "sb3_ext", "wm_encoder"}  # the package faces resolve names lazily, on use
+    paths = [p for package in (*OURS, "mapf_experiment") for p in (ROOT / package).rglob("*.py")]
+    offenders = {}
+    for path in paths:
+        name = _module_name(path)
+        imported = {m for m in _top_level_imports(path) if m in TRAINERS or
+                    m.rsplit(".", 1)[0] in TRAINERS}
+        if imported and name not in allowed | TRAINERS:
+            offenders[name] = sorted(imported)
+    assert not offenders, offenders

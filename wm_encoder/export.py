@@ -20,7 +20,7 @@ An encoder file (`export_encoder`) is ``torch.save`` of a plain dict::
      "state_dict": {name: tensor},                # MapEncoder weights only (no decoder)
      "data_summary": {...},                       # what it was trained on
      "train_summary": {"step": int, "val_loss": float | None, "train_loss": float | None,
-                       "provenance": [...]}}      # the training code (wm_encoder.train)
+                       "provenance": [...]}}      # the training code (wm_encoder.training)
 
 `load_encoder` reads it with ``weights_only=True`` (never unpickling arbitrary objects) and
 checks every part against the architecture, raising `ValueError` naming the file otherwise.
@@ -51,10 +51,10 @@ import torch
 from torch import Tensor, nn
 
 from mapf_env.files import check_writable_target, write_atomic
+from wm_encoder.checkpoints import load_checkpoint, plain_data, safe_torch_load, torch_bytes
 from wm_encoder.config import ModelConfig
 from wm_encoder.model import MapEncoder, check_maps, maps_to_tensor
 from wm_encoder.packed import PackedBFloat16Encoder, PackingUnavailableError
-from wm_encoder.train import load_checkpoint, plain_data, safe_torch_load, torch_bytes
 
 ENCODER_FORMAT = "mapf-wm-encoder"
 ENCODER_VERSION = 1

@@ -11,7 +11,7 @@ import pytest
 from mapf_env.folder_lock import FolderInUseError
 from sb3_ext import cli
 from sb3_ext.config import PPOConfig
-from sb3_ext.train import train
+from sb3_ext.training import train
 from tests.commands import NO_TORCH, hold_lock, release, run_command
 
 ARGS = ["--algo", "ippo", "--agents", "2", "--steps", "8", "--n-envs", "1", "--no-progress",

@@ -1,4 +1,4 @@
-"""PPO training (sb3_ext.train, config, callbacks, cli): every variant, resume, bad input,
+"""PPO training (sb3_ext.training, config, callbacks, cli): every variant, resume, bad input,
 TensorBoard metrics, and one learning test (IPPO beats random actions by a wide margin)."""
 
 from __future__ import annotations
@@ -26,11 +26,12 @@ import mapf_env
 from mapf_env.provenance import provenance
 from mapf_env.rollout import random_policy, run_episode
 from sb3_ext import cli
-from sb3_ext import train as train_module
+from sb3_ext import runs as runs_module
 from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.model_files import RECORD_ENTRY, read_record, read_training_state
-from sb3_ext.train import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run, train
+from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run
+from sb3_ext.training import train
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.config import ModelConfig
 
@@ -133,7 +134,7 @@ def test_resumed_wm_mappo_keeps_its_h_normalization(tmp_path: Path, encoder_file
     def refit(*args, **kwargs):
         raise AssertionError("a resumed run refitted its h normalization")
 
-    monkeypatch.setattr(train_module, "fit_latent_normalization", refit)
+    monkeypatch.setattr(runs_module, "fit_latent_normalization", refit)
     train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=2 * ROLLOUT), out,
           progress_bar=False)
     assert read_run(out)["encoder"]["h_normalization"] == stored
@@ -170,7 +171,7 @@ class _PickleVecNormalize(BaseCallback):
 
 def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
     """The resume as it was before: SB3's (unpickling) PPO.load and VecNormalize.load of our
-    own files, reseeded and continued like sb3_ext.train does."""
+    own files, reseeded and continued like sb3_ext.training does."""
     steps = model_timesteps(out / MODEL_FILE)
     env = VecMonitor(make_vec_env(config.algo, config.n_agents, config.n_envs,
                                   seed=config.seed + steps))
@@ -310,7 +311,7 @@ def test_every_model_records_its_training_config(runs: dict[str, Path]) -> None:
         run = read_run(path.parent)
         for model in (path, *(path.parent / "checkpoints").glob("*.zip")):
             record = read_record(model)
-            assert record["training_config"] == train_module.training_snapshot(run), algo
+            assert record["training_config"] == runs_module.training_snapshot(run), algo
             assert len(record["config_sha256"]) == 64
         snapshot = record["training_config"]
         assert "total_steps" not in snapshot["config"] and snapshot["config"]["algo"] == algo
