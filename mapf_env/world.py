@@ -22,6 +22,7 @@ Physics choices (VMAS references, see `NavigationConfig`):
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 import pymunk
@@ -34,6 +35,51 @@ DRAG_INTERVAL = 0.05
 
 _STATE_FIELDS = batch.BodyFields.POSITION | batch.BodyFields.VELOCITY
 _FORCE_FIELDS = batch.BodyFields.FORCE
+
+
+class NativeBuffer(batch.Buffer):
+    """A `pymunk.batch.Buffer` that frees its native arrays when it is garbage-collected.
+
+    pymunk 7.4's Buffer allocates two C arrays (``pmFloatArrayNew`` / ``pmIntArrayNew``, the
+    float records and the body ids) and never frees them, nor the internal storage that
+    ``set_float_buf`` / ``set_int_buf`` replace with external memory. A world allocates three
+    buffers, so every ``reset()`` leaked about 0.5 KB plus 12 bytes per robot per record
+    field ever read (measured: 537 B per reset at 2 robots, 3.1 KB per reset-and-step at 50).
+    This subclass registers a finalizer that frees both arrays with pymunk's own
+    ``pmFloatArrayFree`` / ``pmIntArrayFree``; where a buffer was bound to external memory
+    (numpy), the finalizer first puts back the native storage it replaced, so that only memory
+    allocated by pymunk is ever freed. Relies on the private ``_float_arr`` / ``_int_arr`` /
+    ``_float_buf`` / ``_int_buf`` attributes of pymunk 7.x (pinned ``<8`` in pyproject.toml).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        # The native storage replaced by set_*_buf, to free instead of the external memory.
+        self._replaced: list = [None, None]
+        weakref.finalize(self, _free_native_arrays, self._float_arr, self._int_arr,
+                         self._replaced)
+
+    def set_float_buf(self, buffer: np.ndarray) -> None:
+        """Bind the float records to `buffer` (kept alive by this object), see pymunk."""
+        if self._float_buf is None:
+            self._replaced[0] = self._float_arr.arr
+        super().set_float_buf(buffer)
+
+    def set_int_buf(self, buffer: np.ndarray) -> None:
+        """Bind the integer records to `buffer` (kept alive by this object), see pymunk."""
+        if self._int_buf is None:
+            self._replaced[1] = self._int_arr.arr
+        super().set_int_buf(buffer)
+
+
+def _free_native_arrays(float_arr, int_arr, replaced: list) -> None:
+    """Finalizer of `NativeBuffer`: free its arrays, never the external memory it was given."""
+    if replaced[0] is not None:
+        float_arr.arr = replaced[0]
+    if replaced[1] is not None:
+        int_arr.arr = replaced[1]
+    batch.lib.pmFloatArrayFree(float_arr)
+    batch.lib.pmIntArrayFree(int_arr)
 
 
 class PhysicsWorld:
@@ -86,9 +132,9 @@ class PhysicsWorld:
         """
         self._rows = self._agent_rows(self._bodies)
         self._force_records = np.zeros((self._n_records, 2))
-        self._write_buffer = batch.Buffer()
+        self._write_buffer = NativeBuffer()
         self._write_buffer.set_float_buf(self._force_records)
-        self._read_buffer = batch.Buffer()
+        self._read_buffer = NativeBuffer()
         # Flat indices of each robot's (x, y) position and velocity in the state records.
         layout = batch.get_body_layout(_STATE_FIELDS)
         first = self._rows[:, None] * layout.float_stride + np.arange(2)
@@ -115,7 +161,7 @@ class PhysicsWorld:
 
     def _agent_rows(self, bodies: list[pymunk.Body]) -> np.ndarray:
         """Row of each robot (by index) in pymunk's native body order used by pymunk.batch."""
-        ids = batch.Buffer()
+        ids = NativeBuffer()
         batch.get_space_bodies(self.space, batch.BodyFields.BODY_ID, ids)
         native_ids = np.frombuffer(ids.int_buf(), dtype=np.uintp)
         self._n_records = len(native_ids)
