@@ -1,6 +1,6 @@
 """Environment throughput: agent-steps/s through the PettingZoo API, state() every step.
 
-    python benchmarks/bench_env.py [--steps 2000] [--agents 20 100 1000]
+    python benchmarks/bench_env.py [--steps 2000] [--agents 20 100 1000] [--containment-cost]
 
 One process, random actions (pre-drawn arrays turned into the action dict each step, as a
 policy's output would be), ``state()`` rendered every step, episodes reset when they end (the
@@ -9,6 +9,10 @@ reset cost is included). The world is scaled with N so that density stays that o
 physics, LIDAR (with the neighbour search), map drawing, and the rest (rewards, observations,
 metrics, dict building); the split slows the run slightly, so the headline figure comes from
 the uninstrumented pass.
+
+``--containment-cost`` instead times the env with and without the containment guarantee of
+`mapf_env.world` (the backstop after every step and the walls' backing boxes), in interleaved
+rounds in the same process, so that the machine's load affects both alike.
 """
 
 from __future__ import annotations
@@ -82,11 +86,47 @@ class _Split:
             setattr(owner, name, original)
 
 
+class _WithoutContainment:
+    """Turns off the backstop and the walls' backing boxes (for `--containment-cost` only)."""
+
+    def __enter__(self) -> _WithoutContainment:
+        self._saved = PhysicsWorld._keep_clear, PhysicsWorld._backing_boxes
+        PhysicsWorld._keep_clear = lambda self, previous: None
+        PhysicsWorld._backing_boxes = lambda self: []
+        return self
+
+    def __exit__(self, *exc) -> None:
+        PhysicsWorld._keep_clear, PhysicsWorld._backing_boxes = self._saved
+
+
+def containment_cost(agents: list[int], steps: int, rounds: int = 5) -> None:
+    """Print agent-steps/s with and without containment: best of `rounds` interleaved runs."""
+    print("| N | agent-steps/s with containment | without | cost per step |")
+    print("|---|---|---|---|")
+    for n in agents:
+        n_steps = max(50, steps * 20 // n) if n > 100 else steps
+        env = _make(n)
+        run(env, min(n_steps, 100))  # warm-up
+        best = {"with": math.inf, "without": math.inf}
+        for _ in range(rounds):
+            best["with"] = min(best["with"], run(env, n_steps))
+            with _WithoutContainment():
+                best["without"] = min(best["without"], run(env, n_steps))
+        cost = best["with"] / best["without"] - 1.0
+        print(f"| {n} | {n_steps * n / best['with']:,.0f} | "
+              f"{n_steps * n / best['without']:,.0f} | {cost:+.1%} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--agents", type=int, nargs="+", default=[20, 100, 1000])
+    parser.add_argument("--containment-cost", action="store_true",
+                        help="time the env with and without the containment guarantee")
     args = parser.parse_args()
+    if args.containment_cost:
+        containment_cost(args.agents, args.steps)
+        return
     rows = []
     for n in args.agents:
         steps = max(50, args.steps * 20 // n) if n > 100 else args.steps

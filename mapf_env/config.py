@@ -67,6 +67,14 @@ class NavigationConfig:
         "robots (measured; 2 gave 1 radius).", "ours", low=1)
     elasticity: float = _option(1.0, "Restitution of every contact (1 = elastic).",
                                 "thesis §3.1 (elastic collisions)", low=0.0, high=1.0)
+    penetration_tolerance: float = _option(
+        0.5, "Containment backstop: after every step a robot whose surface has entered a wall "
+        "or an obstacle deeper than this many agent radii is put back to that depth, its "
+        "velocity into the surface removed, so every centre stays >= (1 - this) * "
+        "agent_radius inside the walls and outside every obstacle. pymunk lets robots "
+        "crushed by a crowd go deeper (and, before overlapping wall boxes, out of the world); "
+        "ordinary contacts overlap by < 0.3 radius (measured), which this leaves untouched.",
+        "ours", low=0.0, high=1.0)
     spawn_separation: float | None = _option(
         None, "Minimum distance between any two spawn points (agents and goals together). "
         "None means 2 * agent_radius + 0.05.", "VMAS", low=0.0, low_open=True)

@@ -14,9 +14,50 @@ Physics choices (VMAS references, see `NavigationConfig`):
 - pymunk multiplies the elasticities of the two shapes in a contact, so every shape gets
   `sqrt(elasticity)` and every contact (robot–robot, robot–wall, robot–obstacle) has
   restitution `elasticity`;
-- walls are thick static boxes outside the square, so that fast robots cannot tunnel through;
+- walls are thick static boxes outside the square, so that fast robots cannot tunnel through,
+  with backing boxes one radius behind their surfaces (see below);
 - pymunk's default collision slop (0.1 world units) is far larger than a robot, so it is set
   to a small fraction of the radius.
+
+Containment guarantee. After every step, every robot's centre is at least
+``(1 - penetration_tolerance) * agent_radius`` (r/2 by default) inside the walls and at least
+that far outside every obstacle, whatever the actions and the number of robots. pymunk alone
+does not ensure this under crowd pressure, for two reasons measured with 50-200 robots all
+pushing at full force into a corner or a wall:
+
+1. *Energy gain in dense piles.* With restitution 1 (elastic, the thesis' choice) pymunk's
+   sequential-impulse solver (10 iterations) cannot satisfy a pile's stacked contacts and
+   bounces together; the pile gains energy and single robots are kicked out at 2-10 world
+   units/s (terminal speed at full force: 0.19). Such a kick carries a robot 2-12 radii into
+   a wall within one substep, and pymunk's penetration correction gives back about 15% of the
+   overlap per substep while the pile keeps pushing. Maximal penetration of the robot surface
+   into a wall over 600 steps into a corner: 0.3 radius with 10-20 robots, 0.65-10 radii with
+   50-200; with restitution 0.9 at most 0.32 radius at every N. Neither more solver iterations
+   (20-100: still 1.2-1.4 radii at 200 robots), nor faster or slower penetration correction
+   (collision_bias 1e-4 ... 0.5), nor contact persistence 1 or 10 prevents it.
+2. *A seam in the corners.* The walls are four boxes that abut in the corners, so near a
+   corner the nearest face of, say, the right wall box is its top face y = half_size, shared
+   with the top wall. A robot driven into the right wall near the corner, whose centre got
+   past the wall surface, was pushed along that seam instead of back out, slid inside the
+   wall at drive speed and left the world at its far end (50 robots, all pushing (+1, +1):
+   largest |coordinate| 4.04 after 800 steps; 200 robots: hundreds of units). Backing boxes
+   that span the whole outer extent one radius behind the wall surfaces (they overlap each
+   other in the corners, so they have no such interior face) push such a robot straight
+   back: worst penetration 7 radii instead of 1272 (50 robots into a corner, 2000 steps, 3
+   seeds; 1.5-1.9 instead of up to 613 with 200 robots). Only a robot whose centre has
+   crossed a wall surface reaches them, so no other trajectory changes (bit-identical in 120
+   ordinary episodes; tests/mapf_env/test_containment.py checks one with wall contacts).
+
+The guarantee itself comes from a backstop after every step (`PhysicsWorld._keep_clear`): a
+robot whose centre is closer to a wall or an obstacle than the clearance above is projected
+back to that clearance along the wall's normal, along the radius of a disc obstacle, or out
+through the face of a box obstacle on the side the robot came from (its previous position),
+so a deep push can never flip it through a thin obstacle; the velocity component into the
+surface is removed, and only those bodies are written back into pymunk. Where a projection
+lands in another obstacle (obstacles touching each other or a wall), the robot goes back to
+its previous position, which satisfied the guarantee, at rest. Ordinary contacts overlap by
+less than 0.3 radius (maximal random forces, 200 robots), below the default tolerance, so the
+backstop never acts on them and ordinary trajectories are unchanged.
 """
 
 from __future__ import annotations
@@ -105,6 +146,29 @@ class PhysicsWorld:
         self._attach_batch_buffers()
         self.positions = np.array(positions, dtype=np.float64)
         self.velocities = np.zeros_like(self.positions)
+        self._set_clearances()
+        self.corrections = 0
+        """Robot-steps the containment backstop has corrected since this world was built."""
+
+    def _set_clearances(self) -> None:
+        """Precompute the free-space bounds of the containment guarantee (module docstring)."""
+        cfg = self.config
+        clearance = (1.0 - cfg.penetration_tolerance) * cfg.agent_radius
+        self.clearance = clearance
+        """Distance every robot centre keeps from walls and obstacle surfaces after a step."""
+        self._wall_limit = cfg.half_size - clearance if cfg.walls else math.inf
+        discs = np.array(cfg.disc_obstacles, dtype=np.float64).reshape(-1, 3)
+        self._disc_centres = discs[:, :2]
+        self._disc_reach = discs[:, 2] + clearance
+        # (M, 1) and (K, 1) columns that broadcast against a row of n robots
+        self._disc_columns = (discs[:, :1], discs[:, 1:2],
+                              (self._disc_reach * self._disc_reach)[:, None])
+        boxes = np.array(cfg.box_obstacles, dtype=np.float64).reshape(-1, 4)
+        self._box_low = boxes[:, :2] - clearance
+        self._box_high = boxes[:, 2:] + clearance
+        self._box_columns = (self._box_low[:, :1], self._box_low[:, 1:],
+                             self._box_high[:, :1], self._box_high[:, 1:])
+        self._obstacles = bool(len(discs) or len(boxes))
 
     def __getstate__(self) -> dict:
         """Pickle support (SuperSuit copies envs with cloudpickle): drop the cffi buffers.
@@ -142,14 +206,118 @@ class PhysicsWorld:
         self._velocity_index = first + layout[batch.BodyFields.VELOCITY][0]
 
     def step(self, forces: np.ndarray) -> None:
-        """Apply `forces` (N, 2) during every substep, then refresh positions and velocities."""
+        """Apply `forces` (N, 2) during every substep, then refresh positions and velocities.
+
+        Afterwards every robot satisfies the containment guarantee (module docstring).
+        """
         self._force_records[self._rows] = forces
         dt = self.config.substep_dt
         for _ in range(self.config.substeps):
             # pymunk clears body forces after each step, so they are set before each substep.
             batch.set_space_bodies(self.space, _FORCE_FIELDS, self._write_buffer)
             self.space.step(dt)
+        previous = self.positions
         self._read_state()
+        self._keep_clear(previous)
+
+    def _keep_clear(self, previous: np.ndarray) -> None:
+        """The containment backstop: put robots that went too deep back to the clearance.
+
+        `previous` (N, 2) are the positions before the step, which satisfied the guarantee.
+        The check is a few whole-array numpy calls; the projection, per body writes into
+        pymunk included, runs only for the offending robots, which ordinary steps never have.
+        """
+        positions = self.positions
+        limit = self._wall_limit
+        if positions.max() <= limit and -positions.min() <= limit and not self._obstacles:
+            return  # the common case without obstacles: two reductions
+        bad = self._violations(positions)
+        if not bad.any():
+            return
+        rows = np.flatnonzero(bad)
+        fixed, velocity = self._project(positions[rows], self.velocities[rows], previous[rows])
+        stuck = self._violations(fixed)  # a projection landed in another obstacle or a wall
+        fixed[stuck] = previous[rows[stuck]]
+        velocity[stuck] = 0.0
+        for row, (x, y), (vx, vy) in zip(rows.tolist(), fixed.tolist(), velocity.tolist(),
+                                         strict=True):
+            body = self._bodies[row]
+            body.position = (x, y)
+            body.velocity = (vx, vy)
+        self.positions[rows] = fixed
+        self.velocities[rows] = velocity
+        self.corrections += len(rows)
+
+    def _violations(self, points: np.ndarray) -> np.ndarray:
+        """(n,) True where a centre is closer than the clearance to a wall or an obstacle.
+
+        Obstacles are tested densely, (M + K, n) arrays, as in `mapf_env.lidar`: worlds hold
+        a few obstacles, and one comparison per coordinate is cheaper than any index.
+        """
+        x, y = points[:, 0], points[:, 1]
+        bad = np.maximum(np.abs(x), np.abs(y)) > self._wall_limit
+        if len(self._disc_reach):
+            disc_x, disc_y, reach_sq = self._disc_columns
+            dx = x - disc_x  # (M, n)
+            dy = y - disc_y
+            bad |= (dx * dx + dy * dy < reach_sq).any(axis=0)
+        if len(self._box_low):
+            x_min, y_min, x_max, y_max = self._box_columns
+            bad |= ((x > x_min) & (x < x_max) & (y > y_min) & (y < y_max)).any(axis=0)
+        return bad
+
+    def _project(self, points: np.ndarray, velocity: np.ndarray, came_from: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Move offending robots (n, 2) to the clearance; remove velocity into the surface.
+
+        Obstacles first, one at a time (a world holds a few), then the walls. A disc obstacle
+        pushes out along its radius through the robot's centre, or through where the robot
+        came from when the centre went past the disc's middle; a box pushes out through the
+        nearest of the faces that the previous position lies beyond. Returns new arrays.
+        """
+        points = points.copy()
+        velocity = velocity.copy()
+        for centre, reach in zip(self._disc_centres, self._disc_reach, strict=True):
+            offset = points - centre
+            inside = np.einsum("nk,nk->n", offset, offset) < reach * reach
+            if not inside.any():
+                continue
+            out = offset[inside]
+            back = came_from[inside] - centre
+            flipped = np.einsum("nk,nk->n", out, back) <= 0.0
+            out[flipped] = back[flipped]  # never zero: the previous position was clear
+            normal = out / np.sqrt(np.einsum("nk,nk->n", out, out))[:, None]
+            # a relative 1e-9 beyond the reach, so that rounding cannot leave it inside
+            points[inside] = centre + normal * (reach * (1.0 + 1e-9))
+            inward = np.minimum(np.einsum("nk,nk->n", velocity[inside], normal), 0.0)
+            velocity[inside] -= inward[:, None] * normal
+        for low, high in zip(self._box_low, self._box_high, strict=True):
+            inside = np.all((points > low) & (points < high), axis=1)
+            if not inside.any():
+                continue
+            p, came = points[inside], came_from[inside]
+            # faces: 0 = x_min, 1 = x_max, 2 = y_min, 3 = y_max (grown by the clearance)
+            depth = np.stack([p[:, 0] - low[0], high[0] - p[:, 0],
+                              p[:, 1] - low[1], high[1] - p[:, 1]], axis=1)
+            beyond = np.stack([came[:, 0] <= low[0], came[:, 0] >= high[0],
+                               came[:, 1] <= low[1], came[:, 1] >= high[1]], axis=1)
+            beyond[~beyond.any(axis=1)] = True  # cannot happen (came from outside); be safe
+            face = np.argmin(np.where(beyond, depth, np.inf), axis=1)
+            axis = face // 2
+            target = np.where(face % 2 == 0, low[axis], high[axis])
+            sign = np.where(face % 2 == 0, -1.0, 1.0)  # the outward normal along `axis`
+            rows = np.arange(len(p))
+            p[rows, axis] = target
+            v = velocity[inside]
+            v[rows, axis] = sign * np.maximum(sign * v[rows, axis], 0.0)
+            points[inside] = p
+            velocity[inside] = v
+        limit = self._wall_limit
+        over, under = points > limit, points < -limit
+        velocity[over] = np.minimum(velocity[over], 0.0)
+        velocity[under] = np.maximum(velocity[under], 0.0)
+        np.clip(points, -limit, limit, out=points)
+        return points, velocity
 
     def _read_state(self) -> None:
         """Copy every robot's position and velocity out of pymunk, one gather each."""
@@ -169,21 +337,48 @@ class PhysicsWorld:
         return np.array([row_of_id[body.id] for body in bodies], dtype=np.intp)
 
     def _add_static_shapes(self, elasticity: float) -> None:
+        """Walls, obstacles, then the walls' backing boxes (module docstring, point 2).
+
+        The four wall boxes abut in the corners, as they always have; the four backing boxes,
+        added last, span the whole outer extent one agent radius behind the wall surfaces.
+        Only a robot whose centre has crossed a wall surface reaches a backing box, so a
+        robot in ordinary contact with a wall meets exactly the shapes, in exactly the order,
+        it met before they were added (its trajectory is bit-identical; tested).
+        """
         cfg = self.config
         static = self.space.static_body
-        shapes: list[pymunk.Shape] = []
+        boxes: list[tuple[float, float, float, float]] = []
         if cfg.walls:
             h = cfg.half_size
             t = max(h, 1.0)  # wall thickness, outside the square
-            for x0, y0, x1, y1 in ((-h - t, -h - t, h + t, -h), (-h - t, h, h + t, h + t),
-                                   (-h - t, -h, -h, h), (h, -h, h + t, h)):
-                shapes.append(pymunk.Poly(static, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]))
+            boxes += [(-h - t, -h - t, h + t, -h), (-h - t, h, h + t, h + t),
+                      (-h - t, -h, -h, h), (h, -h, h + t, h)]
+        shapes: list[pymunk.Shape] = [_box(static, box) for box in boxes]
         for x, y, r in cfg.disc_obstacles:
             shapes.append(pymunk.Circle(static, r, offset=(x, y)))
-        for x0, y0, x1, y1 in cfg.box_obstacles:
-            shapes.append(pymunk.Poly(static, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]))
+        shapes += [_box(static, box) for box in cfg.box_obstacles]
+        shapes += [_box(static, box) for box in self._backing_boxes()]
         for shape in shapes:
             shape.elasticity = elasticity
             shape.friction = 0.0
         if shapes:
             self.space.add(*shapes)
+
+    def _backing_boxes(self) -> list[tuple[float, float, float, float]]:
+        """The walls' backing boxes: the whole outer extent, one agent radius behind the walls.
+
+        They overlap each other in the corners, so none has a face inside another.
+        """
+        cfg = self.config
+        if not cfg.walls:
+            return []
+        far = cfg.half_size + max(cfg.half_size, 1.0)
+        near = cfg.half_size + cfg.agent_radius
+        return [(-far, -far, far, -near), (-far, near, far, far), (-far, -far, -near, far),
+                (near, -far, far, far)]
+
+
+def _box(body: pymunk.Body, box: tuple[float, float, float, float]) -> pymunk.Poly:
+    """An axis-aligned box (x_min, y_min, x_max, y_max) as a pymunk polygon on `body`."""
+    x0, y0, x1, y1 = box
+    return pymunk.Poly(body, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
