@@ -8,8 +8,11 @@ default, a description, the range it accepts and where the value comes from:
 - "ours": our own choice, with the reason in the description.
 
 Construction validates every field and raises `ValueError` naming the option and its allowed
-range, so a bad option never reaches the simulation. Unknown keys are rejected by
-`NavigationConfig.from_options`, which is what `mapf_env.parallel_env(**options)` calls.
+range, so a bad option never reaches the simulation. A numpy scalar counts as the Python
+scalar it holds (``np.int64(20)`` is the int 20, ``np.float32(0.5)`` a float, ``np.bool_`` a
+bool) and is stored as that; a bool is never an int, nor a float an int. Unknown keys are
+rejected by `NavigationConfig.from_options`, which is what `mapf_env.parallel_env(**options)`
+calls.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 Disc = tuple[float, float, float]
 Box = tuple[float, float, float, float]
@@ -122,7 +127,11 @@ class NavigationConfig:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            _check_type(f, getattr(self, f.name))
+            value = getattr(self, f.name)
+            if isinstance(value, np.generic):  # np.int64(20) means 20, np.float32(...) a float
+                value = value.item()
+                object.__setattr__(self, f.name, value)
+            _check_type(f, value)
             _check_range(f, getattr(self, f.name))
         object.__setattr__(self, "disc_obstacles", _as_shapes(self.disc_obstacles, 3,
                                                               "disc_obstacles"))

@@ -15,7 +15,7 @@ from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
-from mapf_env.spawn import packing_capacity, spawn_points
+from mapf_env.spawn import clear_of_obstacles, packing_capacity, spawn_points
 from mapf_env.world import PhysicsWorld
 
 AgentID = str
@@ -37,8 +37,12 @@ class NavigationEnv(ParallelEnv):
 
     ## Action space (per agent)
     ``Box(-1, 1, (2,), float32)``: the force (Fx, Fy) in world axes, multiplied by
-    ``force_multiplier``. Finite values outside [-1, 1] are clipped; NaN/inf, a wrong shape, a
-    missing or an unknown agent raise ``ValueError`` and leave the env unchanged.
+    ``force_multiplier``. An action is 2 finite real numbers: a float, integer (or bool) array
+    or sequence of shape (2,); values outside [-1, 1] are clipped. NaN/inf, a wrong shape, a
+    non-real dtype (strings, complex, objects such as None), a missing or an unknown
+    agent raise ``ValueError`` naming the (first) offending agent and what was wrong, and
+    leave the env unchanged. In the AEC view (``mapf_env.env``) each action is checked when
+    it is given, so a rejected action leaves the same agent to act.
 
     ## Observation space (per agent)
     ``Box(float32, (2 + n_lidar_rays [+ 2],))``:
@@ -159,7 +163,13 @@ class NavigationEnv(ParallelEnv):
 
         ``options`` may give a scripted layout: ``{"agent_positions": (N, 2), "goal_positions":
         (N, 2)}`` in world units; otherwise starts and goals are sampled from ``np_random``.
-        Other option keys are ignored.
+        Other option keys are ignored. Scripted positions must be finite real numbers inside
+        the square ``[-b, b]^2``, with ``b = half_size - agent_radius - collision_margin``
+        with walls (where random spawns go) and ``b = half_size`` without; at least
+        ``agent_radius + collision_margin`` from every obstacle's surface, as random spawns;
+        and starts at least ``2 * agent_radius`` apart (robots must not overlap; goals may).
+        Otherwise ``ValueError`` names the option, the agent and the rule, and the env is
+        left as it was.
         """
         scripted = self._scripted_layout(options)
         if seed is not None or self._world is None:
@@ -313,20 +323,42 @@ class NavigationEnv(ParallelEnv):
             raise ValueError(f"actions: missing agents {missing[:5]}{'...' * (len(missing) > 5)}"
                              f", unknown agents {unknown[:5]}; expected one (2,) action for "
                              f"each of {len(self.agents)} agents")
+        values = [actions[a] for a in self.possible_agents]
         try:
-            stacked = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"actions must each be 2 numbers (Fx, Fy): {error}") from error
-        if stacked.shape != (self.config.n_agents, 2):
-            raise ValueError(f"each action must have shape (2,); stacked actions have shape "
-                             f"{stacked.shape}, expected ({self.config.n_agents}, 2)")
-        if not np.isfinite(stacked).all():
-            bad = [self.possible_agents[i] for i in np.flatnonzero(~np.isfinite(stacked).all(1))]
-            raise ValueError(f"actions must be finite; NaN or inf for {bad[:5]}")
+            stacked = np.array(values)
+        except (TypeError, ValueError):  # ragged or otherwise not an array of numbers
+            stacked = None
+        # One vectorized check on the (N, 2) array; only on failure is each action looked at,
+        # to name the first offending agent.
+        if (stacked is None or stacked.dtype.kind not in _REAL_KINDS
+                or stacked.shape != (self.config.n_agents, 2) or not np.isfinite(stacked).all()):
+            raise self._action_error(values)
+        stacked = stacked.astype(np.float64, copy=False)  # np.array made it: never the caller's
         np.maximum(stacked, -1.0, out=stacked)  # clip in place (np.clip's wrapper is slower)
         np.minimum(stacked, 1.0, out=stacked)
         stacked *= self.config.force_multiplier
         return stacked
+
+    def check_action(self, agent: AgentID, action: Any) -> None:
+        """Raise ``ValueError`` naming `agent` unless `action` is a valid action for it.
+
+        The check ``step`` applies to every action (see the class docstring), for one agent;
+        the AEC view calls it before it buffers an agent's action.
+        """
+        self._check_agent(agent)
+        problem = _action_problem(action)
+        if problem is not None:
+            raise ValueError(f"action of {agent} {_ACTION_RULE}; {problem}")
+
+    def _action_error(self, values: list[Any]) -> ValueError:
+        """The error for a batch of actions that failed the vectorized check (slow path)."""
+        bad = [(agent, problem) for agent, value in zip(self.possible_agents, values, strict=True)
+               if (problem := _action_problem(value)) is not None]
+        if not bad:  # cannot happen: the batch failed, so some action did; stay truthful
+            return ValueError(f"actions must each be 2 finite real numbers; {_ACTION_RULE}")
+        agent, problem = bad[0]
+        others = f" (and {len(bad) - 1} more agents)" if len(bad) > 1 else ""
+        return ValueError(f"action of {agent} {_ACTION_RULE}; {problem}{others}")
 
     def _scripted_layout(self, options: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
         """Start and goal positions given in ``reset(options=...)``, validated, or None."""
@@ -337,18 +369,59 @@ class NavigationEnv(ParallelEnv):
         if len(given) == 1:
             raise ValueError(f"reset options give {given[0]} without "
                              f"{(set(keys) - set(given)).pop()}; a scripted layout needs both")
-        layout = []
-        h = self.config.spawn_half_size
-        for key in ("agent_positions", "goal_positions"):
-            value = np.array(options[key], dtype=np.float64)
-            if value.shape != (self.config.n_agents, 2) or not np.isfinite(value).all():
-                raise ValueError(f"reset option {key} must be finite with shape "
-                                 f"({self.config.n_agents}, 2), got shape {value.shape}")
-            if self.config.walls and np.abs(value).max() > h:
-                raise ValueError(f"reset option {key} must lie in [-{h:g}, {h:g}]^2 (inside "
-                                 "the walls, clear by agent_radius + collision_margin)")
-            layout.append(value)
-        return layout[0], layout[1]
+        starts, goals = (self._scripted_positions(key, options[key]) for key in keys)
+        radius = self.config.agent_radius
+        i, j = self_pairs(starts, 2.0 * radius)  # starts closer than 2 r overlap
+        if len(i):
+            first = int(np.argmin(np.minimum(i, j) * len(starts) + np.maximum(i, j)))
+            a, b = sorted((int(i[first]), int(j[first])))
+            gap = float(np.hypot(*(starts[a] - starts[b])))
+            raise ValueError(f"reset option agent_positions: agent_{a} and agent_{b} start "
+                             f"{gap:.6g} apart, closer than 2 * agent_radius = {2 * radius:g}: "
+                             "robots must not overlap")
+        return starts, goals
+
+    def _scripted_positions(self, key: str, value: Any) -> np.ndarray:
+        """One (N, 2) array of scripted positions, validated (see `reset`), as float64."""
+        cfg = self.config
+        n = cfg.n_agents
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError) as error:  # e.g. ragged rows
+            raise ValueError(f"reset option {key} must be a ({n}, 2) array of numbers; numpy "
+                             f"cannot make an array of it (rows of different lengths?)"
+                             ) from error
+        if array.dtype.kind not in _REAL_KINDS:
+            raise ValueError(f"reset option {key} must be a ({n}, 2) array of real numbers, "
+                             f"got dtype {array.dtype}")
+        if array.shape != (n, 2):
+            raise ValueError(f"reset option {key} must have shape ({n}, 2), got shape "
+                             f"{array.shape}")
+        array = array.astype(np.float64)  # a copy, never the caller's array
+        # One vectorized test per rule; the offending row is looked up only on failure.
+        finite = np.isfinite(array).all(axis=1)
+        if not finite.all():
+            row = int(np.argmin(finite))
+            raise ValueError(f"reset option {key} must be finite; row {row} (agent_{row}) is "
+                             f"{array[row].tolist()}")
+        bound = cfg.spawn_half_size if cfg.walls else cfg.half_size
+        inside = np.abs(array).max(axis=1) <= bound
+        if not inside.all():
+            row = int(np.argmin(inside))
+            where = ("inside the walls, clear of them by agent_radius + collision_margin"
+                     if cfg.walls else "the world square; without walls scripted positions "
+                     "are bounded by it so that distances and rewards stay finite")
+            raise ValueError(f"reset option {key}: row {row} (agent_{row}) is "
+                             f"{array[row].tolist()}, outside [-{bound:g}, {bound:g}]^2 "
+                             f"({where})")
+        clearance = cfg.agent_radius + cfg.collision_margin
+        clear = clear_of_obstacles(array, clearance, self._discs, self._boxes)
+        if not clear.all():
+            row = int(np.argmin(clear))
+            raise ValueError(f"reset option {key}: row {row} (agent_{row}) at "
+                             f"{array[row].tolist()} is inside an obstacle or closer than "
+                             f"agent_radius + collision_margin = {clearance:g} to one")
+        return array
 
     def _check_agent(self, agent: AgentID) -> None:
         if agent not in self._index:
@@ -358,6 +431,35 @@ class NavigationEnv(ParallelEnv):
     def _require_reset(self, what: str) -> None:
         if self._world is None:
             raise RuntimeError(f"call reset() before {what}()")
+
+
+_REAL_KINDS = "biuf"
+"""numpy dtype kinds accepted as actions and positions: bool, (unsigned) integers and floats,
+which gymnasium's Box(float32) also contains; not complex, strings or objects. (A bool array
+stacked with float actions becomes floats, so rejecting bools would need a per-agent look.)"""
+_ACTION_RULE = "must be 2 finite real numbers (Fx, Fy), clipped to [-1, 1]"
+
+
+def _action_problem(action: Any) -> str | None:
+    """What is wrong with one agent's action, as "got ..." text; None when it is valid."""
+    if action is None:
+        return "got None"
+    try:
+        array = np.asarray(action)
+    except (TypeError, ValueError):
+        return f"got {_short_repr(action)}, which is not an array of numbers"
+    if array.dtype.kind not in _REAL_KINDS:
+        return f"got dtype {array.dtype} ({_short_repr(action)})"
+    if array.shape != (2,):
+        return f"got shape {array.shape}"
+    if not np.isfinite(array).all():
+        return f"got {array.tolist()} (NaN or inf)"
+    return None
+
+
+def _short_repr(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:

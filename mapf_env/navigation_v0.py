@@ -1,21 +1,45 @@
 """PettingZoo entry points of the navigation task, version 0.
 
-``parallel_env(**options)`` is the native ParallelEnv; ``env(**options)`` is its AEC view
-through PettingZoo's ``parallel_to_aec`` conversion (order enforcing included). ``raw_env``
-is the class itself. Options are the fields of ``mapf_env.config.NavigationConfig`` plus
-``render_mode``.
+``parallel_env(**options)`` is the native ParallelEnv; ``env(**options)`` is its AEC view:
+PettingZoo's ``parallel_to_aec`` conversion (order enforcing included) with each action
+validated before it is buffered (`NavigationAECEnv`). ``raw_env`` is the class itself.
+Options are the fields of ``mapf_env.config.NavigationConfig`` plus ``render_mode``.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from pettingzoo import AECEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from mapf_env.navigation import NavigationEnv
 
 raw_env = NavigationEnv
+
+
+class NavigationAECEnv(parallel_to_aec_wrapper):
+    """The AEC view of `NavigationEnv`: agents act in turn, then one parallel step.
+
+    PettingZoo's ``parallel_to_aec_wrapper`` buffers each agent's action and calls the
+    parallel ``step`` when the last agent has acted. If that raises (say an earlier agent's
+    action was NaN), the bad action stays buffered, so every later ``step`` raises again until
+    ``reset()``. Here each action is validated before it is buffered
+    (`NavigationEnv.check_action`, the same rules as the parallel ``step``): a rejected action
+    raises ``ValueError`` naming the agent and changes nothing, so the same agent is still to
+    act and the episode goes on with a valid action. A valid action is buffered as a float64
+    copy, so changing the caller's array afterwards cannot invalidate it.
+    """
+
+    def step(self, action: Any) -> None:
+        """Validate the selected agent's action, then buffer it (and step at the last agent)."""
+        agent = self.agent_selection
+        if not (self.terminations[agent] or self.truncations[agent]):  # dead agents: None
+            self.env.check_action(agent, action)
+            action = np.array(action, dtype=np.float64)
+        super().step(action)
 
 
 def parallel_env(**options: Any) -> NavigationEnv:
@@ -25,4 +49,4 @@ def parallel_env(**options: Any) -> NavigationEnv:
 
 def env(**options: Any) -> AECEnv:
     """The navigation env as a PettingZoo AEC env (agents act in turn, then one step)."""
-    return parallel_to_aec(NavigationEnv(**options))
+    return OrderEnforcingWrapper(NavigationAECEnv(NavigationEnv(**options)))

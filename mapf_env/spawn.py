@@ -59,7 +59,7 @@ def spawn_points(rng: np.random.Generator, n_points: int, half_extent: float,
         if missing == 0:
             break
         candidates = rng.uniform(-half_extent, half_extent, size=(missing * oversample, 2))
-        keep = _clear_of_obstacles(candidates, clearance, disc_obstacles, box_obstacles)
+        keep = clear_of_obstacles(candidates, clearance, disc_obstacles, box_obstacles)
         near_accepted, _ = radius_pairs(candidates, accepted, min_separation)
         keep[near_accepted] = False
         candidates = candidates[keep]
@@ -76,8 +76,8 @@ def spawn_points(rng: np.random.Generator, n_points: int, half_extent: float,
     return accepted
 
 
-def _clear_of_obstacles(points: np.ndarray, clearance: float, disc_obstacles: np.ndarray,
-                        box_obstacles: np.ndarray) -> np.ndarray:
+def clear_of_obstacles(points: np.ndarray, clearance: float, disc_obstacles: np.ndarray,
+                       box_obstacles: np.ndarray) -> np.ndarray:
     """True where a point is at least `clearance` from every obstacle's surface."""
     keep = np.ones(len(points), dtype=bool)
     if len(disc_obstacles):
