@@ -99,22 +99,34 @@ class _WithoutContainment:
         PhysicsWorld._keep_clear, PhysicsWorld._backing_boxes = self._saved
 
 
-def containment_cost(agents: list[int], steps: int, rounds: int = 5) -> None:
-    """Print agent-steps/s with and without containment: best of `rounds` interleaved runs."""
-    print("| N | agent-steps/s with containment | without | cost per step |")
+def containment_cost(agents: list[int], steps: int, rounds: int = 7) -> None:
+    """Print the env's speed with and without containment (best of `rounds` each) and its cost.
+
+    Rounds alternate which variant goes first; the cost is the median over rounds of the
+    paired time ratio, which a machine whose speed drifts between rounds disturbs less than a
+    ratio of bests. (Timing `PhysicsWorld._keep_clear` alone would mislead: as the first to
+    read the positions pymunk has just written, it takes over a cache-miss cost that the
+    neighbour search paid before.)
+    """
+    print("| N | agent-steps/s with containment | without | cost (median of paired rounds) |")
     print("|---|---|---|---|")
     for n in agents:
         n_steps = max(50, steps * 20 // n) if n > 100 else steps
         env = _make(n)
         run(env, min(n_steps, 100))  # warm-up
-        best = {"with": math.inf, "without": math.inf}
-        for _ in range(rounds):
-            best["with"] = min(best["with"], run(env, n_steps))
-            with _WithoutContainment():
-                best["without"] = min(best["without"], run(env, n_steps))
-        cost = best["with"] / best["without"] - 1.0
-        print(f"| {n} | {n_steps * n / best['with']:,.0f} | "
-              f"{n_steps * n / best['without']:,.0f} | {cost:+.1%} |")
+        times: dict[str, list[float]] = {"with": [], "without": []}
+        for round_index in range(rounds):
+            for variant in (("with", "without") if round_index % 2 == 0
+                            else ("without", "with")):
+                if variant == "with":
+                    times["with"].append(run(env, n_steps))
+                else:
+                    with _WithoutContainment():
+                        times["without"].append(run(env, n_steps))
+        ratios = sorted(w / wo for w, wo in zip(times["with"], times["without"], strict=True))
+        print(f"| {n} | {n_steps * n / min(times['with']):,.0f} | "
+              f"{n_steps * n / min(times['without']):,.0f} | "
+              f"{ratios[len(ratios) // 2] - 1.0:+.1%} |")
 
 
 def main() -> None:

@@ -354,8 +354,9 @@ class NavigationEnv(ParallelEnv):
         """The error for a batch of actions that failed the vectorized check (slow path)."""
         bad = [(agent, problem) for agent, value in zip(self.possible_agents, values, strict=True)
                if (problem := _action_problem(value)) is not None]
-        if not bad:  # cannot happen: the batch failed, so some action did; stay truthful
-            return ValueError(f"actions must each be 2 finite real numbers; {_ACTION_RULE}")
+        if not bad:  # not expected: the batch failed, so some action should; stay truthful
+            return ValueError(f"actions {_ACTION_RULE}; together they do not stack into a "
+                              f"finite ({self.config.n_agents}, 2) array of numbers")
         agent, problem = bad[0]
         others = f" (and {len(bad) - 1} more agents)" if len(bad) > 1 else ""
         return ValueError(f"action of {agent} {_ACTION_RULE}; {problem}{others}")

@@ -30,11 +30,13 @@ pushing at full force into a corner or a wall:
    bounces together; the pile gains energy and single robots are kicked out at 2-10 world
    units/s (terminal speed at full force: 0.19). Such a kick carries a robot 2-12 radii into
    a wall within one substep, and pymunk's penetration correction gives back about 15% of the
-   overlap per substep while the pile keeps pushing. Maximal penetration of the robot surface
-   into a wall over 600 steps into a corner: 0.3 radius with 10-20 robots, 0.65-10 radii with
-   50-200; with restitution 0.9 at most 0.32 radius at every N. Neither more solver iterations
-   (20-100: still 1.2-1.4 radii at 200 robots), nor faster or slower penetration correction
-   (collision_bias 1e-4 ... 0.5), nor contact persistence 1 or 10 prevents it.
+   overlap per substep while the pile keeps pushing. Worst penetration of a robot's surface
+   into a wall over 600 steps into a corner (pymunk alone, 2 seeds): 0.26-0.32 radius with
+   10-20 robots, 0.9-1.9 radii with 50-200. Restitution 0.9 would keep it below 0.32 radius
+   at every N (the pile stays below 0.45 units/s), but the thesis asks for elastic contacts.
+   40 solver iterations still give 0.6-1.4 radii at 50-200 robots; faster or slower
+   penetration correction (collision_bias 1e-4 ... 0.5: 1.2-2.3 radii with 200 robots) and
+   contact persistence 1 or 10 (1.1-1.9) do not help either.
 2. *A seam in the corners.* The walls are four boxes that abut in the corners, so near a
    corner the nearest face of, say, the right wall box is its top face y = half_size, shared
    with the top wall. A robot driven into the right wall near the corner, whose centre got
@@ -84,8 +86,8 @@ class NativeBuffer(batch.Buffer):
     pymunk 7.4's Buffer allocates two C arrays (``pmFloatArrayNew`` / ``pmIntArrayNew``, the
     float records and the body ids) and never frees them, nor the internal storage that
     ``set_float_buf`` / ``set_int_buf`` replace with external memory. A world allocates three
-    buffers, so every ``reset()`` leaked about 0.5 KB plus 12 bytes per robot per record
-    field ever read (measured: 537 B per reset at 2 robots, 3.1 KB per reset-and-step at 50).
+    buffers, so every ``reset()`` leaked about 0.5 KB plus the records read into them, some
+    50 B per robot (measured: 537 B per reset at 2 robots, 3.1 KB per reset and step at 50).
     This subclass registers a finalizer that frees both arrays with pymunk's own
     ``pmFloatArrayFree`` / ``pmIntArrayFree``; where a buffer was bound to external memory
     (numpy), the finalizer first puts back the native storage it replaced, so that only memory
