@@ -77,8 +77,9 @@ class NavigationConfig:
         "or an obstacle deeper than this many agent radii is put back to that depth, its "
         "velocity into the surface removed, so every centre stays >= (1 - this) * "
         "agent_radius inside the walls and outside every obstacle. pymunk lets robots "
-        "crushed by a crowd go deeper (and, before overlapping wall boxes, out of the world); "
-        "ordinary contacts overlap by < 0.3 radius (measured), which this leaves untouched.",
+        "crushed by a crowd go deeper, out of the world or through thin obstacles (a robot "
+        "pushed through an obstacle within a step is put back on its side too); ordinary "
+        "contacts overlap by < 0.3 radius (measured), which this leaves untouched.",
         "ours", low=0.0, high=1.0)
     spawn_separation: float | None = _option(
         None, "Minimum distance between any two spawn points (agents and goals together). "

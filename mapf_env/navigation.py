@@ -66,10 +66,11 @@ class NavigationEnv(ParallelEnv):
     After every step (and after ``reset``) every robot's centre is at least
     ``(1 - penetration_tolerance) * agent_radius`` (r/2 by default) inside the walls and at
     least that far outside every obstacle, whatever the actions and the number of robots (up
-    to rounding, about 1e-16 world units). pymunk's contacts alone let a robot that a crowd
-    crushes into a wall go through it; a backstop puts such robots back, and never touches
-    ordinary contacts (see ``mapf_env.world``). So every observation lies in
-    ``observation_space``.
+    to rounding, about 1e-16 world units), and no robot is ever pushed through an obstacle
+    within a step. pymunk's contacts alone let a robot that a crowd crushes into a wall or a
+    thin obstacle go through it; a backstop puts such robots back on the side they came from,
+    and never touches ordinary contacts (see ``mapf_env.world``). So every observation lies
+    in ``observation_space``.
 
     ## Rewards (per agent, weights in the config; thesis Table 3.1)
     ``progress_weight * (d(t-1) - d(t))`` (d = distance to goal) ``+ collision_reward`` per step

@@ -50,16 +50,21 @@ pushing at full force into a corner or a wall:
    crossed a wall surface reaches them, so no other trajectory changes (bit-identical in 120
    ordinary episodes; tests/mapf_env/test_containment.py checks one with wall contacts).
 
-The guarantee itself comes from a backstop after every step (`PhysicsWorld._keep_clear`): a
-robot whose centre is closer to a wall or an obstacle than the clearance above is projected
-back to that clearance along the wall's normal, along the radius of a disc obstacle, or out
-through the face of a box obstacle on the side the robot came from (its previous position),
-so a deep push can never flip it through a thin obstacle; the velocity component into the
-surface is removed, and only those bodies are written back into pymunk. Where a projection
-lands in another obstacle (obstacles touching each other or a wall), the robot goes back to
-its previous position, which satisfied the guarantee, at rest. Ordinary contacts overlap by
-less than 0.3 radius (maximal random forces, 200 robots), below the default tolerance, so the
-backstop never acts on them and ordinary trajectories are unchanged.
+The guarantee itself comes from a backstop after every step (`PhysicsWorld._keep_clear`). A
+robot offends when its centre ends closer than the clearance to a wall or an obstacle, or when
+the straight path from its previous centre to its new one passes through an obstacle (a crowd
+pushed it right through a thin box or a small disc within one step: 34 of 100 robots crossed
+a 0.001-wide barrier at 5 times full force before this test). An offending robot is projected
+back to the clearance along the wall's normal, along a disc's radius, or out through the face
+of a box that its path entered, i.e. always on the side it came from; the velocity component
+into the surface is removed, and only those bodies are written back into pymunk. Where a
+projection lands in another obstacle (obstacles touching each other or a wall), the robot goes
+back to its previous position, which satisfied the guarantee, at rest. Ordinary contacts
+overlap by less than 0.3 radius (maximal random forces, 200 robots), below the default
+tolerance, and an ordinary path never crosses an obstacle, so the backstop never acts on them
+and ordinary trajectories are unchanged. Its cost: two reductions per step without obstacles
+(about 2 us); with obstacles a dense (M + K, N) test, and a segment test for the robots that
+moved at least twice the clearance (about 20 us at N = 20 with 4 obstacles).
 """
 
 from __future__ import annotations
@@ -171,6 +176,14 @@ class PhysicsWorld:
         self._box_columns = (self._box_low[:, :1], self._box_low[:, 1:],
                              self._box_high[:, :1], self._box_high[:, 1:])
         self._obstacles = bool(len(discs) or len(boxes))
+        # every obstacle's own bounding box, as (M + K, 1) columns x_min, y_min, x_max, y_max
+        bounds = np.concatenate([np.concatenate([discs[:, :2] - discs[:, 2:],
+                                                 discs[:, :2] + discs[:, 2:]], axis=1),
+                                 boxes])
+        self._obstacle_bounds = tuple(bounds[:, k:k + 1] for k in range(4))
+        # Only a robot that moved at least 2 * clearance can cross an obstacle's interior and
+        # end clear of it on both sides (the tiny floor keeps "moved at all" when it is 0).
+        self._min_crossing_sq = max((2.0 * clearance) ** 2, np.finfo(np.float64).tiny)
 
     def __getstate__(self) -> dict:
         """Pickle support (SuperSuit copies envs with cloudpickle): drop the cffi buffers.
@@ -226,19 +239,33 @@ class PhysicsWorld:
         """The containment backstop: put robots that went too deep back to the clearance.
 
         `previous` (N, 2) are the positions before the step, which satisfied the guarantee.
-        The check is a few whole-array numpy calls; the projection, per body writes into
-        pymunk included, runs only for the offending robots, which ordinary steps never have.
+        A robot offends when its centre ends closer than the clearance to a wall or an
+        obstacle, or when the straight segment from its previous centre to its new one passes
+        through an obstacle (it was pushed through a thin one within the step). Only a robot
+        that moved at least twice the clearance can do the latter, so the segment test runs
+        for those alone. The checks are a few whole-array numpy calls; the projection, per
+        body writes into pymunk included, runs only for offending robots, which ordinary
+        steps never have.
         """
         positions = self.positions
         limit = self._wall_limit
         if positions.max() <= limit and -positions.min() <= limit and not self._obstacles:
             return  # the common case without obstacles: two reductions
         bad = self._violations(positions)
+        if self._obstacles:
+            moved = positions - previous
+            far = (moved[:, 0] * moved[:, 0] + moved[:, 1] * moved[:, 1]
+                   >= self._min_crossing_sq) & ~bad
+            if far.any():
+                rows = np.flatnonzero(far)
+                bad[rows[self._crossings(previous[rows], positions[rows])]] = True
         if not bad.any():
             return
         rows = np.flatnonzero(bad)
         fixed, velocity = self._project(positions[rows], self.velocities[rows], previous[rows])
         stuck = self._violations(fixed)  # a projection landed in another obstacle or a wall
+        if self._obstacles:
+            stuck |= self._crossings(previous[rows], fixed)
         fixed[stuck] = previous[rows[stuck]]
         velocity[stuck] = 0.0
         for row, (x, y), (vx, vy) in zip(rows.tolist(), fixed.tolist(), velocity.tolist(),
@@ -268,52 +295,90 @@ class PhysicsWorld:
             bad |= ((x > x_min) & (x < x_max) & (y > y_min) & (y < y_max)).any(axis=0)
         return bad
 
+    def _crossings(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """(n,) True where the segment start -> end passes through an obstacle's interior.
+
+        The obstacles themselves, not grown by the clearance: a robot grazing an obstacle in
+        an ordinary step keeps its centre about a radius from it, so only a robot pushed
+        through one is caught. Discs: the point of the segment nearest the centre; boxes: the
+        slab method, as the LIDAR casts rays.
+        """
+        hit = np.zeros(len(start), dtype=bool)
+        # first the segments' bounding boxes against the obstacles': usually none overlap
+        low, high = np.minimum(start, end), np.maximum(start, end)
+        x_min, y_min, x_max, y_max = self._obstacle_bounds
+        if not ((low[:, 0] < x_max) & (high[:, 0] > x_min)
+                & (low[:, 1] < y_max) & (high[:, 1] > y_min)).any():
+            return hit
+        step = end - start
+        if len(self._disc_reach):
+            offset = self._disc_centres[:, None, :] - start  # (M, n, 2)
+            length_sq = np.maximum(np.einsum("nk,nk->n", step, step), 1e-300)
+            t = np.clip(np.einsum("mnk,nk->mn", offset, step) / length_sq, 0.0, 1.0)
+            nearest = offset - t[:, :, None] * step  # centre minus the nearest point
+            radius = self._disc_reach - self.clearance
+            hit |= (np.einsum("mnk,mnk->mn", nearest, nearest) < (radius * radius)[:, None]
+                    ).any(axis=0)
+        if len(self._box_low):
+            t_enter, t_exit, _ = _slabs(start, step, self._box_low + self.clearance,
+                                        self._box_high - self.clearance)
+            hit |= ((t_enter < t_exit) & (t_enter < 1.0) & (t_exit > 0.0)).any(axis=0)
+        return hit
+
     def _project(self, points: np.ndarray, velocity: np.ndarray, came_from: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Move offending robots (n, 2) to the clearance; remove velocity into the surface.
 
-        Obstacles first, one at a time (a world holds a few), then the walls. A disc obstacle
-        pushes out along its radius through the robot's centre, or through where the robot
-        came from when the centre went past the disc's middle; a box pushes out through the
-        nearest of the faces that the previous position lies beyond. Returns new arrays.
+        Obstacles first, one at a time (a world holds a few), then the walls. A robot whose
+        centre ended within the clearance of a disc goes out along the disc's radius through
+        its centre, if that is on the side it came from; otherwise (past the disc's middle, or
+        pushed right through) out through the point where its path from `came_from` entered
+        the grown disc. A box sends it out through the face of the grown box that its path
+        from `came_from` entered, so a deep push never flips it through a thin box. Returns
+        new arrays.
         """
         points = points.copy()
         velocity = velocity.copy()
         for centre, reach in zip(self._disc_centres, self._disc_reach, strict=True):
             offset = points - centre
             inside = np.einsum("nk,nk->n", offset, offset) < reach * reach
-            if not inside.any():
+            radius = reach - self.clearance
+            back = came_from - centre
+            step = points - came_from
+            length_sq = np.maximum(np.einsum("nk,nk->n", step, step), 1e-300)
+            t = np.clip(-np.einsum("nk,nk->n", back, step) / length_sq, 0.0, 1.0)
+            nearest = back + t[:, None] * step
+            crossed = np.einsum("nk,nk->n", nearest, nearest) < radius * radius
+            hit = inside | crossed
+            if not hit.any():
                 continue
-            out = offset[inside]
-            back = came_from[inside] - centre
-            flipped = np.einsum("nk,nk->n", out, back) <= 0.0
-            out[flipped] = back[flipped]  # never zero: the previous position was clear
+            out = offset[hit]
+            entry = _circle_entry(back[hit], step[hit], reach)  # where the path came in
+            # ended clear of it (pushed right through) or past its middle: the entry point
+            use_entry = ~inside[hit] | (np.einsum("nk,nk->n", out, back[hit]) <= 0.0)
+            out[use_entry] = entry[use_entry]  # never zero: the path starts outside
             normal = out / np.sqrt(np.einsum("nk,nk->n", out, out))[:, None]
             # a relative 1e-9 beyond the reach, so that rounding cannot leave it inside
-            points[inside] = centre + normal * (reach * (1.0 + 1e-9))
-            inward = np.minimum(np.einsum("nk,nk->n", velocity[inside], normal), 0.0)
-            velocity[inside] -= inward[:, None] * normal
+            points[hit] = centre + normal * (reach * (1.0 + 1e-9))
+            inward = np.minimum(np.einsum("nk,nk->n", velocity[hit], normal), 0.0)
+            velocity[hit] -= inward[:, None] * normal
         for low, high in zip(self._box_low, self._box_high, strict=True):
+            step = points - came_from
+            t_enter, t_exit, axis = _slabs(came_from, step, low[None], high[None])
+            t_enter, t_exit, axis = t_enter[0], t_exit[0], axis[0]
             inside = np.all((points > low) & (points < high), axis=1)
-            if not inside.any():
+            t_in, t_out, _ = _slabs(came_from, step, low[None] + self.clearance,
+                                    high[None] - self.clearance)
+            crossed = (t_in[0] < t_out[0]) & (t_in[0] < 1.0) & (t_out[0] > 0.0)
+            hit = inside | crossed
+            if not hit.any():
                 continue
-            p, came = points[inside], came_from[inside]
-            # faces: 0 = x_min, 1 = x_max, 2 = y_min, 3 = y_max (grown by the clearance)
-            depth = np.stack([p[:, 0] - low[0], high[0] - p[:, 0],
-                              p[:, 1] - low[1], high[1] - p[:, 1]], axis=1)
-            beyond = np.stack([came[:, 0] <= low[0], came[:, 0] >= high[0],
-                               came[:, 1] <= low[1], came[:, 1] >= high[1]], axis=1)
-            beyond[~beyond.any(axis=1)] = True  # cannot happen (came from outside); be safe
-            face = np.argmin(np.where(beyond, depth, np.inf), axis=1)
-            axis = face // 2
-            target = np.where(face % 2 == 0, low[axis], high[axis])
-            sign = np.where(face % 2 == 0, -1.0, 1.0)  # the outward normal along `axis`
-            rows = np.arange(len(p))
-            p[rows, axis] = target
-            v = velocity[inside]
-            v[rows, axis] = sign * np.maximum(sign * v[rows, axis], 0.0)
-            points[inside] = p
-            velocity[inside] = v
+            rows = np.flatnonzero(hit)
+            axis = axis[rows]
+            into = step[rows, axis] > 0.0  # entered through the low face of that axis
+            points[rows, axis] = np.where(into, low[axis], high[axis])
+            v = velocity[rows, axis]
+            velocity[rows, axis] = np.where(into, np.minimum(v, 0.0), np.maximum(v, 0.0))
         limit = self._wall_limit
         over, under = points > limit, points < -limit
         velocity[over] = np.minimum(velocity[over], 0.0)
@@ -384,3 +449,36 @@ def _box(body: pymunk.Body, box: tuple[float, float, float, float]) -> pymunk.Po
     """An axis-aligned box (x_min, y_min, x_max, y_max) as a pymunk polygon on `body`."""
     x0, y0, x1, y1 = box
     return pymunk.Poly(body, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+
+
+_HUGE = 1e200
+"""Stand-in for 1/0 along a segment parallel to an axis (see `mapf_env.lidar`)."""
+
+
+def _slabs(start: np.ndarray, step: np.ndarray, low: np.ndarray, high: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slab method for the segments start + t * step (n, 2) against the boxes (K, 2) corners.
+
+    Returns (K, n) arrays: t_enter and t_exit, the parameters at which each segment's line
+    enters and leaves each (open) box, and the axis (0 = x, 1 = y) through whose face it
+    enters. A segment meets a box's interior where t_enter < t_exit, t_enter < 1 and
+    t_exit > 0. A zero step component uses the reciprocal _HUGE, as the LIDAR does.
+    """
+    inverse = 1.0 / np.where(step == 0.0, 1.0 / _HUGE, step)  # (n, 2)
+    to_low = (low[:, None, :] - start) * inverse  # (K, n, 2)
+    to_high = (high[:, None, :] - start) * inverse
+    near = np.minimum(to_low, to_high)
+    far = np.maximum(to_low, to_high)
+    axis = np.argmax(near, axis=2)
+    return near.max(axis=2), far.min(axis=2), axis
+
+
+def _circle_entry(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
+    """Where the segments start + t * step (n, 2), relative to a circle's centre and starting
+    outside it, first reach its radius; the nearest point to the centre where they miss."""
+    a = np.maximum(np.einsum("nk,nk->n", step, step), 1e-300)
+    half_b = np.einsum("nk,nk->n", start, step)
+    c = np.einsum("nk,nk->n", start, start) - radius * radius
+    root = np.sqrt(np.maximum(half_b * half_b - a * c, 0.0))
+    t = np.clip((-half_b - root) / a, 0.0, 1.0)
+    return start + t[:, None] * step

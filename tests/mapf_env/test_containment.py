@@ -228,3 +228,34 @@ def test_backing_boxes_leave_ordinary_wall_contacts_bit_identical(monkeypatch) -
     monkeypatch.setattr(PhysicsWorld, "_backing_boxes", lambda self: [])
     without, _, _ = _episode(n=20, policy="pm1", seed=2)
     assert np.array_equal(with_backing, without)
+
+
+def test_a_robot_pushed_right_through_a_thin_box_goes_back_to_its_side() -> None:
+    world = _world(box_obstacles=[(0.0, -0.5, 0.004, 0.5)])
+    # in one step from well left of the box to well right of it: it ends clear of the box
+    position, velocity = _pushed(world, (-0.03, 0.1), (0.04, 0.12), (0.7, 0.2))
+    assert position.tolist() == [-0.01, 0.12] and velocity.tolist() == [0.0, 0.2]
+
+
+def test_a_robot_pushed_right_through_a_small_disc_goes_back_to_its_side() -> None:
+    world = _world(disc_obstacles=[(0.0, 0.0, 0.004)])
+    position, velocity = _pushed(world, (-0.05, 0.0), (0.05, 0.002), (0.7, 0.0))
+    assert position[0] < 0 and np.isclose(np.hypot(*position), 0.014)
+    assert np.dot(velocity, position) >= -1e-12  # nothing left towards the disc's centre
+
+
+@pytest.mark.parametrize("force", [5.0, 20.0])
+def test_no_robot_is_pushed_through_a_thin_barrier(force) -> None:
+    # a box 0.001 wide across the whole world, and a disc smaller than a robot, in a crowd
+    # pushed against them five and twenty times harder than full force
+    env = mapf_env.parallel_env(n_agents=100, max_cycles=10**5, force_multiplier=force,
+                                box_obstacles=[(0.3, -1.0, 0.301, 1.0)],
+                                disc_obstacles=[(-0.5, 0.0, 0.002)])
+    observations, _ = env.reset(seed=0)
+    side = env.positions[:, 0] > 0.3
+    push = dict.fromkeys(env.possible_agents, np.array([1.0, 0.3]))
+    for step in range(100):
+        observations, *_ = env.step(push)
+        _assert_contained(env, observations, step)
+        assert np.array_equal(env.positions[:, 0] > 0.3, side), step
+    assert env._world.corrections > 0  # the crowd did push robots into the barrier
