@@ -364,8 +364,7 @@ class PhysicsWorld:
             velocity[hit] -= inward[:, None] * normal
         for low, high in zip(self._box_low, self._box_high, strict=True):
             step = points - came_from
-            t_enter, t_exit, axis = _slabs(came_from, step, low[None], high[None])
-            t_enter, t_exit, axis = t_enter[0], t_exit[0], axis[0]
+            entered_axis = _slabs(came_from, step, low[None], high[None])[2][0]
             inside = np.all((points > low) & (points < high), axis=1)
             t_in, t_out, _ = _slabs(came_from, step, low[None] + self.clearance,
                                     high[None] - self.clearance)
@@ -374,7 +373,7 @@ class PhysicsWorld:
             if not hit.any():
                 continue
             rows = np.flatnonzero(hit)
-            axis = axis[rows]
+            axis = entered_axis[rows]
             into = step[rows, axis] > 0.0  # entered through the low face of that axis
             points[rows, axis] = np.where(into, low[axis], high[axis])
             v = velocity[rows, axis]
