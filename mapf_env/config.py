@@ -8,8 +8,11 @@ default, a description, the range it accepts and where the value comes from:
 - "ours": our own choice, with the reason in the description.
 
 Construction validates every field and raises `ValueError` naming the option and its allowed
-range, so a bad option never reaches the simulation. Unknown keys are rejected by
-`NavigationConfig.from_options`, which is what `mapf_env.parallel_env(**options)` calls.
+range, so a bad option never reaches the simulation. A numpy scalar counts as the Python
+scalar it holds (``np.int64(20)`` is the int 20, ``np.float32(0.5)`` a float, ``np.bool_`` a
+bool) and is stored as that; a bool is never an int, nor a float an int. Unknown keys are
+rejected by `NavigationConfig.from_options`, which is what `mapf_env.parallel_env(**options)`
+calls.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 Disc = tuple[float, float, float]
 Box = tuple[float, float, float, float]
@@ -67,6 +72,15 @@ class NavigationConfig:
         "robots (measured; 2 gave 1 radius).", "ours", low=1)
     elasticity: float = _option(1.0, "Restitution of every contact (1 = elastic).",
                                 "thesis §3.1 (elastic collisions)", low=0.0, high=1.0)
+    penetration_tolerance: float = _option(
+        0.5, "Containment backstop: after every step a robot whose surface has entered a wall "
+        "or an obstacle deeper than this many agent radii is put back to that depth, its "
+        "velocity into the surface removed, so every centre stays >= (1 - this) * "
+        "agent_radius inside the walls and outside every obstacle. pymunk lets robots "
+        "crushed by a crowd go deeper, out of the world or through thin obstacles (a robot "
+        "pushed through an obstacle within a step is put back on its side too); ordinary "
+        "contacts overlap by < 0.3 radius (measured), which this leaves untouched.",
+        "ours", low=0.0, high=1.0)
     spawn_separation: float | None = _option(
         None, "Minimum distance between any two spawn points (agents and goals together). "
         "None means 2 * agent_radius + 0.05.", "VMAS", low=0.0, low_open=True)
@@ -114,7 +128,11 @@ class NavigationConfig:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            _check_type(f, getattr(self, f.name))
+            value = getattr(self, f.name)
+            if isinstance(value, np.generic):  # np.int64(20) means 20, np.float32(...) a float
+                value = value.item()
+                object.__setattr__(self, f.name, value)
+            _check_type(f, value)
             _check_range(f, getattr(self, f.name))
         object.__setattr__(self, "disc_obstacles", _as_shapes(self.disc_obstacles, 3,
                                                               "disc_obstacles"))
