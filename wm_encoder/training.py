@@ -47,8 +47,9 @@ import os
 import time
 import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -70,6 +71,9 @@ from wm_encoder.config import ModelConfig, TrainConfig
 from wm_encoder.figures import loss_curves_png, reconstructions_png
 from wm_encoder.model import MapAutoencoder, denormals_flushed, maps_to_tensor
 from wm_encoder.sources import MapSource
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
 
 LOG_COLUMNS = ("step", "train_loss", "val_loss", "images_per_s", "seconds")
 VAL_SEED_OFFSET = 10_000  # validation batches use seed 10_000 + train_config.seed
@@ -200,8 +204,10 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
 
     cuda_devices = [device.index or torch.cuda.current_device()] if device.type == "cuda" else []
     with torch.random.fork_rng(devices=cuda_devices), training_numerics(device):
-        return _run(model_config, train_config, train_source, val_source, out_dir, device,
-                    checkpoint, summary, progress)
+        return _run(model_config=model_config, train_config=train_config,
+                    train_source=train_source, val_source=val_source, out_dir=out_dir,
+                    device=device, checkpoint=checkpoint, data_summary=summary,
+                    progress=progress)
 
 
 @holds_folder_lock("out_dir")  # before the dataset is opened; `train` re-enters it
@@ -235,111 +241,250 @@ def train_on_dataset(model_config: ModelConfig, train_config: TrainConfig,
                  progress=progress, data_summary=summary)
 
 
-def _run(model_config: ModelConfig, cfg: TrainConfig, train_source: MapSource,
-         val_source: MapSource, out_dir: Path, device: torch.device,
-         checkpoint: dict[str, Any] | None, summary: Any, progress: bool) -> dict[str, Any]:
-    """The training loop proper (inside `train`'s forked RNG and determinism settings)."""
-    from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
+def _fresh_running() -> dict[str, float]:
+    """The sums since the last log row, all zero: what a new log row starts from."""
+    return {"loss_sum": 0.0, "steps": 0, "images": 0, "train_seconds": 0.0}
 
-    latest = out_dir / "checkpoint.pt"
+
+@dataclass(frozen=True)
+class _RunSetup:
+    """What stays fixed for one training segment: configs, data, where to write, and the
+    validation maps (drawn once, so every evaluation and figure sees the same ones)."""
+
+    model_config: ModelConfig
+    train_config: TrainConfig
+    train_source: MapSource
+    out_dir: Path
+    device: torch.device
+    data_summary: Any
+    """Plain data describing the training set, stored in every checkpoint."""
+    val_batches: list[np.ndarray]
+    """The ``eval_batches`` fixed validation batches of `_evaluate`."""
+    figure_maps: np.ndarray
+    """The `FIGURE_MAPS` validation maps of the reconstruction figures."""
+    figure_steps: frozenset[int]
+    """The steps of this run (0 < s <= steps) that get a reconstruction figure."""
+
+    @classmethod
+    def create(cls, *, model_config: ModelConfig, train_config: TrainConfig,
+               train_source: MapSource, val_source: MapSource, out_dir: Path,
+               device: torch.device, data_summary: Any) -> _RunSetup:
+        """The setup of a run, drawing its validation batches and figure maps from
+        `val_source` with the validation seed (``VAL_SEED_OFFSET + seed``)."""
+        cfg = train_config
+        val_seed = VAL_SEED_OFFSET + cfg.seed
+        val_batches = [val_source.batch(i, cfg.batch_size, val_seed)
+                       for i in range(cfg.eval_batches)]
+        return cls(model_config=model_config, train_config=cfg, train_source=train_source,
+                   out_dir=out_dir, device=device, data_summary=data_summary,
+                   val_batches=val_batches,
+                   figure_maps=val_source.batch(0, FIGURE_MAPS, val_seed),
+                   figure_steps=frozenset(s for s in cfg.figure_steps if 0 < s <= cfg.steps))
+
+    @property
+    def log_path(self) -> Path:
+        """``out_dir/log.csv``."""
+        return self.out_dir / "log.csv"
+
+    @property
+    def latest(self) -> Path:
+        """``out_dir/checkpoint.pt``, the latest checkpoint."""
+        return self.out_dir / "checkpoint.pt"
+
+
+@dataclass
+class _RunState:
+    """What a run changes as it trains, and (with the setup) all a checkpoint holds: resuming
+    restores exactly these, so a resumed run continues as an uninterrupted one would."""
+
+    model: MapAutoencoder
+    optimizer: torch.optim.Optimizer
+    step: int = 0
+    """Optimizer steps done."""
+    history: list[dict[str, Any]] = field(default_factory=list)
+    """The log.csv rows so far."""
+    running: dict[str, float] = field(default_factory=_fresh_running)
+    """Loss, step, image and training-time sums since the last row."""
+    seconds_before: float = 0.0
+    """Wall time of the earlier segments of the run (before this resume)."""
+    segments: list[dict[str, Any]] = field(default_factory=list)
+    """Provenance of every training segment, ``{"from_step", "version", "commit", "dirty"}``."""
+    clock_start: float = 0.0
+    """``time.perf_counter()`` when this segment's timing began."""
+
+    def seconds(self) -> float:
+        """Wall time of the run so far, summed over resumes."""
+        return self.seconds_before + time.perf_counter() - self.clock_start
+
+
+def _initial_state(model_config: ModelConfig, cfg: TrainConfig, device: torch.device,
+                   checkpoint: dict[str, Any] | None) -> _RunState:
+    """A seeded new model and Adam, restored from `checkpoint` when there is one, with this
+    segment's provenance appended.
+
+    The model is built from ``cfg.seed`` also on resume; the restore then overwrites its
+    parameters and the RNG state.
+    """
     torch.manual_seed(cfg.seed)
     model = MapAutoencoder(model_config).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
-    start, history, seconds_before = 0, [], 0.0
-    running = {"loss_sum": 0.0, "steps": 0, "images": 0, "train_seconds": 0.0}
-    sources = list(checkpoint.get("provenance") or []) if checkpoint is not None else []
+    state = _RunState(model=model,
+                      optimizer=torch.optim.Adam(model.parameters(), lr=cfg.learning_rate))
     if checkpoint is not None:
-        model.load_state_dict(checkpoint["model_state"])
-        optimizer.load_state_dict(checkpoint["optimizer_state"])
-        torch.set_rng_state(checkpoint["rng_state"]["torch"])
-        if device.type == "cuda" and checkpoint["rng_state"]["cuda"]:
-            torch.cuda.set_rng_state(checkpoint["rng_state"]["cuda"][0], device)
-        start, history = checkpoint["step"], list(checkpoint["history"])
-        running = dict(checkpoint["running"])
-        seconds_before = float(checkpoint["seconds"])
-    sources.append({"from_step": start, **provenance()})  # the code of this segment
+        _restore(state, checkpoint, device)
+    state.segments.append({"from_step": state.step, **provenance()})  # the code of this segment
+    return state
 
-    val_seed = VAL_SEED_OFFSET + cfg.seed
-    val_batches = [val_source.batch(i, cfg.batch_size, val_seed) for i in range(cfg.eval_batches)]
-    figure_maps = val_source.batch(0, FIGURE_MAPS, val_seed)
-    figure_steps = {s for s in cfg.figure_steps if 0 < s <= cfg.steps}
-    _write_log(out_dir / "log.csv", history)
-    writer = SummaryWriter(str(out_dir / "tensorboard"), purge_step=start + 1 if start else 0)
-    run_start = time.perf_counter()
 
-    def save_checkpoint(step: int) -> None:
-        state = {
-            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "step": step,
-            "model_state": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-            "optimizer_state": optimizer.state_dict(),
-            "model_config": model_config.to_dict(), "train_config": cfg.to_dict(),
-            "data_summary": summary,
-            "rng_state": {"torch": torch.get_rng_state(),
-                          "cuda": [torch.cuda.get_rng_state(device)]
-                          if device.type == "cuda" else []},
-            "history": list(history),
-            "running": dict(running),
-            "seconds": seconds_before + time.perf_counter() - run_start,
-            "provenance": sources,
-        }
-        data = torch_bytes(state)
-        write_atomic(out_dir / "checkpoints" / f"step_{step:07d}.pt", data)
-        write_atomic(latest, data)
+def _restore(state: _RunState, checkpoint: dict[str, Any], device: torch.device) -> None:
+    """Load a checkpoint (format of `wm_encoder.checkpoints`) into `state`: the parameters,
+    Adam's moments, the torch (and CUDA) RNG state, step, log history, running sums, wall
+    time and the provenance of the earlier segments (none in checkpoints of older code)."""
+    state.segments = list(checkpoint.get("provenance") or [])
+    state.model.load_state_dict(checkpoint["model_state"])
+    state.optimizer.load_state_dict(checkpoint["optimizer_state"])
+    torch.set_rng_state(checkpoint["rng_state"]["torch"])
+    if device.type == "cuda" and checkpoint["rng_state"]["cuda"]:
+        torch.cuda.set_rng_state(checkpoint["rng_state"]["cuda"][0], device)
+    state.step, state.history = checkpoint["step"], list(checkpoint["history"])
+    state.running = dict(checkpoint["running"])
+    state.seconds_before = float(checkpoint["seconds"])
 
-    bar = tqdm(total=cfg.steps, initial=start, disable=not progress, desc="train",
+
+def _log_untrained(setup: _RunSetup, state: _RunState) -> None:
+    """Log row 0: the untrained model's training loss on batch 0 and its validation MSE, the
+    starting point of the loss curves."""
+    cfg = setup.train_config
+    first = setup.train_source.batch(0, cfg.batch_size, cfg.seed)
+    with torch.no_grad():
+        first_loss = reconstruction_loss(state.model, maps_to_tensor(first, setup.device),
+                                         cfg.loss).item()
+    state.history.append({"step": 0, "train_loss": first_loss,
+                          "val_loss": _evaluate(state.model, setup.val_batches, setup.device),
+                          "images_per_s": 0.0, "seconds": 0.0})
+    _write_log(setup.log_path, state.history)
+
+
+def _train_step(setup: _RunSetup, state: _RunState) -> None:
+    """One optimizer step on the batch of step ``state.step``; adds to the running sums
+    (the timed part: the batch, forward, backward and update) and advances the step."""
+    cfg, running = setup.train_config, state.running
+    tick = time.perf_counter()
+    x = maps_to_tensor(setup.train_source.batch(state.step, cfg.batch_size, cfg.seed),
+                       setup.device)
+    loss = reconstruction_loss(state.model, x, cfg.loss)
+    state.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    state.optimizer.step()
+    value = loss.item()
+    running["train_seconds"] += time.perf_counter() - tick
+    running["loss_sum"] += value
+    running["steps"] += 1
+    running["images"] += x.shape[0]
+    state.step += 1
+
+
+def _evaluate_and_log(setup: _RunSetup, state: _RunState, *, writer: SummaryWriter,
+                      bar: tqdm) -> None:
+    """Append a log row at the current step (mean training loss since the last row, the
+    validation MSE, throughput, wall time), reset the running sums, and write the row to
+    log.csv (rewritten whole), TensorBoard and the progress bar."""
+    done, running = state.step, state.running
+    row = {"step": done,
+           "train_loss": running["loss_sum"] / running["steps"],
+           "val_loss": _evaluate(state.model, setup.val_batches, setup.device),
+           "images_per_s": running["images"] / max(running["train_seconds"], 1e-9),
+           "seconds": state.seconds()}
+    state.history.append(row)
+    state.running = _fresh_running()
+    _write_log(setup.log_path, state.history)
+    writer.add_scalar("loss/train", row["train_loss"], done)
+    writer.add_scalar("loss/val", row["val_loss"], done)
+    writer.add_scalar("throughput/images_per_s", row["images_per_s"], done)
+    writer.flush()
+    bar.set_postfix(train=f"{row['train_loss']:.2e}", val=f"{row['val_loss']:.2e}")
+
+
+def _write_reconstructions(setup: _RunSetup, state: _RunState) -> None:
+    """``figures/reconstructions_step_{t:07d}.png`` of the fixed figure maps, titled with the
+    step and, when this step has a log row, its validation MSE."""
+    done, history = state.step, state.history
+    val = history[-1]["val_loss"] if history and history[-1]["step"] == done else None
+    title = f"step {done}" + (f", validation MSE {val:.2e}" if val is not None else "")
+    _figure(state.model, setup.figure_maps, setup.device,
+            setup.out_dir / "figures" / f"reconstructions_step_{done:07d}.png", title)
+
+
+def _write_loss_curves(setup: _RunSetup, state: _RunState) -> None:
+    """``figures/loss_curves.png`` of the whole log history (thesis Fig 4.3)."""
+    write_atomic(setup.out_dir / "figures" / "loss_curves.png", loss_curves_png(
+        state.history, f"autoencoder, skip connections {setup.model_config.skip_connections}",
+        train_label=f"train {setup.train_config.loss.upper()} (objective)"))
+
+
+def _save_checkpoint(setup: _RunSetup, state: _RunState) -> None:
+    """Write the checkpoint of the current step (format of `wm_encoder.checkpoints`) to
+    ``checkpoints/step_{t:07d}.pt`` and then to ``checkpoint.pt``, the same bytes."""
+    device, step = setup.device, state.step
+    checkpoint = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "step": step,
+        "model_state": {k: v.detach().cpu() for k, v in state.model.state_dict().items()},
+        "optimizer_state": state.optimizer.state_dict(),
+        "model_config": setup.model_config.to_dict(),
+        "train_config": setup.train_config.to_dict(),
+        "data_summary": setup.data_summary,
+        "rng_state": {"torch": torch.get_rng_state(),
+                      "cuda": [torch.cuda.get_rng_state(device)]
+                      if device.type == "cuda" else []},
+        "history": list(state.history),
+        "running": dict(state.running),
+        "seconds": state.seconds(),
+        "provenance": state.segments,
+    }
+    data = torch_bytes(checkpoint)
+    write_atomic(setup.out_dir / "checkpoints" / f"step_{step:07d}.pt", data)
+    write_atomic(setup.latest, data)
+
+
+def _run(*, model_config: ModelConfig, train_config: TrainConfig, train_source: MapSource,
+         val_source: MapSource, out_dir: Path, device: torch.device,
+         checkpoint: dict[str, Any] | None, data_summary: Any,
+         progress: bool) -> dict[str, Any]:
+    """The training loop proper (inside `train`'s forked RNG and determinism settings): from
+    step 0 or `checkpoint`'s step to ``train_config.steps``; returns `train`'s metrics.
+
+    After every step, in this order: a log row every ``eval_every`` steps, a reconstruction
+    figure at the figure steps, a checkpoint every ``checkpoint_every`` steps, all three at
+    the last step; then the loss curves.
+    """
+    from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
+
+    cfg = train_config
+    state = _initial_state(model_config, cfg, device, checkpoint)
+    setup = _RunSetup.create(model_config=model_config, train_config=cfg,
+                             train_source=train_source, val_source=val_source,
+                             out_dir=out_dir, device=device, data_summary=data_summary)
+    _write_log(setup.log_path, state.history)  # drops rows written after the checkpoint
+    writer = SummaryWriter(str(out_dir / "tensorboard"),
+                           purge_step=state.step + 1 if state.step else 0)
+    state.clock_start = time.perf_counter()
+    bar = tqdm(total=cfg.steps, initial=state.step, disable=not progress, desc="train",
                unit="step", dynamic_ncols=True)
-    if start == 0:  # the untrained model's losses: the curves' starting point
-        first = train_source.batch(0, cfg.batch_size, cfg.seed)
-        with torch.no_grad():
-            first_loss = reconstruction_loss(model, maps_to_tensor(first, device), cfg.loss).item()
-        history.append({"step": 0, "train_loss": first_loss,
-                        "val_loss": _evaluate(model, val_batches, device),
-                        "images_per_s": 0.0, "seconds": 0.0})
-        _write_log(out_dir / "log.csv", history)
-    model.train()
+    if state.step == 0:
+        _log_untrained(setup, state)
+    state.model.train()
     try:
-        for t in range(start, cfg.steps):
-            tick = time.perf_counter()
-            x = maps_to_tensor(train_source.batch(t, cfg.batch_size, cfg.seed), device)
-            loss = reconstruction_loss(model, x, cfg.loss)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            value = loss.item()
-            running["train_seconds"] += time.perf_counter() - tick
-            running["loss_sum"] += value
-            running["steps"] += 1
-            running["images"] += x.shape[0]
-            done = t + 1
+        while state.step < cfg.steps:
+            _train_step(setup, state)
             bar.update(1)
-            final = done == cfg.steps
-            if done % cfg.eval_every == 0 or final:
-                row = {"step": done,
-                       "train_loss": running["loss_sum"] / running["steps"],
-                       "val_loss": _evaluate(model, val_batches, device),
-                       "images_per_s": running["images"] / max(running["train_seconds"],
-                                                               1e-9),
-                       "seconds": seconds_before + time.perf_counter() - run_start}
-                history.append(row)
-                running = {"loss_sum": 0.0, "steps": 0, "images": 0, "train_seconds": 0.0}
-                _write_log(out_dir / "log.csv", history)
-                writer.add_scalar("loss/train", row["train_loss"], done)
-                writer.add_scalar("loss/val", row["val_loss"], done)
-                writer.add_scalar("throughput/images_per_s", row["images_per_s"], done)
-                writer.flush()
-                bar.set_postfix(train=f"{row['train_loss']:.2e}", val=f"{row['val_loss']:.2e}")
-            if done in figure_steps or final:
-                val = history[-1]["val_loss"] if history and history[-1]["step"] == done \
-                    else None
-                title = f"step {done}" + (f", validation MSE {val:.2e}" if val is not None else "")
-                _figure(model, figure_maps, device,
-                        out_dir / "figures" / f"reconstructions_step_{done:07d}.png", title)
-            if done % cfg.checkpoint_every == 0 or final:
-                save_checkpoint(done)
-        write_atomic(out_dir / "figures" / "loss_curves.png", loss_curves_png(
-            history, f"autoencoder, skip connections {model_config.skip_connections}",
-            train_label=f"train {cfg.loss.upper()} (objective)"))
+            final = state.step == cfg.steps
+            if state.step % cfg.eval_every == 0 or final:
+                _evaluate_and_log(setup, state, writer=writer, bar=bar)
+            if state.step in setup.figure_steps or final:
+                _write_reconstructions(setup, state)
+            if state.step % cfg.checkpoint_every == 0 or final:
+                _save_checkpoint(setup, state)
+        _write_loss_curves(setup, state)
     finally:
         bar.close()
         writer.close()
-    return _metrics(history, latest, device)
+    return _metrics(state.history, setup.latest, device)
