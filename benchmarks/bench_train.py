@@ -72,24 +72,24 @@ def world_model_encoder(path: str | None) -> Any:
     return load_encoder(path) if path else FrozenEncoder(MapEncoder(ModelConfig()))
 
 
-def warmed_up_model(layout: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
+def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
     """PPO(ThesisPolicy) as training builds it (`ppo_kwargs` of the default `PPOConfig`,
     training width) on a fresh vec env of `n_envs` scenes, after one warm-up rollout + update."""
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
-    venv = make_vec_env(layout, n_agents, n_envs, encoder=map_to_h, seed=0)
+    venv = make_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0)
     # Table 5.1 and our defaults; the encoder here is in memory, not a file
-    config = PPOConfig(algo=layout, n_agents=n_agents, n_envs=n_envs,
-                       encoder_path="(in memory)" if layout == "wm-mappo" else None)
+    config = PPOConfig(algo=algo, n_agents=n_agents, n_envs=n_envs,
+                       encoder_path="(in memory)" if algo == "wm-mappo" else None)
     model = PPO(ThesisPolicy, venv, seed=0, policy_kwargs=policy_kwargs(config, venv),
                 device="cpu", **ppo_kwargs(config))
     model.learn(total_timesteps=config.rollout_size)
     return model
 
 
-def measure(layout: str, n_agents: int, n_envs: int, rollouts: int,
+def measure(algo: str, n_agents: int, n_envs: int, rollouts: int,
             encoder: Any = None) -> dict[str, float]:
     """agent-steps/s of `rollouts` PPO rollouts + updates after one warm-up."""
-    model = warmed_up_model(layout, n_agents, n_envs, encoder)
+    model = warmed_up_model(algo, n_agents, n_envs, encoder)
     per_rollout = N_STEPS * model.env.num_envs
     clock = _RolloutClock()
     start = time.perf_counter()

@@ -24,10 +24,10 @@ from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_vec_env
 
 
-def measure_vec_env(layout: str, n_agents: int, n_envs: int, steps: int,
+def measure_vec_env(algo: str, n_agents: int, n_envs: int, steps: int,
                     encoder: Any = None) -> dict[str, float]:
     """Scene steps/s and agent steps/s of `steps` vec-env steps after a short warm-up."""
-    venv = make_vec_env(layout, n_agents, n_envs, encoder=encoder, seed=0)
+    venv = make_vec_env(algo, n_agents, n_envs, encoder=encoder, seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, venv.num_envs, 2)).astype(
         np.float32)
     venv.reset()
@@ -85,19 +85,19 @@ def main(argv: list[str] | None = None) -> None:
     wm, wm_label = world_model_encoder(args.encoder)
     rows = [("raw PettingZoo env", "-", 1, measure_raw_env(args.agents, args.steps))]
     for n_envs in args.envs:
-        for layout, encoder, label in [("ippo", None, "-"), ("mappo", None, "-"),
+        for algo, encoder, label in [("ippo", None, "-"), ("mappo", None, "-"),
                                        ("wm-mappo", DownsampledMap(4), "DownsampledMap(4)"),
                                        ("wm-mappo", wm, wm_label)]:
-            result = measure_vec_env(layout, args.agents, n_envs, args.steps, encoder)
-            rows.append((layout, label, n_envs, result))
+            result = measure_vec_env(algo, args.agents, n_envs, args.steps, encoder)
+            rows.append((algo, label, n_envs, result))
 
     print(f"N = {args.agents} agents, {args.steps} vec-env steps per row, one process\n")
-    header = (f"{'layout':<19} {'encoder':<26} {'n_envs':>6} {'obs dim':>7} "
+    header = (f"{'algo':<19} {'encoder':<26} {'n_envs':>6} {'obs dim':>7} "
               f"{'ms/vec step':>11} {'env-steps/s':>11} {'agent-steps/s':>13}")
     print(header)
     print("-" * len(header))
-    for layout, label, n_envs, r in rows:
-        print(f"{layout:<19} {label:<26} {n_envs:>6} {r['obs_dim']:>7} "
+    for algo, label, n_envs, r in rows:
+        print(f"{algo:<19} {label:<26} {n_envs:>6} {r['obs_dim']:>7} "
               f"{r['ms_per_vec_step']:>11.2f} {r['env_steps']:>11.0f} {r['agent_steps']:>13.0f}")
 
 

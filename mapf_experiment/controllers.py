@@ -231,7 +231,7 @@ class TrainedBatchController:
             raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
         if h_mode != "real" and actor.map_to_h is None:
             raise ValueError(f"h_mode={h_mode!r} ablates the world model's h and needs a "
-                             f"'wm-mappo' actor; this one is {actor.layout!r} (use 'real')")
+                             f"'wm-mappo' actor; this one is {actor.algo!r} (use 'real')")
         self.actor = actor
         self.name = _checked_name(name)
         self.h_mode = h_mode
@@ -242,9 +242,9 @@ class TrainedBatchController:
         self._n_scenes = 0
 
     @property
-    def layout(self) -> str:
-        """The actor's layout: "ippo", "mappo" or "wm-mappo"."""
-        return self.actor.layout
+    def algo(self) -> str:
+        """The actor's algo: "ippo", "mappo" or "wm-mappo"."""
+        return self.actor.algo
 
     def check_env(self, env: NavigationEnv) -> None:
         """ValueError if `env`'s observation size or map size differs from the actor's."""
@@ -305,9 +305,9 @@ class TrainedBatchController:
         return map_to_h.encode_maps(np.asarray(maps)[sources])
 
 
-def default_trained_name(layout: str, h_mode: str = "real") -> str:
-    """The name `controller_from_spec` gives a trained actor: its layout (+ "-<h_mode>")."""
-    return layout if h_mode == "real" else f"{layout}-{h_mode}"
+def default_trained_name(algo: str, h_mode: str = "real") -> str:
+    """The name `controller_from_spec` gives a trained actor: its algo (+ "-<h_mode>")."""
+    return algo if h_mode == "real" else f"{algo}-{h_mode}"
 
 
 def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
@@ -321,7 +321,7 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
         spec: "random", "heuristic", or the path of a run folder / model zip of
             `sb3_ext.training` (loaded without unpickling by `sb3_ext.loading.load_actor`).
         h_mode: "real", "zeros" or "shuffled" ("wm-mappo" runs only; see `TrainedBatchController`).
-        name: the name in the results; default "random", "heuristic", or the run's layout
+        name: the name in the results; default "random", "heuristic", or the run's algo
             (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").
         env_options: the evaluation's env options, which the heuristic reads its LIDAR from.
         encoder_path, device: passed to `load_actor`.
@@ -343,5 +343,5 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
                          "an existing run folder or model zip")
     loaded = load_actor(path, encoder_path=encoder_path, device=device)
     resumed = [int(resume["num_timesteps"]) for resume in loaded.run.get("resumes", [])]
-    return TrainedBatchController(loaded.actor, name or default_trained_name(loaded.layout, h_mode),
+    return TrainedBatchController(loaded.actor, name or default_trained_name(loaded.algo, h_mode),
                              h_mode, run_config=loaded.config, resumed_steps=resumed)

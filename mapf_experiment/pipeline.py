@@ -204,13 +204,13 @@ def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, 
     from sb3_ext.training import train
 
     encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
-    layout = "wm-mappo" if algo == NO_SKIP else algo
+    ppo_algo = "wm-mappo" if algo == NO_SKIP else algo
     run_dir = root / f"{_slug(algo)}_n{n_agents}_seed{seed}"
     model = run_dir / MODEL_FILE
     if model.exists() and model_timesteps(model) >= steps:
         return run_dir
-    config = PPOConfig(algo=layout, n_agents=n_agents, total_steps=steps, seed=seed,
-                       encoder_path=str(encoder.resolve()) if layout == "wm-mappo" else None,
+    config = PPOConfig(algo=ppo_algo, n_agents=n_agents, total_steps=steps, seed=seed,
+                       encoder_path=str(encoder.resolve()) if ppo_algo == "wm-mappo" else None,
                        n_envs=scenes_for(plan, n_agents), env_options=dict(plan.env_options),
                        checkpoint_every=max(steps // 4, 1))
     train(config, run_dir, progress_bar=progress)

@@ -36,7 +36,7 @@ class ActorPolicy:
 
     Args:
         model: a trained SB3 algorithm (e.g. ``PPO``) with a `ThesisPolicy`, or the policy.
-        layout: the layout it was trained with ("ippo", "mappo" or "wm-mappo").
+        algo: the algo it was trained with ("ippo", "mappo" or "wm-mappo").
         encoder: for "wm-mappo", the `MapEncoderLike` / `MapToLatent` it was trained with;
             None takes the policy's `FrozenEncoderExtractor`'s. Ignored otherwise. For a run
             of `sb3_ext.training` this is the run's `MapToLatent` with its precision and h
@@ -49,12 +49,12 @@ class ActorPolicy:
     float32 actions ``tanh(mean)``. Raises ValueError when the policy cannot be read this way.
     """
 
-    def __init__(self, model: BaseAlgorithm | ThesisPolicy, layout: str,
+    def __init__(self, model: BaseAlgorithm | ThesisPolicy, algo: str,
                  encoder: MapEncoderLike | MapToLatent | None = None) -> None:
         policy = model.policy if isinstance(model, BaseAlgorithm) else model
         if not isinstance(policy, ThesisPolicy):
             raise ValueError(f"ActorPolicy needs a ThesisPolicy, got {type(policy).__name__}")
-        self.layout = check_algo(layout)
+        self.algo = check_algo(algo)
         self.policy = policy
         start, stop = policy.mlp_extractor.actor_slice
         extractor = policy.pi_features_extractor
@@ -69,15 +69,15 @@ class ActorPolicy:
 
     def _encoder(self, encoder: MapEncoderLike | MapToLatent | None,
                  extractor: Any) -> MapToLatent | None:
-        if self.layout != "wm-mappo":
+        if self.algo != "wm-mappo":
             if self.context_dim:
-                raise ValueError(f"layout {self.layout!r} has no h but the policy has "
+                raise ValueError(f"algo {self.algo!r} has no h but the policy has "
                                  f"context_dim={self.context_dim}: was it trained on wm-mappo?")
             return None
         if encoder is None:
             encoder = getattr(extractor, "map_to_h", None)
         if encoder is None:
-            raise ValueError("layout 'wm-mappo' needs the encoder: pass encoder= or build the "
+            raise ValueError("algo 'wm-mappo' needs the encoder: pass encoder= or build the "
                              "policy with a FrozenEncoderExtractor that holds it")
         map_to_h = MapToLatent.of(encoder)
         if map_to_h.latent_dim != self.context_dim:
@@ -96,7 +96,7 @@ class ActorPolicy:
         if self.map_to_h is None:
             return np.ascontiguousarray(local)
         if state_map is None:
-            raise ValueError("layout 'wm-mappo' needs the scene's global map (env.state())")
+            raise ValueError("algo 'wm-mappo' needs the scene's global map (env.state())")
         h = self.map_to_h.encode_maps(np.asarray(state_map)[None])
         return np.concatenate([local, np.broadcast_to(h, (len(local), h.shape[1]))], axis=1)
 
@@ -143,13 +143,13 @@ def _call_as(module: th.nn.Module, x: th.Tensor, dtype: th.dtype) -> th.Tensor:
     return th.func.functional_call(module, tensors, (x,))
 
 
-def actor_policy(model: BaseAlgorithm | ThesisPolicy, layout: str,
+def actor_policy(model: BaseAlgorithm | ThesisPolicy, algo: str,
                  encoder: MapEncoderLike | MapToLatent | None = None) -> ActorPolicy:
     """`ActorPolicy` of `model` (the same actor acts for any number of agents)."""
-    return ActorPolicy(model, layout, encoder)
+    return ActorPolicy(model, algo, encoder)
 
 
-def evaluate(model: BaseAlgorithm | ThesisPolicy | ActorPolicy, layout: str, n_agents: int,
+def evaluate(model: BaseAlgorithm | ThesisPolicy | ActorPolicy, algo: str, n_agents: int,
              seeds: Sequence[int], encoder: MapEncoderLike | MapToLatent | None = None,
              env_options: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Play one deterministic episode per seed with `n_agents` robots; their team metrics.
@@ -157,9 +157,9 @@ def evaluate(model: BaseAlgorithm | ThesisPolicy | ActorPolicy, layout: str, n_a
     `env_options` are ``mapf_env.parallel_env`` options (not ``n_agents``). Each returned dict
     is ``mapf_env``'s end-of-episode ``metrics`` plus ``"seed"`` and ``"n_agents"``.
     """
-    actor = model if isinstance(model, ActorPolicy) else ActorPolicy(model, layout, encoder)
-    if actor.layout != check_algo(layout):
-        raise ValueError(f"the ActorPolicy was built for {actor.layout!r}, not {layout!r}")
+    actor = model if isinstance(model, ActorPolicy) else ActorPolicy(model, algo, encoder)
+    if actor.algo != check_algo(algo):
+        raise ValueError(f"the ActorPolicy was built for {actor.algo!r}, not {algo!r}")
     options = dict(env_options or {})
     if "n_agents" in options:
         raise ValueError("give n_agents as evaluate's argument, not in env_options")

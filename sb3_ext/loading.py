@@ -65,14 +65,14 @@ class LoadedActor:
     """A trained actor and where it came from.
 
     ``actor``: the deterministic `ActorPolicy` (its ``policy`` is the rebuilt `ThesisPolicy`,
-    in eval mode on the requested device); ``layout``: "ippo", "mappo" or "wm-mappo";
+    in eval mode on the requested device); ``algo``: "ippo", "mappo" or "wm-mappo";
     ``config``: the run's `PPOConfig`; ``run``: the whole parsed config.json; ``model_path``:
     the zip the weights came from; ``run_dir``: its run folder; ``encoder_path``: the encoder
     file used ("wm-mappo" only, else None).
     """
 
     actor: ActorPolicy
-    layout: str
+    algo: str
     config: PPOConfig
     run: dict[str, Any]
     model_path: Path

@@ -6,7 +6,7 @@ critic needs must therefore be packed into that vector *before* SuperSuit, which
 `LayoutWrapper` does. With D = the env's local observation size (14 by default), N = the
 number of agents and L = ``encoder.latent_dim``:
 
-| layout     | per-agent observation                                   | size       |
+| algo       | per-agent observation                                   | size       |
 |------------|---------------------------------------------------------|------------|
 | "ippo"     | local                                                   | D          |
 | "mappo"    | local, then all agents' local observations, own first  | D + N·D    |
@@ -45,17 +45,17 @@ from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent, check_map_encoder
 AgentID = str
 
 
-def layout_dim(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> int:
-    """Length of the flat per-agent observation of `layout`."""
-    check_algo(layout)
-    if layout == "mappo":
+def layout_dim(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> int:
+    """Length of the flat per-agent observation of `algo`."""
+    check_algo(algo)
+    if algo == "mappo":
         return obs_dim + obs_dim * n_agents
-    if layout == "wm-mappo":
+    if algo == "wm-mappo":
         return obs_dim + context_dim
     return obs_dim
 
 
-def layout_slices(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0
+def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0
                   ) -> dict[str, slice]:
     """Which features of the flat observation each part of a policy reads.
 
@@ -70,16 +70,16 @@ def layout_slices(layout: str, obs_dim: int, n_agents: int, context_dim: int = 0
     or h; empty for IPPO), so a network can split local and h inside the actor's slice.
     `context_dim` is ``latent_dim`` for "wm-mappo" (must be ≥ 1) and ignored otherwise.
     """
-    check_algo(layout)
+    check_algo(algo)
     if obs_dim < 1 or n_agents < 1:
         raise ValueError(f"obs_dim and n_agents must be >= 1, got {obs_dim}, {n_agents}")
-    if layout == "wm-mappo" and context_dim < 1:
-        raise ValueError(f"layout 'wm-mappo' needs context_dim = latent_dim >= 1, "
+    if algo == "wm-mappo" and context_dim < 1:
+        raise ValueError(f"algo 'wm-mappo' needs context_dim = latent_dim >= 1, "
                          f"got {context_dim}")
-    end = layout_dim(layout, obs_dim, n_agents, context_dim)
+    end = layout_dim(algo, obs_dim, n_agents, context_dim)
     local = slice(0, obs_dim)
     context = slice(obs_dim, end)
-    if layout == "mappo":
+    if algo == "mappo":
         return {"actor": local, "critic": context, "local": local, "context": context}
     everything = slice(0, end)
     return {"actor": everything, "critic": everything, "local": local, "context": context}
@@ -92,26 +92,26 @@ def rotation_indices(n_agents: int) -> np.ndarray:
 
 
 class LayoutWrapper(BaseParallelWrapper):
-    """Rewrites every agent's observation into the flat vector of one layout.
+    """Rewrites every agent's observation into the flat vector of one variant's layout.
 
     Args:
         par_env: a PettingZoo ParallelEnv whose agents share one 1-D Box observation space,
             and that returns an observation for every possible agent at every step (as
             ``mapf_env.NavigationEnv`` does: agents stay until the episode ends). For
             "wm-mappo" it must have ``state()`` and a ``state_space`` of shape (S, S, 3).
-        layout: one of `sb3_ext.algos.ALGOS` (see the module docstring).
+        algo: one of `sb3_ext.algos.ALGOS` (see the module docstring).
         encoder: a `MapEncoderLike`, required for "wm-mappo" and ignored otherwise.
 
     Rewards, terminations, truncations and infos are passed through untouched (the same
     dict objects). Observation spaces are one cached float32 Box; h is unbounded (±inf).
-    Raises ValueError for an unknown layout, a missing encoder, or an encoder whose
+    Raises ValueError for an unknown algo, a missing encoder, or an encoder whose
     ``map_size`` differs from the env's map size.
     """
 
-    def __init__(self, par_env: ParallelEnv, layout: str, encoder: MapEncoderLike | None = None
+    def __init__(self, par_env: ParallelEnv, algo: str, encoder: MapEncoderLike | None = None
                  ) -> None:
         super().__init__(par_env)
-        self.layout = check_algo(layout)
+        self.algo = check_algo(algo)
         agents = list(par_env.possible_agents)
         base = par_env.observation_space(agents[0])
         if not isinstance(base, gymnasium.spaces.Box) or len(base.shape) != 1:
@@ -120,11 +120,11 @@ class LayoutWrapper(BaseParallelWrapper):
             raise ValueError("LayoutWrapper needs the same observation space for all agents")
         self.n_agents = len(agents)
         self.obs_dim = int(base.shape[0])
-        self.encoder = encoder if layout == "wm-mappo" else None
-        self.context_dim = self._check_encoder(par_env, encoder) if layout == "wm-mappo" else 0
+        self.encoder = encoder if algo == "wm-mappo" else None
+        self.context_dim = self._check_encoder(par_env, encoder) if algo == "wm-mappo" else 0
         # the one home of "map -> h" (sb3_ext.map_to_latent): every encoding goes through it
-        self.map_to_h = MapToLatent.of(encoder) if layout == "wm-mappo" else None
-        self.slices = layout_slices(layout, self.obs_dim, self.n_agents, self.context_dim)
+        self.map_to_h = MapToLatent.of(encoder) if algo == "wm-mappo" else None
+        self.slices = layout_slices(algo, self.obs_dim, self.n_agents, self.context_dim)
         self._agents = agents
         # "mappo": the agents whose observations make up each row, own first, then the critic
         # block (row i: i, then i, i+1, ..., i-1)
@@ -137,14 +137,14 @@ class LayoutWrapper(BaseParallelWrapper):
 
     def _check_encoder(self, par_env: ParallelEnv, encoder: MapEncoderLike | None) -> int:
         if encoder is None:
-            raise ValueError("layout 'wm-mappo' needs an encoder (a MapEncoderLike such as "
+            raise ValueError("algo 'wm-mappo' needs an encoder (a MapEncoderLike such as "
                              "wm_encoder.export.FrozenEncoder or "
                              "sb3_ext.representations.DownsampledMap)")
         check_map_encoder(encoder)
         state_space = getattr(par_env, "state_space", None)
         shape = getattr(state_space, "shape", None)
         if shape is None or len(shape) != 3 or shape[0] != shape[1] or shape[2] != 3:
-            raise ValueError(f"layout 'wm-mappo' needs an env with a square RGB state_space "
+            raise ValueError(f"algo 'wm-mappo' needs an env with a square RGB state_space "
                              f"(S, S, 3), got {state_space}")
         if int(encoder.map_size) != int(shape[0]):
             raise ValueError(f"encoder map_size={encoder.map_size} does not match the env's "
@@ -154,9 +154,9 @@ class LayoutWrapper(BaseParallelWrapper):
 
     def _build_space(self, base: gymnasium.spaces.Box) -> gymnasium.spaces.Box:
         low, high = base.low.astype(np.float32), base.high.astype(np.float32)
-        if self.layout == "mappo":
+        if self.algo == "mappo":
             low, high = np.tile(low, self.n_agents + 1), np.tile(high, self.n_agents + 1)
-        elif self.layout == "wm-mappo":
+        elif self.algo == "wm-mappo":
             unbounded = np.full(self.context_dim, np.inf, np.float32)
             low, high = np.concatenate([low, -unbounded]), np.concatenate([high, unbounded])
         return gymnasium.spaces.Box(low, high, dtype=np.float32)
@@ -193,16 +193,16 @@ class LayoutWrapper(BaseParallelWrapper):
 
     def _transform(self, observations: dict[AgentID, np.ndarray]
                    ) -> dict[AgentID, np.ndarray]:
-        if self.layout == "ippo":
+        if self.algo == "ippo":
             return observations
         if set(observations) != set(self._agents):
-            raise ValueError(f"layout {self.layout!r} needs an observation for every possible "
+            raise ValueError(f"algo {self.algo!r} needs an observation for every possible "
                              f"agent at every step; got {sorted(observations)}")
         # one concatenate + reshape: a quarter of np.stack's cost for 20 small rows; the
         # reshape fails unless every observation has obs_dim values
         local = np.concatenate([observations[agent] for agent in self._agents],
                                dtype=np.float32).reshape(self.n_agents, self.obs_dim)
-        if self.layout == "mappo":
+        if self.algo == "mappo":
             # row i: own observation, then the rotation i, i+1, …, i-1, in one gather
             flat = np.take(local, self._mappo_rows, axis=0).reshape(self.n_agents, -1)
         elif self.defer_h:

@@ -3,7 +3,7 @@
 `make_vec_env` builds::
 
     mapf_env.parallel_env(n_agents, **env_options)      # one scene of N robots
-      → LayoutWrapper(layout, encoder)                   # each agent's flat observation
+      → LayoutWrapper(algo, encoder)                     # each agent's flat observation
       → ss.pettingzoo_env_to_vec_env_v1                  # one sub-env per agent (N)
       → ss.concat_vec_envs_v1(n_envs, num_cpus, base_class="stable_baselines3")
       → MapfVecEnv                                       # the fixes below
@@ -76,7 +76,7 @@ class MapfVecEnv(VecEnvWrapper):
     one dict for every scene (the options of ``mapf_env.NavigationEnv.reset``), also used at
     the next ``reset()`` only.
 
-    Attributes: ``layout``, ``n_agents``, ``n_scenes``, ``obs_dim`` (the env's local
+    Attributes: ``algo``, ``n_agents``, ``n_scenes``, ``obs_dim`` (the env's local
     observation), ``context_dim`` (latent_dim for "wm-mappo", else 0), ``slices``
     (`sb3_ext.observations.layout_slices`).
     """
@@ -84,7 +84,7 @@ class MapfVecEnv(VecEnvWrapper):
     def __init__(self, venv: VecEnv, layout_env: LayoutWrapper, batch_maps: bool = True
                  ) -> None:
         super().__init__(venv)
-        self.layout = layout_env.layout
+        self.algo = layout_env.algo
         self.n_agents = layout_env.n_agents
         self.n_scenes = venv.num_envs // self.n_agents
         self.obs_dim = layout_env.obs_dim
@@ -94,7 +94,7 @@ class MapfVecEnv(VecEnvWrapper):
         self._next_options: dict[str, Any] | None = None
         # in-process "wm-mappo": the scenes' LayoutWrappers, whose maps are encoded together
         self._scenes: list[LayoutWrapper] = []
-        if self.layout == "wm-mappo" and batch_maps and isinstance(venv.venv, ConcatVecEnv):
+        if self.algo == "wm-mappo" and batch_maps and isinstance(venv.venv, ConcatVecEnv):
             self._scenes = [markov.par_env for markov in venv.venv.vec_envs]
             for scene in self._scenes:
                 scene.defer_h = True
@@ -178,14 +178,15 @@ def _reset_scenes(venv: Any, n_agents: int, seed: int | None, options: dict | No
                     "ConcatVecEnv or ProcConcatVec (supersuit 3.11)")
 
 
-def make_vec_env(layout: str, n_agents: int, n_envs: int = 1, *,
+def make_vec_env(algo: str, n_agents: int, n_envs: int = 1, *,
                  env_options: dict | None = None, encoder: MapEncoderLike | None = None,
                  seed: int | None = 0, num_cpus: int = 0, batch_maps: bool = True
                  ) -> MapfVecEnv:
     """The SB3 VecEnv of `n_envs` navigation scenes of `n_agents` agents in one layout.
 
     Args:
-        layout: "ippo", "mappo" or "wm-mappo" (`sb3_ext.observations`).
+        algo: "ippo", "mappo" or "wm-mappo" (`sb3_ext.algos`; the layouts of
+            `sb3_ext.observations`).
         n_agents: robots per scene; ``num_envs = n_envs * n_agents``.
         n_envs: independent scenes.
         env_options: other options of ``mapf_env.parallel_env`` (`NavigationConfig` fields,
@@ -197,14 +198,14 @@ def make_vec_env(layout: str, n_agents: int, n_envs: int = 1, *,
         batch_maps: "wm-mappo" in-process: encode the maps of all scenes in one call per
             step (the default); False lets each scene encode its own map (batch 1).
     """
-    check_algo(layout)
+    check_algo(algo)
     if n_agents < 1 or n_envs < 1 or num_cpus < 0:
         raise ValueError(f"n_agents and n_envs must be >= 1 and num_cpus >= 0, got "
                          f"{n_agents}, {n_envs}, {num_cpus}")
     options = dict(env_options or {})
     if "n_agents" in options:
         raise ValueError("give n_agents as make_vec_env's argument, not in env_options")
-    layout_env = LayoutWrapper(mapf_env.parallel_env(n_agents=n_agents, **options), layout,
+    layout_env = LayoutWrapper(mapf_env.parallel_env(n_agents=n_agents, **options), algo,
                                encoder)
     per_agent = ss.pettingzoo_env_to_vec_env_v1(layout_env)
     scenes = ss.concat_vec_envs_v1(per_agent, n_envs, num_cpus=num_cpus,

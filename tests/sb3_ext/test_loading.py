@@ -89,7 +89,7 @@ def test_loaded_actor_acts_like_ppo_load(layout: str, runs: dict[str, Path],
                             (run_dir / MODEL_FILE, run_dir / MODEL_FILE),
                             (checkpoint, checkpoint)):
         loaded = load_actor(given)
-        assert isinstance(loaded, LoadedActor) and loaded.layout == layout
+        assert isinstance(loaded, LoadedActor) and loaded.algo == layout
         assert loaded.model_path == zip_path and loaded.run_dir == run_dir
         assert loaded.config == read_run(run_dir)["config"]
         assert loaded.encoder_path == (encoder_file if layout == "wm-mappo" else None)
@@ -102,7 +102,7 @@ def test_loaded_actor_acts_like_ppo_load(layout: str, runs: dict[str, Path],
             assert actions.shape == (n_agents, 2)
             np.testing.assert_array_equal(actions, reference(observations, state_map))
     with pytest.raises(dataclasses.FrozenInstanceError):
-        loaded.layout = "ippo"  # type: ignore[misc]
+        loaded.algo = "ippo"  # type: ignore[misc]
 
 
 def test_wm_mappo_actor_holds_the_checked_encoder(runs: dict[str, Path],
@@ -290,7 +290,7 @@ def test_an_untouched_or_harmlessly_edited_run_loads(tmp_path: Path, runs: dict[
     np.testing.assert_array_equal(load_actor(edited).actor(observations), expected)
     wm = _edit_config(runs["wm-mappo"], tmp_path / "wm",
                       lambda d: d["config"].update(encoder_path="/moved/encoder.pt"))
-    assert load_actor(wm, encoder_path=encoder_file).layout == "wm-mappo"
+    assert load_actor(wm, encoder_path=encoder_file).algo == "wm-mappo"
 
 
 def test_a_model_of_an_older_version_loads_with_a_warning(tmp_path: Path,
