@@ -2,7 +2,8 @@
 
 ``parallel_env(**options)`` is the native ParallelEnv; ``env(**options)`` is its AEC view:
 PettingZoo's ``parallel_to_aec`` conversion (order enforcing included) with each action
-validated before it is buffered (`NavigationAECEnv`). ``raw_env`` is the class itself.
+validated before it is buffered (`NavigationAECEnv`). ``raw_env(**options)`` is that AEC env
+without PettingZoo's order-enforcing wrapper, as ``raw_env`` is in PettingZoo's own envs.
 Options are the fields of ``mapf_env.config.NavigationConfig`` plus ``render_mode``.
 """
 
@@ -16,8 +17,6 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from mapf_env.navigation import NavigationEnv
-
-raw_env = NavigationEnv
 
 
 class NavigationAECEnv(parallel_to_aec_wrapper):
@@ -47,6 +46,12 @@ def parallel_env(**options: Any) -> NavigationEnv:
     return NavigationEnv(**options)
 
 
+def raw_env(**options: Any) -> NavigationAECEnv:
+    """The navigation env as an AEC env without the order-enforcing wrapper (PettingZoo's
+    ``raw_env`` convention)."""
+    return NavigationAECEnv(NavigationEnv(**options))
+
+
 def env(**options: Any) -> AECEnv:
     """The navigation env as a PettingZoo AEC env (agents act in turn, then one step)."""
-    return OrderEnforcingWrapper(NavigationAECEnv(NavigationEnv(**options)))
+    return OrderEnforcingWrapper(raw_env(**options))

@@ -111,7 +111,7 @@ BUDGETS: dict[str, Budget] = {
 }
 
 
-def budget(name: str) -> Budget:
+def get_budget(name: str) -> Budget:
     """The preset `name` ("smoke", "cpu" or "full"); ValueError listing them otherwise."""
     if name not in BUDGETS:
         raise ValueError(f"unknown budget {name!r}; choose one of {list(BUDGETS)}")

@@ -53,7 +53,7 @@ from typing import Any
 
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import describe, provenance
-from mapf_experiment.budgets import Budget, budget
+from mapf_experiment.budgets import Budget, get_budget
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
 from mapf_experiment.stats import summarize
@@ -67,78 +67,79 @@ PROVENANCE_FILE = "provenance.json"  # in out/results/
 
 
 @holds_folder_lock("out_dir")  # one experiment per folder; stages lock their own sub-folders
-def run_experiment(plan: Budget | str, out_dir: str | Path, *, progress: bool = True,
+def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool = True,
                    log: Callable[[str], None] = print) -> Path:
-    """Run (or finish) the experiment of budget `plan` in `out_dir`; return results.md.
+    """Run (or finish) the experiment of `budget` (a `Budget` or its name) in `out_dir`; return
+    results.md.
 
     ValueError (before any work) for an unknown budget name or a folder holding another
     budget's experiment.
     """
-    plan = budget(plan) if isinstance(plan, str) else plan
+    budget = get_budget(budget) if isinstance(budget, str) else budget
     out = Path(out_dir)
-    _claim_folder(out, plan)
+    _claim_folder(out, budget)
     timings: dict[str, float] = {}
 
     @contextmanager
     def stage(name: str) -> Iterator[None]:
-        log(f"[{plan.name}] {name} ...")
+        log(f"[{budget.name}] {name} ...")
         start = time.perf_counter()
         yield
         timings[name] = round(time.perf_counter() - start, 1)
-        log(f"[{plan.name}] {name} done in {timings[name]:.1f} s")
+        log(f"[{budget.name}] {name} done in {timings[name]:.1f} s")
 
     with stage("collect world-model data"):
-        data = collect_maps(plan, out, progress)
+        data = collect_maps(budget, out, progress)
     encoders = {}
-    for variant in (WM_VARIANTS if plan.ablations else {"skip": True}):
+    for variant in (WM_VARIANTS if budget.ablations else {"skip": True}):
         with stage(f"train autoencoder ({variant})"):
-            encoders[variant] = train_world_model(plan, out, data, variant, progress)
+            encoders[variant] = train_world_model(budget, out, data, variant, progress)
     runs = {}
-    for seed in plan.seeds:
-        for algo in (*ALGOS, NO_SKIP) if plan.ablations else ALGOS:
-            with stage(f"train {algo} N={plan.train_agents} seed {seed}"):
-                runs[algo, seed] = train_policy(plan, out / "runs", algo, plan.train_agents,
-                                                seed, plan.ppo_steps, encoders, progress)
+    for seed in budget.seeds:
+        for algo in (*ALGOS, NO_SKIP) if budget.ablations else ALGOS:
+            with stage(f"train {algo} N={budget.train_agents} seed {seed}"):
+                runs[algo, seed] = train_policy(budget, out / "runs", algo, budget.train_agents,
+                                                seed, budget.ppo_steps, encoders, progress)
     return_runs = {}
-    for n_agents in plan.return_agents:
-        for seed in plan.return_seeds:
+    for n_agents in budget.return_agents:
+        for seed in budget.return_seeds:
             for algo in ALGOS:
                 reuse = runs.get((algo, seed))
-                if n_agents == plan.train_agents and plan.return_ppo_steps == plan.ppo_steps \
+                if n_agents == budget.train_agents and budget.return_ppo_steps == budget.ppo_steps \
                         and reuse is not None:
                     return_runs[algo, n_agents, seed] = reuse
                     continue
                 with stage(f"train {algo} N={n_agents} seed {seed} (Fig 5.3)"):
                     return_runs[algo, n_agents, seed] = train_policy(
-                        plan, out / "return_runs", algo, n_agents, seed,
-                        plan.return_ppo_steps, encoders, progress)
+                        budget, out / "return_runs", algo, n_agents, seed,
+                        budget.return_ppo_steps, encoders, progress)
 
     sweep_rows: list[dict[str, Any]] = []
-    for label, spec, h_mode, seed in sweep_controllers(plan, runs):
+    for label, spec, h_mode, seed in sweep_controllers(budget, runs):
         with stage(f"evaluate {label}" + ("" if seed is None else f" seed {seed}")):
             sweep_rows += evaluate_cached(
                 out / "eval" / "sweep" / f"{_slug(label)}{_seed_suffix(seed)}.json", spec,
                 label,
-                h_mode, seed, plan, plan.eval_agents,
-                videos=out / "videos" if label in ALGOS and seed == plan.seeds[0] else None)
+                h_mode, seed, budget, budget.eval_agents,
+                videos=out / "videos" if label in ALGOS and seed == budget.seeds[0] else None)
     return_rows: list[dict[str, Any]] = []
     for (algo, n_agents, seed), run_dir in return_runs.items():
         with stage(f"evaluate {algo} N={n_agents} seed {seed} (Fig 5.3)"):
             return_rows += evaluate_cached(
                 out / "eval" / "return" / f"{algo}_n{n_agents}_seed{seed}.json", run_dir,
-                algo, "real", seed, plan, (n_agents,))
+                algo, "real", seed, budget, (n_agents,))
     with stage("write results"):
-        results = write_results(plan, out, sweep_rows, return_rows,
+        results = write_results(budget, out, sweep_rows, return_rows,
                                 runs=[*runs.values(), *return_runs.values()])
     _record_timings(out, timings)
     return results
 
 
-def _claim_folder(out: Path, plan: Budget) -> None:
+def _claim_folder(out: Path, budget: Budget) -> None:
     """Write out/budget.json, or check that the one there is this budget."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "budget.json"
-    wanted = json.loads(json.dumps(plan.to_dict()))
+    wanted = json.loads(json.dumps(budget.to_dict()))
     if path.exists():
         stored = json.loads(path.read_text(encoding="utf-8"))
         if stored != wanted:
@@ -150,20 +151,20 @@ def _claim_folder(out: Path, plan: Budget) -> None:
     write_json(path, wanted)
 
 
-def collect_maps(plan: Budget, out: Path, progress: bool) -> Path:
+def collect_maps(budget: Budget, out: Path, progress: bool) -> Path:
     """The world-model data (`wm_encoder.collect`, itself resumable)."""
     import dataclasses
 
     from wm_encoder.collect import collect
 
     root = out / "world_model" / "data"
-    config = dataclasses.replace(plan.collect,
-                                 env_options={**plan.collect.env_options, **plan.env_options})
+    config = dataclasses.replace(budget.collect,
+                                 env_options={**budget.collect.env_options, **budget.env_options})
     collect(config, root, progress=progress)
     return root
 
 
-def train_world_model(plan: Budget, out: Path, data: Path, variant: str,
+def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
                       progress: bool) -> Path:
     """Train (or finish) one autoencoder and export its frozen encoder; the encoder file."""
     from wm_encoder.config import ModelConfig, TrainConfig
@@ -173,10 +174,10 @@ def train_world_model(plan: Budget, out: Path, data: Path, variant: str,
     encoder_file = out / "world_model" / f"encoder_{variant}.pt"
     if encoder_file.exists():
         return encoder_file
-    steps = plan.autoencoder_steps
-    resolution = plan.env_options.get("map_resolution", ModelConfig().map_size)
+    steps = budget.autoencoder_steps
+    resolution = budget.env_options.get("map_resolution", ModelConfig().map_size)
     model_config = ModelConfig(map_size=resolution, skip_connections=WM_VARIANTS[variant])
-    train_config = TrainConfig(steps=steps, batch_size=plan.autoencoder_batch,
+    train_config = TrainConfig(steps=steps, batch_size=budget.autoencoder_batch,
                                eval_every=max(1, steps // 10), checkpoint_every=steps,
                                figure_steps=(), device="auto")
     ae_dir = out / "world_model" / f"ae_{variant}"
@@ -184,14 +185,14 @@ def train_world_model(plan: Budget, out: Path, data: Path, variant: str,
     return export_encoder(ae_dir / "checkpoint.pt", encoder_file)
 
 
-def scenes_for(plan: Budget, n_agents: int) -> int:
+def scenes_for(budget: Budget, n_agents: int) -> int:
     """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N,
     so that every PPO update sees about the same number of agents (n_envs · train_agents)
     and a fixed agent-step budget gives about the same number of updates at every N."""
-    return max(1, round(plan.n_envs * plan.train_agents / n_agents))
+    return max(1, round(budget.n_envs * budget.train_agents / n_agents))
 
 
-def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, steps: int,
+def train_policy(budget: Budget, root: Path, algo: str, n_agents: int, seed: int, steps: int,
                  encoders: dict[str, Path], progress: bool) -> Path:
     """Train (or finish) one PPO run with `sb3_ext.training`; its run folder.
 
@@ -211,19 +212,19 @@ def train_policy(plan: Budget, root: Path, algo: str, n_agents: int, seed: int, 
         return run_dir
     config = PPOConfig(algo=ppo_algo, n_agents=n_agents, total_steps=steps, seed=seed,
                        encoder_path=str(encoder.resolve()) if ppo_algo == "wm-mappo" else None,
-                       n_envs=scenes_for(plan, n_agents), env_options=dict(plan.env_options),
+                       n_envs=scenes_for(budget, n_agents), env_options=dict(budget.env_options),
                        checkpoint_every=max(steps // 4, 1))
     train(config, run_dir, progress_bar=progress)
     return run_dir
 
 
-def sweep_controllers(plan: Budget, runs: dict[tuple[str, int], Path]
+def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
                       ) -> list[tuple[str, str, str, int | None]]:
     """(label, controller spec, h_mode, training seed) of every swept controller."""
     controllers: list[tuple[str, str, str, int | None]] = []
-    for seed in plan.seeds:
+    for seed in budget.seeds:
         controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in ALGOS]
-        if plan.ablations:
+        if budget.ablations:
             wm = str(runs["wm-mappo", seed])
             controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
                             (NO_SKIP, str(runs[NO_SKIP, seed]), "real", seed)]
@@ -232,7 +233,7 @@ def sweep_controllers(plan: Budget, runs: dict[tuple[str, int], Path]
 
 
 def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed: int | None,
-                    plan: Budget, agent_counts: tuple[int, ...],
+                    budget: Budget, agent_counts: tuple[int, ...],
                     videos: Path | None = None) -> list[dict[str, Any]]:
     """The sweep rows of one controller: read from `path` if a previous run wrote them, else
     evaluated (`mapf_experiment.sweep.evaluate_sweep`) and written there."""
@@ -242,9 +243,9 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
     from mapf_experiment.sweep import evaluate_sweep
 
     controller = controller_from_spec(str(spec), h_mode=h_mode, name=label,
-                                      env_options=plan.env_options)
-    rows = evaluate_sweep(controller, agent_counts, plan.eval_episodes,
-                          env_options=dict(plan.env_options),
+                                      env_options=budget.env_options)
+    rows = evaluate_sweep(controller, agent_counts, budget.eval_episodes,
+                          env_options=dict(budget.env_options),
                           video_dir=videos, video_episodes=(0,) if videos else (),
                           extra={"train_seed": seed, "h_mode": h_mode})
     write_json(path, rows)
@@ -288,7 +289,7 @@ def source_lines(record: dict[str, Any] | None) -> list[str]:
     return lines
 
 
-def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
+def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
                   return_rows: list[dict[str, Any]], runs: Iterable[Path] = ()) -> Path:
     """Rows, summaries, figures, provenance.json and results.md (always rewritten: cheap).
     `runs` are the trained run folders, whose provenance is gathered."""
@@ -302,11 +303,11 @@ def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
     figures = {
         "success_vs_agents.png": plot_vs_agents(
             sweep, "episode_success", results / "success_vs_agents.png",
-            title=f"Episode success vs N (trained on N={plan.train_agents})",
+            title=f"Episode success vs N (trained on N={budget.train_agents})",
             ylabel="episode success (all robots on goal)", ylim=(-0.02, 1.02)),
         "agent_success_vs_agents.png": plot_vs_agents(
             sweep, "agent_success", results / "agent_success_vs_agents.png",
-            title=f"Agent success vs N (trained on N={plan.train_agents})",
+            title=f"Agent success vs N (trained on N={budget.train_agents})",
             ylabel="agent success (fraction of robots)", ylim=(-0.02, 1.02)),
     }
     returns: list[dict[str, Any]] = []
@@ -319,11 +320,11 @@ def write_results(plan: Budget, out: Path, sweep_rows: list[dict[str, Any]],
             returns, "return_per_agent", results / "return_vs_agents.png",
             title="Mean episode return per agent, trained and evaluated at N",
             ylabel="return per agent")
-    text = results_markdown(plan, out, sweep, returns, figures, source)
+    text = results_markdown(budget, out, sweep, returns, figures, source)
     return write_text(out / "results.md", text)
 
 
-def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
+def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
                      returns: list[dict[str, Any]], figures: dict[str, Path],
                      source: dict[str, Any] | None = None) -> str:
     """results.md: what was run (budget, seeds, source revisions, versions), the tables and
@@ -331,13 +332,13 @@ def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
     from sb3_ext.runs import versions
 
     lines = [
-        f"# Experiment results: budget `{plan.name}`", "",
-        f"Produced by `mapf-experiment --budget {plan.name} --out {out}` "
+        f"# Experiment results: budget `{budget.name}`", "",
+        f"Produced by `mapf-experiment --budget {budget.name} --out {out}` "
         f"on {platform.platform()} ({platform.processor() or 'cpu'}).", "",
         "## Generalization sweep (Fig 5.4 analogue)", "",
-        f"Policies trained on N={plan.train_agents} for {plan.ppo_steps:,} agent-steps, "
-        f"seeds {list(plan.seeds)}; evaluated on N={list(plan.eval_agents)}, "
-        f"{plan.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
+        f"Policies trained on N={budget.train_agents} for {budget.ppo_steps:,} agent-steps, "
+        f"seeds {list(budget.seeds)}; evaluated on N={list(budget.eval_agents)}, "
+        f"{budget.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
         "[95% interval, clipped to the metric's range]; trained controllers: across training "
         "seeds (one mean per seed), heuristic and random: across episodes (Wilson interval "
         "for episode success).", "",
@@ -345,20 +346,20 @@ def results_markdown(plan: Budget, out: Path, sweep: list[dict[str, Any]],
     ]
     if returns:
         lines += ["## Return per agent when trained at N (Fig 5.3 analogue)", "",
-                  f"Policies trained at each N for {plan.return_ppo_steps:,} agent-steps "
-                  f"(seeds {list(plan.return_seeds)}) and evaluated at the same N.", "",
+                  f"Policies trained at each N for {budget.return_ppo_steps:,} agent-steps "
+                  f"(seeds {list(budget.return_seeds)}) and evaluated at the same N.", "",
                   markdown_table(returns), ""]
     lines += ["## Figures", ""] + [f"![{name}](results/{name})" for name in figures] + [""]
     lines += [
         "## Seeds", "",
         f"- Training: run seed s resets scene k with seed s + k (sb3_ext.training); "
-        f"seeds {list(plan.seeds)} (sweep), {list(plan.return_seeds)} (Fig 5.3).",
+        f"seeds {list(budget.seeds)} (sweep), {list(budget.return_seeds)} (Fig 5.3).",
         f"- Evaluation: episode i with N agents uses seed {EVAL_SEED:,} + N·{SEED_STRIDE:,}"
         " + i (mapf_experiment.sweep.episode_seed), disjoint from every training seed.",
         "- World model: collection seed "
-        f"{plan.collect.seed}, autoencoder seed 0 (wm_encoder.config.TrainConfig).", "",
+        f"{budget.collect.seed}, autoencoder seed 0 (wm_encoder.config.TrainConfig).", "",
         "## Source", "", *source_lines(source), "",
-        "## Budget", "", "```json", json.dumps(plan.to_dict(), indent=2), "```", "",
+        "## Budget", "", "```json", json.dumps(budget.to_dict(), indent=2), "```", "",
         "## Versions", "", "```json", json.dumps(versions(), indent=2), "```", "",
     ]
     return "\n".join(lines)

@@ -133,7 +133,7 @@ def evaluate_sweep(controller: Controller, agent_counts: Sequence[int] = AGENT_C
     """
     video_episodes = tuple(video_episodes)
     options = _env_options(env_options, bool(video_episodes))
-    plan = _Plan.of(agent_counts, episodes, seed, batch_scenes, video_dir, video_episodes,
+    plan = _SweepPlan.of(agent_counts, episodes, seed, batch_scenes, video_dir, video_episodes,
                     extra)
     first_envs = _check_before_running(controller, plan, options)
     rows: list[dict[str, Any]] = []
@@ -148,7 +148,7 @@ def evaluate_sweep(controller: Controller, agent_counts: Sequence[int] = AGENT_C
 
 
 @dataclass(frozen=True)
-class _Plan:
+class _SweepPlan:
     """The validated sweep: which N, which episodes in which batches, what to record."""
 
     agent_counts: tuple[int, ...]
@@ -167,7 +167,7 @@ class _Plan:
     @classmethod
     def of(cls, agent_counts: Sequence[int], episodes: int, seed: int, batch_scenes: int,
            video_dir: str | os.PathLike | None, video_episodes: Iterable[int],
-           extra: dict[str, Any] | None) -> _Plan:
+           extra: dict[str, Any] | None) -> _SweepPlan:
         counts = tuple(agent_counts) if not isinstance(agent_counts, int | str) else ()
         if not counts or not all(_is_int(n) and n >= 1 for n in counts):
             raise ValueError(f"agent_counts must be a non-empty sequence of ints >= 1, got "
@@ -237,7 +237,7 @@ def _stack(env: NavigationEnv, observations: dict[str, np.ndarray]) -> np.ndarra
     return np.stack([observations[agent] for agent in env.possible_agents])
 
 
-def _check_before_running(controller: Controller, plan: _Plan, options: dict[str, Any]
+def _check_before_running(controller: Controller, plan: _SweepPlan, options: dict[str, Any]
                           ) -> dict[int, NavigationEnv]:
     """Every check that can fail before an episode; the first env of every N (reset once)."""
     if not isinstance(controller, Controller):
@@ -291,7 +291,7 @@ class _Scene:
 
 
 def _play_batch(controller: Controller, envs: list[NavigationEnv], n_agents: int,
-                batch: tuple[int, ...], plan: _Plan) -> list[dict[str, Any]]:
+                batch: tuple[int, ...], plan: _SweepPlan) -> list[dict[str, Any]]:
     """Play the episodes of `batch` in lockstep, one env slot each; their rows."""
     seeds = [episode_seed(plan.seed, n_agents, i) for i in batch]
     controller.start(seeds)

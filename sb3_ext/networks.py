@@ -21,7 +21,7 @@ default 14-dim observation and dim(h) = 64 a trunk has 34,944 parameters without
 with it. (``width = dim(h)`` would instead match only the obs path and give IPPO/MAPPO a
 quarter of WM-MAPPO's fc2/fc3 weights, confounding "has h" with "is bigger".)
 
-:class:`ThesisExtractor` holds two such trunks, one for the actor and one for the critic, with
+:class:`ThesisMlpExtractor` holds two such trunks, one for the actor and one for the critic, with
 no sharing (SB3's ``MlpExtractor`` contract: ``latent_dim_pi``, ``latent_dim_vf``, ``forward``,
 ``forward_actor``, ``forward_critic``). Each trunk reads its own contiguous slice of the
 features vector (the flat observation under SB3's default ``FlattenExtractor``), so a
@@ -101,7 +101,7 @@ class ThesisTrunk(nn.Module):
         return self.act3(self.fc3(self.act2(self.fc2(z))).add_(z))
 
 
-class ThesisExtractor(nn.Module):
+class ThesisMlpExtractor(nn.Module):
     """Separate actor and critic :class:`ThesisTrunk`, each reading a slice of the features.
 
     :param features_dim: size of the features vector SB3 passes in.

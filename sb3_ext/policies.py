@@ -1,7 +1,7 @@
 """``ThesisPolicy``: SB3's ``ActorCriticPolicy`` with the Fig 5.2 network and a Tanh-Normal.
 
 It changes SB3 at its documented hooks only: ``_build_mlp_extractor`` builds a
-:class:`~sb3_ext.networks.ThesisExtractor`, ``_build`` creates the two actor heads (mean and a
+:class:`~sb3_ext.networks.ThesisMlpExtractor`, ``_build`` creates the two actor heads (mean and a
 state-dependent log-std) of :class:`~sb3_ext.distributions.TanhNormal` instead of SB3's
 state-independent ``log_std`` parameter, and ``_get_action_dist_from_latent`` feeds both heads
 to the distribution. Rollouts, ``evaluate_actions``, ``predict`` and saving are SB3's own.
@@ -36,7 +36,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_ext.distributions import TanhNormal
-from sb3_ext.networks import FeatureSlice, ThesisExtractor, as_feature_slice
+from sb3_ext.networks import FeatureSlice, ThesisMlpExtractor, as_feature_slice
 
 
 class ThesisPolicy(ActorCriticPolicy):
@@ -95,7 +95,7 @@ class ThesisPolicy(ActorCriticPolicy):
 
     def _build_mlp_extractor(self) -> None:
         obs_dim = self.features_dim - self.context_dim if self.obs_dim is None else self.obs_dim
-        self.mlp_extractor = ThesisExtractor(
+        self.mlp_extractor = ThesisMlpExtractor(
             self.features_dim,
             obs_dim,
             context_dim=self.context_dim,

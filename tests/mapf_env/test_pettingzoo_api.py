@@ -102,3 +102,16 @@ def test_env_pickles_before_and_after_reset() -> None:
     for _ in range(20):
         original, duplicate = env.step(action)[0], copy.step(action)[0]
         assert all(np.array_equal(original[a], duplicate[a]) for a in original)
+
+
+def test_raw_env_is_the_unwrapped_aec_env() -> None:
+    """``raw_env`` follows PettingZoo's convention: the AEC env before its wrappers."""
+    from pettingzoo import AECEnv
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    from mapf_env.navigation_v0 import NavigationAECEnv, env, raw_env
+
+    raw = raw_env(n_agents=3)
+    assert isinstance(raw, NavigationAECEnv) and isinstance(raw, AECEnv)
+    assert not isinstance(raw, OrderEnforcingWrapper)
+    assert isinstance(env(n_agents=3), OrderEnforcingWrapper)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mapf_experiment.budgets import BUDGETS, Budget, budget
+from mapf_experiment.budgets import BUDGETS, Budget, get_budget
 from mapf_experiment.cli import experiment_main
 from mapf_experiment.pipeline import NO_SKIP, SHUFFLED, ZEROS, _slug, run_experiment
 
@@ -97,10 +97,10 @@ def test_another_budget_in_the_same_folder_is_refused(smoke: Path) -> None:
 
 
 def test_budgets_are_validated() -> None:
-    assert budget("cpu").train_agents == 20 and budget("full").eval_episodes == 128
-    assert budget("full").eval_agents == (20, 40, 60, 80, 100)
+    assert get_budget("cpu").train_agents == 20 and get_budget("full").eval_episodes == 128
+    assert get_budget("full").eval_agents == (20, 40, 60, 80, 100)
     with pytest.raises(ValueError, match=r"unknown budget 'tiny'; choose one of"):
-        budget("tiny")
+        get_budget("tiny")
     with pytest.raises(ValueError, match="ppo_steps must be an int >= 1"):
         dataclasses.replace(SMOKE, ppo_steps=0)
     with pytest.raises(ValueError, match="seeds holds duplicates"):

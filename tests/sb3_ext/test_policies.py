@@ -14,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import mapf_env  # noqa: F401  (registers mapf_env/Navigation-v0)
 from sb3_ext.distributions import ACTION_EPS, TanhNormal
-from sb3_ext.networks import ThesisExtractor, ThesisTrunk
+from sb3_ext.networks import ThesisMlpExtractor, ThesisTrunk
 from sb3_ext.policies import ThesisPolicy
 
 D = 14  # local observation of mapf_env
@@ -84,16 +84,16 @@ def test_residual_passes_the_input_through_when_the_layers_are_zero() -> None:
 
 
 def test_extractor_slices_and_latent_dims() -> None:
-    extractor = ThesisExtractor(D + 3 * D, D, critic_slice=slice(D, 4 * D), width=32)
+    extractor = ThesisMlpExtractor(D + 3 * D, D, critic_slice=slice(D, 4 * D), width=32)
     assert extractor.actor_slice == (0, D) and extractor.critic_slice == (D, 4 * D)
     assert (extractor.latent_dim_pi, extractor.latent_dim_vf) == (32, 32)
     latent_pi, latent_vf = extractor(th.randn(3, 4 * D))
     assert latent_pi.shape == (3, 32) and latent_vf.shape == (3, 32)
     assert extractor.actor is not extractor.critic
     with pytest.raises(ValueError, match="critic_slice"):
-        ThesisExtractor(D, D, critic_slice=(0, D + 1))
+        ThesisMlpExtractor(D, D, critic_slice=(0, D + 1))
     with pytest.raises(ValueError, match="actor_slice"):
-        ThesisExtractor(2 * D, D, actor_slice=(0, D + 1))
+        ThesisMlpExtractor(2 * D, D, actor_slice=(0, D + 1))
 
 
 # --- policy --------------------------------------------------------------------------------
