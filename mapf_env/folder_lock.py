@@ -114,7 +114,8 @@ def _same_file(descriptor: int, path: Path) -> bool:
 
 def _acquire(folder: Path) -> int:
     """Open and flock ``folder/.lock``, write our pid; the descriptor. FolderInUseError if
-    another open file holds it."""
+    another open file holds it.
+    """
     path = folder / LOCK_NAME
     while True:
         descriptor = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)

@@ -83,14 +83,16 @@ def source_revision(root: str | os.PathLike | None = None) -> tuple[str, bool | 
 
 def provenance(root: str | os.PathLike | None = None) -> dict[str, Any]:
     """``{"version": ..., "commit": ..., "dirty": ...}``: the package version and
-    `source_revision` (JSON data; ``"unknown"`` where git cannot tell)."""
+    `source_revision` (JSON data; ``"unknown"`` where git cannot tell).
+    """
     commit, dirty = source_revision(root)
     return {"version": package_version(), "commit": commit, "dirty": dirty}
 
 
 def describe(record: Any) -> str:
     """One line for people: ``"commit 1a2b3c4d5e6f (clean), mapf-env 0.1.0"``; records
-    lacking fields (older files) say what is missing."""
+    lacking fields (older files) say what is missing.
+    """
     if not isinstance(record, dict):
         return "source revision not recorded"
     commit, dirty = record.get("commit", UNKNOWN), record.get("dirty", UNKNOWN)

@@ -114,7 +114,8 @@ def _checked(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
 
 def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> int:
     """Stream frames through cv2.VideoWriter, opened once the first frame's size is known;
-    the number of frames given to it."""
+    the number of frames given to it.
+    """
     writer, count = None, 0
     try:
         for frame in frames:

@@ -474,7 +474,8 @@ def _slabs(start: np.ndarray, step: np.ndarray, low: np.ndarray, high: np.ndarra
 
 def _circle_entry(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
     """Where the segments start + t * step (n, 2), relative to a circle's centre and starting
-    outside it, first reach its radius; the nearest point to the centre where they miss."""
+    outside it, first reach its radius; the nearest point to the centre where they miss.
+    """
     a = np.maximum(np.einsum("nk,nk->n", step, step), 1e-300)
     half_b = np.einsum("nk,nk->n", start, step)
     c = np.einsum("nk,nk->n", start, start) - radius * radius

@@ -270,7 +270,8 @@ class TrainedBatchController:
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
             ) -> Actions:
         """(N, 2) float32 ``tanh(mean)`` for every playing scene: one encoder call (when h
-        is needed), one actor forward for all of them."""
+        is needed), one actor forward for all of them.
+        """
         _check_batch(self.name, observations, self._n_scenes)
         active = _active(observations)
         if not active:

@@ -65,7 +65,8 @@ def _finite_runs(points: list[tuple[float, float, float, float]]
 
 def _draw_series(ax: Any, name: Any, points: list[tuple[float, float, float, float]]) -> None:
     """The mean line with markers, and its interval: a shaded band over each run of two or
-    more points with finite bounds, an error bar on an isolated one, nothing where nan."""
+    more points with finite bounds, an error bar on an isolated one, nothing where nan.
+    """
     xs = [p[0] for p in points]
     (line,) = ax.plot(xs, [p[1] for p in points], marker="o", label=str(name))
     colour = line.get_color()

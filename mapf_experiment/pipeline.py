@@ -188,7 +188,8 @@ def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
 def scenes_for(budget: Budget, n_agents: int) -> int:
     """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N,
     so that every PPO update sees about the same number of agents (n_envs · train_agents)
-    and a fixed agent-step budget gives about the same number of updates at every N."""
+    and a fixed agent-step budget gives about the same number of updates at every N.
+    """
     return max(1, round(budget.n_envs * budget.train_agents / n_agents))
 
 
@@ -236,7 +237,8 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
                     budget: Budget, agent_counts: tuple[int, ...],
                     videos: Path | None = None) -> list[dict[str, Any]]:
     """The sweep rows of one controller: read from `path` if a previous run wrote them, else
-    evaluated (`mapf_experiment.sweep.evaluate_sweep`) and written there."""
+    evaluated (`mapf_experiment.sweep.evaluate_sweep`) and written there.
+    """
     if path.exists():
         return json.loads(path.read_text(encoding="utf-8"))
     from mapf_experiment.controllers import controller_from_spec
@@ -256,7 +258,8 @@ def experiment_provenance(out: Path, runs: Iterable[Path] = ()) -> dict[str, Any
     """The code behind an experiment's results: ``{"results": provenance of this process,
     "runs": [{"run": folder relative to out, "provenance": ..., "resumes": [...]}, ...]}``,
     the runs' entries read from their config.json (None where not recorded: a run trained by
-    a version that did not record it, or no readable config.json)."""
+    a version that did not record it, or no readable config.json).
+    """
     entries = []
     for run_dir in sorted({Path(run) for run in runs}):
         try:
@@ -273,7 +276,8 @@ def experiment_provenance(out: Path, runs: Iterable[Path] = ()) -> dict[str, Any
 
 def source_lines(record: dict[str, Any] | None) -> list[str]:
     """Markdown list items saying which code wrote the results and trained the policies
-    (`experiment_provenance`'s record; None: not recorded)."""
+    (`experiment_provenance`'s record; None: not recorded).
+    """
     if not isinstance(record, dict):
         return ["- Source revision: not recorded (these results were written before the "
                 "commit and dirty flag were recorded; see Versions)."]
@@ -292,7 +296,8 @@ def source_lines(record: dict[str, Any] | None) -> list[str]:
 def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
                   return_rows: list[dict[str, Any]], runs: Iterable[Path] = ()) -> Path:
     """Rows, summaries, figures, provenance.json and results.md (always rewritten: cheap).
-    `runs` are the trained run folders, whose provenance is gathered."""
+    `runs` are the trained run folders, whose provenance is gathered.
+    """
     results = out / "results"
     source = experiment_provenance(out, runs)
     write_json(results / PROVENANCE_FILE, source)
@@ -328,7 +333,8 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
                      returns: list[dict[str, Any]], figures: dict[str, Path],
                      source: dict[str, Any] | None = None) -> str:
     """results.md: what was run (budget, seeds, source revisions, versions), the tables and
-    the figures. `source` is `experiment_provenance`'s record."""
+    the figures. `source` is `experiment_provenance`'s record.
+    """
     from sb3_ext.runs import versions
 
     lines = [

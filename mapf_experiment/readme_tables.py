@@ -74,7 +74,8 @@ def controller_order(controllers: Iterable[str]) -> list[str]:
 
 def pivot_table(summaries: Sequence[Mapping[str, Any]], metric: str) -> str:
     """One row per controller, one column per N: ``mean [low, high]`` of `metric` (the
-    digits of `mapf_experiment.report.METRIC_DIGITS`; "–" where a cell is missing)."""
+    digits of `mapf_experiment.report.METRIC_DIGITS`; "–" where a cell is missing).
+    """
     cells = {(s["controller"], s["n_agents"]): s for s in summaries}
     agents = sorted({s["n_agents"] for s in summaries})
     digits = METRIC_DIGITS.get(metric, 2)
@@ -113,7 +114,8 @@ def readme_section(folder: str | Path) -> str:
     """The README's result block for the experiment files in `folder`, markers included.
 
     ValueError naming the file when ``budget.json`` or ``sweep_summary.json`` is missing or
-    unreadable."""
+    unreadable.
+    """
     folder = Path(folder)
     plan = _read_json(folder, "budget.json")
     sweep = _read_json(folder, SWEEP_SUMMARY)
@@ -137,7 +139,8 @@ def readme_section(folder: str | Path) -> str:
 
 def _span(text: str, name: str) -> tuple[int, int]:
     """(start, end) of the generated block of budget `name` in `text`; ValueError if the
-    markers are missing."""
+    markers are missing.
+    """
     begin, end = BEGIN.format(name=name), END.format(name=name)
     start = text.find(begin)
     stop = text.find(end, start + 1) if start >= 0 else -1
@@ -161,7 +164,8 @@ def replace_section(text: str, section: str, name: str) -> str:
 
 def publish(experiment: str | Path, docs: str | Path) -> list[Path]:
     """Copy an experiment folder's results into a docs folder (see the module docstring);
-    the files written. ValueError if `experiment` has no results.md and results/."""
+    the files written. ValueError if `experiment` has no results.md and results/.
+    """
     experiment, docs = Path(experiment), Path(docs)
     results = experiment / "results"
     if not (experiment / "results.md").is_file() or not results.is_dir():

@@ -60,7 +60,8 @@ def _check_digits(digits: int, name: str = "digits") -> int:
 
 def format_interval(mean: float, low: float, high: float, digits: int = 2) -> str:
     """``"0.85 [0.79, 0.91]"``: the mean and its interval to `digits` decimals; just the mean
-    (``"0.85"``) when a bound is nan, i.e. there is no interval."""
+    (``"0.85"``) when a bound is nan, i.e. there is no interval.
+    """
     digits = _check_digits(digits)
     text = f"{mean:.{digits}f}"
     if math.isnan(low) or math.isnan(high):
@@ -152,7 +153,8 @@ def to_jsonable(obj: Any) -> Any:
     """`obj` with numpy scalars and arrays, tuples, paths and dataclasses turned into plain
     JSON types, and non-finite floats (nan, ±inf) into None, which JSON writes as null.
 
-    Values of any other type are left as they are (so that `json.dumps` rejects them)."""
+    Values of any other type are left as they are (so that `json.dumps` rejects them).
+    """
     if isinstance(obj, Mapping):
         return {_json_key(key): to_jsonable(value) for key, value in obj.items()}
     if isinstance(obj, (list, tuple)):

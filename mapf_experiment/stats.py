@@ -101,7 +101,8 @@ class Interval:
         """Half the interval's width, (high - low) / 2; nan when there is no interval.
 
         The Wilson interval is not symmetric about its mean, so this is not always
-        mean - low."""
+        mean - low.
+        """
         return (self.high - self.low) / 2
 
     def as_dict(self) -> dict[str, Any]:
@@ -140,7 +141,8 @@ def normal_quantile(p: float) -> float:
     """The standard normal quantile Φ⁻¹(p), for p in (0, 1).
 
     Found by bisection on the upper tail ½·erfc(x/√2), which keeps full relative precision far
-    into the tails, down to the last representable float."""
+    into the tails, down to the last representable float.
+    """
     p = _check_probability(p, "p")
     tail = min(p, 1.0 - p)
     if tail == 0.5:
@@ -193,7 +195,8 @@ def _t_quantile_series(tail: float, df: int) -> float:
 
     Bisecting u rather than t keeps full relative precision for huge t (tiny u); the bisection
     is geometric while the bracket spans more than a factor 2, then arithmetic, and runs until
-    the bracket holds two adjacent floats."""
+    the bracket holds two adjacent floats.
+    """
     if df == 1:  # Cauchy: P(T > t) = u/π exactly
         return 1.0 / math.tan(math.pi * tail)
     low, high = 1e-300, math.pi / 2  # P(T > t) is increasing in u
@@ -211,7 +214,8 @@ def _t_quantile_series(tail: float, df: int) -> float:
 
 def _t_quantile_expansion(z: float, df: int) -> float:
     """The t quantile from the normal quantile z, Cornish-Fisher expansion to df⁻⁴
-    (Abramowitz & Stegun 26.7.5); used only for large df, where the error is below 1e-12."""
+    (Abramowitz & Stegun 26.7.5); used only for large df, where the error is below 1e-12.
+    """
     z2 = z * z
     g1 = (z2 + 1) * z / 4
     g2 = ((5 * z2 + 16) * z2 + 3) * z / 96
@@ -320,7 +324,8 @@ def _sort_key(value: Any) -> tuple:
 
 def _metric_values(rows: Sequence[Mapping], metric: str) -> list[float]:
     """The `metric` of each row as floats; ValueError naming the metric if one lacks it or
-    holds something that is not a finite number."""
+    holds something that is not a finite number.
+    """
     values = []
     for row in rows:
         if metric not in row:
@@ -362,7 +367,8 @@ def clip_interval(low: float, high: float, bounds: tuple[float, float]) -> tuple
 def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, float]] | None
                    ) -> dict[str, tuple[float, float]]:
     """The range of each of `metrics`: `ranges` over `METRIC_RANGES`; ValueError naming a
-    metric that has none, or a range that is not (low, high) with low <= high."""
+    metric that has none, or a range that is not (low, high) with low <= high.
+    """
     known = {**METRIC_RANGES, **(ranges or {})}
     out = {}
     for metric in metrics:

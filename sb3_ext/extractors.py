@@ -82,6 +82,7 @@ class FrozenEncoderExtractor(BaseFeaturesExtractor):
 
 def extractor_kwargs(encoder: MapEncoderLike | MapToLatent) -> dict[str, Any]:
     """The policy kwargs that make a policy's extractor a `FrozenEncoderExtractor` of
-    `encoder` (pass the same `MapToLatent` the env was built with)."""
+    `encoder` (pass the same `MapToLatent` the env was built with).
+    """
     return {"features_extractor_class": FrozenEncoderExtractor,
             "features_extractor_kwargs": {"encoder": MapToLatent.of(encoder)}}

@@ -197,7 +197,8 @@ def _locate(path: Path) -> tuple[Path, Path]:
 
 def _read_weights(model_path: Path, policy: ThesisPolicy) -> dict[str, th.Tensor]:
     """The zip's policy.pth (weights_only, on the CPU), checked to fit `policy` key by key
-    and shape."""
+    and shape.
+    """
     try:
         with zipfile.ZipFile(model_path) as archive:
             raw = archive.read(POLICY_ENTRY)
@@ -227,7 +228,8 @@ def _read_weights(model_path: Path, policy: ThesisPolicy) -> dict[str, th.Tensor
 def _encoder_file(run: dict[str, Any], run_dir: Path,
                   encoder_path: str | os.PathLike | None) -> tuple[Path, str]:
     """(encoder file to load, the sha256 config.json recorded): `encoder_path`, else the
-    recorded path."""
+    recorded path.
+    """
     stored = run.get("encoder")
     if not isinstance(stored, dict) or not isinstance(stored.get("sha256"), str):
         raise ValueError(f"{run_dir / CONFIG_FILE}: a 'wm-mappo' run must record its encoder "

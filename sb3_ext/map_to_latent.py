@@ -54,7 +54,8 @@ class MapEncoderLike(Protocol):
 
 def check_map_encoder(encoder: object) -> MapEncoderLike:
     """`encoder` itself if it has every field of `MapEncoderLike`; ValueError naming the
-    missing ones otherwise."""
+    missing ones otherwise.
+    """
     missing = [name for name in MAP_ENCODER_FIELDS if not hasattr(encoder, name)]
     if missing:
         raise ValueError(f"encoder {type(encoder).__name__} lacks {missing} of "
@@ -110,7 +111,8 @@ class MapToLatent:
     @classmethod
     def of(cls, encoder: MapEncoderLike | MapToLatent) -> MapToLatent:
         """`encoder`'s existing `MapToLatent` (itself, or the one a holder such as
-        `sb3_ext.extractors.FrozenEncoderExtractor` keeps in ``map_to_h``), else a new one."""
+        `sb3_ext.extractors.FrozenEncoderExtractor` keeps in ``map_to_h``), else a new one.
+        """
         if isinstance(encoder, MapToLatent):
             return encoder
         held = _held_map_to_latent(encoder)
@@ -170,7 +172,8 @@ def _with_precision(encoder: MapEncoderLike, precision: str) -> MapEncoderLike:
 
 def freeze(module: object) -> object:
     """A torch `module` in eval mode with ``requires_grad=False`` on every parameter (in
-    place)."""
+    place).
+    """
     for parameter in module.parameters():
         parameter.requires_grad_(False)
     return module.eval()

@@ -86,7 +86,8 @@ def _read_entry(path: Path, entry: str) -> bytes:
 def read_data_json(path: str | os.PathLike) -> dict[str, Any]:
     """SB3's "data" entry of the zip at `path` as parsed JSON; ``":serialized:"`` values stay
     the base64 strings they are (nothing is unpickled). ValueError naming the file if it is
-    not a zip with a JSON object there."""
+    not a zip with a JSON object there.
+    """
     path = Path(path)
     raw = _read_entry(path, DATA_ENTRY)
     try:
@@ -100,7 +101,8 @@ def read_data_json(path: str | os.PathLike) -> dict[str, Any]:
 
 def read_torch_entry(path: str | os.PathLike, entry: str) -> Any:
     """The ``.pth`` `entry` of the zip at `path`, by ``torch.load(weights_only=True)`` on
-    the CPU; ValueError naming the file and entry if it holds anything but plain data."""
+    the CPU; ValueError naming the file and entry if it holds anything but plain data.
+    """
     path = Path(path)
     raw = _read_entry(path, entry)
     try:
@@ -137,7 +139,8 @@ class TrainingState:
 
 def read_training_state(path: str | os.PathLike) -> TrainingState:
     """The `TrainingState` of the model zip at `path`; ValueError naming the file when an
-    entry is missing, not plain data, or malformed."""
+    entry is missing, not plain data, or malformed.
+    """
     path = Path(path)
     data = read_data_json(path)
     policy = read_torch_entry(path, POLICY_ENTRY)
@@ -154,7 +157,8 @@ def read_training_state(path: str | os.PathLike) -> TrainingState:
 def load_training_state(model: BaseAlgorithm, state: TrainingState, path: Path) -> None:
     """Put `state` into `model` (built from the run's config, as a fresh run builds it):
     policy weights (strict), optimizer state and the step counters. ValueError naming `path`
-    when they do not fit."""
+    when they do not fit.
+    """
     try:
         model.policy.load_state_dict(state.policy, strict=True)
     except RuntimeError as error:
@@ -172,7 +176,8 @@ def load_training_state(model: BaseAlgorithm, state: TrainingState, path: Path) 
 def save_model_zip(model: BaseAlgorithm, path: str | os.PathLike,
                    training_config: Mapping[str, Any] | None = None) -> Path:
     """``model.save`` into `path` atomically (SB3's zip format), with `RECORD_ENTRY` added
-    when `training_config` is given (see the module docstring)."""
+    when `training_config` is given (see the module docstring).
+    """
     buffer = io.BytesIO()
     model.save(buffer)
     if training_config is not None:
@@ -187,7 +192,8 @@ def save_model_zip(model: BaseAlgorithm, path: str | os.PathLike,
 def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
     """The `RECORD_ENTRY` of the model zip at `path`; None if it has none (a zip written
     before records existed). ValueError naming the file if it is not a zip or the record is
-    malformed."""
+    malformed.
+    """
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as archive:
@@ -215,7 +221,8 @@ def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
 def _differences(trained: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
     """"block.key: trained with A, config.json has B" for each key of `trained`'s blocks
     whose value differs in `current` (keys `current` adds, e.g. fields of a newer PPOConfig,
-    are not compared: the weights were trained without them)."""
+    are not compared: the weights were trained without them).
+    """
     missing = "(missing)"
     out = []
     for block, values in trained.items():
@@ -289,7 +296,8 @@ def _number(data: Mapping[str, Any], key: str, path: Path, low: float = -math.in
 
 def load_vecnormalize(path: str | os.PathLike, venv: VecEnv) -> VecNormalize:
     """A ``VecNormalize(norm_obs=False)`` around `venv` with the statistics of the JSON file
-    at `path` (`write_vecnormalize`); ValueError naming the file if it is not one."""
+    at `path` (`write_vecnormalize`); ValueError naming the file if it is not one.
+    """
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))

@@ -168,7 +168,8 @@ class ThesisMlpExtractor(nn.Module):
 
 def _in_place(activation_fn: type[nn.Module]) -> nn.Module:
     """``activation_fn(inplace=True)`` when the class takes ``inplace`` (LeakyReLU, ReLU, ELU...),
-    else ``activation_fn()``."""
+    else ``activation_fn()``.
+    """
     if "inplace" in inspect.signature(activation_fn).parameters:
         return activation_fn(inplace=True)
     return activation_fn()

@@ -179,7 +179,8 @@ class LayoutWrapper(BaseParallelWrapper):
 
     def encode_state(self) -> np.ndarray:
         """h (latent_dim,) float32 of the current scene: one `MapToLatent.encode_maps` call
-        on its map (which checks the shape)."""
+        on its map (which checks the shape).
+        """
         return self.map_to_h.encode_maps(self.env.state()[None])[0]
 
     def take_pending(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -187,7 +188,8 @@ class LayoutWrapper(BaseParallelWrapper):
         first, emptying the queue (``defer_h`` only): each observation this wrapper emitted
         still needs ``rows[:, D:] = h(map)``. The rows are the arrays whose rows are the
         agents' observations, so writing into them also fixes references to them (e.g. a
-        ``terminal_observation`` in infos)."""
+        ``terminal_observation`` in infos).
+        """
         pending, self._pending = self._pending, []
         return pending
 

@@ -103,7 +103,8 @@ def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
     normalization. `stored` is config.json's "encoder" block of an existing run (resumed or
     evaluated): its normalization is used as stored (none in it: raw h, as in runs from
     before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
-    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``)."""
+    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``).
+    """
     if encoder is None:
         return None
     raw = MapToLatent(encoder, precision=encoder.precision)
@@ -226,7 +227,8 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
 
 def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
     """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate) and
-    the `sb3_ext.buffers.GatherRolloutBuffer` (same samples, fewer copies)."""
+    the `sb3_ext.buffers.GatherRolloutBuffer` (same samples, fewer copies).
+    """
     return {"rollout_buffer_class": GatherRolloutBuffer,
             "n_steps": config.n_steps, "batch_size": config.batch_size,
             "n_epochs": config.n_epochs, "gamma": config.gamma,

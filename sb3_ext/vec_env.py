@@ -138,7 +138,8 @@ class MapfVecEnv(VecEnvWrapper):
 
     def _fill_h(self, observations: np.ndarray) -> np.ndarray:
         """Write h into `observations` (and queued terminal observations): one encoder call
-        for the maps of all scenes (see the module docstring); a no-op unless deferred."""
+        for the maps of all scenes (see the module docstring); a no-op unless deferred.
+        """
         if not self._scenes:
             return observations
         pending = [scene.take_pending() for scene in self._scenes]

@@ -1,6 +1,7 @@
 """Helpers for command-line tests: run a command in a fresh interpreter (optionally with some
 modules made unimportable, as if an extra were not installed) and hold a folder's writer
-lock from another process."""
+lock from another process.
+"""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ def _env() -> dict[str, str]:
 def run_command(entry: str, args: Sequence[str], missing: Sequence[str] = (),
                 timeout: float = 300) -> subprocess.CompletedProcess[str]:
     """Run ``module:function`` (a command's main) on `args` in a new interpreter, with every
-    module of `missing` made unimportable (``sys.modules[name] = None``)."""
+    module of `missing` made unimportable (``sys.modules[name] = None``).
+    """
     module, function = entry.split(":")
     code = ("import sys\n"
             f"for name in {list(missing)!r}:\n    sys.modules[name] = None\n"

@@ -46,7 +46,8 @@ def _readme_layout() -> dict[str, set[str]]:
 
 def test_readme_layout_lists_every_module() -> None:
     """Every module of the four packages has its line in the README's Layout, and every
-    listed module exists (issue #11)."""
+    listed module exists (issue #11).
+    """
     root = README.parent
     listed = _readme_layout()
     for package in ("mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
@@ -58,7 +59,8 @@ def test_readme_layout_lists_every_module() -> None:
 
 def test_readme_layout_lists_only_existing_modules() -> None:
     """Every ``name.py`` in the README's Layout block exists in the folder it is listed under
-    (a module moved or deleted must leave the list too)."""
+    (a module moved or deleted must leave the list too).
+    """
     text = README.read_text()
     block = text.split("\n## Layout\n", 1)[1].split("```", 2)[1]
     root, folder, missing = README.parent, None, []
@@ -78,7 +80,8 @@ EXPERIMENT = README.parent / "docs" / "experiment" / "cpu"
 def test_readme_result_tables_are_the_committed_experiment_files() -> None:
     """The tables under "Results of the `cpu` budget" are generated from
     docs/experiment/cpu (after a rerun: ``python -m mapf_experiment.readme_tables
-    docs/experiment/cpu --from <experiment folder> --write README.md``)."""
+    docs/experiment/cpu --from <experiment folder> --write README.md``).
+    """
     from mapf_experiment.readme_tables import readme_section, section_in
 
     text = README.read_text()

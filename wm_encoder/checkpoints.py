@@ -62,7 +62,8 @@ def torch_bytes(obj: Any) -> bytes:
 
 def safe_torch_load(path: Path, what: str) -> Any:
     """``torch.load(path, map_location="cpu", weights_only=True)``; any failure (missing,
-    not a torch file, a pickled object that is not plain data) → `ValueError` naming it."""
+    not a torch file, a pickled object that is not plain data) → `ValueError` naming it.
+    """
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises many types here: pickle, zip, OS errors

@@ -80,7 +80,8 @@ class CollectConfig:
     @property
     def n_frames(self) -> int:
         """Maps in the whole collection (episodes never end early under random actions
-        except in the rare event that all robots sit on their goals at once)."""
+        except in the rare event that all robots sit on their goals at once).
+        """
         return self.n_episodes * self.steps_per_episode
 
     def to_dict(self) -> dict[str, Any]:

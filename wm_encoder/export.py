@@ -73,7 +73,8 @@ def native_bfloat16() -> bool:
 
 def resolve_precision(precision: str) -> str:
     """One of `PRECISIONS`: `precision` itself, or for "auto" "bfloat16" where this CPU has
-    native bfloat16 (`native_bfloat16`) and "float32" elsewhere. ValueError otherwise."""
+    native bfloat16 (`native_bfloat16`) and "float32" elsewhere. ValueError otherwise.
+    """
     if precision == "auto":
         return "bfloat16" if native_bfloat16() else "float32"
     if precision not in PRECISIONS:
@@ -137,7 +138,8 @@ class FrozenEncoder(nn.Module):
         """An encoder whose `encode` computes in `precision` ("auto" resolved by
         `resolve_precision`), with ``packed`` as given (see the class docstring): itself when
         it already does, else a new `FrozenEncoder` sharing these float32 weights (the
-        bfloat16 copy or program is made at its first `encode`)."""
+        bfloat16 copy or program is made at its first `encode`).
+        """
         precision = resolve_precision(precision)
         if precision == self.precision and packed == self.packed:
             return self
@@ -189,7 +191,8 @@ class FrozenEncoder(nn.Module):
         """The prepacked oneDNN bfloat16 program (`wm_encoder.packed`), built at the first
         bfloat16 `encode` on a CPU with native bfloat16 for that call's batch size (and again
         when the weights change); None where it does not run or failed its check (the eager
-        `_bfloat16_copy` is used then)."""
+        `_bfloat16_copy` is used then).
+        """
         packed = getattr(self, "packed", True)  # absent from encoders pickled before it existed
         if not packed or self.device.type != "cpu":
             return None
@@ -209,7 +212,8 @@ class FrozenEncoder(nn.Module):
     def _bfloat16_copy(self) -> MapEncoder:
         """The bfloat16, channels-last copy of the weights, kept outside the module tree (a
         plain ``__dict__`` entry: not a submodule, so not in ``state_dict`` or ``.to``), made
-        again when the weights change."""
+        again when the weights change.
+        """
         key = self._weights_key()
         cached = self.__dict__.get("_bfloat16_encoder")
         if cached is None or cached[0] != key:
@@ -221,7 +225,8 @@ class FrozenEncoder(nn.Module):
     def _weights_key(self) -> tuple:
         """What the bfloat16 copy and program are derived from: the weights' device, storage
         and in-place version counters, which ``load_state_dict``, ``.to`` or an in-place edit
-        change, so a stale copy is never used."""
+        change, so a stale copy is never used.
+        """
         return (self.device, *((p.data_ptr(), p._version) for p in self.encoder.parameters()))
 
 
@@ -258,7 +263,8 @@ def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLi
 
 def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> FrozenEncoder:
     """Load a frozen-encoder file onto `device`, validating every part (ValueError naming
-    the file on any problem)."""
+    the file on any problem).
+    """
     path = Path(path)
     data = safe_torch_load(path, "encoder")
     if not isinstance(data, dict):

@@ -26,7 +26,8 @@ def _png(fig: Figure, dpi: int) -> bytes:
 
 def mosaic(rows: Sequence[np.ndarray], scale: int, gap: int = 2) -> np.ndarray:
     """One RGB image of maps: each of `rows` is (N, S, S, 3) uint8, upscaled `scale` times
-    (nearest neighbour), with `gap` white pixels between tiles."""
+    (nearest neighbour), with `gap` white pixels between tiles.
+    """
     n, size = rows[0].shape[:2]
     tile = size * scale
     pitch = tile + gap
@@ -64,7 +65,8 @@ def reconstructions_png(originals: np.ndarray, reconstructions: np.ndarray,
 def loss_curves_png(history: Sequence[dict], title: str = "",
                     train_label: str = "train MSE") -> bytes:
     """PNG of the training loss and the validation MSE against step, log y axis, from the
-    rows of log.csv."""
+    rows of log.csv.
+    """
     steps = [row["step"] for row in history]
     fig = Figure(figsize=(7, 4.5))
     ax = fig.subplots()

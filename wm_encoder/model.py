@@ -159,7 +159,8 @@ class MapDecoder(nn.Module):
 
     def forward(self, h: Tensor, skips: list[Tensor] | None = None) -> Tensor:
         """(B, 3, S, S) in [0, 1]. `skips` is [enc1..enc4]; ignored without skip connections,
-        zeros when None with them."""
+        zeros when None with them.
+        """
         return torch.sigmoid(self.logits(h, skips))
 
     def logits(self, h: Tensor, skips: list[Tensor] | None = None) -> Tensor:
@@ -194,7 +195,8 @@ class MapAutoencoder(nn.Module):
 
     def decode(self, h: Tensor, skips: list[Tensor] | None) -> Tensor:
         """Reconstruction (B, 3, S, S) in [0, 1]. With skip connections, skips=None means zero
-        skips (reconstruction from h alone); without them, skips are ignored."""
+        skips (reconstruction from h alone); without them, skips are ignored.
+        """
         return self.decoder(h, skips)
 
     def forward(self, x: Tensor) -> Tensor:

@@ -100,7 +100,8 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 @contextlib.contextmanager
 def training_numerics(device: torch.device) -> Iterator[None]:
     """Deterministic kernels on CPU for the duration (restoring the caller's setting), with
-    denormal floats flushed to zero (`wm_encoder.model.denormals_flushed`)."""
+    denormal floats flushed to zero (`wm_encoder.model.denormals_flushed`).
+    """
     if device.type != "cpu":
         yield
         return
@@ -216,7 +217,8 @@ def train_on_dataset(model_config: ModelConfig, train_config: TrainConfig,
                      resume: bool = True, progress: bool = True) -> dict[str, Any]:
     """`train` on a collected dataset (`wm_encoder.dataset.MapDataset`), split by episode
     with ``train_config.val_fraction`` and ``split_seed``; the data summary records the
-    collection and the split."""
+    collection and the split.
+    """
     from wm_encoder.dataset import MapDataset  # the on-disk side, only when used
 
     dataset = MapDataset(data_root)
@@ -249,7 +251,8 @@ def _fresh_running() -> dict[str, float]:
 @dataclass(frozen=True)
 class _RunSetup:
     """What stays fixed for one training segment: configs, data, where to write, and the
-    validation maps (drawn once, so every evaluation and figure sees the same ones)."""
+    validation maps (drawn once, so every evaluation and figure sees the same ones).
+    """
 
     model_config: ModelConfig
     train_config: TrainConfig
@@ -270,7 +273,8 @@ class _RunSetup:
                train_source: MapSource, val_source: MapSource, out_dir: Path,
                device: torch.device, data_summary: Any) -> _RunSetup:
         """The setup of a run, drawing its validation batches and figure maps from
-        `val_source` with the validation seed (``VAL_SEED_OFFSET + seed``)."""
+        `val_source` with the validation seed (``VAL_SEED_OFFSET + seed``).
+        """
         cfg = train_config
         val_seed = VAL_SEED_OFFSET + cfg.seed
         val_batches = [val_source.batch(i, cfg.batch_size, val_seed)
@@ -295,7 +299,8 @@ class _RunSetup:
 @dataclass
 class _RunState:
     """What a run changes as it trains, and (with the setup) all a checkpoint holds: resuming
-    restores exactly these, so a resumed run continues as an uninterrupted one would."""
+    restores exactly these, so a resumed run continues as an uninterrupted one would.
+    """
 
     model: MapAutoencoder
     optimizer: torch.optim.Optimizer
@@ -338,7 +343,8 @@ def _initial_state(model_config: ModelConfig, cfg: TrainConfig, device: torch.de
 def _restore(state: _RunState, checkpoint: dict[str, Any], device: torch.device) -> None:
     """Load a checkpoint (format of `wm_encoder.checkpoints`) into `state`: the parameters,
     Adam's moments, the torch (and CUDA) RNG state, step, log history, running sums, wall
-    time and the provenance of the earlier segments (none in checkpoints of older code)."""
+    time and the provenance of the earlier segments (none in checkpoints of older code).
+    """
     state.segments = list(checkpoint.get("provenance") or [])
     state.model.load_state_dict(checkpoint["model_state"])
     state.optimizer.load_state_dict(checkpoint["optimizer_state"])
@@ -352,7 +358,8 @@ def _restore(state: _RunState, checkpoint: dict[str, Any], device: torch.device)
 
 def _log_untrained(setup: _RunSetup, state: _RunState) -> None:
     """Log row 0: the untrained model's training loss on batch 0 and its validation MSE, the
-    starting point of the loss curves."""
+    starting point of the loss curves.
+    """
     cfg = setup.train_config
     first = setup.train_source.batch(0, cfg.batch_size, cfg.seed)
     with torch.no_grad():
@@ -366,7 +373,8 @@ def _log_untrained(setup: _RunSetup, state: _RunState) -> None:
 
 def _train_step(setup: _RunSetup, state: _RunState) -> None:
     """One optimizer step on the batch of step ``state.step``; adds to the running sums
-    (the timed part: the batch, forward, backward and update) and advances the step."""
+    (the timed part: the batch, forward, backward and update) and advances the step.
+    """
     cfg, running = setup.train_config, state.running
     tick = time.perf_counter()
     x = maps_to_tensor(setup.train_source.batch(state.step, cfg.batch_size, cfg.seed),
@@ -387,7 +395,8 @@ def _evaluate_and_log(setup: _RunSetup, state: _RunState, *, writer: SummaryWrit
                       bar: tqdm) -> None:
     """Append a log row at the current step (mean training loss since the last row, the
     validation MSE, throughput, wall time), reset the running sums, and write the row to
-    log.csv (rewritten whole), TensorBoard and the progress bar."""
+    log.csv (rewritten whole), TensorBoard and the progress bar.
+    """
     done, running = state.step, state.running
     row = {"step": done,
            "train_loss": running["loss_sum"] / running["steps"],
@@ -406,7 +415,8 @@ def _evaluate_and_log(setup: _RunSetup, state: _RunState, *, writer: SummaryWrit
 
 def _write_reconstructions(setup: _RunSetup, state: _RunState) -> None:
     """``figures/reconstructions_step_{t:07d}.png`` of the fixed figure maps, titled with the
-    step and, when this step has a log row, its validation MSE."""
+    step and, when this step has a log row, its validation MSE.
+    """
     done, history = state.step, state.history
     val = history[-1]["val_loss"] if history and history[-1]["step"] == done else None
     title = f"step {done}" + (f", validation MSE {val:.2e}" if val is not None else "")
@@ -423,7 +433,8 @@ def _write_loss_curves(setup: _RunSetup, state: _RunState) -> None:
 
 def _save_checkpoint(setup: _RunSetup, state: _RunState) -> None:
     """Write the checkpoint of the current step (format of `wm_encoder.checkpoints`) to
-    ``checkpoints/step_{t:07d}.pt`` and then to ``checkpoint.pt``, the same bytes."""
+    ``checkpoints/step_{t:07d}.pt`` and then to ``checkpoint.pt``, the same bytes.
+    """
     device, step = setup.device, state.step
     checkpoint = {
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "step": step,

@@ -1,5 +1,6 @@
 """The shared command-line contract: one ``prog: error:`` line and exit 2 for expected
-failures, tracebacks for bugs."""
+failures, tracebacks for bugs.
+"""
 
 from __future__ import annotations
 

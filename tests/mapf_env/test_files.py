@@ -1,5 +1,6 @@
 """Atomic writes and the target rule: regular files replaced, symlinks written through,
-devices, FIFOs, sockets and folders refused before anything is written."""
+devices, FIFOs, sockets and folders refused before anything is written.
+"""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ DEVICES = [p for p in ("/dev/full", "/dev/null") if os.path.exists(p)]
 @pytest.fixture
 def no_replace_outside(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Make ``os.replace`` refuse any destination outside tmp_path: a broken check must fail
-    the test, never turn /dev/full into a file (the tests run as root in CI)."""
+    the test, never turn /dev/full into a file (the tests run as root in CI).
+    """
     real = os.replace
 
     def guarded(source: str | os.PathLike, destination: str | os.PathLike) -> None:

@@ -1,5 +1,6 @@
 """The writer lock: a second writer refused with the holder's pid, released however the
-holder ends, nested and re-entered locks, nothing left behind."""
+holder ends, nested and re-entered locks, nothing left behind.
+"""
 
 from __future__ import annotations
 

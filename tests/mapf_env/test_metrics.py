@@ -51,7 +51,8 @@ def test_collisions_and_returns_per_agent() -> None:
 
 def _scripted_episode(agents, goals, max_cycles: int) -> dict[str, float]:
     """A whole env episode from a scripted layout with zero forces; its end-of-episode
-    metrics (the robots never move: drag only)."""
+    metrics (the robots never move: drag only).
+    """
     import mapf_env
 
     env = mapf_env.parallel_env(n_agents=len(agents), max_cycles=max_cycles)

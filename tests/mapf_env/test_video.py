@@ -130,7 +130,8 @@ def test_existing_file_replaced_only_on_success(tmp_path: pathlib.Path) -> None:
 
 class _DroppingWriter:
     """cv2.VideoWriter that stops storing frames after `keep` of them, as a full disk does
-    (OpenCV reports nothing): the file is valid but short."""
+    (OpenCV reports nothing): the file is valid but short.
+    """
 
     keep = 2
 

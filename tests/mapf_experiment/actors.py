@@ -22,7 +22,8 @@ TINY = ModelConfig(map_size=SMALL_MAP, channels=(4, 8, 8, 8), hidden_dim=16, lat
 
 def make_encoder(kind: str) -> MapToLatent:
     """"pooled": the map average-pooled (h varies a lot between scenes); "conv": an untrained
-    frozen encoder (h varies little, and with the batch size by float rounding)."""
+    frozen encoder (h varies little, and with the batch size by float rounding).
+    """
     torch.manual_seed(1)
     if kind == "pooled":
         return MapToLatent(DownsampledMap(cells=4, map_size=SMALL_MAP))

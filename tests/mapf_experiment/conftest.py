@@ -11,7 +11,8 @@ import torch
 @pytest.fixture(autouse=True, scope="module")
 def one_torch_thread() -> Iterator[None]:
     """The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
-    up to 100x when the machine's cores are busy with other work."""
+    up to 100x when the machine's cores are busy with other work.
+    """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -1,5 +1,6 @@
 """Tests of mapf_experiment.stats: quantiles, intervals and summaries against hand-computed
-values."""
+values.
+"""
 
 from __future__ import annotations
 
@@ -309,7 +310,8 @@ def test_every_metric_has_a_declared_range():
 
 def test_collisions_never_get_a_negative_bound():
     """The reproduction: mapf-eval heuristic --agents 20 --episodes 4 gave these collisions
-    per agent and reported 0.42 [-0.40, 1.25]."""
+    per agent and reported 0.42 [-0.40, 1.25].
+    """
     values = [0.1, 0.2, 1.2, 0.2]
     t = mean_interval(values)
     assert t.low == pytest.approx(-0.40, abs=0.01) and t.high == pytest.approx(1.25, abs=0.01)

@@ -1,5 +1,6 @@
 """``mapf-train``'s error contract: unusable or busy ``--out`` refused before training with
-one line, the writer lock, ``--help`` and a missing extra without torch."""
+one line, the writer lock, ``--help`` and a missing extra without torch.
+"""
 
 from __future__ import annotations
 

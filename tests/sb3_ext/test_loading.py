@@ -38,7 +38,8 @@ ROLLOUT = 16 * N  # n_steps=16, one scene: one PPO update
 @pytest.fixture(autouse=True, scope="module")
 def one_torch_thread() -> Iterator[None]:
     """The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
-    a lot when the machine's cores are busy with other work."""
+    a lot when the machine's cores are busy with other work.
+    """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -70,7 +71,8 @@ def _scene(layout: str, n_agents: int, seed: int) -> tuple[np.ndarray, np.ndarra
 
 def _reference(zip_path: Path, layout: str, encoder_file: Path) -> ActorPolicy:
     """The actor of the same zip through SB3's own (unpickling) PPO.load, with the map → h
-    training built (`sb3_ext.runs.run_map_to_latent`: precision and h normalization)."""
+    training built (`sb3_ext.runs.run_map_to_latent`: precision and h normalization).
+    """
     map_to_h = None
     if layout == "wm-mappo":
         run = read_run(run_dir_of(zip_path))
@@ -246,7 +248,8 @@ def test_the_encoder_must_be_the_one_trained_with(tmp_path: Path, runs: dict[str
 
 def _edit_config(run_dir: Path, target: Path, edit) -> Path:
     """A copy of `run_dir` (config.json, model.zip, checkpoints) whose config.json `edit`
-    changed after training."""
+    changed after training.
+    """
     shutil.copytree(run_dir, target)
     data = json.loads((target / CONFIG_FILE).read_text())
     edit(data)
