@@ -61,18 +61,21 @@ def env_maps(count: int, n_agents: int = 32) -> np.ndarray:
 
 def inference_rate(maps: np.ndarray, batch: int, seconds: float,
                    precision: str = "float32", packed: bool = True) -> float:
-    """Maps/s through FrozenEncoder.encode at `batch` maps a call, in `precision` (bfloat16:
-    the prepacked program, or with `packed` False the eager bfloat16 module).
+    """Maps/s through FrozenEncoder.encode at `batch` maps a call, in `precision`.
+
+    With bfloat16 it runs the prepacked program, or with `packed` False the eager bfloat16 module.
     """
     encoder = FrozenEncoder(MapEncoder(ModelConfig())).with_precision(precision, packed)
     return rate(lambda: encoder.encode(maps[:batch]), batch, seconds)
 
 
 def print_precision_table(maps: np.ndarray, seconds: float) -> None:
-    """float32 vs bfloat16 encode rates at the batch sizes training uses (one map per scene),
-    denormals flushed as `sb3_ext.map_to_latent.MapToLatent` runs it, and the h differences.
-    bfloat16 is measured as the eager module copy and as the prepacked oneDNN program
-    (`wm_encoder.packed`, what ``encode`` runs where it is available).
+    """Print float32 vs bfloat16 encode rates, and the h differences.
+
+    The rates are at the batch sizes training uses (one map per scene), denormals flushed as
+    `sb3_ext.map_to_latent.MapToLatent` runs it. bfloat16 is measured as the eager module copy and
+    as the prepacked oneDNN program (`wm_encoder.packed`, what ``encode`` runs where it is
+    available).
     """
     encoder = FrozenEncoder(MapEncoder(ModelConfig()))
     exact = encoder.encode(maps)

@@ -73,8 +73,10 @@ def world_model_encoder(path: str | None) -> Any:
 
 
 def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
-    """PPO(ThesisPolicy) as training builds it (`ppo_kwargs` of the default `PPOConfig`,
-    training width) on a fresh vec env of `n_envs` scenes, after one warm-up rollout + update.
+    """PPO(ThesisPolicy) as training builds it, after one warm-up rollout + update.
+
+    It has the `ppo_kwargs` of the default `PPOConfig` and the training width, on a fresh vec env
+    of `n_envs` scenes.
     """
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     venv = make_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0)

@@ -29,8 +29,9 @@ _LAZY_SUBMODULES = ("rollout", "video")
 
 
 def __getattr__(name: str) -> ModuleType:
-    """`mapf_env.rollout` and `mapf_env.video` on first access (PEP 562), so that
-    ``import mapf_env`` stays light (video loads OpenCV).
+    """Import `mapf_env.rollout` and `mapf_env.video` on first access (PEP 562).
+
+    This keeps ``import mapf_env`` light (video loads OpenCV).
     """
     if name in _LAZY_SUBMODULES:
         return importlib.import_module(f"mapf_env.{name}")

@@ -113,8 +113,9 @@ def _same_file(descriptor: int, path: Path) -> bool:
 
 
 def _acquire(folder: Path) -> int:
-    """Open and flock ``folder/.lock``, write our pid; the descriptor. FolderInUseError if
-    another open file holds it.
+    """Open and flock ``folder/.lock``, write our pid, and return the descriptor.
+
+    Raises FolderInUseError if another open file holds it.
     """
     path = folder / LOCK_NAME
     while True:

@@ -47,8 +47,9 @@ def parallel_env(**options: Any) -> NavigationEnv:
 
 
 def raw_env(**options: Any) -> NavigationAECEnv:
-    """The navigation env as an AEC env without the order-enforcing wrapper (PettingZoo's
-    ``raw_env`` convention).
+    """The navigation env as an AEC env without the order-enforcing wrapper.
+
+    This is PettingZoo's ``raw_env`` convention.
     """
     return NavigationAECEnv(NavigationEnv(**options))
 

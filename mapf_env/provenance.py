@@ -1,5 +1,6 @@
-"""Which source code produced a file: the git commit, whether it had uncommitted changes, and
-the package version.
+"""Which source code produced a file.
+
+The record holds the git commit, whether it had uncommitted changes, and the package version.
 
 `provenance` is recorded in every run's config.json (``mapf-train``), in every world-model
 checkpoint (``wm_encoder.training``) and in the experiment's results (``mapf-experiment``), so
@@ -49,7 +50,7 @@ def package_version() -> str:
 
 
 def _git(root: Path, *args: str) -> str | None:
-    """stdout of ``git -C root args`` (stripped), or None if git is missing or fails."""
+    """The stdout of ``git -C root args`` (stripped), or None if git is missing or fails."""
     # GIT_DIR and friends would point git at another repository than the one at `root`
     environment = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
     try:
@@ -82,16 +83,18 @@ def source_revision(root: str | os.PathLike | None = None) -> tuple[str, bool | 
 
 
 def provenance(root: str | os.PathLike | None = None) -> dict[str, Any]:
-    """``{"version": ..., "commit": ..., "dirty": ...}``: the package version and
-    `source_revision` (JSON data; ``"unknown"`` where git cannot tell).
+    """The package version and `source_revision`, as JSON data.
+
+    ``{"version": ..., "commit": ..., "dirty": ...}``, with ``"unknown"`` where git cannot tell.
     """
     commit, dirty = source_revision(root)
     return {"version": package_version(), "commit": commit, "dirty": dirty}
 
 
 def describe(record: Any) -> str:
-    """One line for people: ``"commit 1a2b3c4d5e6f (clean), mapf-env 0.1.0"``; records
-    lacking fields (older files) say what is missing.
+    """One line for people: ``"commit 1a2b3c4d5e6f (clean), mapf-env 0.1.0"``.
+
+    Records lacking fields (older files) say what is missing.
     """
     if not isinstance(record, dict):
         return "source revision not recorded"

@@ -113,8 +113,9 @@ def _checked(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
 
 
 def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> int:
-    """Stream frames through cv2.VideoWriter, opened once the first frame's size is known;
-    the number of frames given to it.
+    """Stream frames through cv2.VideoWriter; return the number of frames given to it.
+
+    The writer is opened once the first frame's size is known.
     """
     writer, count = None, 0
     try:

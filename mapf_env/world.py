@@ -473,8 +473,10 @@ def _slabs(start: np.ndarray, step: np.ndarray, low: np.ndarray, high: np.ndarra
 
 
 def _circle_entry(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
-    """Where the segments start + t * step (n, 2), relative to a circle's centre and starting
-    outside it, first reach its radius; the nearest point to the centre where they miss.
+    """Where the segments start + t * step (n, 2) first reach a circle's radius.
+
+    The segments are relative to the circle's centre and start outside it; where they miss, the
+    nearest point to the centre.
     """
     a = np.maximum(np.einsum("nk,nk->n", step, step), 1e-300)
     half_b = np.einsum("nk,nk->n", start, step)

@@ -269,8 +269,9 @@ class TrainedBatchController:
 
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
             ) -> Actions:
-        """(N, 2) float32 ``tanh(mean)`` for every playing scene: one encoder call (when h
-        is needed), one actor forward for all of them.
+        """(N, 2) float32 ``tanh(mean)`` for every playing scene.
+
+        One encoder call (when h is needed), one actor forward for all of them.
         """
         _check_batch(self.name, observations, self._n_scenes)
         active = _active(observations)
@@ -293,7 +294,7 @@ class TrainedBatchController:
         return observations
 
     def _latents(self, active: list[int], maps: np.ndarray | None) -> np.ndarray:
-        """h (len(active), latent_dim) of the playing scenes, by `h_mode`."""
+        """The latent h (len(active), latent_dim) of the playing scenes, by `h_mode`."""
         map_to_h = self.actor.map_to_h
         if self.h_mode == "zeros":
             return np.zeros((len(active), map_to_h.latent_dim), np.float32)

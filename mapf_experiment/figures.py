@@ -25,8 +25,10 @@ DPI = 120  # so the PNG is 840 x 540 pixels
 
 def _series(summaries: Sequence[Mapping[str, Any]], metric: str, series_key: str,
             x_key: str) -> dict[Any, list[tuple[float, float, float, float]]]:
-    """Points (x, mean, low, high) per series value, series in first-appearance order and
-    points sorted by x; ValueError for missing keys, non-numeric x or a repeated (series, x).
+    """Points (x, mean, low, high) per series value.
+
+    Series are in first-appearance order and points sorted by x; ValueError for missing keys,
+    non-numeric x or a repeated (series, x).
     """
     series: dict[Any, dict[float, tuple[float, float, float, float]]] = {}
     for summary in summaries:
@@ -64,8 +66,10 @@ def _finite_runs(points: list[tuple[float, float, float, float]]
 
 
 def _draw_series(ax: Any, name: Any, points: list[tuple[float, float, float, float]]) -> None:
-    """The mean line with markers, and its interval: a shaded band over each run of two or
-    more points with finite bounds, an error bar on an isolated one, nothing where nan.
+    """Draw the mean line with markers, and its interval.
+
+    The interval is a shaded band over each run of two or more points with finite bounds, an error
+    bar on an isolated one, nothing where nan.
     """
     xs = [p[0] for p in points]
     (line,) = ax.plot(xs, [p[1] for p in points], marker="o", label=str(name))
@@ -84,8 +88,9 @@ def plot_vs_agents(summaries: Iterable[Mapping[str, Any]], metric: str,
                    path: str | os.PathLike, *, title: str, ylabel: str,
                    series_key: str = "controller", x_key: str = "n_agents",
                    ylim: tuple[float, float] | None = None) -> Path:
-    """Plot `metric` against `x_key` (the agent count), one line per `series_key` value, and
-    write it as a PNG to `path` atomically; returns the path.
+    """Plot `metric` against `x_key` (the agent count), one line per `series_key` value.
+
+    The plot is written as a PNG to `path` atomically; returns the path.
 
     Each line has markers at the means and a shaded band (or an error bar, for a point
     without finite neighbours) from ``{metric}_low`` to ``{metric}_high``; points whose

@@ -69,8 +69,9 @@ PROVENANCE_FILE = "provenance.json"  # in out/results/
 @holds_folder_lock("out_dir")  # one experiment per folder; stages lock their own sub-folders
 def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool = True,
                    log: Callable[[str], None] = print) -> Path:
-    """Run (or finish) the experiment of `budget` (a `Budget` or its name) in `out_dir`; return
-    results.md.
+    """Run (or finish) the experiment of `budget` (a `Budget` or its name) in `out_dir`.
+
+    Returns results.md.
 
     ValueError (before any work) for an unknown budget name or a folder holding another
     budget's experiment.
@@ -186,9 +187,10 @@ def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
 
 
 def scenes_for(budget: Budget, n_agents: int) -> int:
-    """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N,
-    so that every PPO update sees about the same number of agents (n_envs · train_agents)
-    and a fixed agent-step budget gives about the same number of updates at every N.
+    """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N.
+
+    This way every PPO update sees about the same number of agents (n_envs · train_agents), and a
+    fixed agent-step budget gives about the same number of updates at every N.
     """
     return max(1, round(budget.n_envs * budget.train_agents / n_agents))
 
@@ -236,8 +238,10 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
 def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed: int | None,
                     budget: Budget, agent_counts: tuple[int, ...],
                     videos: Path | None = None) -> list[dict[str, Any]]:
-    """The sweep rows of one controller: read from `path` if a previous run wrote them, else
-    evaluated (`mapf_experiment.sweep.evaluate_sweep`) and written there.
+    """The sweep rows of one controller, cached at `path`.
+
+    They are read from `path` if a previous run wrote them, else evaluated
+    (`mapf_experiment.sweep.evaluate_sweep`) and written there.
     """
     if path.exists():
         return json.loads(path.read_text(encoding="utf-8"))
@@ -255,10 +259,12 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
 
 
 def experiment_provenance(out: Path, runs: Iterable[Path] = ()) -> dict[str, Any]:
-    """The code behind an experiment's results: ``{"results": provenance of this process,
-    "runs": [{"run": folder relative to out, "provenance": ..., "resumes": [...]}, ...]}``,
-    the runs' entries read from their config.json (None where not recorded: a run trained by
-    a version that did not record it, or no readable config.json).
+    """The code behind an experiment's results: the provenance of this process and of each run.
+
+    ``{"results": provenance of this process, "runs": [{"run": folder relative to out,
+    "provenance": ..., "resumes": [...]}, ...]}``, the runs' entries read from their config.json
+    (None where not recorded: a run trained by a version that did not record it, or no readable
+    config.json).
     """
     entries = []
     for run_dir in sorted({Path(run) for run in runs}):
@@ -275,8 +281,9 @@ def experiment_provenance(out: Path, runs: Iterable[Path] = ()) -> dict[str, Any
 
 
 def source_lines(record: dict[str, Any] | None) -> list[str]:
-    """Markdown list items saying which code wrote the results and trained the policies
-    (`experiment_provenance`'s record; None: not recorded).
+    """Markdown list items saying which code wrote the results and trained the policies.
+
+    `record` is `experiment_provenance`'s record (None: not recorded).
     """
     if not isinstance(record, dict):
         return ["- Source revision: not recorded (these results were written before the "
@@ -296,6 +303,7 @@ def source_lines(record: dict[str, Any] | None) -> list[str]:
 def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
                   return_rows: list[dict[str, Any]], runs: Iterable[Path] = ()) -> Path:
     """Rows, summaries, figures, provenance.json and results.md (always rewritten: cheap).
+
     `runs` are the trained run folders, whose provenance is gathered.
     """
     results = out / "results"
@@ -332,8 +340,10 @@ def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
 def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
                      returns: list[dict[str, Any]], figures: dict[str, Path],
                      source: dict[str, Any] | None = None) -> str:
-    """results.md: what was run (budget, seeds, source revisions, versions), the tables and
-    the figures. `source` is `experiment_provenance`'s record.
+    """The text of results.md: what was run, the tables and the figures.
+
+    What was run is the budget, seeds, source revisions and versions. `source` is
+    `experiment_provenance`'s record.
     """
     from sb3_ext.runs import versions
 

@@ -73,8 +73,9 @@ def controller_order(controllers: Iterable[str]) -> list[str]:
 
 
 def pivot_table(summaries: Sequence[Mapping[str, Any]], metric: str) -> str:
-    """One row per controller, one column per N: ``mean [low, high]`` of `metric` (the
-    digits of `mapf_experiment.report.METRIC_DIGITS`; "–" where a cell is missing).
+    """One row per controller, one column per N: ``mean [low, high]`` of `metric`.
+
+    Cells have the digits of `mapf_experiment.report.METRIC_DIGITS`; "–" where a cell is missing.
     """
     cells = {(s["controller"], s["n_agents"]): s for s in summaries}
     agents = sorted({s["n_agents"] for s in summaries})
@@ -138,8 +139,9 @@ def readme_section(folder: str | Path) -> str:
 
 
 def _span(text: str, name: str) -> tuple[int, int]:
-    """(start, end) of the generated block of budget `name` in `text`; ValueError if the
-    markers are missing.
+    """(start, end) of the generated block of budget `name` in `text`.
+
+    Raises ValueError if the markers are missing.
     """
     begin, end = BEGIN.format(name=name), END.format(name=name)
     start = text.find(begin)
@@ -163,8 +165,9 @@ def replace_section(text: str, section: str, name: str) -> str:
 
 
 def publish(experiment: str | Path, docs: str | Path) -> list[Path]:
-    """Copy an experiment folder's results into a docs folder (see the module docstring);
-    the files written. ValueError if `experiment` has no results.md and results/.
+    """Copy an experiment folder's results into a docs folder (see the module docstring).
+
+    Returns the files written. ValueError if `experiment` has no results.md and results/.
     """
     experiment, docs = Path(experiment), Path(docs)
     results = experiment / "results"

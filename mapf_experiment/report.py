@@ -1,5 +1,4 @@
-"""Result tables and files: markdown tables of the summaries, and atomic CSV, JSON and text
-writers.
+"""Result tables and files: markdown tables of the summaries, atomic CSV, JSON and text writers.
 
 Every file goes through `mapf_env.files.write_atomic`, and the content is fully built in
 memory first, so a write that fails (an unserializable value, a full disk, an interruption)
@@ -59,8 +58,9 @@ def _check_digits(digits: int, name: str = "digits") -> int:
 
 
 def format_interval(mean: float, low: float, high: float, digits: int = 2) -> str:
-    """``"0.85 [0.79, 0.91]"``: the mean and its interval to `digits` decimals; just the mean
-    (``"0.85"``) when a bound is nan, i.e. there is no interval.
+    """``"0.85 [0.79, 0.91]"``: the mean and its interval to `digits` decimals.
+
+    Just the mean (``"0.85"``) when a bound is nan, i.e. there is no interval.
     """
     digits = _check_digits(digits)
     text = f"{mean:.{digits}f}"
@@ -150,8 +150,10 @@ def write_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]) -> Pat
 
 
 def to_jsonable(obj: Any) -> Any:
-    """`obj` with numpy scalars and arrays, tuples, paths and dataclasses turned into plain
-    JSON types, and non-finite floats (nan, ±inf) into None, which JSON writes as null.
+    """Return `obj` in plain JSON types, with non-finite floats as None (JSON's null).
+
+    Numpy scalars and arrays, tuples, paths and dataclasses are turned into plain JSON types, and
+    non-finite floats (nan, ±inf) into None, which JSON writes as null.
 
     Values of any other type are left as they are (so that `json.dumps` rejects them).
     """
@@ -183,8 +185,9 @@ def _reject(value: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write `obj` as JSON (indent 2, trailing newline) to `path`, atomically; returns the
-    path.
+    """Write `obj` as JSON (indent 2, trailing newline) to `path`, atomically.
+
+    Returns the path.
 
     numpy scalars and arrays are converted, and nan or inf are written as null, so that the
     file is valid JSON that any reader accepts. A value JSON cannot represent raises

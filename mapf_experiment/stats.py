@@ -213,8 +213,10 @@ def _t_quantile_series(tail: float, df: int) -> float:
 
 
 def _t_quantile_expansion(z: float, df: int) -> float:
-    """The t quantile from the normal quantile z, Cornish-Fisher expansion to df⁻⁴
-    (Abramowitz & Stegun 26.7.5); used only for large df, where the error is below 1e-12.
+    """The t quantile from the normal quantile z, Cornish-Fisher expansion to df⁻⁴.
+
+    The expansion is Abramowitz & Stegun 26.7.5; it is used only for large df, where the error is
+    below 1e-12.
     """
     z2 = z * z
     g1 = (z2 + 1) * z / 4
@@ -323,8 +325,9 @@ def _sort_key(value: Any) -> tuple:
 
 
 def _metric_values(rows: Sequence[Mapping], metric: str) -> list[float]:
-    """The `metric` of each row as floats; ValueError naming the metric if one lacks it or
-    holds something that is not a finite number.
+    """The `metric` of each row as floats.
+
+    ValueError naming the metric if a row lacks it or holds something that is not a finite number.
     """
     values = []
     for row in rows:
@@ -366,8 +369,9 @@ def clip_interval(low: float, high: float, bounds: tuple[float, float]) -> tuple
 
 def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, float]] | None
                    ) -> dict[str, tuple[float, float]]:
-    """The range of each of `metrics`: `ranges` over `METRIC_RANGES`; ValueError naming a
-    metric that has none, or a range that is not (low, high) with low <= high.
+    """The range of each of `metrics`: `ranges` over `METRIC_RANGES`.
+
+    ValueError naming a metric that has none, or a range that is not (low, high) with low <= high.
     """
     known = {**METRIC_RANGES, **(ranges or {})}
     out = {}

@@ -65,7 +65,7 @@ class FrozenEncoderExtractor(BaseFeaturesExtractor):
         return self._home().latent_dim
 
     def encode_maps(self, maps: np.ndarray) -> np.ndarray:
-        """h (B, latent_dim) for uint8 maps (B, S, S, 3): `MapToLatent.encode_maps`."""
+        """The latent h (B, latent_dim) for uint8 maps (B, S, S, 3): `MapToLatent.encode_maps`."""
         return self._home().encode_maps(maps)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
@@ -81,8 +81,9 @@ class FrozenEncoderExtractor(BaseFeaturesExtractor):
 
 
 def extractor_kwargs(encoder: MapEncoderLike | MapToLatent) -> dict[str, Any]:
-    """The policy kwargs that make a policy's extractor a `FrozenEncoderExtractor` of
-    `encoder` (pass the same `MapToLatent` the env was built with).
+    """The policy kwargs that make a policy's extractor a `FrozenEncoderExtractor` of `encoder`.
+
+    Pass the same `MapToLatent` the env was built with.
     """
     return {"features_extractor_class": FrozenEncoderExtractor,
             "features_extractor_kwargs": {"encoder": MapToLatent.of(encoder)}}

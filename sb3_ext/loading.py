@@ -196,8 +196,9 @@ def _locate(path: Path) -> tuple[Path, Path]:
 
 
 def _read_weights(model_path: Path, policy: ThesisPolicy) -> dict[str, th.Tensor]:
-    """The zip's policy.pth (weights_only, on the CPU), checked to fit `policy` key by key
-    and shape.
+    """The zip's policy.pth (weights_only, on the CPU), checked to fit `policy`.
+
+    It is checked key by key and shape.
     """
     try:
         with zipfile.ZipFile(model_path) as archive:
@@ -227,8 +228,9 @@ def _read_weights(model_path: Path, policy: ThesisPolicy) -> dict[str, th.Tensor
 
 def _encoder_file(run: dict[str, Any], run_dir: Path,
                   encoder_path: str | os.PathLike | None) -> tuple[Path, str]:
-    """(encoder file to load, the sha256 config.json recorded): `encoder_path`, else the
-    recorded path.
+    """(encoder file to load, the sha256 config.json recorded).
+
+    The file is `encoder_path`, else the recorded path.
     """
     stored = run.get("encoder")
     if not isinstance(stored, dict) or not isinstance(stored.get("sha256"), str):

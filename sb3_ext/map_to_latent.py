@@ -48,13 +48,14 @@ class MapEncoderLike(Protocol):
     map_size: int
 
     def encode(self, maps: np.ndarray) -> np.ndarray:
-        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3)."""
+        """The latent h (B, latent_dim) float32 for uint8 maps (B, S, S, 3)."""
         ...
 
 
 def check_map_encoder(encoder: object) -> MapEncoderLike:
-    """`encoder` itself if it has every field of `MapEncoderLike`; ValueError naming the
-    missing ones otherwise.
+    """Return `encoder` if it has every field of `MapEncoderLike`.
+
+    Raises ValueError naming the missing ones otherwise.
     """
     missing = [name for name in MAP_ENCODER_FIELDS if not hasattr(encoder, name)]
     if missing:
@@ -110,8 +111,10 @@ class MapToLatent:
 
     @classmethod
     def of(cls, encoder: MapEncoderLike | MapToLatent) -> MapToLatent:
-        """`encoder`'s existing `MapToLatent` (itself, or the one a holder such as
-        `sb3_ext.extractors.FrozenEncoderExtractor` keeps in ``map_to_h``), else a new one.
+        """Return `encoder`'s existing `MapToLatent`, else a new one.
+
+        The existing one is `encoder` itself, or the one a holder such as
+        `sb3_ext.extractors.FrozenEncoderExtractor` keeps in ``map_to_h``.
         """
         if isinstance(encoder, MapToLatent):
             return encoder
@@ -119,7 +122,7 @@ class MapToLatent:
         return held if held is not None else cls(encoder)
 
     def encode_maps(self, maps: np.ndarray) -> np.ndarray:
-        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) with S = ``map_size``."""
+        """The latent h (B, latent_dim) float32 for uint8 maps (B, S, S, 3), S = ``map_size``."""
         maps = np.asarray(maps)
         size = self.map_size
         if maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[1:] != (size, size, 3):
@@ -171,8 +174,9 @@ def _with_precision(encoder: MapEncoderLike, precision: str) -> MapEncoderLike:
 
 
 def freeze(module: object) -> object:
-    """A torch `module` in eval mode with ``requires_grad=False`` on every parameter (in
-    place).
+    """A torch `module` in eval mode with ``requires_grad=False`` on every parameter.
+
+    The module is changed in place.
     """
     for parameter in module.parameters():
         parameter.requires_grad_(False)

@@ -1,5 +1,4 @@
-"""The files of a run folder, read without unpickling anything: model zips and value
-normalization.
+"""The files of a run folder, read without unpickling anything: model zips and value normalization.
 
 **Model zips.** SB3's ``model.zip`` holds ``policy.pth`` and ``policy.optimizer.pth``
 (``torch.save`` of state dicts) and a JSON "data" entry, in which the policy class, the
@@ -84,9 +83,10 @@ def _read_entry(path: Path, entry: str) -> bytes:
 
 
 def read_data_json(path: str | os.PathLike) -> dict[str, Any]:
-    """SB3's "data" entry of the zip at `path` as parsed JSON; ``":serialized:"`` values stay
-    the base64 strings they are (nothing is unpickled). ValueError naming the file if it is
-    not a zip with a JSON object there.
+    """SB3's "data" entry of the zip at `path` as parsed JSON.
+
+    ``":serialized:"`` values stay the base64 strings they are (nothing is unpickled). ValueError
+    naming the file if it is not a zip with a JSON object there.
     """
     path = Path(path)
     raw = _read_entry(path, DATA_ENTRY)
@@ -100,8 +100,10 @@ def read_data_json(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def read_torch_entry(path: str | os.PathLike, entry: str) -> Any:
-    """The ``.pth`` `entry` of the zip at `path`, by ``torch.load(weights_only=True)`` on
-    the CPU; ValueError naming the file and entry if it holds anything but plain data.
+    """The ``.pth`` `entry` of the zip at `path`, read as plain data on the CPU.
+
+    It is read by ``torch.load(weights_only=True)``; ValueError naming the file and entry if it
+    holds anything but plain data.
     """
     path = Path(path)
     raw = _read_entry(path, entry)
@@ -138,8 +140,9 @@ class TrainingState:
 
 
 def read_training_state(path: str | os.PathLike) -> TrainingState:
-    """The `TrainingState` of the model zip at `path`; ValueError naming the file when an
-    entry is missing, not plain data, or malformed.
+    """The `TrainingState` of the model zip at `path`.
+
+    ValueError naming the file when an entry is missing, not plain data, or malformed.
     """
     path = Path(path)
     data = read_data_json(path)
@@ -155,8 +158,9 @@ def read_training_state(path: str | os.PathLike) -> TrainingState:
 
 
 def load_training_state(model: BaseAlgorithm, state: TrainingState, path: Path) -> None:
-    """Put `state` into `model` (built from the run's config, as a fresh run builds it):
-    policy weights (strict), optimizer state and the step counters. ValueError naming `path`
+    """Put `state` into `model`: policy weights (strict), optimizer state and the step counters.
+
+    `model` is built from the run's config, as a fresh run builds it. ValueError naming `path`
     when they do not fit.
     """
     try:
@@ -175,8 +179,9 @@ def load_training_state(model: BaseAlgorithm, state: TrainingState, path: Path) 
 
 def save_model_zip(model: BaseAlgorithm, path: str | os.PathLike,
                    training_config: Mapping[str, Any] | None = None) -> Path:
-    """``model.save`` into `path` atomically (SB3's zip format), with `RECORD_ENTRY` added
-    when `training_config` is given (see the module docstring).
+    """``model.save`` into `path` atomically (SB3's zip format).
+
+    `RECORD_ENTRY` is added when `training_config` is given (see the module docstring).
     """
     buffer = io.BytesIO()
     model.save(buffer)
@@ -190,9 +195,10 @@ def save_model_zip(model: BaseAlgorithm, path: str | os.PathLike,
 
 
 def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
-    """The `RECORD_ENTRY` of the model zip at `path`; None if it has none (a zip written
-    before records existed). ValueError naming the file if it is not a zip or the record is
-    malformed.
+    """The `RECORD_ENTRY` of the model zip at `path`.
+
+    None if it has none (a zip written before records existed). ValueError naming the file if it
+    is not a zip or the record is malformed.
     """
     path = Path(path)
     try:
@@ -219,9 +225,10 @@ def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
 
 
 def _differences(trained: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
-    """"block.key: trained with A, config.json has B" for each key of `trained`'s blocks
-    whose value differs in `current` (keys `current` adds, e.g. fields of a newer PPOConfig,
-    are not compared: the weights were trained without them).
+    """The differing fields, as "block.key: trained with A, config.json has B" strings.
+
+    One for each key of `trained`'s blocks whose value differs in `current` (keys `current` adds,
+    e.g. fields of a newer PPOConfig, are not compared: the weights were trained without them).
     """
     missing = "(missing)"
     out = []
@@ -239,8 +246,9 @@ def _differences(trained: Mapping[str, Any], current: Mapping[str, Any]) -> list
 
 def check_training_config(path: str | os.PathLike, current: Mapping[str, Any],
                           config_path: str | os.PathLike) -> None:
-    """Refuse a model zip whose recorded training config differs from `current` (what the
-    run's config.json says now, `sb3_ext.runs.training_snapshot`).
+    """Refuse a model zip whose recorded training config differs from `current`.
+
+    `current` is what the run's config.json says now (`sb3_ext.runs.training_snapshot`).
 
     ValueError naming both files and every differing field. A zip without a record (written
     before records existed) is accepted with a warning, as nothing can be checked.
@@ -295,8 +303,10 @@ def _number(data: Mapping[str, Any], key: str, path: Path, low: float = -math.in
 
 
 def load_vecnormalize(path: str | os.PathLike, venv: VecEnv) -> VecNormalize:
-    """A ``VecNormalize(norm_obs=False)`` around `venv` with the statistics of the JSON file
-    at `path` (`write_vecnormalize`); ValueError naming the file if it is not one.
+    """A ``VecNormalize(norm_obs=False)`` around `venv` with the statistics of a JSON file.
+
+    The file at `path` is one `write_vecnormalize` wrote; ValueError naming the file if it is
+    not one.
     """
     path = Path(path)
     try:

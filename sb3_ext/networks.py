@@ -167,8 +167,9 @@ class ThesisMlpExtractor(nn.Module):
 
 
 def _in_place(activation_fn: type[nn.Module]) -> nn.Module:
-    """``activation_fn(inplace=True)`` when the class takes ``inplace`` (LeakyReLU, ReLU, ELU...),
-    else ``activation_fn()``.
+    """``activation_fn(inplace=True)`` when the class takes ``inplace``, else ``activation_fn()``.
+
+    Classes that take ``inplace`` include LeakyReLU, ReLU and ELU.
     """
     if "inplace" in inspect.signature(activation_fn).parameters:
         return activation_fn(inplace=True)

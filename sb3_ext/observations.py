@@ -178,17 +178,19 @@ class LayoutWrapper(BaseParallelWrapper):
         return self._transform(observations), rewards, terminations, truncations, infos
 
     def encode_state(self) -> np.ndarray:
-        """h (latent_dim,) float32 of the current scene: one `MapToLatent.encode_maps` call
-        on its map (which checks the shape).
+        """The latent h (latent_dim,) float32 of the current scene.
+
+        One `MapToLatent.encode_maps` call on its map (which checks the shape).
         """
         return self.map_to_h.encode_maps(self.env.state()[None])[0]
 
     def take_pending(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The ``(map (S, S, 3), rows (N, D + L))`` pairs queued since the last call, oldest
-        first, emptying the queue (``defer_h`` only): each observation this wrapper emitted
-        still needs ``rows[:, D:] = h(map)``. The rows are the arrays whose rows are the
-        agents' observations, so writing into them also fixes references to them (e.g. a
-        ``terminal_observation`` in infos).
+        """Take the ``(map, rows)`` pairs queued since the last call, oldest first.
+
+        Only with ``defer_h``; the call empties the queue. Each map is (S, S, 3) and its rows
+        (N, D + L): each observation this wrapper emitted still needs ``rows[:, D:] = h(map)``. The
+        rows are the arrays whose rows are the agents' observations, so writing into them also fixes
+        references to them (e.g. a ``terminal_observation`` in infos).
         """
         pending, self._pending = self._pending, []
         return pending

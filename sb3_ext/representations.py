@@ -31,7 +31,7 @@ class DownsampledMap:
         self.latent_dim = cells * cells * 3
 
     def encode(self, maps: np.ndarray) -> np.ndarray:
-        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) or one map (S, S, 3)."""
+        """The latent h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) or one map (S, S, 3)."""
         maps = np.asarray(maps)
         if maps.ndim == 3:
             maps = maps[None]

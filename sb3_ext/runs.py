@@ -1,5 +1,6 @@
-"""The run folder of `sb3_ext.training.train`: its files, config.json, and what a run is built
-from, for training, loading, the experiment and the benchmarks alike.
+"""The run folder of `sb3_ext.training.train`: its files, config.json, what a run is built from.
+
+It serves training, loading, the experiment and the benchmarks alike.
 
 What a run folder holds::
 
@@ -79,8 +80,9 @@ def versions() -> dict[str, str]:
 
 
 def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
-    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked,
-    computing in the config's ``encoder_precision`` ("auto" resolved on this machine).
+    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked.
+
+    It computes in the config's ``encoder_precision`` ("auto" resolved on this machine).
 
     Raises ValueError when the file is not a valid encoder (`wm_encoder.export.load_encoder`)
     or when its ``map_size`` differs from the env's ``map_resolution``.
@@ -99,10 +101,11 @@ def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
 
 def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
                       stored: dict[str, Any] | None = None) -> MapToLatent | None:
-    """The run's "map → h" (None without an encoder): `encoder` at its precision, with an h
-    normalization. `stored` is config.json's "encoder" block of an existing run (resumed or
-    evaluated): its normalization is used as stored (none in it: raw h, as in runs from
-    before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
+    """The run's "map → h" (None without an encoder): `encoder` at its precision.
+
+    It comes with an h normalization. `stored` is config.json's "encoder" block of an existing run
+    (resumed or evaluated): its normalization is used as stored (none in it: raw h, as in runs
+    from before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
     (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``).
     """
     if encoder is None:
@@ -207,8 +210,10 @@ def read_run(out_dir: str | Path) -> dict[str, Any]:
 
 def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
                   map_to_h: MapToLatent | None = None) -> dict[str, Any]:
-    """`ThesisPolicy` arguments of `config`'s variant on `venv`'s layout (actor/critic slices,
-    dim(h), the trunk width): the one place a policy's architecture is decided.
+    """The `ThesisPolicy` arguments of `config`'s variant on `venv`'s layout.
+
+    They hold the actor/critic slices, dim(h) and the trunk width: this is the one place a
+    policy's architecture is decided.
 
     `venv` is the `sb3_ext.vec_env.MapfVecEnv` (or anything with its ``obs_dim``,
     ``context_dim`` and ``slices``, as a stored layout). With `map_to_h` the features
@@ -226,8 +231,10 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
 
 
 def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
-    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate) and
-    the `sb3_ext.buffers.GatherRolloutBuffer` (same samples, fewer copies).
+    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate).
+
+    They select `sb3_ext.buffers.GatherRolloutBuffer` as the rollout buffer (same samples, fewer
+    copies).
     """
     return {"rollout_buffer_class": GatherRolloutBuffer,
             "n_steps": config.n_steps, "batch_size": config.batch_size,

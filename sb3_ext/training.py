@@ -78,9 +78,11 @@ from sb3_ext.vec_env import MapfVecEnv, make_vec_env
 
 def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: str | None
                   ) -> tuple[Path | None, list[dict], dict | None, dict | None]:
-    """(model to continue from or None, earlier resumes, the stored "encoder" block of
-    config.json or None, the stored provenance or None); ValueError if the folder clashes or
-    its model was trained with another config.json than the one there now.
+    """The resume point of the run folder.
+
+    (model to continue from or None, earlier resumes, the stored "encoder" block of config.json or
+    None, the stored provenance or None); ValueError if the folder clashes or its model was
+    trained with another config.json than the one there now.
     """
     if not (out_dir / CONFIG_FILE).exists():
         return None, [], None, None
@@ -140,9 +142,11 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
 
 
 class AtomicCheckpointCallback(CheckpointCallback):
-    """SB3's CheckpointCallback, saving whenever ``num_timesteps`` crosses a multiple of
-    `every` (so resumed runs keep the cadence) and writing each file atomically, each zip
-    with the run's `sb3_ext.runs.training_snapshot` (`training_config`) recorded.
+    """SB3's CheckpointCallback, saving at multiples of `every` and writing each file atomically.
+
+    It saves whenever ``num_timesteps`` crosses a multiple of `every` (so resumed runs keep the
+    cadence), each zip with the run's `sb3_ext.runs.training_snapshot` (`training_config`)
+    recorded.
     """
 
     def __init__(self, every: int, save_path: str | Path, save_vecnormalize: bool,
@@ -168,16 +172,18 @@ class AtomicCheckpointCallback(CheckpointCallback):
 
 
 def save_model(model: PPO, path: Path, training_config: dict[str, Any] | None = None) -> Path:
-    """``model.save`` into `path` atomically (SB3's zip format), recording `training_config`
-    (`sb3_ext.runs.training_snapshot`) inside it when given
+    """``model.save`` into `path` atomically (SB3's zip format).
+
+    It records `training_config` (`sb3_ext.runs.training_snapshot`) inside the zip when given
     (`sb3_ext.model_files.save_model_zip`).
     """
     return save_model_zip(model, path, training_config)
 
 
 def save_vecnormalize(model: PPO, path: Path) -> Path | None:
-    """The model's VecNormalize statistics, atomically, as plain JSON
-    (`sb3_ext.model_files.write_vecnormalize`); None without value normalization.
+    """The model's VecNormalize statistics, saved atomically as plain JSON.
+
+    Written by `sb3_ext.model_files.write_vecnormalize`; None without value normalization.
     """
     normalizer = model.get_vec_normalize_env()
     if normalizer is None:
@@ -188,8 +194,10 @@ def save_vecnormalize(model: PPO, path: Path) -> Path | None:
 def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
                   map_to_h: MapToLatent | None, encoder_sha: str | None,
                   resumes: list[dict], source: dict | None) -> dict[str, Any]:
-    """Write config.json; return its content. `source` is the provenance of the code that
-    started the run (None: not recorded, a run started before provenance existed).
+    """Write config.json; return its content.
+
+    `source` is the provenance of the code that started the run (None: not recorded, a run started
+    before provenance existed).
     """
     data = {
         "format": RUN_FORMAT, "version": RUN_VERSION, "config": config.to_dict(),

@@ -137,8 +137,10 @@ class MapfVecEnv(VecEnvWrapper):
                 [info if info else {} for info in infos])
 
     def _fill_h(self, observations: np.ndarray) -> np.ndarray:
-        """Write h into `observations` (and queued terminal observations): one encoder call
-        for the maps of all scenes (see the module docstring); a no-op unless deferred.
+        """Write h into `observations` (and queued terminal observations).
+
+        One encoder call for the maps of all scenes (see the module docstring); a no-op unless
+        deferred.
         """
         if not self._scenes:
             return observations

@@ -1,6 +1,7 @@
-"""Helpers for command-line tests: run a command in a fresh interpreter (optionally with some
-modules made unimportable, as if an extra were not installed) and hold a folder's writer
-lock from another process.
+"""Helpers for command-line tests: run a command in a fresh interpreter, hold a writer lock.
+
+The command can run with some modules made unimportable, as if an extra were not installed;
+a folder's writer lock is held from another process.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ def _env() -> dict[str, str]:
 
 def run_command(entry: str, args: Sequence[str], missing: Sequence[str] = (),
                 timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    """Run ``module:function`` (a command's main) on `args` in a new interpreter, with every
-    module of `missing` made unimportable (``sys.modules[name] = None``).
+    """Run ``module:function`` (a command's main) on `args` in a new interpreter.
+
+    Every module of `missing` is made unimportable (``sys.modules[name] = None``).
     """
     module, function = entry.split(":")
     code = ("import sys\n"

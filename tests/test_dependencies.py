@@ -56,8 +56,10 @@ def _module_name(path: pathlib.Path) -> str:
 
 
 def _statements_outside_functions(tree: ast.Module) -> list[ast.stmt]:
-    """Every statement of a module that is not inside a function (imports at module level,
-    under ``if TYPE_CHECKING:``, in ``try``, in class bodies).
+    """Every statement of a module that is not inside a function.
+
+    These include imports at module level, under ``if TYPE_CHECKING:``, in ``try`` and in class
+    bodies.
     """
     out, todo = [], list(tree.body)
     while todo:
@@ -70,8 +72,10 @@ def _statements_outside_functions(tree: ast.Module) -> list[ast.stmt]:
 
 
 def _top_level_imports(path: pathlib.Path) -> set[str]:
-    """Our modules `path` refers to outside its functions: at module level and under ``if
-    TYPE_CHECKING:`` (a type-only import still ties the two modules into one unit).
+    """Our modules `path` refers to outside its functions.
+
+    That is, at module level and under ``if TYPE_CHECKING:`` (a type-only import still ties the
+    two modules into one unit).
     """
     names: set[str] = set()
     for node in _statements_outside_functions(ast.parse(path.read_text(), filename=str(path))):
@@ -111,9 +115,11 @@ def test_no_import_cycles() -> None:
 
 
 def test_loading_an_encoder_imports_no_training_code() -> None:
-    """``import wm_encoder.export`` loads neither tqdm, matplotlib, TensorBoard nor the training
-    loop beyond what ``import torch`` loads itself (torch.hub imports tqdm when installed):
-    file formats live outside the trainers (issue #11).
+    """``import wm_encoder.export`` loads no training code.
+
+    It loads neither tqdm, matplotlib, TensorBoard nor the training loop beyond what ``import
+    torch`` loads itself (torch.hub imports tqdm when installed): file formats live outside the
+    trainers (issue #11).
     """
     import subprocess
     import sys

@@ -45,8 +45,9 @@ def _readme_layout() -> dict[str, set[str]]:
 
 
 def test_readme_layout_lists_every_module() -> None:
-    """Every module of the four packages has its line in the README's Layout, and every
-    listed module exists (issue #11).
+    """Every module of the four packages has its line in the README's Layout.
+
+    Every listed module exists, too (issue #11).
     """
     root = README.parent
     listed = _readme_layout()
@@ -58,8 +59,9 @@ def test_readme_layout_lists_every_module() -> None:
 
 
 def test_readme_layout_lists_only_existing_modules() -> None:
-    """Every ``name.py`` in the README's Layout block exists in the folder it is listed under
-    (a module moved or deleted must leave the list too).
+    """Every ``name.py`` in the README's Layout block exists in the folder it is listed under.
+
+    A module moved or deleted must leave the list too.
     """
     text = README.read_text()
     block = text.split("\n## Layout\n", 1)[1].split("```", 2)[1]
@@ -78,9 +80,10 @@ EXPERIMENT = README.parent / "docs" / "experiment" / "cpu"
 
 
 def test_readme_result_tables_are_the_committed_experiment_files() -> None:
-    """The tables under "Results of the `cpu` budget" are generated from
-    docs/experiment/cpu (after a rerun: ``python -m mapf_experiment.readme_tables
-    docs/experiment/cpu --from <experiment folder> --write README.md``).
+    """The tables under "Results of the `cpu` budget" are generated from docs/experiment/cpu.
+
+    After a rerun: ``python -m mapf_experiment.readme_tables docs/experiment/cpu --from
+    <experiment folder> --write README.md``.
     """
     from mapf_experiment.readme_tables import readme_section, section_in
 

@@ -61,8 +61,10 @@ def torch_bytes(obj: Any) -> bytes:
 
 
 def safe_torch_load(path: Path, what: str) -> Any:
-    """``torch.load(path, map_location="cpu", weights_only=True)``; any failure (missing,
-    not a torch file, a pickled object that is not plain data) → `ValueError` naming it.
+    """``torch.load(path, map_location="cpu", weights_only=True)``, failures as `ValueError`.
+
+    Any failure (missing, not a torch file, a pickled object that is not plain data) → `ValueError`
+    naming it.
     """
     try:
         return torch.load(path, map_location="cpu", weights_only=True)

@@ -156,8 +156,10 @@ def _to_stderr(message: str) -> None:
 
 def _resume(config: CollectConfig, root: Path, log: Callable[[str], None]
             ) -> dict[str, dict[str, Any]]:
-    """Entries of shards already done (listed, present, with the recorded size and sha256), by
-    file name; each listed shard that is not is logged as being collected again.
+    """Entries of shards already done, by file name.
+
+    Done means listed, present, with the recorded size and sha256; each listed shard that is not
+    is logged as being collected again.
     """
     if not (root / MANIFEST_NAME).exists():
         return {}

@@ -79,8 +79,10 @@ class CollectConfig:
 
     @property
     def n_frames(self) -> int:
-        """Maps in the whole collection (episodes never end early under random actions
-        except in the rare event that all robots sit on their goals at once).
+        """Maps in the whole collection.
+
+        Episodes never end early under random actions except in the rare event that all robots
+        sit on their goals at once.
         """
         return self.n_episodes * self.steps_per_episode
 

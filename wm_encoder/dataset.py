@@ -51,8 +51,10 @@ SHARDS_PER_BLOCK = 4
 
 def split_episodes(episode_ids: Iterable[int], val_fraction: float = 0.1, seed: int = 0
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(train ids, val ids), sorted: a seeded shuffle of the unique ids, the first
-    ``round(val_fraction * n)`` to validation (8064 episodes, 0.1 → 7258 / 806).
+    """Split the unique episode ids into (train ids, val ids), each sorted.
+
+    A seeded shuffle of the unique ids; the first ``round(val_fraction * n)`` go to validation
+    (8064 episodes, 0.1 → 7258 / 806).
     """
     ids = np.unique(np.asarray(list(episode_ids), dtype=np.int64))
     if not 0.0 < val_fraction < 1.0:
@@ -183,8 +185,10 @@ class MapSubset:
 
     def sample_indices(self, step: int, batch_size: int, seed: int
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """Which frames ``batch(step, batch_size, seed)`` returns: (position of the shard in
-        ``dataset.shards``, row in that shard file), each (batch_size,) int64.
+        """Which frames ``batch(step, batch_size, seed)`` returns.
+
+        (position of the shard in ``dataset.shards``, row in that shard file), each (batch_size,)
+        int64.
         """
         members, local = self._draw(step, batch_size, seed)
         rows = np.array([self._rows[m][i] for m, i in zip(members, local, strict=True)],
@@ -217,8 +221,9 @@ class MapSubset:
     # --- ordered passes -------------------------------------------------------------------
     def iterate(self, batch_size: int, fields: Iterable[str] = ("maps",)
                 ) -> Iterator[dict[str, np.ndarray]]:
-        """One pass over every frame, shard by shard in manifest order, rows in file order:
-        dicts of the requested fields with `batch_size` frames each (the last may hold
+        """One pass over every frame, shard by shard in manifest order, rows in file order.
+
+        It yields dicts of the requested fields with `batch_size` frames each (the last may hold
         fewer). Only the requested fields are decompressed.
         """
         fields = list(dict.fromkeys(fields))
@@ -250,8 +255,10 @@ class MapSubset:
             yield carry
 
     def ground_truth(self) -> dict[str, np.ndarray]:
-        """episode_id, step, n_agents, occupancy and mean_goal_distance of every frame, in
-        `iterate` order, read without decompressing any map.
+        """The ground truth of every frame, in `iterate` order.
+
+        Its fields are episode_id, step, n_agents, occupancy and mean_goal_distance, read without
+        decompressing any map.
         """
         parts: dict[str, list[np.ndarray]] = {k: [] for k in GROUND_TRUTH_FIELDS}
         for member, shard in enumerate(self._shards):

@@ -72,8 +72,10 @@ def native_bfloat16() -> bool:
 
 
 def resolve_precision(precision: str) -> str:
-    """One of `PRECISIONS`: `precision` itself, or for "auto" "bfloat16" where this CPU has
-    native bfloat16 (`native_bfloat16`) and "float32" elsewhere. ValueError otherwise.
+    """Resolve `precision` to one of `PRECISIONS` ("auto" by what this CPU has).
+
+    `precision` itself, or for "auto" "bfloat16" where this CPU has native bfloat16
+    (`native_bfloat16`) and "float32" elsewhere. ValueError otherwise.
     """
     if precision == "auto":
         return "bfloat16" if native_bfloat16() else "float32"
@@ -135,10 +137,11 @@ class FrozenEncoder(nn.Module):
         super().train(False)
 
     def with_precision(self, precision: str, packed: bool = True) -> FrozenEncoder:
-        """An encoder whose `encode` computes in `precision` ("auto" resolved by
-        `resolve_precision`), with ``packed`` as given (see the class docstring): itself when
-        it already does, else a new `FrozenEncoder` sharing these float32 weights (the
-        bfloat16 copy or program is made at its first `encode`).
+        """An encoder whose `encode` computes in `precision`, with ``packed`` as given.
+
+        "auto" is resolved by `resolve_precision`; for ``packed`` see the class docstring. It is
+        this encoder itself when it already does, else a new `FrozenEncoder` sharing these float32
+        weights (the bfloat16 copy or program is made at its first `encode`).
         """
         precision = resolve_precision(precision)
         if precision == self.precision and packed == self.packed:
@@ -164,11 +167,11 @@ class FrozenEncoder(nn.Module):
         return next(self.parameters()).device
 
     def forward(self, x: Tensor) -> Tensor:
-        """h (B, latent_dim) for float maps x (B, 3, S, S) in [0, 1]."""
+        """The latent h (B, latent_dim) for float maps x (B, 3, S, S) in [0, 1]."""
         return self.encoder(x)
 
     def encode(self, maps: np.ndarray) -> np.ndarray:
-        """h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) or one map (S, S, 3).
+        """The latent h (B, latent_dim) float32 for uint8 maps (B, S, S, 3) or one map (S, S, 3).
 
         Wrong type, dtype, shape or size raise `ValueError` saying what was expected. A map's
         h agrees across batch sizes up to float rounding (about 1e-7), not bit for bit: the
@@ -188,10 +191,11 @@ class FrozenEncoder(nn.Module):
         return h.to("cpu", torch.float32).numpy()
 
     def _packed(self, batch_hint: int) -> PackedBFloat16Encoder | None:
-        """The prepacked oneDNN bfloat16 program (`wm_encoder.packed`), built at the first
-        bfloat16 `encode` on a CPU with native bfloat16 for that call's batch size (and again
-        when the weights change); None where it does not run or failed its check (the eager
-        `_bfloat16_copy` is used then).
+        """The prepacked oneDNN bfloat16 program (`wm_encoder.packed`).
+
+        It is built at the first bfloat16 `encode` on a CPU with native bfloat16 for that call's
+        batch size (and again when the weights change); None where it does not run or failed its
+        check (the eager `_bfloat16_copy` is used then).
         """
         packed = getattr(self, "packed", True)  # absent from encoders pickled before it existed
         if not packed or self.device.type != "cpu":
@@ -210,9 +214,10 @@ class FrozenEncoder(nn.Module):
         return cached[1]
 
     def _bfloat16_copy(self) -> MapEncoder:
-        """The bfloat16, channels-last copy of the weights, kept outside the module tree (a
-        plain ``__dict__`` entry: not a submodule, so not in ``state_dict`` or ``.to``), made
-        again when the weights change.
+        """The bfloat16, channels-last copy of the weights.
+
+        It is kept outside the module tree (a plain ``__dict__`` entry: not a submodule, so not in
+        ``state_dict`` or ``.to``) and made again when the weights change.
         """
         key = self._weights_key()
         cached = self.__dict__.get("_bfloat16_encoder")
@@ -223,9 +228,10 @@ class FrozenEncoder(nn.Module):
         return cached[1]
 
     def _weights_key(self) -> tuple:
-        """What the bfloat16 copy and program are derived from: the weights' device, storage
-        and in-place version counters, which ``load_state_dict``, ``.to`` or an in-place edit
-        change, so a stale copy is never used.
+        """What the bfloat16 copy and program are derived from.
+
+        The weights' device, storage and in-place version counters, which ``load_state_dict``,
+        ``.to`` or an in-place edit change, so a stale copy is never used.
         """
         return (self.device, *((p.data_ptr(), p._version) for p in self.encoder.parameters()))
 
@@ -262,8 +268,9 @@ def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLi
 
 
 def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> FrozenEncoder:
-    """Load a frozen-encoder file onto `device`, validating every part (ValueError naming
-    the file on any problem).
+    """Load a frozen-encoder file onto `device`, validating every part.
+
+    ValueError naming the file on any problem.
     """
     path = Path(path)
     data = safe_torch_load(path, "encoder")

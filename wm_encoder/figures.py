@@ -1,5 +1,6 @@
-"""Training figures as PNG bytes: validation originals vs reconstructions (thesis Fig 4.2)
-and loss curves (Fig 4.3).
+"""Training figures as PNG bytes: reconstructions (thesis Fig 4.2) and loss curves (Fig 4.3).
+
+The reconstructions figure shows validation originals vs their reconstructions.
 
 Figures are drawn on a bare `matplotlib.figure.Figure` (the Agg renderer), never through
 pyplot, so the library neither needs a display nor changes the caller's matplotlib backend.
@@ -25,8 +26,10 @@ def _png(fig: Figure, dpi: int) -> bytes:
 
 
 def mosaic(rows: Sequence[np.ndarray], scale: int, gap: int = 2) -> np.ndarray:
-    """One RGB image of maps: each of `rows` is (N, S, S, 3) uint8, upscaled `scale` times
-    (nearest neighbour), with `gap` white pixels between tiles.
+    """One RGB image of rows of maps.
+
+    Each of `rows` is (N, S, S, 3) uint8, upscaled `scale` times (nearest neighbour), with `gap`
+    white pixels between tiles.
     """
     n, size = rows[0].shape[:2]
     tile = size * scale
@@ -64,8 +67,9 @@ def reconstructions_png(originals: np.ndarray, reconstructions: np.ndarray,
 
 def loss_curves_png(history: Sequence[dict], title: str = "",
                     train_label: str = "train MSE") -> bytes:
-    """PNG of the training loss and the validation MSE against step, log y axis, from the
-    rows of log.csv.
+    """PNG of the training loss and the validation MSE against step, log y axis.
+
+    It is drawn from the rows of log.csv.
     """
     steps = [row["step"] for row in history]
     fig = Figure(figsize=(7, 4.5))

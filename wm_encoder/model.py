@@ -118,7 +118,7 @@ class MapEncoder(nn.Module):
         self.act = nn.LeakyReLU(config.negative_slope)
 
     def features(self, x: Tensor) -> tuple[Tensor, list[Tensor]]:
-        """h (B, latent) and the conv activations [enc1, enc2, enc3, enc4]."""
+        """The latent h (B, latent) and the conv activations [enc1, enc2, enc3, enc4]."""
         size = self.config.map_size
         if x.ndim != 4 or tuple(x.shape[1:]) != (3, size, size):
             raise ValueError(f"x must be a float tensor of shape (B, 3, {size}, {size}), got "
@@ -131,7 +131,7 @@ class MapEncoder(nn.Module):
         return h, skips
 
     def forward(self, x: Tensor) -> Tensor:
-        """h (B, latent) for maps x (B, 3, S, S) in [0, 1]."""
+        """The latent h (B, latent) for maps x (B, 3, S, S) in [0, 1]."""
         return self.features(x)[0]
 
 
@@ -158,8 +158,9 @@ class MapDecoder(nn.Module):
         return [h.new_zeros((h.shape[0], *shape)) for shape in self._shapes]
 
     def forward(self, h: Tensor, skips: list[Tensor] | None = None) -> Tensor:
-        """(B, 3, S, S) in [0, 1]. `skips` is [enc1..enc4]; ignored without skip connections,
-        zeros when None with them.
+        """The decoded maps (B, 3, S, S) in [0, 1].
+
+        `skips` is [enc1..enc4]; ignored without skip connections, zeros when None with them.
         """
         return torch.sigmoid(self.logits(h, skips))
 
@@ -190,12 +191,14 @@ class MapAutoencoder(nn.Module):
         self.decoder = MapDecoder(config)
 
     def encode(self, x: Tensor) -> tuple[Tensor, list[Tensor]]:
-        """h (B, latent) and the activations [enc1, enc2, enc3, enc4] of maps x (B, 3, S, S)."""
+        """Encode maps x (B, 3, S, S): h (B, latent) and the activations [enc1, ..., enc4]."""
         return self.encoder.features(x)
 
     def decode(self, h: Tensor, skips: list[Tensor] | None) -> Tensor:
-        """Reconstruction (B, 3, S, S) in [0, 1]. With skip connections, skips=None means zero
-        skips (reconstruction from h alone); without them, skips are ignored.
+        """Reconstruction (B, 3, S, S) in [0, 1].
+
+        With skip connections, skips=None means zero skips (reconstruction from h alone); without
+        them, skips are ignored.
         """
         return self.decoder(h, skips)
 

@@ -117,7 +117,7 @@ class PackedBFloat16Encoder:
         return program
 
     def __call__(self, maps: Tensor) -> Tensor:
-        """h (B, latent_dim) float32 for a uint8 tensor of maps (B, S, S, 3)."""
+        """The latent h (B, latent_dim) float32 for a uint8 tensor of maps (B, S, S, 3)."""
         mkldnn = torch.ops.mkldnn
         slope = [self.negative_slope]
         x = maps.permute(0, 3, 1, 2).to(torch.bfloat16)  # channels-last, values exact

@@ -276,8 +276,9 @@ def _validate_manifest(manifest: Any, path: Path) -> None:
 
 
 def shard_fault(root: str | Path, entry: dict[str, Any], verify: bool = False) -> str | None:
-    """In a few words, how a manifest entry's file differs from the record ("missing", "size
-    ...", "sha256 ..."), or None when it matches; `verify` also hashes the file.
+    """How a manifest entry's file differs from the record, or None when it matches.
+
+    In a few words ("missing", "size ...", "sha256 ..."); `verify` also hashes the file.
     """
     path = Path(root) / entry["file"]
     try:
@@ -307,8 +308,9 @@ def shard_problem(root: str | Path, entry: dict[str, Any], verify: bool = False)
 
 
 def check_shards(root: str | Path, manifest: dict[str, Any], verify: bool = False) -> None:
-    """Raise ``ValueError`` unless every listed shard exists with the recorded size (and, with
-    ``verify=True``, the recorded sha256).
+    """Raise ``ValueError`` unless every listed shard exists with the recorded size.
+
+    With ``verify=True``, the recorded sha256 is checked too.
     """
     for entry in manifest["shards"]:
         problem = shard_problem(root, entry, verify)
@@ -317,9 +319,10 @@ def check_shards(root: str | Path, manifest: dict[str, Any], verify: bool = Fals
 
 
 def verify_collection(root: str | Path) -> tuple[dict[str, Any], dict[str, str]]:
-    """Check every shard ``root/manifest.json`` lists: its size and sha256 (each file is read
-    once, about 0.11 s per 100 MB here). Returns (the manifest, {file name: fault} of the
-    shards that do not match); ``ValueError`` if the manifest itself is bad.
+    """Check the size and sha256 of every shard ``root/manifest.json`` lists.
+
+    Each file is read once, about 0.11 s per 100 MB here. Returns (the manifest, {file name: fault}
+    of the shards that do not match); ``ValueError`` if the manifest itself is bad.
     """
     manifest = read_manifest(root)
     faults = {entry["file"]: fault for entry in manifest["shards"]

@@ -99,8 +99,10 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 
 @contextlib.contextmanager
 def training_numerics(device: torch.device) -> Iterator[None]:
-    """Deterministic kernels on CPU for the duration (restoring the caller's setting), with
-    denormal floats flushed to zero (`wm_encoder.model.denormals_flushed`).
+    """Deterministic kernels on CPU for the duration, with denormal floats flushed to zero.
+
+    The caller's setting is restored afterwards. Denormals are flushed by
+    `wm_encoder.model.denormals_flushed`.
     """
     if device.type != "cpu":
         yield
@@ -215,8 +217,9 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
 def train_on_dataset(model_config: ModelConfig, train_config: TrainConfig,
                      data_root: str | os.PathLike, out_dir: str | os.PathLike, *,
                      resume: bool = True, progress: bool = True) -> dict[str, Any]:
-    """`train` on a collected dataset (`wm_encoder.dataset.MapDataset`), split by episode
-    with ``train_config.val_fraction`` and ``split_seed``; the data summary records the
+    """Run `train` on a collected dataset (`wm_encoder.dataset.MapDataset`), split by episode.
+
+    The split uses ``train_config.val_fraction`` and ``split_seed``; the data summary records the
     collection and the split.
     """
     from wm_encoder.dataset import MapDataset  # the on-disk side, only when used
@@ -250,8 +253,10 @@ def _fresh_running() -> dict[str, float]:
 
 @dataclass(frozen=True)
 class _RunSetup:
-    """What stays fixed for one training segment: configs, data, where to write, and the
-    validation maps (drawn once, so every evaluation and figure sees the same ones).
+    """What stays fixed for one training segment.
+
+    Configs, data, where to write, and the validation maps (drawn once, so every evaluation and
+    figure sees the same ones).
     """
 
     model_config: ModelConfig
@@ -272,8 +277,9 @@ class _RunSetup:
     def create(cls, *, model_config: ModelConfig, train_config: TrainConfig,
                train_source: MapSource, val_source: MapSource, out_dir: Path,
                device: torch.device, data_summary: Any) -> _RunSetup:
-        """The setup of a run, drawing its validation batches and figure maps from
-        `val_source` with the validation seed (``VAL_SEED_OFFSET + seed``).
+        """The setup of a run, drawing its validation batches and figure maps.
+
+        They are drawn from `val_source` with the validation seed (``VAL_SEED_OFFSET + seed``).
         """
         cfg = train_config
         val_seed = VAL_SEED_OFFSET + cfg.seed
@@ -298,8 +304,9 @@ class _RunSetup:
 
 @dataclass
 class _RunState:
-    """What a run changes as it trains, and (with the setup) all a checkpoint holds: resuming
-    restores exactly these, so a resumed run continues as an uninterrupted one would.
+    """What a run changes as it trains, and (with the setup) all a checkpoint holds.
+
+    Resuming restores exactly these, so a resumed run continues as an uninterrupted one would.
     """
 
     model: MapAutoencoder
@@ -324,8 +331,9 @@ class _RunState:
 
 def _initial_state(model_config: ModelConfig, cfg: TrainConfig, device: torch.device,
                    checkpoint: dict[str, Any] | None) -> _RunState:
-    """A seeded new model and Adam, restored from `checkpoint` when there is one, with this
-    segment's provenance appended.
+    """A seeded new model and Adam, restored from `checkpoint` when there is one.
+
+    This segment's provenance is appended.
 
     The model is built from ``cfg.seed`` also on resume; the restore then overwrites its
     parameters and the RNG state.
@@ -341,9 +349,11 @@ def _initial_state(model_config: ModelConfig, cfg: TrainConfig, device: torch.de
 
 
 def _restore(state: _RunState, checkpoint: dict[str, Any], device: torch.device) -> None:
-    """Load a checkpoint (format of `wm_encoder.checkpoints`) into `state`: the parameters,
-    Adam's moments, the torch (and CUDA) RNG state, step, log history, running sums, wall
-    time and the provenance of the earlier segments (none in checkpoints of older code).
+    """Load a checkpoint (format of `wm_encoder.checkpoints`) into `state`.
+
+    It restores the parameters, Adam's moments, the torch (and CUDA) RNG state, step, log history,
+    running sums, wall time and the provenance of the earlier segments (none in checkpoints of
+    older code).
     """
     state.segments = list(checkpoint.get("provenance") or [])
     state.model.load_state_dict(checkpoint["model_state"])
@@ -357,8 +367,9 @@ def _restore(state: _RunState, checkpoint: dict[str, Any], device: torch.device)
 
 
 def _log_untrained(setup: _RunSetup, state: _RunState) -> None:
-    """Log row 0: the untrained model's training loss on batch 0 and its validation MSE, the
-    starting point of the loss curves.
+    """Log row 0: the untrained model's training loss on batch 0 and its validation MSE.
+
+    This is the starting point of the loss curves.
     """
     cfg = setup.train_config
     first = setup.train_source.batch(0, cfg.batch_size, cfg.seed)
@@ -372,8 +383,10 @@ def _log_untrained(setup: _RunSetup, state: _RunState) -> None:
 
 
 def _train_step(setup: _RunSetup, state: _RunState) -> None:
-    """One optimizer step on the batch of step ``state.step``; adds to the running sums
-    (the timed part: the batch, forward, backward and update) and advances the step.
+    """One optimizer step on the batch of step ``state.step``.
+
+    It adds to the running sums (the timed part: the batch, forward, backward and update) and
+    advances the step.
     """
     cfg, running = setup.train_config, state.running
     tick = time.perf_counter()
@@ -393,9 +406,10 @@ def _train_step(setup: _RunSetup, state: _RunState) -> None:
 
 def _evaluate_and_log(setup: _RunSetup, state: _RunState, *, writer: SummaryWriter,
                       bar: tqdm) -> None:
-    """Append a log row at the current step (mean training loss since the last row, the
-    validation MSE, throughput, wall time), reset the running sums, and write the row to
-    log.csv (rewritten whole), TensorBoard and the progress bar.
+    """Append a log row at the current step, reset the running sums, and write the row out.
+
+    The row holds the mean training loss since the last row, the validation MSE, throughput and
+    wall time; it goes to log.csv (rewritten whole), TensorBoard and the progress bar.
     """
     done, running = state.step, state.running
     row = {"step": done,
@@ -414,8 +428,9 @@ def _evaluate_and_log(setup: _RunSetup, state: _RunState, *, writer: SummaryWrit
 
 
 def _write_reconstructions(setup: _RunSetup, state: _RunState) -> None:
-    """``figures/reconstructions_step_{t:07d}.png`` of the fixed figure maps, titled with the
-    step and, when this step has a log row, its validation MSE.
+    """Write ``figures/reconstructions_step_{t:07d}.png`` of the fixed figure maps.
+
+    It is titled with the step and, when this step has a log row, its validation MSE.
     """
     done, history = state.step, state.history
     val = history[-1]["val_loss"] if history and history[-1]["step"] == done else None
@@ -432,8 +447,9 @@ def _write_loss_curves(setup: _RunSetup, state: _RunState) -> None:
 
 
 def _save_checkpoint(setup: _RunSetup, state: _RunState) -> None:
-    """Write the checkpoint of the current step (format of `wm_encoder.checkpoints`) to
-    ``checkpoints/step_{t:07d}.pt`` and then to ``checkpoint.pt``, the same bytes.
+    """Write the checkpoint of the current step (format of `wm_encoder.checkpoints`).
+
+    It goes to ``checkpoints/step_{t:07d}.pt`` and then to ``checkpoint.pt``, the same bytes.
     """
     device, step = setup.device, state.step
     checkpoint = {
@@ -460,8 +476,10 @@ def _run(*, model_config: ModelConfig, train_config: TrainConfig, train_source: 
          val_source: MapSource, out_dir: Path, device: torch.device,
          checkpoint: dict[str, Any] | None, data_summary: Any,
          progress: bool) -> dict[str, Any]:
-    """The training loop proper (inside `train`'s forked RNG and determinism settings): from
-    step 0 or `checkpoint`'s step to ``train_config.steps``; returns `train`'s metrics.
+    """The training loop proper (inside `train`'s forked RNG and determinism settings).
+
+    It runs from step 0 or `checkpoint`'s step to ``train_config.steps`` and returns `train`'s
+    metrics.
 
     After every step, in this order: a log row every ``eval_every`` steps, a reconstruction
     figure at the figure steps, a checkpoint every ``checkpoint_every`` steps, all three at

@@ -1,5 +1,6 @@
-"""The shared command-line contract: one ``prog: error:`` line and exit 2 for expected
-failures, tracebacks for bugs.
+"""The shared command-line contract.
+
+One ``prog: error:`` line and exit 2 for expected failures, tracebacks for bugs.
 """
 
 from __future__ import annotations

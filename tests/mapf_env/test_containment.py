@@ -21,8 +21,10 @@ BOXES = ((-0.2, -0.7, 0.3, -0.5), (0.5, -0.2, 0.7, 0.1))
 
 
 def _assert_contained(env: mapf_env.NavigationEnv, observations: dict, step: int) -> None:
-    """Every centre >= (1 - penetration_tolerance) r inside the walls and outside obstacles,
-    and every observation inside observation_space (checked on the stacked array).
+    """Check that every robot and every observation is contained.
+
+    Every centre is >= (1 - penetration_tolerance) r inside the walls and outside obstacles, and
+    every observation inside observation_space (checked on the stacked array).
     """
     cfg = env.config
     clearance = (1.0 - cfg.penetration_tolerance) * cfg.agent_radius

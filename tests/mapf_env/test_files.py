@@ -1,5 +1,7 @@
-"""Atomic writes and the target rule: regular files replaced, symlinks written through,
-devices, FIFOs, sockets and folders refused before anything is written.
+"""Atomic writes and the target rule.
+
+Regular files are replaced, symlinks written through, devices, FIFOs, sockets and folders
+refused before anything is written.
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ DEVICES = [p for p in ("/dev/full", "/dev/null") if os.path.exists(p)]
 
 @pytest.fixture
 def no_replace_outside(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Make ``os.replace`` refuse any destination outside tmp_path: a broken check must fail
-    the test, never turn /dev/full into a file (the tests run as root in CI).
+    """Make ``os.replace`` refuse any destination outside tmp_path.
+
+    A broken check must fail the test, never turn /dev/full into a file (the tests run as root in
+    CI).
     """
     real = os.replace
 

@@ -1,5 +1,7 @@
-"""The writer lock: a second writer refused with the holder's pid, released however the
-holder ends, nested and re-entered locks, nothing left behind.
+"""The writer lock.
+
+A second writer is refused with the holder's pid, the lock is released however the holder
+ends, locks nest and are re-entered, and nothing is left behind.
 """
 
 from __future__ import annotations

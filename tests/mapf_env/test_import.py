@@ -16,8 +16,9 @@ def test_import_does_not_load_torch() -> None:
 
 
 def test_rollout_and_video_are_package_attributes() -> None:
-    """``mapf_env.video`` and ``mapf_env.rollout`` work after ``import mapf_env`` alone,
-    and the video module (OpenCV) loads only when used.
+    """``mapf_env.video`` and ``mapf_env.rollout`` work after ``import mapf_env`` alone.
+
+    The video module (OpenCV) loads only when used.
     """
     code = ("import sys, mapf_env; before = 'mapf_env.video' in sys.modules; "
             "print(before, callable(mapf_env.video.write_video), "

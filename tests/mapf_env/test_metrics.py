@@ -50,8 +50,9 @@ def test_collisions_and_returns_per_agent() -> None:
 
 
 def _scripted_episode(agents, goals, max_cycles: int) -> dict[str, float]:
-    """A whole env episode from a scripted layout with zero forces; its end-of-episode
-    metrics (the robots never move: drag only).
+    """The end-of-episode metrics of a whole env episode with zero forces.
+
+    The episode runs from a scripted layout; the robots never move (drag only).
     """
     import mapf_env
 

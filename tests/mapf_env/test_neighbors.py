@@ -45,7 +45,7 @@ def _check(result: tuple[np.ndarray, np.ndarray], expected: set[tuple[int, int]]
 
 
 def _scenes() -> list[object]:
-    """pytest params (points, cutoff), one per kind of point set."""
+    """The pytest params (points, cutoff), one per kind of point set."""
     rng = np.random.default_rng(1234)
     scenes = []
     for n in (0, 1, 2, 3, 7, 20, 100, 400):

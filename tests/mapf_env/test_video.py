@@ -18,7 +18,7 @@ H, W = 48, 64
 
 
 def frames(n: int = 5) -> list[np.ndarray]:
-    """n RGB frames, brighter each time, with a red left half to check the channel order."""
+    """Make n RGB frames, brighter each time, with a red left half to check the channel order."""
     out = []
     for i in range(n):
         frame = np.full((H, W, 3), 40 * i, np.uint8)
@@ -129,8 +129,9 @@ def test_existing_file_replaced_only_on_success(tmp_path: pathlib.Path) -> None:
 
 
 class _DroppingWriter:
-    """cv2.VideoWriter that stops storing frames after `keep` of them, as a full disk does
-    (OpenCV reports nothing): the file is valid but short.
+    """cv2.VideoWriter that stops storing frames after `keep` of them, as a full disk does.
+
+    OpenCV reports nothing: the file is valid but short.
     """
 
     keep = 2

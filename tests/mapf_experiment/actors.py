@@ -21,7 +21,9 @@ TINY = ModelConfig(map_size=SMALL_MAP, channels=(4, 8, 8, 8), hidden_dim=16, lat
 
 
 def make_encoder(kind: str) -> MapToLatent:
-    """"pooled": the map average-pooled (h varies a lot between scenes); "conv": an untrained
+    """A `MapToLatent` of `kind`, "pooled" or "conv".
+
+    "pooled": the map average-pooled (h varies a lot between scenes); "conv": an untrained
     frozen encoder (h varies little, and with the batch size by float rounding).
     """
     torch.manual_seed(1)

@@ -10,7 +10,9 @@ import torch
 
 @pytest.fixture(autouse=True, scope="module")
 def one_torch_thread() -> Iterator[None]:
-    """The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
+    """Run the tests here on one torch thread.
+
+    The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
     up to 100x when the machine's cores are busy with other work.
     """
     threads = torch.get_num_threads()

@@ -1,5 +1,7 @@
-"""The ``mapf-eval`` and ``mapf-experiment`` commands: files written, bad input (an unusable
-or busy ``--out`` included) refused before any episode with one line, missing extras named.
+"""The ``mapf-eval`` and ``mapf-experiment`` commands.
+
+Files written, bad input (an unusable or busy ``--out`` included) refused before any episode
+with one line, missing extras named.
 """
 
 from __future__ import annotations

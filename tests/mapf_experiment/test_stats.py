@@ -1,5 +1,6 @@
-"""Tests of mapf_experiment.stats: quantiles, intervals and summaries against hand-computed
-values.
+"""Tests of mapf_experiment.stats.
+
+Quantiles, intervals and summaries against hand-computed values.
 """
 
 from __future__ import annotations
@@ -309,8 +310,10 @@ def test_every_metric_has_a_declared_range():
 
 
 def test_collisions_never_get_a_negative_bound():
-    """The reproduction: mapf-eval heuristic --agents 20 --episodes 4 gave these collisions
-    per agent and reported 0.42 [-0.40, 1.25].
+    """The reproduction of a negative collision bound that mapf-eval reported.
+
+    mapf-eval heuristic --agents 20 --episodes 4 gave these collisions per agent and reported
+    0.42 [-0.40, 1.25].
     """
     values = [0.1, 0.2, 1.2, 0.2]
     t = mean_interval(values)

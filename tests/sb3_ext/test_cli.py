@@ -1,5 +1,7 @@
-"""``mapf-train``'s error contract: unusable or busy ``--out`` refused before training with
-one line, the writer lock, ``--help`` and a missing extra without torch.
+"""``mapf-train``'s error contract.
+
+Unusable or busy ``--out`` refused before training with one line, the writer lock, ``--help``
+and a missing extra without torch.
 """
 
 from __future__ import annotations

@@ -37,7 +37,9 @@ ROLLOUT = 16 * N  # n_steps=16, one scene: one PPO update
 
 @pytest.fixture(autouse=True, scope="module")
 def one_torch_thread() -> Iterator[None]:
-    """The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
+    """Run the tests here on one torch thread.
+
+    The networks here are tiny: one thread is fastest, and OpenMP's spinning threads cost
     a lot when the machine's cores are busy with other work.
     """
     threads = torch.get_num_threads()
@@ -70,8 +72,10 @@ def _scene(layout: str, n_agents: int, seed: int) -> tuple[np.ndarray, np.ndarra
 
 
 def _reference(zip_path: Path, layout: str, encoder_file: Path) -> ActorPolicy:
-    """The actor of the same zip through SB3's own (unpickling) PPO.load, with the map → h
-    training built (`sb3_ext.runs.run_map_to_latent`: precision and h normalization).
+    """The actor of the same zip through SB3's own (unpickling) PPO.load.
+
+    It uses the map → h training built (`sb3_ext.runs.run_map_to_latent`: precision and h
+    normalization).
     """
     map_to_h = None
     if layout == "wm-mappo":
@@ -247,8 +251,9 @@ def test_the_encoder_must_be_the_one_trained_with(tmp_path: Path, runs: dict[str
 
 
 def _edit_config(run_dir: Path, target: Path, edit) -> Path:
-    """A copy of `run_dir` (config.json, model.zip, checkpoints) whose config.json `edit`
-    changed after training.
+    """A copy of `run_dir` (config.json, model.zip, checkpoints) with its config.json edited.
+
+    `edit` changes the copy's config.json, after training.
     """
     shutil.copytree(run_dir, target)
     data = json.loads((target / CONFIG_FILE).read_text())

@@ -268,9 +268,11 @@ def test_ppo_ratio_is_one_on_the_first_minibatch_of_every_update(
 
 
 def test_ppo_log_prob_stays_consistent_with_a_tiny_std_at_saturation() -> None:
-    """std = exp(-5) with the mean at the edge of float32 tanh: the log-prob is very steep in
-    the mean, so float32 rounding of a different batch shape moves the ratio by ~1e-3; the
-    log-prob formula itself still reproduces the rollout's values bitwise (checked inside).
+    """A std of exp(-5), with the mean at the edge of float32 tanh.
+
+    The log-prob is very steep in the mean, so float32 rounding of a different batch shape moves
+    the ratio by ~1e-3; the log-prob formula itself still reproduces the rollout's values bitwise
+    (checked inside).
     """
     # width 64: at the default 128 these adversarial settings (lr 1e-3, means pinned at the
     # tanh edge, std exp(-5)) make a later update overflow PPO's ratio exp(log_prob -

@@ -1,5 +1,7 @@
-"""PPO training (sb3_ext.training, config, callbacks, cli): every variant, resume, bad input,
-TensorBoard metrics, and one learning test (IPPO beats random actions by a wide margin).
+"""PPO training (sb3_ext.training, config, callbacks, cli).
+
+Every variant, resume, bad input, TensorBoard metrics, and one learning test (IPPO beats
+random actions by a wide margin).
 """
 
 from __future__ import annotations
@@ -155,8 +157,9 @@ def test_resume_with_value_normalization(tmp_path: Path) -> None:
 
 
 class _PickleVecNormalize(BaseCallback):
-    """At the end of training, pickles the VecNormalize as SB3's VecNormalize.save does: the
-    file the old resume read with VecNormalize.load.
+    """At the end of training, pickles the VecNormalize as SB3's VecNormalize.save does.
+
+    That is the file the old resume read with VecNormalize.load.
     """
 
     def __init__(self, path: Path) -> None:
@@ -172,8 +175,9 @@ class _PickleVecNormalize(BaseCallback):
 
 
 def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
-    """The resume as it was before: SB3's (unpickling) PPO.load and VecNormalize.load of our
-    own files, reseeded and continued like sb3_ext.training does.
+    """The resume as it was before: SB3's (unpickling) PPO.load and VecNormalize.load.
+
+    They load our own files; the run is reseeded and continued like sb3_ext.training does.
     """
     steps = model_timesteps(out / MODEL_FILE)
     env = VecMonitor(make_vec_env(config.algo, config.n_agents, config.n_envs,
@@ -192,8 +196,9 @@ def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
 @pytest.mark.parametrize(("algo", "normalize_values"), [("ippo", False), ("mappo", True)])
 def test_resume_trains_bit_identically_to_sb3s_ppo_load(tmp_path: Path, algo: str,
                                                          normalize_values: bool) -> None:
-    """Resuming rebuilds PPO from the config and loads weights, optimizer state and
-    counters without unpickling: the continued run equals SB3's PPO.load resume exactly.
+    """Resuming rebuilds PPO from the config and loads weights, optimizer state and counters.
+
+    Nothing is unpickled, and the continued run equals SB3's PPO.load resume exactly.
     """
     first = _config(algo, total_steps=ROLLOUT, normalize_values=normalize_values,
                     checkpoint_every=0)
@@ -246,8 +251,10 @@ def _rewrite_zip(path: Path, replace: dict[str, bytes], drop: tuple[str, ...] = 
 
 
 def _poison_data(path: Path, payload: bytes) -> None:
-    """SB3 keeps callables as cloudpickled base64 in "data" (":serialized:"): put the payload
-    in the clip range schedule, the learning-rate schedule and the policy kwargs.
+    """Put the payload into the cloudpickled callables of the "data" entry.
+
+    SB3 keeps callables as cloudpickled base64 in "data" (":serialized:"): the payload goes in the
+    clip range schedule, the learning-rate schedule and the policy kwargs.
     """
     with zipfile.ZipFile(path) as archive:
         data = json.loads(archive.read("data"))
@@ -422,8 +429,9 @@ def _agent_success(env, policy, seeds: range) -> float:
 
 
 def test_ippo_learns_to_reach_goals(tmp_path: Path) -> None:
-    """IPPO on 4 agents, 51k agent-steps (~10 s here): far above random actions on 8 held-out
-    seeds, deterministic actions. Measured: 1.000 vs 0.031 for training seeds 0-3.
+    """IPPO on 4 agents, 51k agent-steps (~10 s here): far above random actions.
+
+    On 8 held-out seeds, deterministic actions. Measured: 1.000 vs 0.031 for training seeds 0-3.
     """
     config = PPOConfig(algo="ippo", n_agents=4, n_envs=4, total_steps=50_000,
                        learning_rate=1e-3, seed=0, checkpoint_every=0)

@@ -158,8 +158,10 @@ def test_bad_arguments() -> None:
 
 @pytest.mark.parametrize("encoder_kind", ["downsampled", "frozen"])
 def test_batched_maps_match_per_scene_encoding(encoder_kind: str) -> None:
-    """wm-mappo in-process encodes all scenes' maps in one call per step; observations and
-    terminal observations equal the per-scene (batch 1) path up to float rounding.
+    """wm-mappo in-process encodes all scenes' maps in one call per step.
+
+    Observations and terminal observations equal the per-scene (batch 1) path up to float
+    rounding.
     """
     if encoder_kind == "frozen":
         import torch as th

@@ -1,5 +1,7 @@
-"""The ``wm-encoder`` command's contract: ``verify``, unusable outputs refused before any
-work, one error line instead of a traceback, the writer lock, a missing extra named.
+"""The ``wm-encoder`` command's contract.
+
+``verify``, unusable outputs refused before any work, one error line instead of a traceback,
+the writer lock, a missing extra named.
 """
 
 from __future__ import annotations
