@@ -53,6 +53,7 @@ def sampling_ms(buffer: RolloutBuffer, config: PPOConfig) -> float:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Time both buffers' minibatch sampling for every layout and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args(argv)

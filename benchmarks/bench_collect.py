@@ -35,6 +35,7 @@ def _fit(ns: np.ndarray, values: np.ndarray, targets: np.ndarray) -> np.ndarray:
 
 
 def main() -> None:
+    """Collect at each N; print throughput, disk use, the thesis extrapolation and zlib levels."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, nargs="+", default=[2, 12, 22, 32, 42, 52, 64])
     parser.add_argument("--episodes", type=int, default=64, help="episodes per N")

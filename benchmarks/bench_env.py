@@ -130,6 +130,7 @@ def containment_cost(agents: list[int], steps: int, rounds: int = 7) -> None:
 
 
 def main() -> None:
+    """Print agent-steps/s and where a step's time goes at each N (or the containment cost)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--agents", type=int, nargs="+", default=[20, 100, 1000])

@@ -116,6 +116,7 @@ def training_rate(maps: np.ndarray, skips: bool, seconds: float) -> float:
 
 
 def main() -> None:
+    """Print encoder inference and autoencoder training rates per thread count, then precisions."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.5,
                         help="measuring time per figure (default 2.5)")

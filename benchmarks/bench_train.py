@@ -105,6 +105,7 @@ def measure(algo: str, n_agents: int, n_envs: int, rollouts: int,
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Print each variant's training throughput per thread count and n_envs, vs IPPO."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=20)
     parser.add_argument("--envs", type=int, nargs="+", default=[8])

@@ -71,12 +71,14 @@ class Timers:
         self._originals: list[tuple[type, str, Callable]] = []
 
     def install(self) -> None:
+        """Wrap every TIMED method so that its wall time adds up in `seconds`."""
         for part, (owner, name) in TIMED.items():
             original = getattr(owner, name)
             self._originals.append((owner, name, original))
             setattr(owner, name, self._timed(part, original))
 
     def uninstall(self) -> None:
+        """Put the original methods back."""
         for owner, name, original in reversed(self._originals):
             setattr(owner, name, original)
         self._originals.clear()
@@ -113,6 +115,7 @@ def one_round(model: PPO, timers: Timers) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Print the ms per rollout + update of each variant, split by part."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=20)
     parser.add_argument("--envs", type=int, default=8)

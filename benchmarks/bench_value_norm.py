@@ -42,6 +42,7 @@ def measure(algo: str, n_agents: int, steps: int, seed: int, normalize: bool, ep
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Train with and without value normalization on every seed and print the results."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--algo", default="ippo")
     parser.add_argument("--agents", type=int, default=4)

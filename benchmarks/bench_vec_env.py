@@ -75,6 +75,7 @@ def world_model_encoder(path: str | None) -> tuple[Any, str]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Print the vec env's throughput per algo, encoder and n_envs, next to the raw env's."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=20)
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 4])

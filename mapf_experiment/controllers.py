@@ -326,7 +326,8 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
         name: the name in the results; default "random", "heuristic", or the run's algo
             (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").
         env_options: the evaluation's env options, which the heuristic reads its LIDAR from.
-        encoder_path, device: passed to `load_actor`.
+        encoder_path: passed to `load_actor`.
+        device: passed to `load_actor`.
     """
     if h_mode not in H_MODES:
         raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")

@@ -1,8 +1,8 @@
-"""The README's result tables, generated from an experiment's committed files.
+r"""The README's result tables, generated from an experiment's committed files.
 
     python -m mapf_experiment.readme_tables docs/experiment/cpu                  # print them
     python -m mapf_experiment.readme_tables docs/experiment/cpu --write README.md
-    python -m mapf_experiment.readme_tables docs/experiment/cpu --from experiments/cpu \\
+    python -m mapf_experiment.readme_tables docs/experiment/cpu --from experiments/cpu \
         --write README.md                      # after a rerun: copy its files, then update
 
 The README shows, under "Results of the `cpu` budget", the episode-success and agent-success

@@ -131,10 +131,10 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def write_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]) -> Path:
-    """Write `rows` (dicts) as CSV to `path`, atomically; returns the path.
+    r"""Write `rows` (dicts) as CSV to `path`, atomically; returns the path.
 
     The header is the union of the rows' keys in order of first appearance; a row lacking a
-    key gets an empty cell, as does a None. Lines end with ``\\n``. No rows give an empty file.
+    key gets an empty cell, as does a None. Lines end with ``\n``. No rows give an empty file.
     """
     rows = list(rows)
     for index, row in enumerate(rows):
