@@ -73,8 +73,11 @@ def world_model_encoder(path: str | None) -> Any:
 
 
 def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
-    """PPO(ThesisPolicy) as training builds it (`ppo_kwargs` of the default `PPOConfig`,
-    training width) on a fresh vec env of `n_envs` scenes, after one warm-up rollout + update."""
+    """PPO(ThesisPolicy) as training builds it, after one warm-up rollout + update.
+
+    It has the `ppo_kwargs` of the default `PPOConfig` and the training width, on a fresh vec env
+    of `n_envs` scenes.
+    """
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     venv = make_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0)
     # Table 5.1 and our defaults; the encoder here is in memory, not a file
@@ -102,6 +105,7 @@ def measure(algo: str, n_agents: int, n_envs: int, rollouts: int,
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Print each variant's training throughput per thread count and n_envs, vs IPPO."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--agents", type=int, default=20)
     parser.add_argument("--envs", type=int, nargs="+", default=[8])

@@ -269,8 +269,10 @@ class TrainedBatchController:
 
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
             ) -> Actions:
-        """(N, 2) float32 ``tanh(mean)`` for every playing scene: one encoder call (when h
-        is needed), one actor forward for all of them."""
+        """(N, 2) float32 ``tanh(mean)`` for every playing scene.
+
+        One encoder call (when h is needed), one actor forward for all of them.
+        """
         _check_batch(self.name, observations, self._n_scenes)
         active = _active(observations)
         if not active:
@@ -292,7 +294,7 @@ class TrainedBatchController:
         return observations
 
     def _latents(self, active: list[int], maps: np.ndarray | None) -> np.ndarray:
-        """h (len(active), latent_dim) of the playing scenes, by `h_mode`."""
+        """The latent h (len(active), latent_dim) of the playing scenes, by `h_mode`."""
         map_to_h = self.actor.map_to_h
         if self.h_mode == "zeros":
             return np.zeros((len(active), map_to_h.latent_dim), np.float32)
@@ -324,7 +326,8 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
         name: the name in the results; default "random", "heuristic", or the run's algo
             (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").
         env_options: the evaluation's env options, which the heuristic reads its LIDAR from.
-        encoder_path, device: passed to `load_actor`.
+        encoder_path: passed to `load_actor`.
+        device: passed to `load_actor`.
     """
     if h_mode not in H_MODES:
         raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
