@@ -104,3 +104,47 @@ def test_committed_results_md_holds_the_tables_of_its_summaries() -> None:
     for name in ("sweep_summary.json", "return_summary.json"):
         summaries = json.loads((EXPERIMENT / name).read_text())
         assert markdown_table(summaries) in results, name
+
+
+def _csv_rows(path: pathlib.Path) -> list[dict]:
+    """Rows of a results CSV with numbers as numbers and empty cells as missing keys."""
+    import csv
+
+    def value(text: str) -> object:
+        for kind in (int, float):
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+        return text
+
+    with open(path, newline="") as handle:
+        return [{k: value(v) for k, v in row.items() if v != ""}
+                for row in csv.DictReader(handle)]
+
+
+def test_committed_summaries_are_what_the_current_code_computes_from_the_rows() -> None:
+    """The committed summaries are what the current `summarize` makes of the committed rows.
+
+    So no summary from older code (e.g. intervals leaving a metric's range) stays committed.
+    """
+    import json
+    import math
+
+    from mapf_experiment.stats import summarize
+
+    for kind in ("sweep", "return"):
+        rows = _csv_rows(EXPERIMENT / f"{kind}_rows.csv")
+        expected = json.loads((EXPERIMENT / f"{kind}_summary.json").read_text())
+        computed = summarize(rows, unit="train_seed")
+        assert len(computed) == len(expected), kind
+        for got, want in zip(computed, expected, strict=True):
+            assert set(got) == set(want), kind
+            for key, number in want.items():
+                if number is None:  # JSON's null for an undefined interval (one seed)
+                    assert got[key] is None or math.isnan(got[key]), (kind, key)
+                elif isinstance(number, float):
+                    assert math.isclose(got[key], number, rel_tol=1e-9, abs_tol=1e-12), (
+                        kind, want["controller"], want["n_agents"], key)
+                else:
+                    assert got[key] == number, (kind, key)
