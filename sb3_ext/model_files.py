@@ -114,7 +114,8 @@ def read_torch_entry(path: str | os.PathLike, entry: str) -> Any:
                          f"({type(error).__name__}: {error})") from error
 
 
-def _count(data: Mapping[str, Any], key: str, path: Path) -> int:
+def data_count(data: Mapping[str, Any], key: str, path: Path) -> int:
+    """The non-negative integer `key` of a zip's parsed "data" (ValueError naming `path`)."""
     value = data.get(key)
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ValueError(f"{path}: {DATA_ENTRY!r} has no valid {key!r} (found {value!r})")
@@ -153,8 +154,8 @@ def read_training_state(path: str | os.PathLike) -> TrainingState:
     optimizer = read_torch_entry(path, OPTIMIZER_ENTRY)
     if not isinstance(optimizer, dict) or not {"state", "param_groups"} <= set(optimizer):
         raise ValueError(f"{path}: {OPTIMIZER_ENTRY} is not an optimizer state dict")
-    return TrainingState(policy, optimizer, _count(data, "num_timesteps", path),
-                         _count(data, "_n_updates", path))
+    return TrainingState(policy, optimizer, data_count(data, "num_timesteps", path),
+                         data_count(data, "_n_updates", path))
 
 
 def load_training_state(model: BaseAlgorithm, state: TrainingState, path: Path) -> None:

@@ -35,7 +35,6 @@ import json
 import platform
 import re
 import warnings
-import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -44,6 +43,7 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.extractors import extractor_kwargs
 from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
 from sb3_ext.map_to_latent import MapToLatent
+from sb3_ext.model_files import data_count, read_data_json
 from wm_encoder.export import FrozenEncoder, load_encoder
 
 if TYPE_CHECKING:
@@ -126,17 +126,10 @@ def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
 def model_timesteps(path: str | Path) -> int:
     """``num_timesteps`` of an SB3 model zip, read from its JSON "data" entry (no unpickling).
 
-    ValueError when the file is not a readable SB3 zip.
+    ValueError when the file is not a readable SB3 zip (`sb3_ext.model_files`).
     """
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-        steps = data["num_timesteps"]
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-        raise ValueError(f"{path}: not a readable SB3 model zip ({error!r})") from error
-    if not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"{path}: bad num_timesteps {steps!r}")
-    return steps
+    path = Path(path)
+    return data_count(read_data_json(path), "num_timesteps", path)
 
 
 def latest_model(out_dir: str | Path) -> Path | None:
