@@ -28,9 +28,7 @@ What a run folder looks like is described in `sb3_ext.runs`.
 
 from __future__ import annotations
 
-import io
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,7 +41,7 @@ from mapf_env.files import file_sha256
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.map_to_latent import MapToLatent
-from sb3_ext.model_files import check_training_config
+from sb3_ext.model_files import check_training_config, read_policy_state
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import (
     CHECKPOINT_DIR,
@@ -56,7 +54,6 @@ from sb3_ext.runs import (
 )
 from wm_encoder.export import FrozenEncoder, load_encoder
 
-POLICY_ENTRY = "policy.pth"  # SB3's name for th.save(policy.state_dict()) inside a model zip
 ACTION_SPACE = spaces.Box(-1.0, 1.0, (2,), np.float32)  # mapf_env's per-agent action space
 
 
@@ -200,20 +197,7 @@ def _read_weights(model_path: Path, policy: ThesisPolicy) -> dict[str, th.Tensor
 
     It is checked key by key and shape.
     """
-    try:
-        with zipfile.ZipFile(model_path) as archive:
-            raw = archive.read(POLICY_ENTRY)
-    except (OSError, KeyError, zipfile.BadZipFile) as error:
-        raise ValueError(f"{model_path}: not an SB3 model zip with a {POLICY_ENTRY!r} entry "
-                         f"({error!r})") from error
-    try:
-        state = th.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises pickle, zip and runtime errors here
-        raise ValueError(f"{model_path}: {POLICY_ENTRY} is not a plain tensor file "
-                         f"({type(error).__name__}: {error})") from error
-    if not isinstance(state, dict) or not all(
-            isinstance(k, str) and isinstance(v, th.Tensor) for k, v in state.items()):
-        raise ValueError(f"{model_path}: {POLICY_ENTRY} must hold a dict of str -> tensor")
+    state = read_policy_state(model_path)
     expected = policy.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))

@@ -114,6 +114,19 @@ def read_torch_entry(path: str | os.PathLike, entry: str) -> Any:
                          f"({type(error).__name__}: {error})") from error
 
 
+def read_policy_state(path: str | os.PathLike) -> dict[str, th.Tensor]:
+    """The policy's state dict, ``policy.pth`` of the zip at `path` (weights only, on the CPU).
+
+    ValueError naming the file unless it is a dict of str -> tensor.
+    """
+    path = Path(path)
+    state = read_torch_entry(path, POLICY_ENTRY)
+    if not isinstance(state, dict) or not all(
+            isinstance(k, str) and isinstance(v, th.Tensor) for k, v in state.items()):
+        raise ValueError(f"{path}: {POLICY_ENTRY} must hold a dict of str -> tensor")
+    return state
+
+
 def data_count(data: Mapping[str, Any], key: str, path: Path) -> int:
     """The non-negative integer `key` of a zip's parsed "data" (ValueError naming `path`)."""
     value = data.get(key)
@@ -147,10 +160,7 @@ def read_training_state(path: str | os.PathLike) -> TrainingState:
     """
     path = Path(path)
     data = read_data_json(path)
-    policy = read_torch_entry(path, POLICY_ENTRY)
-    if not isinstance(policy, dict) or not all(
-            isinstance(k, str) and isinstance(v, th.Tensor) for k, v in policy.items()):
-        raise ValueError(f"{path}: {POLICY_ENTRY} must hold a dict of str -> tensor")
+    policy = read_policy_state(path)
     optimizer = read_torch_entry(path, OPTIMIZER_ENTRY)
     if not isinstance(optimizer, dict) or not {"state", "param_groups"} <= set(optimizer):
         raise ValueError(f"{path}: {OPTIMIZER_ENTRY} is not an optimizer state dict")
