@@ -64,7 +64,6 @@ from sb3_ext.runs import (
     VECNORMALIZE_FILE,
     latest_model,
     load_run_encoder,
-    model_timesteps,
     policy_kwargs,
     ppo_kwargs,
     read_run,
@@ -247,7 +246,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                                                             encoder_sha)
     progress_bar = _progress_bar_available(progress_bar)
 
-    start_steps = 0 if start is None else model_timesteps(start)
+    state = None if start is None else read_training_state(start)  # ValueError: unreadable
+    start_steps = 0 if state is None else state.num_timesteps
     vecnormalize = None
     if start is not None and config.normalize_values:
         vecnormalize = vecnormalize_path(start)
@@ -260,7 +260,6 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                                  "train into a new out_dir")
             raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
                              f"{vecnormalize} are missing")
-    state = None if start is None else read_training_state(start)  # ValueError: unreadable
     map_to_h = run_map_to_latent(config, encoder, stored_encoder)
     env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
