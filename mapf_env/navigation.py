@@ -208,7 +208,7 @@ class NavigationEnv(ParallelEnv):
         terms = reward_terms(cfg, previous_distance, self._distance, self._in_collision,
                              first_arrival, all_on_goal)
         rewards = terms.total
-        self._tracker.update(rewards, self._in_collision, self._on_goal)
+        self._tracker.update(rewards, self._in_collision, self._on_goal, terms)
         self._map = None
         truncated = not all_on_goal and self._tracker.steps >= cfg.max_cycles
         agents = self.agents

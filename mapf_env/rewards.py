@@ -17,6 +17,9 @@ import numpy as np
 
 from mapf_env.config import NavigationConfig
 
+REWARD_TERMS: tuple[str, ...] = ("progress", "collision", "goal", "team")
+"""The names of the four terms, in the order of the module formula (`RewardTerms` fields)."""
+
 
 @dataclass(frozen=True)
 class RewardTerms:
@@ -26,6 +29,10 @@ class RewardTerms:
     collision: np.ndarray
     goal: np.ndarray
     team: np.ndarray
+
+    def by_name(self) -> dict[str, np.ndarray]:
+        """``{term: array}`` for every name of `REWARD_TERMS`."""
+        return {name: getattr(self, name) for name in REWARD_TERMS}
 
     @property
     def total(self) -> np.ndarray:

@@ -65,6 +65,11 @@ METRIC_RANGES: dict[str, tuple[float, float]] = {
     "sum_of_costs": (0.0, math.inf),
     "return_per_agent": (-math.inf, math.inf),
     "episode_length": (0.0, math.inf),
+    "return_progress": (-math.inf, math.inf),
+    "return_collision": (-math.inf, math.inf),  # a term's sign is its weight's: any
+    "return_goal": (-math.inf, math.inf),
+    "return_team": (-math.inf, math.inf),
+    "contacts_per_agent": (0.0, math.inf),
 }
 """(low, high) every value of each metric lies in: summary intervals are clipped to it. A
 metric `summarize` is asked for must be declared here or passed in its ``ranges``."""

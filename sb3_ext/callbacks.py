@@ -2,11 +2,12 @@
 
 SB3 only sees one agent per sub-env, so its own ``rollout/ep_rew_mean`` is a per-agent return.
 The task's team metrics (`mapf_env.metrics`: episode success, agent success, collisions per
-agent, makespan, sum of costs, return per agent) arrive in ``info["metrics"]`` at a scene's
-last step, in the info of **every** one of its N agents. This callback counts each scene's
-episode once (the first of its sub-envs that carries the metrics) and records the means over
-the episodes that ended during the rollout as ``mapf/<name>``, plus ``mapf/episodes`` (how many
-ended), once per rollout; SB3 writes them at its next log dump.
+agent, makespan, sum of costs, return per agent; and `DIAGNOSTIC_METRICS`: the return split into
+its reward terms, contacts per agent) arrive in ``info["metrics"]`` at a scene's last step,
+in the info of **every** one of its N agents. This callback counts each scene's episode once
+(the first of its sub-envs that carries the metrics) and records the means over the episodes
+that ended during the rollout as ``mapf/<name>``, plus ``mapf/episodes`` (how many ended), once
+per rollout; SB3 writes them at its next log dump.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from collections import defaultdict
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from mapf_env.metrics import METRICS
+from mapf_env.metrics import DIAGNOSTIC_METRICS, METRICS
 
 
 class MapfMetricsCallback(BaseCallback):
@@ -53,7 +54,7 @@ class MapfMetricsCallback(BaseCallback):
             if metrics is None or scene in seen:
                 continue
             seen.add(scene)
-            for name in METRICS:
+            for name in (*METRICS, *DIAGNOSTIC_METRICS):
                 if name in metrics:
                     self._values[name].append(float(metrics[name]))
         return True

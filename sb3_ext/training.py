@@ -41,6 +41,7 @@ from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import provenance
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
+from sb3_ext.diagnostics import DIAGNOSTICS_FILE, TrainingDiagnostics
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import (
     check_training_config,
@@ -283,8 +284,9 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                                               out_dir / CHECKPOINT_DIR,
                                               config.normalize_values, snapshot)
                      ] if config.checkpoint_every else []
-            model.learn(remaining, callback=[MapfMetricsCallback(config.n_agents), *extra,
-                                             *(callbacks or [])],
+            diagnostics = TrainingDiagnostics(out_dir / DIAGNOSTICS_FILE)
+            model.learn(remaining, callback=[MapfMetricsCallback(config.n_agents), diagnostics,
+                                             *extra, *(callbacks or [])],
                         tb_log_name=TB_LOG_NAME, reset_num_timesteps=start is None,
                         progress_bar=progress_bar)
         model_path = save_model(model, out_dir / MODEL_FILE, snapshot)

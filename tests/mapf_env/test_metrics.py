@@ -82,8 +82,54 @@ def test_env_episode_with_a_robot_that_never_arrives() -> None:
 
 def test_metric_list_names_every_summary_entry() -> None:
     """`mapf_env.metrics.METRICS`, the one list reporters use, is the summary's metrics."""
-    from mapf_env.metrics import METRICS, EpisodeTracker
+    from mapf_env.metrics import DIAGNOSTIC_METRICS, METRICS, EpisodeTracker
 
     tracker = EpisodeTracker(2)
     tracker.update(np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
-    assert set(tracker.summary()) - {"episode_length"} == set(METRICS)
+    assert set(tracker.summary()) - {"episode_length"} == set(METRICS) | set(DIAGNOSTIC_METRICS)
+
+
+def test_per_term_returns_add_up_to_the_return() -> None:
+    from mapf_env.rewards import RewardTerms
+
+    tracker = EpisodeTracker(2)
+    steps = [RewardTerms(np.array([0.1, -0.2]), np.array([-1.0, 0.0]), np.array([0.0, 10.0]),
+                         np.array([0.0, 0.0])),
+             RewardTerms(np.array([0.3, 0.0]), np.array([-1.0, -1.0]), np.array([10.0, 0.0]),
+                         np.array([10.0, 10.0]))]
+    for terms in steps:
+        tracker.update(terms.total, terms.collision < 0, np.array([T, T]), terms)
+    summary = tracker.summary()
+    assert summary["return_progress"] == pytest.approx((0.4 - 0.2) / 2)
+    assert summary["return_collision"] == pytest.approx(-3.0 / 2)
+    assert summary["return_goal"] == pytest.approx(10.0)
+    assert summary["return_team"] == pytest.approx(10.0)
+    total = sum(summary[f"return_{t}"] for t in ("progress", "collision", "goal", "team"))
+    assert total == pytest.approx(summary["return_per_agent"])
+
+
+def test_env_episode_metrics_split_the_return_into_its_terms() -> None:
+    import mapf_env
+
+    env = mapf_env.parallel_env(n_agents=100, max_cycles=40)
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    sums = dict.fromkeys(("progress", "collision", "goal", "team"), 0.0)
+    while env.agents:
+        actions = {agent: rng.uniform(-1, 1, 2) for agent in env.agents}
+        infos = env.step(actions)[4]
+        for info in infos.values():
+            for term in sums:
+                sums[term] += info[f"reward_{term}"]
+    metrics = next(iter(infos.values()))["metrics"]
+    for term, total in sums.items():
+        assert metrics[f"return_{term}"] == pytest.approx(total / 100)
+    assert metrics["return_collision"] < 0  # 100 random robots in 40 steps do touch
+
+
+def test_contacts_count_entries_into_collision() -> None:
+    # robot 0: one contact of 3 steps; robot 1: two contacts of 1 step; robot 2: none
+    collisions = [[T, T, F], [T, F, F], [T, T, F], [F, F, F]]
+    summary = _run([[F, F, F]] * 4, collisions=collisions).summary()
+    assert summary["contacts_per_agent"] == pytest.approx(3 / 3)
+    assert summary["collisions_per_agent"] == pytest.approx(5 / 3)
