@@ -2,7 +2,9 @@
 
     mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
 
-Defaults not given as options come from `sb3_ext.config.PPOConfig` (thesis Table 5.1). Running
+``--preset`` picks the recipe (`sb3_ext.presets`: "thesis", every default of
+`sb3_ext.config.PPOConfig` and the env, or "recommended"); options given on the command line
+override the preset's values. Running
 the same command again continues the run in ``--out`` up to ``--steps``. Bad options exit with
 status 2 and the config's message, before any training; so does an unusable ``--out`` (a
 file, a device, a read-only location) and one another writer holds (`mapf_env.folder_lock`).
@@ -20,8 +22,10 @@ from mapf_env.command_line import command
 from mapf_env.files import check_writable_target
 from sb3_ext.algos import ALGOS
 from sb3_ext.config import ENCODER_PRECISIONS, PPOConfig
+from sb3_ext.presets import PRESETS, preset_config
 
 _DEFAULTS = PPOConfig()
+_FROM_PRESET = "(default: the preset's; thesis: %s)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mapf-train", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--algo", choices=ALGOS, default=_DEFAULTS.algo)
+    parser.add_argument("--preset", choices=list(PRESETS), default=_DEFAULTS.preset,
+                        help="training recipe (sb3_ext.presets): thesis values, or the "
+                             "recommended deviations that learn at large N")
     parser.add_argument("--agents", type=int, default=_DEFAULTS.n_agents,
                         help="robots per scene (thesis §5.3: 20)")
     parser.add_argument("--steps", type=int, default=_DEFAULTS.total_steps,
@@ -44,12 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="scenes stepped together")
     parser.add_argument("--num-cpus", type=int, default=_DEFAULTS.num_cpus,
                         help="worker processes for the scenes (0: none)")
-    parser.add_argument("--lr", type=float, default=_DEFAULTS.learning_rate,
-                        help="Adam learning rate")
+    parser.add_argument("--lr", type=float, default=argparse.SUPPRESS,
+                        help="Adam learning rate " + _FROM_PRESET % _DEFAULTS.learning_rate)
     parser.add_argument("--checkpoint-every", type=int, default=_DEFAULTS.checkpoint_every,
                         help="agent-steps between checkpoints (0: none)")
-    parser.add_argument("--normalize-values", action="store_true",
-                        help="VecNormalize(norm_reward=True), a stand-in for MAPPO's ValueNorm")
+    parser.add_argument("--normalize-values", action="store_true", default=argparse.SUPPRESS,
+                        help="VecNormalize(norm_reward=True), a stand-in for MAPPO's ValueNorm "
+                             "(default: the preset's)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-resume", action="store_true",
                         help="fail instead of continuing a run already in --out")
@@ -62,13 +70,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        config = PPOConfig(algo=args.algo, n_agents=args.agents, total_steps=args.steps,
-                           encoder_path=args.encoder,
-                           encoder_precision=args.encoder_precision, seed=args.seed,
-                           n_envs=args.n_envs,
-                           num_cpus=args.num_cpus, learning_rate=args.lr,
-                           checkpoint_every=args.checkpoint_every,
-                           normalize_values=args.normalize_values)
+        recipe = {"learning_rate": getattr(args, "lr", None),
+                  "normalize_values": getattr(args, "normalize_values", None)}
+        config = preset_config(args.preset, algo=args.algo, n_agents=args.agents,
+                               total_steps=args.steps, encoder_path=args.encoder,
+                               encoder_precision=args.encoder_precision, seed=args.seed,
+                               n_envs=args.n_envs, num_cpus=args.num_cpus,
+                               checkpoint_every=args.checkpoint_every,
+                               **{k: v for k, v in recipe.items() if v is not None})
     except ValueError as error:
         parser.error(str(error))
     check_writable_target(args.out, kind="folder")  # before the seconds SB3 takes to import

@@ -62,6 +62,11 @@ class PPOConfig:
         "observation carry the same total variance (sb3_ext.latent_normalization; stored in "
         "config.json). Raw h is about 50x larger than the observation and WM-MAPPO does not "
         "learn on it.", "ours (the thesis concatenates h as it is)")
+    preset: str = _field(
+        "thesis", "The named training recipe the values come from (sb3_ext.presets: 'thesis' "
+        "or 'recommended'); set by sb3_ext.presets.preset_config and mapf-train --preset, "
+        "which apply its values. The fields hold what is run; the name is a record, checked "
+        "on resume.", "ours")
     env_options: dict = field(default_factory=dict, metadata={
         "doc": "Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
                "must be JSON data (stored in config.json).", "source": "ours"})
@@ -126,6 +131,9 @@ class PPOConfig:
     def __post_init__(self) -> None:
         _validate_types(self)
         check_algo(self.algo)
+        from sb3_ext.presets import check_preset  # presets builds PPOConfigs: import here
+
+        check_preset(self.preset)
         if self.encoder_precision not in ENCODER_PRECISIONS:
             raise ValueError(f"encoder_precision must be one of {list(ENCODER_PRECISIONS)}, "
                              f"got {self.encoder_precision!r}")

@@ -1,0 +1,131 @@
+"""Named training recipes: the thesis' values, and the recommended setting that learns at any N.
+
+A preset is a set of `PPOConfig` values and environment options (``env_options``, the reward
+weights of `mapf_env.config.NavigationConfig`) applied together; `preset_config` builds a
+`PPOConfig` from one, with explicit arguments on top, and records the preset's name in
+``PPOConfig.preset`` (so config.json says which recipe a run started from, and a resume with
+another preset is refused). The reward *definition* stays in `mapf_env.rewards`; a preset only
+chooses weights.
+
+- ``thesis``: Table 3.1 rewards and Table 5.1 PPO values, i.e. every default of `PPOConfig`
+  and `NavigationConfig` (nothing overridden).
+- ``recommended``: the thesis' values except for the deviations listed in its
+  ``deviations``, each with the reason and the measurement behind it (README, "Training at
+  large N").
+
+Every deviation names the field, the thesis value and the new one, so a report can print them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sb3_ext.config import PPOConfig
+
+
+@dataclass(frozen=True)
+class Deviation:
+    """One value a preset changes: where it lives, the thesis value, the new value, and why."""
+
+    option: str
+    """``"env_options.<name>"`` for an environment option, else the `PPOConfig` field."""
+    thesis: Any
+    value: Any
+    reason: str
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named recipe: `PPOConfig` values and env options, each deviation documented."""
+
+    name: str
+    description: str
+    deviations: tuple[Deviation, ...] = field(default_factory=tuple)
+
+    @property
+    def ppo_values(self) -> dict[str, Any]:
+        """The `PPOConfig` fields this preset sets (besides env_options)."""
+        return {d.option: d.value for d in self.deviations
+                if not d.option.startswith("env_options.")}
+
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """The environment options this preset sets."""
+        return {d.option.removeprefix("env_options."): d.value for d in self.deviations
+                if d.option.startswith("env_options.")}
+
+
+PRESETS: dict[str, Preset] = {
+    "thesis": Preset(
+        "thesis", "The thesis' Table 3.1 rewards and Table 5.1 PPO values (every default)."),
+    "recommended": Preset(
+        "recommended",
+        "The thesis' values with the collision penalty scaled to the progress term, so that "
+        "PPO learns from scratch at 20-140 robots (README, 'Training at large N').",
+        (Deviation(
+            "env_options.collision_reward", -1.0, -0.1,
+            "The thesis' -1 per step in contact is 50x the largest progress a step can earn "
+            "(terminal speed 0.19 x dt 0.1 = 0.019). At N >= 40 a random policy spends 2-5 "
+            "steps per episode in contact, so the collision term dominates every return and "
+            "advantage: PPO learns to move less, not to reach the goal, and stalls (agent "
+            "success 0.03-0.14 after 1 M agent-steps at N=40). -0.1 keeps a contact step "
+            "costlier than five steps of full progress and learns at every N measured (N=40: "
+            "agent success 1.00 by 0.4 M; N=100: 1.00 by 0.6 M)."),),
+    ),
+}
+"""Every preset by name."""
+
+
+def check_preset(name: str) -> Preset:
+    """The preset `name`; ValueError listing the presets otherwise."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {list(PRESETS)}")
+    return PRESETS[name]
+
+
+def preset_config(preset: str = "thesis", **overrides: Any) -> PPOConfig:
+    """A `PPOConfig` of `preset`, then `overrides` (PPOConfig fields) on top.
+
+    ``env_options`` in `overrides` are merged over the preset's env options (a key given there
+    wins); every other override replaces the preset's value. ValueError for an unknown preset
+    or, from `PPOConfig`, a bad value.
+    """
+    recipe = check_preset(preset)
+    env_options = {**recipe.env_options, **dict(overrides.pop("env_options", None) or {})}
+    values = {**recipe.ppo_values, **overrides}
+    return PPOConfig(preset=preset, env_options=env_options, **values)
+
+
+def preset_deviations(config: PPOConfig) -> dict[str, tuple[Any, Any]]:
+    """Where `config` differs from its own preset: ``{option: (preset value, config value)}``.
+
+    Options are named as in `Deviation.option`; empty when the config is its preset exactly
+    (`SCALE_FIELDS` are not compared: what is trained and at what scale is not the recipe).
+    """
+    recipe = preset_config(config.preset)
+    ours, theirs = config.to_dict(), recipe.to_dict()
+    differences: dict[str, tuple[Any, Any]] = {}
+    for name in sorted(set(ours["env_options"]) | set(theirs["env_options"])):
+        default = _env_default(name)
+        mine = ours["env_options"].get(name, default)
+        wanted = theirs["env_options"].get(name, default)
+        if mine != wanted:
+            differences[f"env_options.{name}"] = (wanted, mine)
+    for name in sorted(set(ours) - SCALE_FIELDS):
+        if ours[name] != theirs[name]:
+            differences[name] = (theirs[name], ours[name])
+    return differences
+
+
+SCALE_FIELDS: frozenset[str] = frozenset({
+    "algo", "n_agents", "encoder_path", "encoder_precision", "env_options", "total_steps",
+    "n_envs", "num_cpus", "seed", "checkpoint_every", "device", "preset"})
+"""`PPOConfig` fields that say what is trained and at what scale, not how: every other field
+(and every env option) is part of the recipe that `preset_deviations` compares."""
+
+
+def _env_default(name: str) -> Any:
+    from mapf_env.config import NavigationConfig
+
+    return NavigationConfig().describe().get(name, {}).get("value")
