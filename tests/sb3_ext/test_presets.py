@@ -1,4 +1,4 @@
-"""Training presets (sb3_ext.presets): values applied, recorded in config.json, checked on resume."""
+"""Training presets (sb3_ext.presets): applied, recorded in config.json, checked on resume."""
 
 from __future__ import annotations
 
