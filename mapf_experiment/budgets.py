@@ -1,12 +1,13 @@
 """The named budgets of the thesis experiment: how much of everything `pipeline` runs.
 
-One frozen dataclass, `Budget`, holds every scale knob of the pipeline, so that the three
-presets differ in numbers only and a results file can record exactly what was run:
+One frozen dataclass, `Budget`, holds every scale knob of the pipeline, so that the budgets
+differ in numbers only and a results file can record exactly what was run:
 
 | budget | for | world model | policies (N = train_agents) | sweep |
 |---|---|---|---|---|
 | ``smoke`` | the CI test, ~30 s | 128 maps, 8 steps | N = 4, 2 rollouts | N = 4, 8 × 4 |
 | ``cpu`` | ~1 h on 2 cores | 24,576 maps, 1,500 steps | N = 20, 1.5 M, 2 seeds | 20…100 × 32 |
+| ``large-n`` | Fig 5.3, ~1 h | as ``cpu`` | N = 20 and 10/20/40, 1 M, recommended | 20…140 × 64 |
 | ``full`` | thesis scale | 1,032,192 maps, 100 k steps | N = 20, 20 M, 5 seeds | 20…100 × 128 |
 
 Thesis references: policies are trained on 20 agents and tested on 20…100 agents over 128
@@ -14,6 +15,12 @@ unseen episodes (§5.3); the Fig 5.3 analogue trains on 20/40/60/80/100 agents
 (``return_agents``); the world-model data are random-policy rollouts of N = 2..64 (§3.2);
 the autoencoder trains for about 100 k steps (§4.3). The ``cpu`` numbers are ours, sized so
 that the whole pipeline fits an hour here (measured stage times are in the README).
+
+``large-n`` is the Fig 5.3 experiment of training at large N: every policy uses the
+``recommended`` preset (`sb3_ext.presets`); each variant is trained from scratch at N = 20 …
+100 (and with the ``thesis`` preset at 20 and 40), each evaluated at its N over 128 episodes;
+the N = 20 and the mixed-crowd (10/20/40 robots in one batch) policies are swept to 140. Its
+world model is the ``cpu`` budget's (same data and autoencoder settings).
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_ext.presets import check_preset
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
 
 
@@ -51,6 +59,17 @@ class Budget:
                                        "h, and trained on the no-skip encoder."})
     env_options: dict = field(default_factory=dict,
                               metadata={"doc": "mapf_env options of every stage."})
+    preset: str = field(default="thesis", metadata={
+        "doc": "Training recipe of every policy (sb3_ext.presets), unless said otherwise."})
+    thesis_return_agents: tuple[int, ...] = field(default=(), metadata={
+        "doc": "Fig 5.3 runs also trained with the 'thesis' preset at these N (when preset "
+               "is another), to show what the thesis' values do at each N."})
+    mixed_agents: tuple[int, ...] = field(default=(), metadata={
+        "doc": "Also train each variant on scenes of these robot counts in one batch "
+               "(sb3_ext mixed-crowd vec env) and sweep it beside the N = train_agents "
+               "policies (empty: none)."})
+    return_eval_episodes: int = field(default=0, metadata={
+        "doc": "Episodes per Fig 5.3 policy at its N (0: eval_episodes)."})
 
     def __post_init__(self) -> None:
         positive = ("autoencoder_steps", "autoencoder_batch", "train_agents", "ppo_steps",
@@ -59,7 +78,8 @@ class Budget:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-        for name in ("seeds", "eval_agents", "return_agents", "return_seeds"):
+        for name in ("seeds", "eval_agents", "return_agents", "return_seeds",
+                     "thesis_return_agents", "mixed_agents"):
             value = getattr(self, name)
             if not isinstance(value, tuple) or not all(
                     isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
@@ -72,8 +92,20 @@ class Budget:
             raise ValueError("return_agents needs at least one return_seeds entry")
         if self.ablations and len(self.seeds) < 1:
             raise ValueError("ablations need at least one training seed")
+        if not isinstance(self.return_eval_episodes, int) or self.return_eval_episodes < 0:
+            raise ValueError(f"return_eval_episodes must be an int >= 0, got "
+                             f"{self.return_eval_episodes!r}")
+        if len(self.mixed_agents) == 1 or 0 in self.mixed_agents:
+            raise ValueError(f"mixed_agents must hold >= 2 robot counts >= 1 (or none), got "
+                             f"{self.mixed_agents!r}")
+        check_preset(self.preset)
         if not isinstance(self.collect, CollectConfig):
             raise ValueError(f"collect must be a CollectConfig, got {type(self.collect)}")
+
+    @property
+    def return_episodes(self) -> int:
+        """Episodes per Fig 5.3 policy: return_eval_episodes, or eval_episodes when 0."""
+        return self.return_eval_episodes or self.eval_episodes
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON data (stored in the experiment folder's budget.json)."""
@@ -100,6 +132,17 @@ BUDGETS: dict[str, Budget] = {
         train_agents=20, ppo_steps=1_500_000, seeds=(0, 1),
         eval_agents=(20, 40, 60, 80, 100), eval_episodes=32,
         return_agents=(20, 40, 60, 80, 100), return_ppo_steps=1_000_000, return_seeds=(0,)),
+    "large-n": Budget(
+        name="large-n",
+        collect=CollectConfig(agent_counts=(2, 4, 8, 16, 24, 32, 48, 64),
+                              episodes_per_count=24, steps_per_episode=128,
+                              episodes_per_shard=8),
+        autoencoder_steps=1500, autoencoder_batch=64,
+        train_agents=20, ppo_steps=1_000_000, seeds=(0,),
+        eval_agents=(20, 40, 60, 80, 100, 120, 140), eval_episodes=64,
+        return_agents=(20, 40, 60, 80, 100), return_ppo_steps=1_000_000, return_seeds=(0,),
+        ablations=False, preset="recommended", thesis_return_agents=(20, 40),
+        mixed_agents=(10, 20, 40), return_eval_episodes=128),
     "full": Budget(
         name="full",
         collect=COLLECT_PRESETS["thesis"],

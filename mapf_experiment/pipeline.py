@@ -101,19 +101,27 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
             with stage(f"train {algo} N={budget.train_agents} seed {seed}"):
                 runs[algo, seed] = train_policy(budget, out / "runs", algo, budget.train_agents,
                                                 seed, budget.ppo_steps, encoders, progress)
+        for algo in ALGOS if budget.mixed_agents else ():
+            label = mixed_label(algo, budget.mixed_agents)
+            with stage(f"train {label} seed {seed}"):
+                runs[label, seed] = train_policy(budget, out / "runs", algo,
+                                                 budget.mixed_agents, seed, budget.ppo_steps,
+                                                 encoders, progress)
     return_runs = {}
-    for n_agents in budget.return_agents:
-        for seed in budget.return_seeds:
-            for algo in ALGOS:
-                reuse = runs.get((algo, seed))
-                if n_agents == budget.train_agents and budget.return_ppo_steps == budget.ppo_steps \
-                        and reuse is not None:
-                    return_runs[algo, n_agents, seed] = reuse
-                    continue
-                with stage(f"train {algo} N={n_agents} seed {seed} (Fig 5.3)"):
-                    return_runs[algo, n_agents, seed] = train_policy(
-                        budget, out / "return_runs", algo, n_agents, seed,
-                        budget.return_ppo_steps, encoders, progress)
+    for preset, agent_counts in return_plan(budget):
+        for n_agents in agent_counts:
+            for seed in budget.return_seeds:
+                for algo in ALGOS:
+                    label = return_label(algo, preset, budget)
+                    reuse = runs.get((algo, seed)) if preset == budget.preset else None
+                    if n_agents == budget.train_agents and reuse is not None \
+                            and budget.return_ppo_steps == budget.ppo_steps:
+                        return_runs[label, n_agents, seed] = reuse
+                        continue
+                    with stage(f"train {label} N={n_agents} seed {seed} (Fig 5.3)"):
+                        return_runs[label, n_agents, seed] = train_policy(
+                            budget, out / "return_runs", algo, n_agents, seed,
+                            budget.return_ppo_steps, encoders, progress, preset=preset)
 
     sweep_rows: list[dict[str, Any]] = []
     for label, spec, h_mode, seed in sweep_controllers(budget, runs):
@@ -124,16 +132,36 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
                 h_mode, seed, budget, budget.eval_agents,
                 videos=out / "videos" if label in ALGOS and seed == budget.seeds[0] else None)
     return_rows: list[dict[str, Any]] = []
-    for (algo, n_agents, seed), run_dir in return_runs.items():
-        with stage(f"evaluate {algo} N={n_agents} seed {seed} (Fig 5.3)"):
+    for (label, n_agents, seed), run_dir in return_runs.items():
+        with stage(f"evaluate {label} N={n_agents} seed {seed} (Fig 5.3)"):
             return_rows += evaluate_cached(
-                out / "eval" / "return" / f"{algo}_n{n_agents}_seed{seed}.json", run_dir,
-                algo, "real", seed, budget, (n_agents,))
+                out / "eval" / "return" / f"{_slug(label)}_n{n_agents}_seed{seed}.json",
+                run_dir, label, "real", seed, budget, (n_agents,),
+                episodes=budget.return_episodes)
     with stage("write results"):
         results = write_results(budget, out, sweep_rows, return_rows,
-                                runs=[*runs.values(), *return_runs.values()])
+                                runs=[*runs.values(), *return_runs.values()],
+                                curves=return_runs)
     _record_timings(out, timings)
     return results
+
+
+def mixed_label(algo: str, agent_counts: tuple[int, ...]) -> str:
+    """The controller label of `algo` trained on a mixed crowd: "wm-mappo (mixed 10/20/40)"."""
+    return f"{algo} (mixed {'/'.join(str(n) for n in agent_counts)})"
+
+
+def return_label(algo: str, preset: str, budget: Budget) -> str:
+    """A Fig 5.3 policy's label: the algo for the budget's preset, else "ippo (thesis preset)"."""
+    return algo if preset == budget.preset else f"{algo} ({preset} preset)"
+
+
+def return_plan(budget: Budget) -> list[tuple[str, tuple[int, ...]]]:
+    """(preset, agent counts) of the Fig 5.3 policies: the budget's, then the thesis extras."""
+    plan = [(budget.preset, budget.return_agents)]
+    if budget.thesis_return_agents and budget.preset != "thesis":
+        plan.append(("thesis", budget.thesis_return_agents))
+    return plan
 
 
 def _claim_folder(out: Path, budget: Budget) -> None:
@@ -186,37 +214,53 @@ def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
     return export_encoder(ae_dir / "checkpoint.pt", encoder_file)
 
 
-def scenes_for(budget: Budget, n_agents: int) -> int:
+def scenes_for(budget: Budget, n_agents: int | tuple[int, ...]) -> int:
     """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N.
 
     This way every PPO update sees about the same number of agents (n_envs · train_agents), and a
-    fixed agent-step budget gives about the same number of updates at every N.
+    fixed agent-step budget gives about the same number of updates at every N. A mixed crowd
+    (a tuple of counts, one scene of each in turn) gets whole rounds of its counts: 10/20/40
+    with 8 scenes of 20 (160 robots) gets 2 rounds, 6 scenes, 140 robots.
     """
+    if isinstance(n_agents, tuple):
+        rounds = max(1, round(budget.n_envs * budget.train_agents / sum(n_agents)))
+        return rounds * len(n_agents)
     return max(1, round(budget.n_envs * budget.train_agents / n_agents))
 
 
-def train_policy(budget: Budget, root: Path, algo: str, n_agents: int, seed: int, steps: int,
-                 encoders: dict[str, Path], progress: bool) -> Path:
+def run_name(algo: str, n_agents: int | tuple[int, ...], seed: int, preset: str = "") -> str:
+    """A run folder's name: "ippo_n40_seed0", "ippo_mix10-20-40_seed0", "ippo_n40_seed0_thesis"."""
+    crowd = f"mix{'-'.join(map(str, n_agents))}" if isinstance(n_agents, tuple) \
+        else f"n{n_agents}"
+    return f"{_slug(algo)}_{crowd}_seed{seed}" + (f"_{preset}" if preset else "")
+
+
+def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[int, ...],
+                 seed: int, steps: int, encoders: dict[str, Path], progress: bool,
+                 preset: str | None = None) -> Path:
     """Train (or finish) one PPO run with `sb3_ext.training`; its run folder.
 
     `algo` is "ippo", "mappo", "wm-mappo" (skip encoder) or `NO_SKIP` (WM-MAPPO on the
-    no-skip encoder); the run has `scenes_for` scenes. A run whose model.zip already has
-    `steps` is not touched.
+    no-skip encoder); `n_agents` one robot count or a mixed crowd (a tuple); `preset` the
+    recipe (`sb3_ext.presets`; None: the budget's). The run has `scenes_for` scenes. A run
+    whose model.zip already has `steps` is not touched.
     """
-    from sb3_ext.config import PPOConfig
+    from sb3_ext.presets import preset_config
     from sb3_ext.runs import MODEL_FILE, model_timesteps
     from sb3_ext.training import train
 
+    preset = budget.preset if preset is None else preset
     encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
     ppo_algo = "wm-mappo" if algo == NO_SKIP else algo
-    run_dir = root / f"{_slug(algo)}_n{n_agents}_seed{seed}"
+    run_dir = root / run_name(algo, n_agents, seed, "" if preset == budget.preset else preset)
     model = run_dir / MODEL_FILE
     if model.exists() and model_timesteps(model) >= steps:
         return run_dir
-    config = PPOConfig(algo=ppo_algo, n_agents=n_agents, total_steps=steps, seed=seed,
-                       encoder_path=str(encoder.resolve()) if ppo_algo == "wm-mappo" else None,
-                       n_envs=scenes_for(budget, n_agents), env_options=dict(budget.env_options),
-                       checkpoint_every=max(steps // 4, 1))
+    config = preset_config(
+        preset, algo=ppo_algo, n_agents=n_agents, total_steps=steps, seed=seed,
+        encoder_path=str(encoder.resolve()) if ppo_algo == "wm-mappo" else None,
+        n_envs=scenes_for(budget, n_agents), env_options=dict(budget.env_options),
+        checkpoint_every=max(steps // 4, 1))
     train(config, run_dir, progress_bar=progress)
     return run_dir
 
@@ -227,6 +271,9 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
     controllers: list[tuple[str, str, str, int | None]] = []
     for seed in budget.seeds:
         controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in ALGOS]
+        if budget.mixed_agents:
+            controllers += [(label, str(runs[label, seed]), "real", seed) for label in
+                            (mixed_label(algo, budget.mixed_agents) for algo in ALGOS)]
         if budget.ablations:
             wm = str(runs["wm-mappo", seed])
             controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
@@ -237,11 +284,13 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
 
 def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed: int | None,
                     budget: Budget, agent_counts: tuple[int, ...],
-                    videos: Path | None = None) -> list[dict[str, Any]]:
+                    videos: Path | None = None, episodes: int | None = None
+                    ) -> list[dict[str, Any]]:
     """The sweep rows of one controller, cached at `path`.
 
     They are read from `path` if a previous run wrote them, else evaluated
-    (`mapf_experiment.sweep.evaluate_sweep`) and written there.
+    (`mapf_experiment.sweep.evaluate_sweep`, `episodes` per N, the budget's eval_episodes by
+    default) and written there.
     """
     if path.exists():
         return json.loads(path.read_text(encoding="utf-8"))
@@ -250,7 +299,7 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
 
     controller = controller_from_spec(str(spec), h_mode=h_mode, name=label,
                                       env_options=budget.env_options)
-    rows = evaluate_sweep(controller, agent_counts, budget.eval_episodes,
+    rows = evaluate_sweep(controller, agent_counts, episodes or budget.eval_episodes,
                           env_options=dict(budget.env_options),
                           video_dir=videos, video_episodes=(0,) if videos else (),
                           extra={"train_seed": seed, "h_mode": h_mode})
@@ -301,10 +350,13 @@ def source_lines(record: dict[str, Any] | None) -> list[str]:
 
 
 def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
-                  return_rows: list[dict[str, Any]], runs: Iterable[Path] = ()) -> Path:
+                  return_rows: list[dict[str, Any]], runs: Iterable[Path] = (),
+                  curves: dict[tuple[str, int, int], Path] | None = None) -> Path:
     """Rows, summaries, figures, provenance.json and results.md (always rewritten: cheap).
 
-    `runs` are the trained run folders, whose provenance is gathered.
+    `runs` are the trained run folders, whose provenance is gathered; `curves` the Fig 5.3
+    runs by (label, N, seed), whose diagnostics give the learning-curve figures
+    (`learning_figures`).
     """
     results = out / "results"
     source = experiment_provenance(out, runs)
@@ -333,8 +385,62 @@ def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
             returns, "return_per_agent", results / "return_vs_agents.png",
             title="Mean episode return per agent, trained and evaluated at N",
             ylabel="return per agent")
+    figures.update(learning_figures(budget, results, curves or {}))
     text = results_markdown(budget, out, sweep, returns, figures, source)
     return write_text(out / "results.md", text)
+
+
+LEARNING_METRICS = ("mapf/agent_success", "mapf/return_per_agent")
+DIAGNOSIS_METRICS = ("mapf/agent_success", "mapf/return_collision", "mapf/return_progress",
+                     "mapf/collisions_per_agent", "diag/action_norm", "diag/log_std",
+                     "diag/advantage_std", "train/explained_variance")
+
+
+def learning_figures(budget: Budget, results: Path, curves: dict[tuple[str, int, int], Path]
+                     ) -> dict[str, Path]:
+    """Per variant: learning curves at every N, and a diagnosis figure of the thesis preset.
+
+    ``learning_<algo>.png``: agent success and return per agent of the training episodes vs
+    agent-steps, one line per N (first training seed; the thesis-preset runs dashed).
+    ``diagnosis_<algo>.png`` (when the budget has thesis-preset runs): the reward terms,
+    contacts, mean force, log-std, advantage scale and explained variance of the thesis
+    preset's runs next to the budget preset's at the same N. Runs without a diagnostics.csv
+    (trained before it existed) are left out.
+    """
+    from mapf_experiment.training_curves import Curve, plot_training_curves
+    from sb3_ext.diagnostics import DIAGNOSTICS_FILE
+
+    seed = budget.return_seeds[0] if budget.return_seeds else None
+    figures: dict[str, Path] = {}
+    for algo in ALGOS:
+        thesis_label = return_label(algo, "thesis", budget)
+        runs = {(label, n): run / DIAGNOSTICS_FILE for (label, n, s), run in curves.items()
+                if s == seed and label in (algo, thesis_label)
+                and (run / DIAGNOSTICS_FILE).exists()}
+
+        def line(label: str, n: int, thesis: str = thesis_label, runs: dict = runs) -> Curve:
+            dashed = label == thesis and budget.preset != "thesis"
+            return Curve(f"N={n}" + (" (thesis preset)" if dashed else ""), runs[label, n],
+                         dashed=dashed)
+
+        mine = sorted(n for label, n in runs if label == algo)
+        theirs = sorted(n for label, n in runs if label == thesis_label and label != algo)
+        if not mine:
+            continue
+        name = f"learning_{_slug(algo)}.png"
+        figures[name] = plot_training_curves(
+            [line(algo, n) for n in mine] + [line(thesis_label, n) for n in theirs],
+            LEARNING_METRICS, results / name,
+            title=f"{algo}: training episodes while training at N ({budget.preset} preset)")
+        compared = [n for n in theirs if n in mine]
+        if compared:
+            name = f"diagnosis_{_slug(algo)}.png"
+            figures[name] = plot_training_curves(
+                [line(label, n) for n in compared for label in (thesis_label, algo)],
+                DIAGNOSIS_METRICS, results / name, columns=4,
+                title=f"{algo}: what training does, thesis preset (dashed) vs "
+                      f"{budget.preset}")
+    return figures
 
 
 def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
@@ -353,7 +459,10 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
         f"on {platform.platform()} ({platform.processor() or 'cpu'}).", "",
         "## Generalization sweep (Fig 5.4 analogue)", "",
         f"Policies trained on N={budget.train_agents} for {budget.ppo_steps:,} agent-steps, "
-        f"seeds {list(budget.seeds)}; evaluated on N={list(budget.eval_agents)}, "
+        f"seeds {list(budget.seeds)}, preset `{budget.preset}`"
+        + (f" (and on mixed crowds of {'/'.join(map(str, budget.mixed_agents))} robots, "
+           "one scene of each count in turn, in one batch)" if budget.mixed_agents else "")
+        + "; evaluated on N={list(budget.eval_agents)}, "
         f"{budget.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
         "[95% interval, clipped to the metric's range]; trained controllers: across training "
         "seeds (one mean per seed), heuristic and random: across episodes (Wilson interval "
@@ -361,9 +470,14 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
         markdown_table(sweep), "",
     ]
     if returns:
+        thesis = (f" Rows marked '(thesis preset)' are trained with the thesis' values at "
+                  f"N={list(budget.thesis_return_agents)}."
+                  if budget.thesis_return_agents and budget.preset != "thesis" else "")
         lines += ["## Return per agent when trained at N (Fig 5.3 analogue)", "",
-                  f"Policies trained at each N for {budget.return_ppo_steps:,} agent-steps "
-                  f"(seeds {list(budget.return_seeds)}) and evaluated at the same N.", "",
+                  f"Policies trained from scratch at each N for {budget.return_ppo_steps:,} "
+                  f"agent-steps (seeds {list(budget.return_seeds)}, preset "
+                  f"`{budget.preset}`) and evaluated at the same N, "
+                  f"{budget.return_episodes} episodes.{thesis}", "",
                   markdown_table(returns), ""]
     lines += ["## Figures", ""] + [f"![{name}](results/{name})" for name in figures] + [""]
     lines += [

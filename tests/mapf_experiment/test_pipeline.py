@@ -108,3 +108,63 @@ def test_budgets_are_validated() -> None:
     with pytest.raises(ValueError, match="eval_agents must be a tuple"):
         dataclasses.replace(SMOKE, eval_agents=[4, 8])
     assert isinstance(SMOKE, Budget)
+
+
+def test_budget_presets_and_mixes_are_validated() -> None:
+    with pytest.raises(ValueError, match="unknown preset 'fast'"):
+        dataclasses.replace(SMOKE, preset="fast")
+    with pytest.raises(ValueError, match="mixed_agents must hold >= 2 robot counts"):
+        dataclasses.replace(SMOKE, mixed_agents=(4,))
+    with pytest.raises(ValueError, match="return_eval_episodes must be an int >= 0"):
+        dataclasses.replace(SMOKE, return_eval_episodes=-1)
+    large = get_budget("large-n")
+    assert large.preset == "recommended" and large.return_episodes == 128
+    assert large.thesis_return_agents == (20, 40) and large.mixed_agents == (10, 20, 40)
+
+
+def test_scenes_and_names_of_single_and_mixed_crowds() -> None:
+    from mapf_experiment.pipeline import run_name, scenes_for
+
+    cpu = get_budget("cpu")  # 8 scenes of 20: 160 robots per step
+    assert scenes_for(cpu, 20) == 8 and scenes_for(cpu, 40) == 4 and scenes_for(cpu, 100) == 2
+    assert scenes_for(cpu, (10, 20, 40)) == 6  # two rounds of 10 + 20 + 40 = 140 robots
+    assert run_name("ippo", (10, 20, 40), 1) == "ippo_mix10-20-40_seed1"
+    assert run_name("wm-mappo", 40, 0, "thesis") == "wm-mappo_n40_seed0_thesis"
+
+
+@pytest.fixture(scope="module")
+def large_smoke(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Budget]:
+    """The smoke scale with large-n's structure: recommended preset, thesis extras, a mix."""
+    budget = dataclasses.replace(SMOKE, name="smoke-large-n", ablations=False,
+                                 preset="recommended", thesis_return_agents=(4,),
+                                 mixed_agents=(2, 4), return_eval_episodes=2)
+    out = tmp_path_factory.mktemp("experiment") / "large"
+    run_experiment(budget, out, progress=False, log=lambda _: None)
+    return out, budget
+
+
+def test_large_n_structure_trains_presets_mixes_and_draws_learning_curves(
+        large_smoke: tuple[Path, Budget]) -> None:
+    from sb3_ext.runs import read_run
+
+    out, budget = large_smoke
+    recommended = read_run(out / "return_runs" / "ippo_n6_seed0")["config"]
+    assert recommended.preset == "recommended"
+    assert recommended.env_options["collision_reward"] == -0.1
+    thesis = read_run(out / "return_runs" / "ippo_n4_seed0_thesis")["config"]
+    assert thesis.preset == "thesis" and "collision_reward" not in thesis.env_options
+    mixed = read_run(out / "runs" / "wm-mappo_mix2-4_seed0")["config"]
+    assert mixed.agent_counts == (2, 4) and mixed.preset == "recommended"
+    returns = json.loads((out / "results" / "return_summary.json").read_text())
+    labels = {(row["controller"], row["n_agents"]) for row in returns}
+    assert ("ippo (thesis preset)", 4) in labels and ("wm-mappo", 6) in labels
+    assert all(row["n_episodes"] == 2 for row in returns)
+    sweep = {row["controller"] for row in
+             json.loads((out / "results" / "sweep_summary.json").read_text())}
+    assert {"ippo (mixed 2/4)", "mappo (mixed 2/4)", "wm-mappo (mixed 2/4)"} <= sweep
+    results = (out / "results.md").read_text(encoding="utf-8")
+    for algo in ("ippo", "mappo", "wm-mappo"):
+        for figure in (f"learning_{algo}.png", f"diagnosis_{algo}.png"):
+            assert (out / "results" / figure).read_bytes().startswith(b"\x89PNG")
+            assert f"(results/{figure})" in results
+    assert "preset `recommended`" in results and "thesis preset" in results
