@@ -446,3 +446,27 @@ def test_ippo_learns_to_reach_goals(tmp_path: Path) -> None:
     print(f"IPPO 4 agents, {model.num_timesteps} agent-steps in {seconds:.1f} s: agent "
           f"success trained {trained:.3f} vs random {random:.3f}")
     assert trained >= random + 0.5 and trained >= 0.75
+
+
+def test_recommended_preset_learns_at_8_agents(tmp_path: Path) -> None:
+    """IPPO, recommended preset, 8 robots from scratch: far above random actions.
+
+    Its own defaults (learning rate 3e-4, Table 5.1), 8 held-out seeds, deterministic actions.
+    """
+    from sb3_ext.presets import preset_config
+
+    config = preset_config("recommended", algo="ippo", n_agents=8, n_envs=2,
+                           total_steps=RECOMMENDED_STEPS, seed=0, checkpoint_every=0)
+    start = time.perf_counter()
+    model = PPO.load(train(config, tmp_path / "ippo", progress_bar=False), device="cpu")
+    seconds = time.perf_counter() - start
+    env = mapf_env.parallel_env(n_agents=8, **config.env_options)
+    seeds = range(10_000, 10_008)
+    trained = _agent_success(env, lambda obs: model.predict(obs, deterministic=True)[0], seeds)
+    random = _agent_success(env, random_policy(np.random.default_rng(0)), seeds)
+    print(f"IPPO 8 agents, recommended, {model.num_timesteps} agent-steps in {seconds:.1f} s: "
+          f"agent success trained {trained:.3f} vs random {random:.3f}")
+    assert trained >= random + 0.5 and trained >= 0.75
+
+
+RECOMMENDED_STEPS = 150_000
