@@ -5,6 +5,10 @@ It changes SB3 at its documented hooks only: ``_build_mlp_extractor`` builds a
 state-dependent log-std) of :class:`~sb3_ext.distributions.TanhNormal` instead of SB3's
 state-independent ``log_std`` parameter, and ``_get_action_dist_from_latent`` feeds both heads
 to the distribution. Rollouts, ``evaluate_actions``, ``predict`` and saving are SB3's own.
+With ``value_norm=True`` the value layer is a :class:`~sb3_ext.value_norm.NormalizedValueHead`
+(MAPPO's ValueNorm: denormalized values everywhere, normalized ones inside
+``normalized_outputs()``, which :class:`~sb3_ext.normalizing_ppo.NormalizingPPO` enters for its
+update); it has the plain layer's parameters and initialization plus the statistics' buffers.
 
 Observations stay a flat ``Box`` laid out ``[local obs | context h | critic-only part]``:
 
@@ -37,6 +41,7 @@ from torch import nn
 
 from sb3_ext.distributions import TanhNormal
 from sb3_ext.networks import FeatureSlice, ThesisMlpExtractor, as_feature_slice
+from sb3_ext.value_norm import NormalizedValueHead
 
 
 class ThesisPolicy(ActorCriticPolicy):
@@ -54,6 +59,8 @@ class ThesisPolicy(ActorCriticPolicy):
         ``None``: the actor's ``[local | h]``.
     :param log_std_init: initial log-std of the pre-tanh Gaussian (bias of the log-std head).
     :param activation_fn: trunk activation, LeakyReLU as in the thesis.
+    :param value_norm: value layer with MAPPO's ValueNorm (needs ``NormalizingPPO`` to update
+        its statistics and train on normalized targets).
     :param kwargs: passed to ``ActorCriticPolicy`` (``ortho_init``, ``features_extractor_class``,
         ``optimizer_class``...). ``net_arch`` and ``use_sde`` are not supported.
     """
@@ -69,6 +76,7 @@ class ThesisPolicy(ActorCriticPolicy):
         critic_slice: FeatureSlice | slice | None = None,
         log_std_init: float = 0.0,
         activation_fn: type[nn.Module] = nn.LeakyReLU,
+        value_norm: bool = False,
         **kwargs: Any,
     ) -> None:
         _check_action_space(action_space)
@@ -84,6 +92,7 @@ class ThesisPolicy(ActorCriticPolicy):
         self.context_dim = context_dim
         self.width = width
         self.critic_slice = None if critic_slice is None else as_feature_slice(critic_slice)
+        self.value_norm = value_norm
         super().__init__(
             observation_space,
             action_space,
@@ -110,7 +119,9 @@ class ThesisPolicy(ActorCriticPolicy):
         self.action_net, self.log_std_net = self.action_dist.proba_distribution_net(
             latent_dim=self.mlp_extractor.latent_dim_pi, log_std_init=self.log_std_init
         )
-        self.value_net = nn.Linear(self.mlp_extractor.latent_dim_vf, 1)
+        latent_dim_vf = self.mlp_extractor.latent_dim_vf
+        self.value_net = (NormalizedValueHead(latent_dim_vf) if self.value_norm
+                          else nn.Linear(latent_dim_vf, 1))
         if self.ortho_init:
             self._init_weights_orthogonal()
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
@@ -144,6 +155,7 @@ class ThesisPolicy(ActorCriticPolicy):
             context_dim=self.context_dim,
             width=self.width,
             critic_slice=self.critic_slice,
+            value_norm=self.value_norm,
         )
         return data
 
