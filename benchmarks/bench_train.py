@@ -35,6 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_ext.config import PPOConfig
 from sb3_ext.map_to_latent import MapToLatent
+from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import policy_kwargs, ppo_kwargs
@@ -73,7 +74,7 @@ def world_model_encoder(path: str | None) -> Any:
 
 
 def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
-    """PPO(ThesisPolicy) as training builds it, after one warm-up rollout + update.
+    """NormalizingPPO(ThesisPolicy) as training builds it, after one warm-up rollout + update.
 
     It has the `ppo_kwargs` of the default `PPOConfig` and the training width, on a fresh vec env
     of `n_envs` scenes.
@@ -83,8 +84,9 @@ def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) 
     # Table 5.1 and our defaults; the encoder here is in memory, not a file
     config = PPOConfig(algo=algo, n_agents=n_agents, n_envs=n_envs,
                        encoder_path="(in memory)" if algo == "wm-mappo" else None)
-    model = PPO(ThesisPolicy, venv, seed=0, policy_kwargs=policy_kwargs(config, venv),
-                device="cpu", **ppo_kwargs(config))
+    model = NormalizingPPO(ThesisPolicy, venv, seed=0,
+                           policy_kwargs=policy_kwargs(config, venv), device="cpu",
+                           **ppo_kwargs(config))
     model.learn(total_timesteps=config.rollout_size)
     return model
 

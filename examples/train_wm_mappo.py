@@ -5,15 +5,15 @@
 ``--encoder`` is a file written by ``wm_encoder`` (``wm-encoder export``); h is computed once
 per env step for the whole scene. Without it, the weight-free baseline
 `sb3_ext.representations.DownsampledMap` (4×4 average-pooled map, 48 numbers) stands in,
-trained with plain SB3 to show how any `MapEncoderLike` plugs in.
+trained with SB3 directly (`NormalizingPPO` is SB3's PPO with the options of
+`PPOConfig`) to show how any `MapEncoderLike` plugs in.
 """
 
 import argparse
 
-from stable_baselines3 import PPO
-
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
+from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import ppo_kwargs
@@ -35,8 +35,9 @@ else:
     print("no --encoder given: h = DownsampledMap (4x4 pooled global map, no learning)")
     config = PPOConfig(n_agents=args.agents, learning_rate=1e-3)  # Table 5.1 values
     venv = make_vec_env("wm-mappo", args.agents, config.n_envs, encoder=DownsampledMap())
-    model = PPO(ThesisPolicy, venv, **ppo_kwargs(config), seed=0, device="cpu",
-                policy_kwargs={"obs_dim": venv.obs_dim, "context_dim": venv.context_dim})
+    model = NormalizingPPO(ThesisPolicy, venv, **ppo_kwargs(config), seed=0, device="cpu",
+                           policy_kwargs={"obs_dim": venv.obs_dim,
+                                          "context_dim": venv.context_dim})
     model.learn(args.steps, callback=MapfMetricsCallback())
     model.save("wm_mappo_downsampled.zip")
     print("model saved to wm_mappo_downsampled.zip")

@@ -24,6 +24,7 @@ from mapf_env.config import NavigationConfig
 from sb3_ext.algos import check_algo
 
 ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
+ADVANTAGE_NORMALIZATIONS = ("minibatch", "batch", "agent", "none")
 
 
 def _field(default: Any, doc: str, source: str, low: float | None = None,
@@ -113,6 +114,21 @@ class PPOConfig:
         "divided by a running std of the discounted return. A documented stand-in for "
         "MAPPO's ValueNorm (which normalizes value targets instead); not in the thesis.",
         "ours")
+    value_norm: bool = _field(
+        False, "MAPPO's ValueNorm: the critic learns value targets normalized by running "
+        "statistics of the returns (mean and mean square, decay 0.99999 per sample, "
+        "debiased), and its outputs are denormalized wherever values enter GAE and "
+        "bootstrapping (sb3_ext.value_norm). clip_range_vf then acts on normalized values. "
+        "The statistics are part of the policy's weights (policy.pth). Excludes "
+        "normalize_values, which scales the rewards instead.",
+        "MAPPO (Yu et al. 2022) ValueNorm; not in the thesis")
+    advantage_normalization: str = _field(
+        "minibatch", "How advantages are standardized (mean 0, std 1, epsilon 1e-8) before "
+        "the PPO loss: 'minibatch' (SB3: within each minibatch), 'batch' (MAPPO: over the "
+        "whole rollout, once before the epochs), 'agent' (per agent, i.e. per SB3 sub-env, "
+        "over its n_steps time steps, so that agents in penalty-heavy spots do not dominate "
+        "the gradient; needs n_steps >= 2) or 'none' (sb3_ext.advantages).",
+        "SB3 default 'minibatch'; 'batch' MAPPO (Yu et al. 2022); 'agent' ours")
 
     # --- bookkeeping -------------------------------------------------------------------
     seed: int = _field(0, "Seed of SB3 (torch, numpy) and of the scenes: scene k starts "
@@ -126,6 +142,7 @@ class PPOConfig:
     def __post_init__(self) -> None:
         _validate_types(self)
         check_algo(self.algo)
+        self._check_normalization()
         if self.encoder_precision not in ENCODER_PRECISIONS:
             raise ValueError(f"encoder_precision must be one of {list(ENCODER_PRECISIONS)}, "
                              f"got {self.encoder_precision!r}")
@@ -150,6 +167,20 @@ class PPOConfig:
             raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:<index>' or 'auto', got "
                              f"{self.device!r}")
         self._check_env_options()
+
+    def _check_normalization(self) -> None:
+        if self.advantage_normalization not in ADVANTAGE_NORMALIZATIONS:
+            raise ValueError(f"advantage_normalization must be one of "
+                             f"{list(ADVANTAGE_NORMALIZATIONS)}, got "
+                             f"{self.advantage_normalization!r}")
+        if self.advantage_normalization == "agent" and self.n_steps < 2:
+            raise ValueError(f"advantage_normalization='agent' standardizes each agent's "
+                             f"n_steps advantages and needs n_steps >= 2, got "
+                             f"n_steps={self.n_steps}")
+        if self.value_norm and self.normalize_values:
+            raise ValueError("value_norm and normalize_values exclude each other (ValueNorm "
+                             "normalizes the value targets, normalize_values the rewards): "
+                             "set at most one")
 
     def _check_env_options(self) -> None:
         if not isinstance(self.env_options, dict):

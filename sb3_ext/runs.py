@@ -23,9 +23,9 @@ Nothing in a run folder is ever unpickled, here or in ``load_actor``
 not use it.
 
 This module is the one home of that format and of what a run's config decides: the
-`ThesisPolicy` arguments (`policy_kwargs`), the `PPO` arguments (`ppo_kwargs`) and the run's
-"map → h" (`load_run_encoder`, `run_map_to_latent`). `sb3_ext.loading.load_actor` reads a run
-with it without importing the training loop.
+`ThesisPolicy` arguments (`policy_kwargs`), the `sb3_ext.normalizing_ppo.NormalizingPPO`
+arguments (`ppo_kwargs`) and the run's "map → h" (`load_run_encoder`, `run_map_to_latent`).
+`sb3_ext.loading.load_actor` reads a run with it without importing the training loop.
 """
 
 from __future__ import annotations
@@ -205,8 +205,9 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
                   map_to_h: MapToLatent | None = None) -> dict[str, Any]:
     """The `ThesisPolicy` arguments of `config`'s variant on `venv`'s layout.
 
-    They hold the actor/critic slices, dim(h) and the trunk width: this is the one place a
-    policy's architecture is decided.
+    They hold the actor/critic slices, dim(h), the trunk width and whether the value layer
+    carries MAPPO's ValueNorm (``value_norm``): this is the one place a policy's architecture
+    is decided.
 
     `venv` is the `sb3_ext.vec_env.MapfVecEnv` (or anything with its ``obs_dim``,
     ``context_dim`` and ``slices``, as a stored layout). With `map_to_h` the features
@@ -215,7 +216,8 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
     already wrote h into the observations, and both give the same state dict.
     """
     kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
-                              "width": config.width, "log_std_init": config.log_std_init}
+                              "width": config.width, "log_std_init": config.log_std_init,
+                              "value_norm": config.value_norm}
     if config.algo == "mappo":
         kwargs["critic_slice"] = venv.slices["critic"]
     if map_to_h is not None:
@@ -224,12 +226,14 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
 
 
 def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
-    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate).
+    """The `sb3_ext.normalizing_ppo.NormalizingPPO` arguments of `config`.
 
-    They select `sb3_ext.buffers.GatherRolloutBuffer` as the rollout buffer (same samples, fewer
-    copies).
+    They are SB3's PPO arguments (Table 5.1 values, batch size, rate) plus
+    ``advantage_normalization``, and select `sb3_ext.buffers.GatherRolloutBuffer` as the
+    rollout buffer (same samples, fewer copies).
     """
     return {"rollout_buffer_class": GatherRolloutBuffer,
+            "advantage_normalization": config.advantage_normalization,
             "n_steps": config.n_steps, "batch_size": config.batch_size,
             "n_epochs": config.n_epochs, "gamma": config.gamma,
             "gae_lambda": config.gae_lambda, "clip_range": config.clip_range,

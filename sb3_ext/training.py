@@ -1,6 +1,9 @@
 """`train`: one IPPO / MAPPO / WM-MAPPO run with SB3's PPO, resumable, into one folder.
 
-The run folder's format (config.json, model zips, value statistics) is `sb3_ext.runs`.
+The run folder's format (config.json, model zips, value statistics) is `sb3_ext.runs`. The PPO
+object is always `sb3_ext.normalizing_ppo.NormalizingPPO`: SB3's PPO, plus the rollout-buffer
+hook of ``value_norm`` and ``advantage_normalization`` when they ask for it (with the defaults
+it trains exactly as SB3's ``PPO``).
 
 Resuming (``resume=True``, the default): when out_dir already holds config.json and a model or
 checkpoint, the one with the most steps is continued to ``total_steps`` (SB3's
@@ -10,9 +13,9 @@ other hyper-parameters, another encoder file) raises `ValueError` before any tra
 object is built from the run's own config exactly as a fresh run builds it, then given the
 zip's weights and optimizer state (``torch.load(weights_only=True)``) and its ``num_timesteps``
 and ``_n_updates`` (plain JSON of "data"); this trains bit-identically to SB3's ``PPO.load``
-(tested). config.json is then rewritten with the new values and a "resumes" entry (model, step
-count, provenance). Resumed scenes start from seed ``seed + num_timesteps`` so that they do not
-replay the first episodes.
+(tested, with ValueNorm too, whose statistics are part of the weights). config.json is then
+rewritten with the new values and a "resumes" entry (model, step count, provenance). Resumed
+scenes start from seed ``seed + num_timesteps`` so that they do not replay the first episodes.
 
 Runs written before these formats: a zip without ``mapf_run.json`` is resumed and loaded with
 a warning (its config.json cannot be checked); a ``vecnormalize.pkl`` (SB3's pickle) is not
@@ -50,6 +53,7 @@ from sb3_ext.model_files import (
     save_model_zip,
     write_vecnormalize,
 )
+from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import (
     CHECKPOINT_DIR,
@@ -264,7 +268,7 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
         # as a fresh run builds it; a resumed run then gets the zip's state (no PPO.load)
-        model = PPO(ThesisPolicy, env, **ppo_kwargs(config),
+        model = NormalizingPPO(ThesisPolicy, env, **ppo_kwargs(config),
                     policy_kwargs=policy_kwargs(config, venv),
                     tensorboard_log=str(out_dir / "tensorboard"), seed=config.seed,
                     device=config.device, verbose=verbose)

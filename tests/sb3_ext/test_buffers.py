@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.config import PPOConfig
+from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import ppo_kwargs
 from sb3_ext.vec_env import make_vec_env
@@ -48,9 +48,9 @@ def test_ppo_learns_the_same_with_it() -> None:
         kwargs = ppo_kwargs(config)
         if not with_gather:
             kwargs.pop("rollout_buffer_class")
-        model = PPO(ThesisPolicy, venv, seed=0, device="cpu", **kwargs,
-                    policy_kwargs={"obs_dim": venv.obs_dim, "width": 16,
-                                   "critic_slice": venv.slices["critic"]})
+        model = NormalizingPPO(ThesisPolicy, venv, seed=0, device="cpu", **kwargs,
+                               policy_kwargs={"obs_dim": venv.obs_dim, "width": 16,
+                                              "critic_slice": venv.slices["critic"]})
         assert isinstance(model.rollout_buffer, GatherRolloutBuffer) == with_gather
         model.learn(total_timesteps=2 * 16 * venv.num_envs)
         venv.close()

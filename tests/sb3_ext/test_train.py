@@ -32,9 +32,12 @@ from sb3_ext import cli
 from sb3_ext import runs as runs_module
 from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
-from sb3_ext.model_files import RECORD_ENTRY, read_record, read_training_state
+from sb3_ext.loading import load_actor
+from sb3_ext.model_files import RECORD_ENTRY, canonical_sha256, read_record, read_training_state
+from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run
 from sb3_ext.training import train
+from sb3_ext.value_norm import BETA
 from sb3_ext.vec_env import make_vec_env
 from wm_encoder.config import ModelConfig
 
@@ -174,8 +177,9 @@ class _PickleVecNormalize(BaseCallback):
             pickle.dump(self.model.get_vec_normalize_env(), handle)
 
 
-def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
-    """The resume as it was before: SB3's (unpickling) PPO.load and VecNormalize.load.
+def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None,
+                cls: type[PPO] = PPO) -> PPO:
+    """The resume as it was before: SB3's (unpickling) `cls`.load and VecNormalize.load.
 
     They load our own files; the run is reseeded and continued like sb3_ext.training does.
     """
@@ -184,7 +188,7 @@ def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
                                   seed=config.seed + steps))
     if vecnormalize is not None:
         env = VecNormalize.load(str(vecnormalize), env)
-    model = PPO.load(out / MODEL_FILE, env=env, device="cpu",
+    model = cls.load(out / MODEL_FILE, env=env, device="cpu",
                      tensorboard_log=str(out / "tensorboard"))
     model.set_random_seed(config.seed + steps)
     model.learn(config.total_steps - steps, callback=[MapfMetricsCallback(config.n_agents)],
@@ -193,24 +197,27 @@ def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None) -> PPO:
     return model
 
 
-@pytest.mark.parametrize(("algo", "normalize_values"), [("ippo", False), ("mappo", True)])
+@pytest.mark.parametrize(("algo", "options"), [
+    ("ippo", {}), ("mappo", {"normalize_values": True}),
+    ("ippo", {"value_norm": True, "advantage_normalization": "agent"})])
 def test_resume_trains_bit_identically_to_sb3s_ppo_load(tmp_path: Path, algo: str,
-                                                         normalize_values: bool) -> None:
+                                                         options: dict) -> None:
     """Resuming rebuilds PPO from the config and loads weights, optimizer state and counters.
 
-    Nothing is unpickled, and the continued run equals SB3's PPO.load resume exactly.
+    Nothing is unpickled, and the continued run equals SB3's PPO.load resume exactly (with
+    ValueNorm: NormalizingPPO.load, and the statistics are among the weights compared).
     """
-    first = _config(algo, total_steps=ROLLOUT, normalize_values=normalize_values,
-                    checkpoint_every=0)
+    normalize_values = options.get("normalize_values", False)
+    first = _config(algo, total_steps=ROLLOUT, checkpoint_every=0, **options)
     ours, theirs = tmp_path / "ours", tmp_path / "theirs"
     pickled = tmp_path / "vecnormalize.pkl"
     train(first, ours, progress_bar=False,
           callbacks=[_PickleVecNormalize(pickled)] if normalize_values else None)
     shutil.copytree(ours, theirs)
-    second = _config(algo, total_steps=2 * ROLLOUT, normalize_values=normalize_values,
-                     checkpoint_every=0)
+    second = _config(algo, total_steps=2 * ROLLOUT, checkpoint_every=0, **options)
     train(second, ours, progress_bar=False)
-    reference = _sb3_resume(theirs, second, pickled if normalize_values else None)
+    reference = _sb3_resume(theirs, second, pickled if normalize_values else None,
+                            NormalizingPPO if options.get("value_norm") else PPO)
 
     state = read_training_state(ours / MODEL_FILE)
     assert (state.num_timesteps, state.n_updates) == (reference.num_timesteps,
@@ -225,6 +232,10 @@ def test_resume_trains_bit_identically_to_sb3s_ppo_load(tmp_path: Path, algo: st
     for index, moments in optimizer["state"].items():
         for key, value in moments.items():
             assert torch.equal(state.optimizer["state"][index][key], value), (index, key)
+    if second.value_norm:  # restored, not restarted: the statistics have seen both rollouts
+        debias = state.policy["value_net.value_norm.debiasing_term"]
+        assert float(debias) == pytest.approx(1 - BETA ** (2 * ROLLOUT), rel=1e-12)
+        assert reference.advantage_normalization == "agent"
     if normalize_values:
         stats = json.loads((ours / "vecnormalize.json").read_text())["ret_rms"]
         rms = reference.get_vec_normalize_env().ret_rms
@@ -318,6 +329,52 @@ def test_resume_refuses_a_pickled_vecnormalize_of_an_older_version(tmp_path: Pat
               progress_bar=False)
 
 
+def test_load_actor_reads_a_value_norm_run(tmp_path: Path) -> None:
+    """The ValueNorm statistics are part of the weights: the actor's policy holds them too."""
+    out = tmp_path / "run"
+    train(_config(total_steps=ROLLOUT, checkpoint_every=0, value_norm=True), out,
+          progress_bar=False)
+    loaded = load_actor(out)
+    assert loaded.config.value_norm
+    head = loaded.actor.policy.value_net
+    stored = read_training_state(out / MODEL_FILE).policy
+    assert float(stored["value_net.value_norm.debiasing_term"]) > 0  # updated once
+    for name, tensor in head.value_norm.state_dict().items():
+        assert torch.equal(tensor, stored[f"value_net.value_norm.{name}"]), name
+    observations = _obs_batch("ippo", Path())
+    reference = PPO.load(out / MODEL_FILE, device="cpu").predict(observations,
+                                                                 deterministic=True)[0]
+    np.testing.assert_array_equal(loaded.actor.policy.predict(observations,
+                                                              deterministic=True)[0], reference)
+
+
+def _drop_new_options(out: Path, names: tuple[str, ...]) -> None:
+    """Make `out` a run of a version before `names` existed: not in config.json, not recorded."""
+    data = json.loads((out / CONFIG_FILE).read_text())
+    for name in names:
+        del data["config"][name]
+    (out / CONFIG_FILE).write_text(json.dumps(data))
+    for model in (out / MODEL_FILE, *(out / "checkpoints").glob("*.zip")):
+        record = read_record(model)
+        for name in names:
+            del record["training_config"]["config"][name]
+        record["config_sha256"] = canonical_sha256(record["training_config"])
+        _rewrite_zip(model, {RECORD_ENTRY: json.dumps(record).encode()})
+
+
+def test_a_run_from_before_value_norm_loads_and_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(_config(total_steps=ROLLOUT), out, progress_bar=False)
+    _drop_new_options(out, ("value_norm", "advantage_normalization"))
+    config = read_run(out)["config"]
+    assert (config.value_norm, config.advantage_normalization) == (False, "minibatch")
+    assert load_actor(out).config == config
+    with pytest.raises(ValueError, match=r"changed \['value_norm'\]"):
+        train(_config(total_steps=2 * ROLLOUT, value_norm=True), out, progress_bar=False)
+    train(_config(total_steps=2 * ROLLOUT), out, progress_bar=False)
+    assert model_timesteps(out / MODEL_FILE) == 2 * ROLLOUT
+
+
 def test_every_model_records_its_training_config(runs: dict[str, Path]) -> None:
     for algo, path in runs.items():
         run = read_run(path.parent)
@@ -370,6 +427,13 @@ def test_a_model_of_an_older_version_resumes_with_a_warning(tmp_path: Path) -> N
     ({"clip_range_vf": float("nan")}, "clip_range_vf"),
     ({"encoder_path": 3}, "encoder_path"),
     ({"encoder_precision": "float16"}, r"encoder_precision must be one of \['auto'"),
+    ({"advantage_normalization": "rollout"},
+     r"advantage_normalization must be one of \['minibatch', 'batch', 'agent', 'none'\], "
+     r"got 'rollout'"),
+    ({"advantage_normalization": "agent", "n_steps": 1}, r"needs n_steps >= 2, got n_steps=1"),
+    ({"value_norm": True, "normalize_values": True},
+     "value_norm and normalize_values exclude each other"),
+    ({"value_norm": 1}, "value_norm must be a bool"),
 ])
 def test_bad_config_is_refused(changes: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
@@ -404,6 +468,9 @@ def test_bad_runs_fail_before_training(tmp_path: Path, encoder_file: Path,
         train(_config("mappo", total_steps=4 * ROLLOUT), ippo_dir, progress_bar=False)
     with pytest.raises(ValueError, match=r"changed \['gamma'\]"):
         train(_config(gamma=0.99, total_steps=4 * ROLLOUT), ippo_dir, progress_bar=False)
+    for option in ({"value_norm": True}, {"advantage_normalization": "batch"}):
+        with pytest.raises(ValueError, match=rf"changed \[{next(iter(option))!r}\]"):
+            train(_config(**option, total_steps=4 * ROLLOUT), ippo_dir, progress_bar=False)
     with pytest.raises(ValueError, match="resume=True"):
         train(_config(total_steps=4 * ROLLOUT), ippo_dir, progress_bar=False, resume=False)
     after = (ippo_dir / MODEL_FILE).stat().st_mtime_ns, (ippo_dir / CONFIG_FILE).read_bytes()
