@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from mapf_env.command_line import command
 from mapf_env.files import check_writable_target
 from sb3_ext.algos import ALGOS
-from sb3_ext.config import ENCODER_PRECISIONS, PPOConfig
+from sb3_ext.config import ADVANTAGE_NORMALIZATIONS, ENCODER_PRECISIONS, PPOConfig
 
 _DEFAULTS = PPOConfig()
 
@@ -50,6 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="agent-steps between checkpoints (0: none)")
     parser.add_argument("--normalize-values", action="store_true",
                         help="VecNormalize(norm_reward=True), a stand-in for MAPPO's ValueNorm")
+    parser.add_argument("--value-norm", action="store_true",
+                        help="MAPPO's ValueNorm: the critic learns normalized returns "
+                             "(excludes --normalize-values)")
+    parser.add_argument("--advantage-normalization", choices=ADVANTAGE_NORMALIZATIONS,
+                        default=_DEFAULTS.advantage_normalization,
+                        help="standardize advantages per minibatch (SB3), over the whole "
+                             "rollout (batch, MAPPO), per agent, or not at all")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-resume", action="store_true",
                         help="fail instead of continuing a run already in --out")
@@ -68,7 +75,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                            n_envs=args.n_envs,
                            num_cpus=args.num_cpus, learning_rate=args.lr,
                            checkpoint_every=args.checkpoint_every,
-                           normalize_values=args.normalize_values)
+                           normalize_values=args.normalize_values,
+                           value_norm=args.value_norm,
+                           advantage_normalization=args.advantage_normalization)
     except ValueError as error:
         parser.error(str(error))
     check_writable_target(args.out, kind="folder")  # before the seconds SB3 takes to import

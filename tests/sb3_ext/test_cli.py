@@ -14,6 +14,7 @@ import pytest
 from mapf_env.folder_lock import FolderInUseError
 from sb3_ext import cli
 from sb3_ext.config import PPOConfig
+from sb3_ext.runs import read_run
 from sb3_ext.training import train
 from tests.commands import NO_TORCH, hold_lock, release, run_command
 
@@ -88,3 +89,23 @@ def test_help_and_a_missing_extra_without_torch(tmp_path: Path) -> None:
                              missing=("torch",))
     assert only_torch.returncode == 2 and "No module named 'torch'" in only_torch.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_value_norm_and_advantage_normalization_options(tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    out = tmp_path / "run"
+    assert cli.main([*ARGS, "--value-norm", "--advantage-normalization", "agent",
+                     "--out", str(out)]) == 0
+    config = read_run(out)["config"]
+    assert (config.value_norm, config.advantage_normalization) == (True, "agent")
+    for argv, message in (
+            (["--value-norm", "--normalize-values"],
+             "value_norm and normalize_values exclude each other"),
+            (["--advantage-normalization", "rollout"],
+             "argument --advantage-normalization: invalid choice: 'rollout'")):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main([*ARGS, *argv, "--out", str(tmp_path / "bad")])
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
