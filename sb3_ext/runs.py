@@ -9,12 +9,13 @@ What a run folder holds::
                                         # source provenance (mapf_env.provenance)
     out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
     out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
-    out_dir/model.zip                   # the final model
+    out_dir/model.zip                   # the final model (with value_norm its policy.pth
+                                        # also holds the ValueNorm statistics)
     out_dir/vecnormalize.json           # only with normalize_values (and one per checkpoint,
                                         # checkpoints/ppo_vecnormalize_<n>_steps.json)
 
-Every file is written atomically (`mapf_env.files.write_atomic`). config.json and the value
-normalization statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
+Every file is written atomically (`mapf_env.files.write_atomic`). config.json and the
+VecNormalize statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
 JSON entry ``mapf_run.json``, the training-relevant part of config.json (`training_snapshot`)
 and its sha256, so that a config.json edited after training is refused (here on resume, and by
 `sb3_ext.loading.load_actor`) instead of silently changing what the weights are said to be.
