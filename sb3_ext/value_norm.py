@@ -27,8 +27,8 @@ it outputs denormalized values unless inside `NormalizedValueHead.normalized_out
 has the same parameters, initialization (same random draws, SB3's orthogonal init) and
 state-dict keys as the plain layer, plus the statistics as buffers (``value_net.value_norm.*``),
 so they are saved in ``policy.pth`` and restored on resume like the weights. The statistics
-are float64 (mean and mean of squares of returns in the hundreds lose the variance in float32);
-they never reach the optimizer.
+are float64, since the variance is the difference of two running averages, which float32 would
+round coarsely where the mean is large against the spread; they never reach the optimizer.
 """
 
 from __future__ import annotations
