@@ -17,7 +17,7 @@ update: the batch weighs as much as n single samples)::
     μ = m / max(d, 1e-5),   σ² = max(s / max(d, 1e-5) − μ², 1e-2)
 
 Dividing by ``d`` removes the bias towards the zero start (as Adam's moments do): after the
-first batch μ and σ² are exactly that batch's mean and variance. σ is at least 0.1, so a
+first batch μ and σ² are that batch's mean and (population) variance. σ is at least 0.1, so a
 nearly constant return does not blow the targets up; before any update μ = 0 and σ = 0.1. β
 is MAPPO's 0.99999, i.e. a memory of about 10⁵ samples (a few rollouts at N=20).
 
