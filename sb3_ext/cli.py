@@ -21,11 +21,15 @@ from collections.abc import Sequence
 from mapf_env.command_line import command
 from mapf_env.files import check_writable_target
 from sb3_ext.algos import ALGOS
-from sb3_ext.config import ENCODER_PRECISIONS, PPOConfig
+from sb3_ext.config import ADVANTAGE_NORMALIZATIONS, ENCODER_PRECISIONS, PPOConfig
 from sb3_ext.presets import PRESETS, preset_config
 
 _DEFAULTS = PPOConfig()
 _FROM_PRESET = "(default: the preset's; thesis: %s)"
+_RECIPE_OPTIONS = {"lr": "learning_rate", "normalize_values": "normalize_values",
+                   "value_norm": "value_norm",
+                   "advantage_normalization": "advantage_normalization"}
+"""Options whose default is the preset's (argparse.SUPPRESS: absent unless given)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,6 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--normalize-values", action="store_true", default=argparse.SUPPRESS,
                         help="VecNormalize(norm_reward=True), a stand-in for MAPPO's ValueNorm "
                              "(default: the preset's)")
+    parser.add_argument("--value-norm", action="store_true", default=argparse.SUPPRESS,
+                        help="MAPPO's ValueNorm: the critic learns normalized returns "
+                             "(excludes --normalize-values; default: the preset's)")
+    parser.add_argument("--advantage-normalization", choices=ADVANTAGE_NORMALIZATIONS,
+                        default=argparse.SUPPRESS,
+                        help="standardize advantages per minibatch (SB3), over the whole "
+                             "rollout (batch, MAPPO), per agent, or not at all "
+                             + _FROM_PRESET % _DEFAULTS.advantage_normalization)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-resume", action="store_true",
                         help="fail instead of continuing a run already in --out")
@@ -70,14 +82,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        recipe = {"learning_rate": getattr(args, "lr", None),
-                  "normalize_values": getattr(args, "normalize_values", None)}
+        recipe = {name: getattr(args, option) for option, name in _RECIPE_OPTIONS.items()
+                  if hasattr(args, option)}  # given on the command line: over the preset
         config = preset_config(args.preset, algo=args.algo, n_agents=args.agents,
                                total_steps=args.steps, encoder_path=args.encoder,
                                encoder_precision=args.encoder_precision, seed=args.seed,
                                n_envs=args.n_envs, num_cpus=args.num_cpus,
-                               checkpoint_every=args.checkpoint_every,
-                               **{k: v for k, v in recipe.items() if v is not None})
+                               checkpoint_every=args.checkpoint_every, **recipe)
     except ValueError as error:
         parser.error(str(error))
     check_writable_target(args.out, kind="folder")  # before the seconds SB3 takes to import

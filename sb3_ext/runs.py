@@ -9,12 +9,13 @@ What a run folder holds::
                                         # source provenance (mapf_env.provenance)
     out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
     out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
-    out_dir/model.zip                   # the final model
+    out_dir/model.zip                   # the final model (with value_norm its policy.pth
+                                        # also holds the ValueNorm statistics)
     out_dir/vecnormalize.json           # only with normalize_values (and one per checkpoint,
                                         # checkpoints/ppo_vecnormalize_<n>_steps.json)
 
-Every file is written atomically (`mapf_env.files.write_atomic`). config.json and the value
-normalization statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
+Every file is written atomically (`mapf_env.files.write_atomic`). config.json and the
+VecNormalize statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
 JSON entry ``mapf_run.json``, the training-relevant part of config.json (`training_snapshot`)
 and its sha256, so that a config.json edited after training is refused (here on resume, and by
 `sb3_ext.loading.load_actor`) instead of silently changing what the weights are said to be.
@@ -23,9 +24,9 @@ Nothing in a run folder is ever unpickled, here or in ``load_actor``
 not use it.
 
 This module is the one home of that format and of what a run's config decides: the
-`ThesisPolicy` arguments (`policy_kwargs`), the `PPO` arguments (`ppo_kwargs`) and the run's
-"map → h" (`load_run_encoder`, `run_map_to_latent`). `sb3_ext.loading.load_actor` reads a run
-with it without importing the training loop.
+`ThesisPolicy` arguments (`policy_kwargs`), the `sb3_ext.normalizing_ppo.NormalizingPPO`
+arguments (`ppo_kwargs`) and the run's "map → h" (`load_run_encoder`, `run_map_to_latent`).
+`sb3_ext.loading.load_actor` reads a run with it without importing the training loop.
 """
 
 from __future__ import annotations
@@ -205,8 +206,9 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
                   map_to_h: MapToLatent | None = None) -> dict[str, Any]:
     """The `ThesisPolicy` arguments of `config`'s variant on `venv`'s layout.
 
-    They hold the actor/critic slices, dim(h) and the trunk width: this is the one place a
-    policy's architecture is decided.
+    They hold the actor/critic slices, dim(h), the trunk width and whether the value layer
+    carries MAPPO's ValueNorm (``value_norm``): this is the one place a policy's architecture
+    is decided.
 
     `venv` is the `sb3_ext.vec_env.MapfVecEnv` (or anything with its ``obs_dim``,
     ``context_dim`` and ``slices``, as a stored layout). With `map_to_h` the features
@@ -215,7 +217,8 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
     already wrote h into the observations, and both give the same state dict.
     """
     kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
-                              "width": config.width, "log_std_init": config.log_std_init}
+                              "width": config.width, "log_std_init": config.log_std_init,
+                              "value_norm": config.value_norm}
     if config.algo == "mappo":
         kwargs["critic_slice"] = venv.slices["critic"]
     if map_to_h is not None:
@@ -224,12 +227,14 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
 
 
 def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
-    """The `PPO` constructor arguments of `config` (Table 5.1 values, batch size, rate).
+    """The `sb3_ext.normalizing_ppo.NormalizingPPO` arguments of `config`.
 
-    They select `sb3_ext.buffers.GatherRolloutBuffer` as the rollout buffer (same samples, fewer
-    copies).
+    They are SB3's PPO arguments (Table 5.1 values, batch size, rate) plus
+    ``advantage_normalization``, and select `sb3_ext.buffers.GatherRolloutBuffer` as the
+    rollout buffer (same samples, fewer copies).
     """
     return {"rollout_buffer_class": GatherRolloutBuffer,
+            "advantage_normalization": config.advantage_normalization,
             "n_steps": config.n_steps, "batch_size": config.batch_size,
             "n_epochs": config.n_epochs, "gamma": config.gamma,
             "gae_lambda": config.gae_lambda, "clip_range": config.clip_range,

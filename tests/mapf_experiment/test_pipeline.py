@@ -147,7 +147,7 @@ def test_large_n_structure_trains_presets_mixes_and_draws_learning_curves(
         large_smoke: tuple[Path, Budget]) -> None:
     from sb3_ext.runs import read_run
 
-    out, budget = large_smoke
+    out, _ = large_smoke
     recommended = read_run(out / "return_runs" / "ippo_n6_seed0")["config"]
     assert recommended.preset == "recommended"
     assert recommended.env_options["collision_reward"] == -0.1
