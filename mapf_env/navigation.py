@@ -15,7 +15,7 @@ from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
-from mapf_env.spawn import clear_of_obstacles, packing_capacity, spawn_points
+from mapf_env.spawn import check_spawnable, clear_of_obstacles, spawn_points
 from mapf_env.world import PhysicsWorld
 
 AgentID = str
@@ -129,13 +129,7 @@ class NavigationEnv(ParallelEnv):
         self._boxes = np.array(cfg.box_obstacles, dtype=np.float64).reshape(-1, 4)
         self._neighbour_cutoff = max(cfg.lidar_range + cfg.agent_radius,
                                      2 * cfg.agent_radius + cfg.collision_margin)
-        capacity = packing_capacity(cfg.spawn_half_size, cfg.min_spawn_separation) // 2
-        if cfg.n_agents > capacity:
-            raise ValueError(
-                f"n_agents={cfg.n_agents} cannot be spawned: robots and goals must be "
-                f"{cfg.min_spawn_separation:g} apart inside half_size={cfg.half_size:g}, so at "
-                f"most {capacity} fit even in the densest packing; lower n_agents or "
-                "spawn_separation, or raise half_size")
+        check_spawnable(cfg)  # ValueError above the densest-packing bound
         self._observation_space = _observation_space(cfg)
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.state_space = gymnasium.spaces.Box(

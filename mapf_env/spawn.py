@@ -21,10 +21,14 @@ Two guards make impossible requests fail fast instead of hanging:
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mapf_env.neighbors import radius_pairs, self_pairs
+
+if TYPE_CHECKING:
+    from mapf_env.config import NavigationConfig
 
 
 def packing_capacity(half_extent: float, min_separation: float) -> int:
@@ -36,6 +40,21 @@ def packing_capacity(half_extent: float, min_separation: float) -> int:
     """
     side = 2.0 * half_extent + min_separation
     return int(side * side * 2.0 / (math.sqrt(3.0) * min_separation * min_separation)) + 1
+
+
+def check_spawnable(config: NavigationConfig) -> None:
+    """ValueError naming n_agents when its robots and goals exceed `packing_capacity`.
+
+    The env calls it when it is built; a trainer can call it on a config alone, to refuse a
+    count before any environment exists.
+    """
+    capacity = packing_capacity(config.spawn_half_size, config.min_spawn_separation) // 2
+    if config.n_agents > capacity:
+        raise ValueError(
+            f"n_agents={config.n_agents} cannot be spawned: robots and goals must be "
+            f"{config.min_spawn_separation:g} apart inside half_size={config.half_size:g}, so "
+            f"at most {capacity} fit even in the densest packing; lower n_agents or "
+            "spawn_separation, or raise half_size")
 
 
 def spawn_points(rng: np.random.Generator, n_points: int, half_extent: float,
