@@ -9,6 +9,11 @@ what it allows, so a bad option never reaches the environment or SB3.
 Steps are **agent-steps** throughout, as SB3 counts them: SuperSuit makes every agent one
 sub-env, so one step of ``n_envs`` scenes of ``n_agents`` robots is ``n_envs · n_agents``
 timesteps of SB3.
+
+**Mixed crowds.** ``n_agents`` may be a list of distinct counts, e.g. ``(10, 20, 40)``: scene k
+then has ``agent_counts[k % len(agent_counts)]`` robots (`scene_agents`), all scenes feed one
+PPO batch, and one vec-env step is ``sum(scene_agents)`` agent-steps. A one-element list is
+the int.
 """
 
 from __future__ import annotations
@@ -17,10 +22,12 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from mapf_env.config import NavigationConfig
+from mapf_env.spawn import check_spawnable
 from sb3_ext.algos import check_algo
 
 ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
@@ -46,8 +53,12 @@ class PPOConfig:
         "observations) or 'wm-mappo' (actor and critic read local obs + the frozen encoder's "
         "h); see sb3_ext.observations. Default 'ippo': the one that needs no extra file.",
         "thesis §5.1")
-    n_agents: int = _field(20, "Robots per scene during training.",
-                           "thesis §5.3 (policies trained on 20 agents)", 1)
+    n_agents: int | tuple[int, ...] = _field(
+        20, "Robots per scene during training: an int, or a list of distinct counts (a mixed "
+        "crowd) given round-robin to the scenes, scene k getting the (k mod len)-th count; "
+        "n_envs must be at least the number of counts. Every count must fit the arena "
+        "(mapf_env's packing bound). Stored as a tuple, a JSON list in config.json.",
+        "thesis §5.3 (policies trained on 20 agents); mixed crowds ours")
     encoder_path: str | None = _field(
         None, "Frozen-encoder file (wm_encoder.export) for 'wm-mappo'; required there and "
         "ignored by the others.", "thesis §4 (pretrained world model)")
@@ -69,9 +80,11 @@ class PPOConfig:
     # --- scale -------------------------------------------------------------------------
     total_steps: int = _field(
         2_000_000, "Agent-steps to train for. SB3 collects whole rollouts, so a run stops at "
-        "the first multiple of n_steps·n_envs·n_agents at or above it.", "ours", 1)
+        "the first multiple of rollout_size = n_steps·sum(scene_agents) (n_steps·n_envs·"
+        "n_agents for one count) at or above it.", "ours", 1)
     n_envs: int = _field(
-        8, "Independent scenes stepped together (SB3 sees n_envs·n_agents sub-envs).",
+        8, "Independent scenes stepped together (SB3 sees sum(scene_agents) = "
+        "n_envs·n_agents sub-envs).",
         "ours (one policy forward and one encoder call per step serve 8 scenes, 160 robots "
         "at N=20)", 1)
     num_cpus: int = _field(0, "Worker processes for the scenes (0: all in this process).",
@@ -87,7 +100,7 @@ class PPOConfig:
     ent_coef: float = _field(1e-4, "Entropy bonus coefficient.", "thesis Table 5.1", 0.0)
     n_epochs: int = _field(5, "Epochs over each rollout.", "thesis Table 5.1", 1)
     n_minibatches: int = _field(
-        2, "Minibatches per epoch: batch_size = n_steps·n_envs·n_agents / n_minibatches.",
+        2, "Minibatches per epoch: batch_size = rollout_size / n_minibatches.",
         "thesis Table 5.1", 1)
     clip_range_vf: float | None = _field(
         0.2, "Value clipping (thesis Eq 5.12: the value loss is clipped): a new value estimate "
@@ -119,13 +132,18 @@ class PPOConfig:
                        "from seed + k.", "ours", 0)
     checkpoint_every: int = _field(
         100_000, "Agent-steps between checkpoints in out_dir/checkpoints (0: none). Checked "
-        "once per vec-env step, i.e. at a multiple of n_envs·n_agents.", "ours", 0)
+        "once per vec-env step, i.e. at a multiple of sum(scene_agents).", "ours", 0)
     device: str = _field("cpu", "Torch device of the policy. SB3 runs MLP policies fastest "
                          "on the CPU.", "ours")
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "n_agents", _agent_mix(self.n_agents))
         _validate_types(self)
         check_algo(self.algo)
+        if self.n_envs < len(self.agent_counts):
+            raise ValueError(f"n_agents={list(self.agent_counts)} needs one scene per count: "
+                             f"n_envs must be at least the number of counts "
+                             f"({len(self.agent_counts)}), got n_envs={self.n_envs}")
         if self.encoder_precision not in ENCODER_PRECISIONS:
             raise ValueError(f"encoder_precision must be one of {list(ENCODER_PRECISIONS)}, "
                              f"got {self.encoder_precision!r}")
@@ -145,7 +163,7 @@ class PPOConfig:
         rollout = self.rollout_size
         if rollout % self.n_minibatches or rollout // self.n_minibatches < 2:
             raise ValueError(f"n_minibatches={self.n_minibatches} must divide the rollout "
-                             f"n_steps·n_envs·n_agents={rollout} into minibatches of >= 2")
+                             f"n_steps·sum(scene_agents)={rollout} into minibatches of >= 2")
         if self.device not in ("cpu", "cuda", "auto") and not self.device.startswith("cuda:"):
             raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:<index>' or 'auto', got "
                              f"{self.device!r}")
@@ -161,19 +179,34 @@ class PPOConfig:
         except (TypeError, ValueError) as error:
             raise ValueError(f"env_options must be JSON data (lists, numbers, str, bool), "
                              f"got {self.env_options!r} ({error})") from error
-        navigation = {k: v for k, v in self.env_options.items() if k != "render_mode"}
-        NavigationConfig.from_options(n_agents=self.n_agents, **navigation)  # ValueError
+        for count in self.agent_counts:  # ValueError: a bad option, or a count that won't fit
+            check_spawnable(self.navigation_for(count))
+
+    @property
+    def agent_counts(self) -> tuple[int, ...]:
+        """The distinct robot counts of the scenes, in the given order: ``(n,)`` for an int."""
+        return (self.n_agents,) if isinstance(self.n_agents, int) else self.n_agents
+
+    @property
+    def scene_agents(self) -> tuple[int, ...]:
+        """Robots of each of the n_envs scenes: scene k has the (k mod len)-th agent count."""
+        counts = self.agent_counts
+        return tuple(counts[k % len(counts)] for k in range(self.n_envs))
 
     @property
     def navigation(self) -> NavigationConfig:
-        """The environment's full configuration (its defaults filled in)."""
+        """The environment's full configuration (defaults filled in) at the largest count."""
+        return self.navigation_for(max(self.agent_counts))
+
+    def navigation_for(self, n_agents: int) -> NavigationConfig:
+        """The environment's full configuration with `n_agents` robots (the other options)."""
         options = {k: v for k, v in self.env_options.items() if k != "render_mode"}
-        return NavigationConfig.from_options(n_agents=self.n_agents, **options)
+        return NavigationConfig.from_options(n_agents=n_agents, **options)
 
     @property
     def rollout_size(self) -> int:
-        """Agent-steps per rollout: n_steps · n_envs · n_agents."""
-        return self.n_steps * self.n_envs * self.n_agents
+        """Agent-steps per rollout: n_steps · sum(scene_agents) (n_steps·n_envs·n_agents)."""
+        return self.n_steps * sum(self.scene_agents)
 
     @property
     def batch_size(self) -> int:
@@ -181,8 +214,11 @@ class PPOConfig:
         return self.rollout_size // self.n_minibatches
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form, as stored in config.json."""
-        return dataclasses.asdict(self)
+        """JSON-ready form, as stored in config.json (an agent mix as a list)."""
+        data = dataclasses.asdict(self)
+        if not isinstance(self.n_agents, int):
+            data["n_agents"] = list(self.n_agents)
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PPOConfig:
@@ -203,6 +239,30 @@ class PPOConfig:
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
             out.append((f.name, default, f.metadata["doc"], f.metadata["source"]))
         return out
+
+
+def _agent_mix(value: Any) -> int | tuple[int, ...]:
+    """`PPOConfig.n_agents` normalized: an int, or a tuple of >= 2 distinct counts.
+
+    ValueError naming n_agents for anything else (bools and floats such as 20.0 included).
+    """
+    def is_count(item: Any) -> bool:
+        return isinstance(item, int) and not isinstance(item, bool) and item >= 1
+
+    if is_count(value):
+        return value
+    if not isinstance(value, Sequence) or isinstance(value, str):
+        raise ValueError(f"n_agents must be an int >= 1 or a list of them, got {value!r}")
+    counts = tuple(value)
+    bad = [item for item in counts if not is_count(item)]
+    if not counts or bad:
+        raise ValueError(f"n_agents must be an int >= 1 or a non-empty list of ints >= 1, "
+                         f"got {list(counts)!r}" + (f" (not counts: {bad!r})" if bad else ""))
+    repeated = sorted({c for c in counts if counts.count(c) > 1})
+    if repeated:
+        raise ValueError(f"n_agents lists each count once, got {list(counts)} "
+                         f"({repeated} repeated)")
+    return counts[0] if len(counts) == 1 else counts
 
 
 def _validate_types(config: PPOConfig) -> None:
