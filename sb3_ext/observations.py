@@ -4,21 +4,26 @@ SuperSuit's ``pettingzoo_env_to_vec_env_v1`` turns every agent into one sub-envi
 SB3 VecEnv, so SB3 only ever sees one agent's flat observation. Whatever the actor or the
 critic needs must therefore be packed into that vector *before* SuperSuit, which is what
 `LayoutWrapper` does. With D = the env's local observation size (14 by default), N = the
-number of agents and L = ``encoder.latent_dim``:
+number of agents, C = ``critic_agents`` (N unless given) and L = ``encoder.latent_dim``:
 
-| algo       | per-agent observation                                   | size       |
-|------------|---------------------------------------------------------|------------|
-| "ippo"     | local                                                   | D          |
-| "mappo"    | local, then all agents' local observations, own first  | D + N·D    |
-| "wm-mappo" | local, then h = encoder(global map), same for everyone  | D + L      |
+| algo       | per-agent observation                                        | size       |
+|------------|--------------------------------------------------------------|------------|
+| "ippo"     | local                                                        | D          |
+| "mappo"    | local, then all agents' local observations, own first, then  | D + C·D    |
+|            | zeros for the C - N missing agents                           |            |
+| "wm-mappo" | local, then h = encoder(global map), same for everyone       | D + L      |
 
 In "mappo" the critic block of agent i is the rotation ``obs[i], obs[i+1], …, obs[i-1]``
 (indices mod N), so the critic always knows whose value it predicts and the other agents keep a
-fixed relative order. In "wm-mappo" h is computed **once per environment step** (and on reset)
-from ``env.state()`` for the whole scene and broadcast to all agents: never once per agent.
-With ``defer_h = True`` (set by `sb3_ext.vec_env.MapfVecEnv` on its in-process scenes) the
-wrapper leaves h as NaN and queues ``(map, observation rows)`` for `take_pending`, so that the
-vec env encodes the maps of all scenes in one batched call and writes h in afterwards.
+fixed relative order. ``critic_agents = C > N`` pads that block with ``(C - N)·D`` zeros, so
+that scenes of different N (a mixed crowd, `sb3_ext.vec_env`) share one observation size and
+one critic; the slot of an absent robot holds zeros.
+
+In "wm-mappo" h is computed **once per environment step** (and on reset) from ``env.state()``
+for the whole scene and broadcast to all agents: never once per agent. With ``defer_h = True``
+(set by `sb3_ext.vec_env.MapfVecEnv` on its in-process scenes) the wrapper leaves h as NaN and
+queues ``(map, observation rows)`` for `take_pending`, so that the vec env encodes the maps of
+all scenes in one batched call and writes h in afterwards.
 
 `layout_slices` tells a policy which slice of the flat vector its actor and its critic read;
 the actor never reads the MAPPO critic block, so a trained actor runs with any N.
@@ -46,7 +51,10 @@ AgentID = str
 
 
 def layout_dim(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> int:
-    """Length of the flat per-agent observation of `algo`."""
+    """Length of the flat per-agent observation of `algo`.
+
+    `n_agents` is the number of agents in MAPPO's critic block (``critic_agents`` when padded).
+    """
     check_algo(algo)
     if algo == "mappo":
         return obs_dim + obs_dim * n_agents
@@ -63,7 +71,8 @@ def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0
 
     - "ippo": actor and critic read the local observation ``[0, obs_dim)``.
     - "mappo": the actor reads the local observation; the critic reads the block of all
-      agents' observations, own first, ``[obs_dim, obs_dim + n_agents·obs_dim)``.
+      agents' observations, own first, ``[obs_dim, obs_dim + n_agents·obs_dim)``, where
+      `n_agents` counts the block's agents (``critic_agents`` when it is padded).
     - "wm-mappo": actor and critic read local + h, ``[0, obs_dim + context_dim)``.
 
     "local" is always ``[0, obs_dim)``; "context" is what follows it (the MAPPO critic block,
@@ -101,15 +110,18 @@ class LayoutWrapper(BaseParallelWrapper):
             "wm-mappo" it must have ``state()`` and a ``state_space`` of shape (S, S, 3).
         algo: one of `sb3_ext.algos.ALGOS` (see the module docstring).
         encoder: a `MapEncoderLike`, required for "wm-mappo" and ignored otherwise.
+        critic_agents: "mappo": agents in the critic block, >= the env's N (default N); the
+            block holds the N agents' observations, then zeros up to ``critic_agents·D``.
+            Ignored otherwise.
 
     Rewards, terminations, truncations and infos are passed through untouched (the same
     dict objects). Observation spaces are one cached float32 Box; h is unbounded (±inf).
-    Raises ValueError for an unknown algo, a missing encoder, or an encoder whose
-    ``map_size`` differs from the env's map size.
+    Raises ValueError for an unknown algo, a missing encoder, an encoder whose ``map_size``
+    differs from the env's map size, or ``critic_agents`` below N.
     """
 
-    def __init__(self, par_env: ParallelEnv, algo: str, encoder: MapEncoderLike | None = None
-                 ) -> None:
+    def __init__(self, par_env: ParallelEnv, algo: str, encoder: MapEncoderLike | None = None,
+                 critic_agents: int | None = None) -> None:
         super().__init__(par_env)
         self.algo = check_algo(algo)
         agents = list(par_env.possible_agents)
@@ -119,21 +131,33 @@ class LayoutWrapper(BaseParallelWrapper):
         if any(par_env.observation_space(agent) != base for agent in agents):
             raise ValueError("LayoutWrapper needs the same observation space for all agents")
         self.n_agents = len(agents)
+        self.critic_agents = self._check_critic_agents(critic_agents)
         self.obs_dim = int(base.shape[0])
         self.encoder = encoder if algo == "wm-mappo" else None
         self.context_dim = self._check_encoder(par_env, encoder) if algo == "wm-mappo" else 0
         # the one home of "map -> h" (sb3_ext.map_to_latent): every encoding goes through it
         self.map_to_h = MapToLatent.of(encoder) if algo == "wm-mappo" else None
-        self.slices = layout_slices(algo, self.obs_dim, self.n_agents, self.context_dim)
+        self.slices = layout_slices(algo, self.obs_dim, self.critic_agents, self.context_dim)
         self._agents = agents
         # "mappo": the agents whose observations make up each row, own first, then the critic
-        # block (row i: i, then i, i+1, ..., i-1)
+        # block (row i: i, then i, i+1, ..., i-1), then index N (an all-zero row) as padding
+        padding = np.full((self.n_agents, self.critic_agents - self.n_agents), self.n_agents)
         self._mappo_rows = np.concatenate(
-            [np.arange(self.n_agents)[:, None], rotation_indices(self.n_agents)], axis=1)
+            [np.arange(self.n_agents)[:, None], rotation_indices(self.n_agents), padding], axis=1)
+        self._zero_row = np.zeros(self.obs_dim if padding.size else 0, np.float32)
         self._space = self._build_space(base)
         # "wm-mappo" only: leave h to the caller of take_pending (see the module docstring)
         self.defer_h = False
         self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _check_critic_agents(self, critic_agents: int | None) -> int:
+        if critic_agents is None or self.algo != "mappo":
+            return self.n_agents
+        if (not isinstance(critic_agents, int) or isinstance(critic_agents, bool)
+                or critic_agents < self.n_agents):
+            raise ValueError(f"critic_agents must be an int >= the env's {self.n_agents} agents "
+                             f"(or None), got {critic_agents!r}")
+        return critic_agents
 
     def _check_encoder(self, par_env: ParallelEnv, encoder: MapEncoderLike | None) -> int:
         if encoder is None:
@@ -155,7 +179,7 @@ class LayoutWrapper(BaseParallelWrapper):
     def _build_space(self, base: gymnasium.spaces.Box) -> gymnasium.spaces.Box:
         low, high = base.low.astype(np.float32), base.high.astype(np.float32)
         if self.algo == "mappo":
-            low, high = np.tile(low, self.n_agents + 1), np.tile(high, self.n_agents + 1)
+            low, high = np.tile(low, self.critic_agents + 1), np.tile(high, self.critic_agents + 1)
         elif self.algo == "wm-mappo":
             unbounded = np.full(self.context_dim, np.inf, np.float32)
             low, high = np.concatenate([low, -unbounded]), np.concatenate([high, unbounded])
@@ -203,11 +227,14 @@ class LayoutWrapper(BaseParallelWrapper):
             raise ValueError(f"algo {self.algo!r} needs an observation for every possible "
                              f"agent at every step; got {sorted(observations)}")
         # one concatenate + reshape: a quarter of np.stack's cost for 20 small rows; the
-        # reshape fails unless every observation has obs_dim values
-        local = np.concatenate([observations[agent] for agent in self._agents],
-                               dtype=np.float32).reshape(self.n_agents, self.obs_dim)
+        # reshape fails unless every observation has obs_dim values. A padded MAPPO critic
+        # block gets one all-zero row more (index N), which its gather repeats.
+        rows = [observations[agent] for agent in self._agents]
+        if self._zero_row.size:
+            rows.append(self._zero_row)
+        local = np.concatenate(rows, dtype=np.float32).reshape(len(rows), self.obs_dim)
         if self.algo == "mappo":
-            # row i: own observation, then the rotation i, i+1, …, i-1, in one gather
+            # row i: own observation, the rotation i, i+1, …, i-1, then padding: one gather
             flat = np.take(local, self._mappo_rows, axis=0).reshape(self.n_agents, -1)
         elif self.defer_h:
             flat = np.full((self.n_agents, self.obs_dim + self.context_dim), np.nan, np.float32)
