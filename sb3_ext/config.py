@@ -137,7 +137,7 @@ class PPOConfig:
                          "on the CPU.", "ours")
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "n_agents", _agent_mix(self.n_agents))
+        object.__setattr__(self, "n_agents", check_agent_mix(self.n_agents))
         _validate_types(self)
         check_algo(self.algo)
         if self.n_envs < len(self.agent_counts):
@@ -241,7 +241,7 @@ class PPOConfig:
         return out
 
 
-def _agent_mix(value: Any) -> int | tuple[int, ...]:
+def check_agent_mix(value: Any) -> int | tuple[int, ...]:
     """`PPOConfig.n_agents` normalized: an int, or a tuple of >= 2 distinct counts.
 
     ValueError naming n_agents for anything else (bools and floats such as 20.0 included).

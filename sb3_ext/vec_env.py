@@ -1,14 +1,24 @@
 """The SB3 VecEnv of the navigation task: SuperSuit's recipe with its seeding fixed.
 
-`make_vec_env` builds::
+`make_vec_env` builds, for every scene k of N_k robots::
 
-    mapf_env.parallel_env(n_agents, **env_options)      # one scene of N robots
-      → LayoutWrapper(algo, encoder)                     # each agent's flat observation
-      → ss.pettingzoo_env_to_vec_env_v1                  # one sub-env per agent (N)
-      → ss.concat_vec_envs_v1(n_envs, num_cpus, base_class="stable_baselines3")
-      → MapfVecEnv                                       # the fixes below
+    mapf_env.parallel_env(N_k, **env_options)           # one scene of N_k robots
+      → LayoutWrapper(algo, encoder, critic_agents)      # each agent's flat observation
+      → ss.pettingzoo_env_to_vec_env_v1                  # one sub-env per agent (N_k)
 
-so ``num_envs = n_envs · n_agents`` and sub-env ``k · n_agents + i`` is agent i of scene k.
+and concatenates the scenes with SuperSuit's ``ConcatVecEnv`` (in-process) or
+``ProcConcatVec`` (``num_cpus > 1``; each process a ``ConcatVecEnv`` of consecutive scenes)
+→ ``SB3VecEnvWrapper`` → `MapfVecEnv` (the fixes below). That is ``ss.concat_vec_envs_v1`` built
+from one constructor per scene instead of ``n_envs`` clones of one env, so that scenes may
+differ in N: **a mixed crowd**. ``n_agents`` is one count or a list of counts, scene k getting
+``counts[k % len(counts)]`` robots; each scene is a copy of a prototype of its count (env,
+layout and encoder, as ``concat_vec_envs_v1`` copies its env). Sub-envs are numbered scene by
+scene: ``num_envs = sum(N_k)``, scene k's agents are sub-envs ``scene_starts[k] + i`` and
+``scene_of_env`` maps each sub-env to its scene; with one count, sub-env ``k · N + i`` is
+agent i of scene k. In a MAPPO mix every scene pads its critic block to the largest count
+(``critic_agents``, `sb3_ext.observations`), so all sub-envs share one observation space.
+(SuperSuit's ``MakeCPUAsyncConstructor`` cannot be used for a mix: it sizes its buffers as
+``scenes · first scene's N``.)
 
 What SuperSuit 3.11 does, read from its source and checked by ``tests/sb3_ext``:
 
@@ -40,8 +50,9 @@ every scene's `LayoutWrapper` defers h (``defer_h``) and `MapfVecEnv` encodes th
 of all scenes in ONE ``MapToLatent.encode_maps`` call per ``step``/``reset`` (batch n_envs,
 plus one terminal map per scene whose episode ended in that step, since its
 ``terminal_observation`` carries the terminal scene's h), then writes h into the returned
-observation rows and, in place, into the ``terminal_observation`` arrays. It uses scene 0's
-copy of the encoder. With worker processes each scene keeps encoding its own map (batch 1).
+observation rows (each scene's h into its own rows, by ``scene_of_env``, a mix included) and,
+in place, into the ``terminal_observation`` arrays. It uses scene 0's copy of the encoder. With
+worker processes each scene keeps encoding its own map (batch 1).
 
 Reset options (e.g. a scripted layout, ``set_options``) reach only the next explicit
 ``reset``: SuperSuit's auto-reset at an episode's end passes none.
@@ -52,6 +63,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import cloudpickle
 import numpy as np
 import supersuit as ss
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
@@ -61,32 +73,57 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 from supersuit.vector import ConcatVecEnv, ProcConcatVec
+from supersuit.vector.constructors import call_wrap
+from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
 import mapf_env
 from sb3_ext.algos import check_algo
+from sb3_ext.config import check_agent_mix
 from sb3_ext.map_to_latent import MapEncoderLike
 from sb3_ext.observations import LayoutWrapper
 
 
 class MapfVecEnv(VecEnvWrapper):
-    """SuperSuit's SB3 VecEnv of `n_scenes` scenes of `n_agents` agents, seeding fixed.
+    """SuperSuit's SB3 VecEnv of `n_scenes` scenes (of `scene_sizes` agents), seeding fixed.
 
     ``seed(s)`` follows SB3: it takes effect at the next ``reset()``, which resets scene k with
     seed ``s + k``; ``seed(s)[i]`` is the seed of the scene of sub-env i. ``set_options`` takes
     one dict for every scene (the options of ``mapf_env.NavigationEnv.reset``), also used at
     the next ``reset()`` only.
 
-    Attributes: ``algo``, ``n_agents``, ``n_scenes``, ``obs_dim`` (the env's local
-    observation), ``context_dim`` (latent_dim for "wm-mappo", else 0), ``slices``
-    (`sb3_ext.observations.layout_slices`).
+    Args:
+        venv: SuperSuit's ``SB3VecEnvWrapper`` of the scenes' ``ConcatVecEnv`` or
+            ``ProcConcatVec``.
+        layout_env: a `LayoutWrapper` of the scenes' layout (any scene's: algo, obs_dim,
+            context_dim and slices are the same in all).
+        batch_maps: see `make_vec_env`.
+        scene_sizes: agents of each scene, in sub-env order; None: ``num_envs //
+            layout_env.n_agents`` scenes of ``layout_env.n_agents``.
+
+    Attributes: ``algo``; ``scene_sizes`` (tuple, agents per scene), ``scene_starts`` (tuple,
+    each scene's first sub-env), ``scene_of_env`` (int array (num_envs,), sub-env → scene),
+    ``agent_counts`` (the distinct scene sizes, in order of first appearance), ``n_agents``
+    (the int N when all scenes have N agents; for a mixed crowd the tuple ``agent_counts``),
+    ``n_scenes``, ``obs_dim`` (the env's local observation), ``context_dim`` (latent_dim for
+    "wm-mappo", else 0), ``slices`` (`sb3_ext.observations.layout_slices`).
     """
 
-    def __init__(self, venv: VecEnv, layout_env: LayoutWrapper, batch_maps: bool = True
-                 ) -> None:
+    def __init__(self, venv: VecEnv, layout_env: LayoutWrapper, batch_maps: bool = True,
+                 scene_sizes: Sequence[int] | None = None) -> None:
         super().__init__(venv)
         self.algo = layout_env.algo
-        self.n_agents = layout_env.n_agents
-        self.n_scenes = venv.num_envs // self.n_agents
+        if scene_sizes is None:
+            scene_sizes = [layout_env.n_agents] * (venv.num_envs // layout_env.n_agents)
+        self.scene_sizes = tuple(int(size) for size in scene_sizes)
+        if sum(self.scene_sizes) != venv.num_envs or min(self.scene_sizes, default=0) < 1:
+            raise ValueError(f"scene_sizes {self.scene_sizes} must be >= 1 each and sum to the "
+                             f"{venv.num_envs} sub-envs")
+        self.n_scenes = len(self.scene_sizes)
+        self.scene_starts = tuple(int(i) for i in np.cumsum((0, *self.scene_sizes[:-1])))
+        self.scene_of_env = np.repeat(np.arange(self.n_scenes), self.scene_sizes)
+        self.agent_counts = tuple(dict.fromkeys(self.scene_sizes))
+        self.n_agents: int | tuple[int, ...] = (
+            self.agent_counts[0] if len(self.agent_counts) == 1 else self.agent_counts)
         self.obs_dim = layout_env.obs_dim
         self.context_dim = layout_env.context_dim
         self.slices = dict(layout_env.slices)
@@ -111,7 +148,7 @@ class MapfVecEnv(VecEnvWrapper):
         if seed is None:
             seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
         self._next_seed = int(seed)
-        return [self._next_seed + i // self.n_agents for i in range(self.num_envs)]
+        return [self._next_seed + int(scene) for scene in self.scene_of_env]
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
         """Reset options for every scene at the next reset (one dict; a list must repeat it)."""
@@ -126,7 +163,7 @@ class MapfVecEnv(VecEnvWrapper):
         """Reset every scene (seeded/with options if `seed`/`set_options` was called)."""
         seed, options = self._next_seed, self._next_options
         self._next_seed = self._next_options = None
-        observations, infos = _reset_scenes(self.venv.venv, self.n_agents, seed, options)
+        observations, infos = _reset_scenes(self.venv.venv, self.scene_of_env, seed, options)
         self.venv.reset_infos = self.reset_infos = infos
         return self._fill_h(observations)
 
@@ -150,16 +187,15 @@ class MapfVecEnv(VecEnvWrapper):
                                f"{[len(queued) for queued in pending]}")
         h = self._scenes[0].map_to_h.encode_maps(
             np.stack([map_ for queued in pending for map_, _ in queued]))
-        first, n = 0, self.n_agents
+        current = np.cumsum([len(queued) for queued in pending]) - 1  # each scene's last map
         for k, queued in enumerate(pending):
-            for j, (_, rows) in enumerate(queued):  # oldest first: terminal, then current
-                rows[:, self.obs_dim:] = h[first + j]
-            first += len(queued)
-            observations[k * n:(k + 1) * n, self.obs_dim:] = h[first - 1]
+            if len(queued) == 2:  # oldest first: the terminal rows, then the current ones
+                queued[0][1][:, self.obs_dim:] = h[current[k] - 1]
+        observations[:, self.obs_dim:] = h[current][self.scene_of_env]
         return observations
 
 
-def _reset_scenes(venv: Any, n_agents: int, seed: int | None, options: dict | None
+def _reset_scenes(venv: Any, scene_of_env: np.ndarray, seed: int | None, options: dict | None
                   ) -> tuple[np.ndarray, list[dict]]:
     """Reset SuperSuit's gymnasium-level vec env with seed ``seed + k`` for scene k."""
     if isinstance(venv, ConcatVecEnv):  # in-process: already gives vec_envs[k] seed + k
@@ -169,7 +205,7 @@ def _reset_scenes(venv: Any, n_agents: int, seed: int | None, options: dict | No
         # Its reset would give process p seed + p; send each process the seed of its first
         # scene instead, so that its ConcatVecEnv hands out seed + k to scene k.
         for pipe, start in zip(venv.pipes, venv.idx_starts, strict=False):
-            first_scene_seed = None if seed is None else seed + start // n_agents
+            first_scene_seed = None if seed is None else seed + int(scene_of_env[start])
             pipe.send(("reset", (first_scene_seed, options)))
         per_process = venv._receive_info()  # [(index within process, info)] per process
         infos: list[dict] = [{} for _ in range(venv.num_envs)]
@@ -181,17 +217,18 @@ def _reset_scenes(venv: Any, n_agents: int, seed: int | None, options: dict | No
                     "ConcatVecEnv or ProcConcatVec (supersuit 3.11)")
 
 
-def make_vec_env(algo: str, n_agents: int, n_envs: int = 1, *,
+def make_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
                  env_options: dict | None = None, encoder: MapEncoderLike | None = None,
                  seed: int | None = 0, num_cpus: int = 0, batch_maps: bool = True
                  ) -> MapfVecEnv:
-    """The SB3 VecEnv of `n_envs` navigation scenes of `n_agents` agents in one layout.
+    """The SB3 VecEnv of `n_envs` navigation scenes in one layout (module docstring).
 
     Args:
         algo: "ippo", "mappo" or "wm-mappo" (`sb3_ext.algos`; the layouts of
             `sb3_ext.observations`).
-        n_agents: robots per scene; ``num_envs = n_envs * n_agents``.
-        n_envs: independent scenes.
+        n_agents: robots per scene, an int; or the distinct counts of a mixed crowd, scene k
+            getting ``n_agents[k % len(n_agents)]``. ``num_envs`` is the sum over the scenes.
+        n_envs: independent scenes; at least ``len(n_agents)``.
         env_options: other options of ``mapf_env.parallel_env`` (`NavigationConfig` fields,
             ``render_mode``); not ``n_agents``.
         encoder: the `MapEncoderLike` for "wm-mappo" (copied into every scene).
@@ -202,17 +239,52 @@ def make_vec_env(algo: str, n_agents: int, n_envs: int = 1, *,
             step (the default); False lets each scene encode its own map (batch 1).
     """
     check_algo(algo)
-    if n_agents < 1 or n_envs < 1 or num_cpus < 0:
-        raise ValueError(f"n_agents and n_envs must be >= 1 and num_cpus >= 0, got "
-                         f"{n_agents}, {n_envs}, {num_cpus}")
+    counts = check_agent_mix(n_agents)
+    counts = (counts,) if isinstance(counts, int) else counts
+    if n_envs < len(counts) or num_cpus < 0:
+        raise ValueError(f"n_envs must be at least the number of agent counts ({len(counts)}) "
+                         f"and num_cpus >= 0, got n_envs={n_envs}, num_cpus={num_cpus}")
     options = dict(env_options or {})
     if "n_agents" in options:
         raise ValueError("give n_agents as make_vec_env's argument, not in env_options")
-    layout_env = LayoutWrapper(mapf_env.parallel_env(n_agents=n_agents, **options), algo,
-                               encoder)
-    per_agent = ss.pettingzoo_env_to_vec_env_v1(layout_env)
-    scenes = ss.concat_vec_envs_v1(per_agent, n_envs, num_cpus=num_cpus,
-                                   base_class="stable_baselines3")
-    venv = MapfVecEnv(scenes, layout_env, batch_maps)
+    critic_agents = max(counts) if algo == "mappo" else None
+    layouts = {count: LayoutWrapper(mapf_env.parallel_env(n_agents=count, **options), algo,
+                                    encoder, critic_agents) for count in counts}
+    prototypes = {count: ss.pettingzoo_env_to_vec_env_v1(layout)
+                  for count, layout in layouts.items()}
+    first = prototypes[counts[0]]
+    # one pickle per count (env, layout, encoder), one copy of it per scene
+    pickles = {count: cloudpickle.dumps(prototype) for count, prototype in prototypes.items()}
+    sizes = [counts[k % len(counts)] for k in range(n_envs)]
+    scene_fns = [_Copy(pickles[size]) for size in sizes]
+    if min(num_cpus, n_envs) <= 1:
+        scenes = ConcatVecEnv(scene_fns, first.observation_space, first.action_space)
+    else:
+        scenes = _process_scenes(scene_fns, sum(sizes), min(num_cpus, n_envs), first)
+    venv = MapfVecEnv(SB3VecEnvWrapper(scenes), layouts[counts[0]], batch_maps, sizes)
     venv.seed(seed)
     return venv
+
+
+class _Copy:
+    """A scene constructor: a fresh copy of a pickled prototype (picklable, for processes)."""
+
+    def __init__(self, pickled: bytes) -> None:
+        self.pickled = pickled
+
+    def __call__(self) -> Any:
+        return cloudpickle.loads(self.pickled)
+
+
+def _process_scenes(scene_fns: list[_Copy], num_envs: int, num_processes: int,
+                    example: Any) -> ProcConcatVec:
+    """``ProcConcatVec`` of consecutive scenes per process, as ``MakeCPUAsyncConstructor``.
+
+    It groups like SuperSuit (``ceil(n_envs / num_processes)`` scenes per process) but is given
+    the true total of sub-envs, which SuperSuit computes as ``scenes · first scene's N``.
+    """
+    per_process = -(-len(scene_fns) // num_processes)
+    groups = [scene_fns[i:i + per_process] for i in range(0, len(scene_fns), per_process)]
+    return ProcConcatVec([call_wrap(ConcatVecEnv, group) for group in groups],
+                         example.observation_space, example.action_space, num_envs,
+                         example.metadata)
