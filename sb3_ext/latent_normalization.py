@@ -22,6 +22,7 @@ and by `sb3_ext.loading.load_actor`, so training and evaluation see the same h.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,17 +67,42 @@ class LatentNormalization:
                              f"got {data!r}") from error
 
 
-def fit_latent_normalization(map_to_h: Any, n_agents: int, env_options: dict | None = None,
-                             seed: int = 0, episodes: int = 4, steps: int = 64
-                             ) -> LatentNormalization:
+def fit_latent_normalization(map_to_h: Any, n_agents: int | Sequence[int],
+                             env_options: dict | None = None, seed: int = 0, episodes: int = 4,
+                             steps: int = 64) -> LatentNormalization:
     """Fit the normalization on `episodes` × `steps` random-policy steps of the env.
 
     `map_to_h` is the (un-normalized) `sb3_ext.map_to_latent.MapToLatent`; the env is
     ``mapf_env.parallel_env(n_agents, **env_options)`` reset with seeds ``seed + e``, actions
     drawn from ``default_rng(seed)``. Deterministic for fixed arguments.
+
+    `n_agents` may be a mixed crowd's counts: then `episodes` episodes are played at each count
+    (the same seeds), the local observations pooled over all agent-steps and each map's h
+    weighted by its scene's N, as PPO's batch holds one copy of h per agent.
     """
     if episodes < 1 or steps < 1:
         raise ValueError(f"episodes and steps must be >= 1, got {episodes}, {steps}")
+    counts = [n_agents] if isinstance(n_agents, int) else list(n_agents)
+    observations, maps, agents = [], [], []
+    for count in counts:
+        local, count_maps = _random_episodes(count, env_options, seed, episodes, steps)
+        observations.append(local)
+        maps.append(count_maps)
+        agents.append(np.full(len(count_maps), count))
+    local = np.concatenate(observations).astype(np.float64)
+    h = np.asarray(map_to_h.encode_maps(np.concatenate(maps)), dtype=np.float64)
+    weights = None if len(counts) == 1 else np.concatenate(agents)
+    mean = np.average(h, axis=0, weights=weights)
+    h_variance = float(np.average((h - mean) ** 2, axis=0, weights=weights).sum())
+    if h_variance <= 0:
+        raise ValueError("h does not vary over the fitting episodes; cannot normalize it")
+    scale = math.sqrt(float(local.var(axis=0).sum()) / h_variance)
+    return LatentNormalization(tuple(mean.astype(np.float32).tolist()), scale)
+
+
+def _random_episodes(n_agents: int, env_options: dict | None, seed: int, episodes: int,
+                     steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(local observations (agent-steps, D), maps (steps, S, S, 3)) of random-policy play."""
     env = mapf_env.parallel_env(n_agents=n_agents, **dict(env_options or {}))
     rng = np.random.default_rng(seed)
     observations, maps = [], []
@@ -89,10 +115,4 @@ def fit_latent_normalization(map_to_h: Any, n_agents: int, env_options: dict | N
             observations.append(np.stack([obs[a] for a in env.possible_agents]))
             maps.append(env.state())
     env.close()
-    local = np.concatenate(observations).astype(np.float64)
-    h = np.asarray(map_to_h.encode_maps(np.stack(maps)), dtype=np.float64)
-    h_variance = float(h.var(axis=0).sum())
-    if h_variance <= 0:
-        raise ValueError("h does not vary over the fitting episodes; cannot normalize it")
-    scale = math.sqrt(float(local.var(axis=0).sum()) / h_variance)
-    return LatentNormalization(tuple(h.mean(axis=0).astype(np.float32).tolist()), scale)
+    return np.concatenate(observations), np.stack(maps)

@@ -106,7 +106,8 @@ def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
     It comes with an h normalization. `stored` is config.json's "encoder" block of an existing run
     (resumed or evaluated): its normalization is used as stored (none in it: raw h, as in runs
     from before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
-    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``).
+    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``; on
+    every count of a mixed crowd).
     """
     if encoder is None:
         return None
@@ -116,7 +117,7 @@ def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
             return raw
         normalization = LatentNormalization.from_dict(stored["h_normalization"])
     elif config.normalize_h:
-        normalization = fit_latent_normalization(raw, config.n_agents, config.env_options,
+        normalization = fit_latent_normalization(raw, config.agent_counts, config.env_options,
                                                  seed=config.seed)
     else:
         return raw
