@@ -1,6 +1,7 @@
 """``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.training`).
 
     mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
+    mapf-train --algo mappo --agents 10 20 40 --n-envs 6 --out runs/mix   # a mixed crowd
 
 Defaults not given as options come from `sb3_ext.config.PPOConfig` (thesis Table 5.1). Running
 the same command again continues the run in ``--out`` up to ``--steps``. Bad options exit with
@@ -29,8 +30,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mapf-train", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--algo", choices=ALGOS, default=_DEFAULTS.algo)
-    parser.add_argument("--agents", type=int, default=_DEFAULTS.n_agents,
-                        help="robots per scene (thesis §5.3: 20)")
+    parser.add_argument("--agents", type=int, nargs="+", default=_DEFAULTS.n_agents,
+                        metavar="N",
+                        help="robots per scene (thesis §5.3: 20); several distinct counts "
+                             "train a mixed crowd, scene k getting the (k mod count)-th, so "
+                             "--n-envs must be at least their number")
     parser.add_argument("--steps", type=int, default=_DEFAULTS.total_steps,
                         help="agent-steps to train for")
     parser.add_argument("--encoder", default=None,

@@ -249,19 +249,21 @@ def check_agent_mix(value: Any) -> int | tuple[int, ...]:
     def is_count(item: Any) -> bool:
         return isinstance(item, int) and not isinstance(item, bool) and item >= 1
 
+    allowed = "n_agents must be an int >= 1 or a list of distinct ints >= 1"
     if is_count(value):
         return value
     if not isinstance(value, Sequence) or isinstance(value, str):
-        raise ValueError(f"n_agents must be an int >= 1 or a list of them, got {value!r}")
+        raise ValueError(f"{allowed}, got {value!r}")
     counts = tuple(value)
+    if not counts:
+        raise ValueError(f"{allowed}, got an empty list")
     bad = [item for item in counts if not is_count(item)]
-    if not counts or bad:
-        raise ValueError(f"n_agents must be an int >= 1 or a non-empty list of ints >= 1, "
-                         f"got {list(counts)!r}" + (f" (not counts: {bad!r})" if bad else ""))
+    if bad:
+        raise ValueError(f"{allowed}, got {list(counts)!r}: {', '.join(map(repr, bad))} "
+                         f"{'is' if len(bad) == 1 else 'are'} not an int >= 1")
     repeated = sorted({c for c in counts if counts.count(c) > 1})
     if repeated:
-        raise ValueError(f"n_agents lists each count once, got {list(counts)} "
-                         f"({repeated} repeated)")
+        raise ValueError(f"{allowed}, got {list(counts)}: {repeated} repeated")
     return counts[0] if len(counts) == 1 else counts
 
 

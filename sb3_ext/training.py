@@ -5,8 +5,9 @@ The run folder's format (config.json, model zips, value statistics) is `sb3_ext.
 Resuming (``resume=True``, the default): when out_dir already holds config.json and a model or
 checkpoint, the one with the most steps is continued to ``total_steps`` (SB3's
 ``reset_num_timesteps=False``, same TensorBoard run). The stored config must equal the new one
-except for `RESUMABLE_FIELDS`; anything else (another algorithm, another number of agents,
-other hyper-parameters, another encoder file) raises `ValueError` before any training. The PPO
+except for `RESUMABLE_FIELDS`; anything else (another algorithm, another number of agents or
+agent mix, other hyper-parameters, another encoder file) raises `ValueError` before any
+training. The PPO
 object is built from the run's own config exactly as a fresh run builds it, then given the
 zip's weights and optimizer state (``torch.load(weights_only=True)``) and its ``num_timesteps``
 and ``_n_updates`` (plain JSON of "data"); this trains bit-identically to SB3's ``PPO.load``
@@ -89,8 +90,8 @@ def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: s
     stored: PPOConfig = run["config"]
     if stored.algo != config.algo or stored.n_agents != config.n_agents:
         raise ValueError(f"{out_dir} holds a run of algo={stored.algo!r} with "
-                         f"n_agents={stored.n_agents}; this config asks for "
-                         f"algo={config.algo!r}, n_agents={config.n_agents}: choose another "
+                         f"n_agents={_mix(stored)}; this config asks for "
+                         f"algo={config.algo!r}, n_agents={_mix(config)}: choose another "
                          "out_dir")
     if not resume:
         raise ValueError(f"{out_dir} already holds a run ({CONFIG_FILE}); pass resume=True to "
@@ -111,6 +112,11 @@ def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: s
     return start, list(run.get("resumes", [])), run.get("encoder"), run.get("provenance")
 
 
+def _mix(config: PPOConfig) -> str:
+    """`config`'s n_agents as written in messages: ``20`` or the mix ``[10, 20, 40]``."""
+    return str(config.n_agents if isinstance(config.n_agents, int) else list(config.n_agents))
+
+
 def _progress_bar_available(wanted: bool) -> bool:
     if wanted and (importlib.util.find_spec("tqdm") is None
                    or importlib.util.find_spec("rich") is None):
@@ -124,7 +130,8 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
               vecnormalize: Path | None = None) -> tuple[VecEnv, MapfVecEnv]:
     """(the env PPO gets, the `MapfVecEnv` inside it).
 
-    ``make_vec_env`` → SB3's ``VecMonitor`` (per-agent ``rollout/ep_rew_mean``) →
+    ``make_vec_env`` (the config's ``n_agents``: one count or the scenes of a mixed crowd) →
+    SB3's ``VecMonitor`` (per-agent ``rollout/ep_rew_mean``) →
     ``VecNormalize(norm_obs=False, norm_reward=True)`` if ``normalize_values`` (statistics
     loaded from `vecnormalize` when given).
     """
@@ -283,8 +290,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                                               out_dir / CHECKPOINT_DIR,
                                               config.normalize_values, snapshot)
                      ] if config.checkpoint_every else []
-            model.learn(remaining, callback=[MapfMetricsCallback(config.n_agents), *extra,
-                                             *(callbacks or [])],
+            model.learn(remaining, callback=[MapfMetricsCallback(scene_sizes=venv.scene_sizes),
+                                             *extra, *(callbacks or [])],
                         tb_log_name=TB_LOG_NAME, reset_num_timesteps=start is None,
                         progress_bar=progress_bar)
         model_path = save_model(model, out_dir / MODEL_FILE, snapshot)
