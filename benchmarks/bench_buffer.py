@@ -30,7 +30,7 @@ LAYOUT_SIZES = {"ippo": 14, "wm-mappo": 78, "mappo": 294}
 def filled(cls: type[RolloutBuffer], obs_size: int, config: PPOConfig) -> RolloutBuffer:
     """A full buffer of random rollout data, already flattened for sampling."""
     rng = np.random.default_rng(0)
-    n_envs = config.n_envs * config.n_agents
+    n_envs = sum(config.scene_agents)  # sub-envs: n_envs · n_agents, or a mix's total
     buffer = cls(config.n_steps, spaces.Box(-np.inf, np.inf, (obs_size,), np.float32),
                  spaces.Box(-1.0, 1.0, (2,), np.float32), device="cpu",
                  gamma=config.gamma, gae_lambda=config.gae_lambda, n_envs=n_envs)
