@@ -7,10 +7,10 @@ Mixed: `sb3_ext.vec_env.make_vec_env` with ``n_agents=(10, 20, 40)`` and 6 scene
 (``num_cpus=0``), random actions pre-drawn, SuperSuit's auto-reset included, for "ippo" and for
 "wm-mappo" with the world-model encoder (the trained file given by ``--encoder``, or else an
 untrained ``FrozenEncoder`` of the default ``ModelConfig``: same cost, meaningless h; one call
-per step for all scenes). Each measurement steps the vec envs in alternating chunks of 20
-steps, so that the machine's drift hits all of them alike; the table gives each row's median
-agent-steps/s and the median over rounds of the mixed / single-N ratio of the same round and
-algo.
+per step for all scenes), and "wm-mappo" with `DownsampledMap` (its pipeline at a negligible
+encoder cost). Each measurement steps the vec envs in alternating chunks of 20 steps, so that
+the machine's drift hits all of them alike; the table gives each row's median agent-steps/s and
+the median over rounds of the mixed / single-N ratio of the same round and algo.
 
 The per-robot cost of a scene depends on its N (denser scenes: more LIDAR hits and contacts;
 smaller ones: the per-scene overhead shared by fewer robots), so the same measurement is also
@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from bench_vec_env import world_model_encoder
 
+from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_vec_env
 
 MIX = (10, 20, 40)
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     wm, wm_label = world_model_encoder(args.encoder)
-    algos = {"ippo": None, "wm-mappo": wm}
+    algos = {"ippo": None, "wm-mappo": wm, "wm-mappo (DownsampledMap)": DownsampledMap()}
     rows: dict[tuple[str, str], list[float]] = {}  # (algo, row) -> agent-steps/s per round
     ratios: dict[str, list[float]] = {algo: [] for algo in algos}
     expected: dict[str, list[float]] = {algo: [] for algo in algos}
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         builds |= {f"n{n}": (n, MIX_SCENES // len(MIX)) for n in MIX}
     for _ in range(args.rounds):
         for algo, encoder in algos.items():
-            timed = seconds_per_step(builds, algo, args.steps, encoder)
+            timed = seconds_per_step(builds, algo.split()[0], args.steps, encoder)
             (single, single_robots), (mixed, mixed_robots) = timed["single"], timed["mixed"]
             rows.setdefault((algo, "single"), []).append(single_robots / single)
             rows.setdefault((algo, "mixed"), []).append(mixed_robots / mixed)
@@ -96,19 +97,19 @@ def main(argv: list[str] | None = None) -> None:
 
     print(f"{args.rounds} interleaved rounds, {args.steps} vec-env steps per measurement, one "
           f"process; wm-mappo encoder: {wm_label}\n")
-    header = f"{'algo':<9} {'vec env':<34} {'agent-steps/s (median)':>23} {'mixed / single':>15}"
+    header = f"{'algo':<26} {'vec env':<34} {'agent-steps/s (median)':>23} {'mixed / single':>15}"
     print(header)
     print("-" * len(header))
     for algo in algos:
         single = rows[algo, "single"]
         mixed = rows[algo, "mixed"]
-        print(f"{algo:<9} {f'single-N: {SINGLE} x {SINGLE_SCENES} scenes':<34} "
+        print(f"{algo:<26} {f'single-N: {SINGLE} x {SINGLE_SCENES} scenes':<34} "
               f"{median(single):>23,.0f}")
-        print(f"{algo:<9} {f'mixed: {MIX} x {MIX_SCENES} scenes':<34} {median(mixed):>23,.0f} "
+        print(f"{algo:<26} {f'mixed: {MIX} x {MIX_SCENES} scenes':<34} {median(mixed):>23,.0f} "
               f"{median(ratios[algo]):>15.2f}  "
               f"[{min(ratios[algo]):.2f}, {max(ratios[algo]):.2f}]")
         if expected[algo]:
-            print(f"{algo:<9} {'  mixed vs its counts apart':<34} {'':>23} "
+            print(f"{algo:<26} {'  mixed vs its counts apart':<34} {'':>23} "
                   f"{median(expected[algo]):>15.2f}  (time of the counts' vec envs / mix's)")
 
 

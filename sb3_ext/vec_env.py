@@ -121,6 +121,7 @@ class MapfVecEnv(VecEnvWrapper):
         self.n_scenes = len(self.scene_sizes)
         self.scene_starts = tuple(int(i) for i in np.cumsum((0, *self.scene_sizes[:-1])))
         self.scene_of_env = np.repeat(np.arange(self.n_scenes), self.scene_sizes)
+        self.scene_of_env.flags.writeable = False
         self.agent_counts = tuple(dict.fromkeys(self.scene_sizes))
         self.n_agents: int | tuple[int, ...] = (
             self.agent_counts[0] if len(self.agent_counts) == 1 else self.agent_counts)
@@ -151,7 +152,11 @@ class MapfVecEnv(VecEnvWrapper):
         return [self._next_seed + int(scene) for scene in self.scene_of_env]
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
-        """Reset options for every scene at the next reset (one dict; a list must repeat it)."""
+        """Reset options for every scene at the next reset (one dict; a list must repeat it).
+
+        A scripted layout (``agent_positions``, ``goal_positions``) has one N, so in a mixed
+        crowd the reset of the scenes of another N refuses it (mapf_env's ValueError).
+        """
         if isinstance(options, list):
             if any(item != options[0] for item in options):
                 raise ValueError("MapfVecEnv takes one options dict for all scenes (its agents "

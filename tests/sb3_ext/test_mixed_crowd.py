@@ -19,6 +19,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from mapf_env.metrics import METRICS
 from sb3_ext import cli
+from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import evaluate
 from sb3_ext.latent_normalization import fit_latent_normalization
@@ -295,6 +296,16 @@ def test_h_normalization_of_a_mix_weights_each_map_by_its_agents() -> None:
     # equally many maps per count (no episode ends in 10 steps): shift = (3·mean3 + 5·mean5)/8
     np.testing.assert_allclose(mix.shift, (3 * np.array(three.shift) + 5 * np.array(five.shift))
                                / 8, rtol=0, atol=1e-6)
+
+
+def test_metrics_callback_arguments() -> None:
+    assert MapfMetricsCallback(scene_sizes=[2, 3]).scene_sizes == (2, 3)
+    with pytest.raises(ValueError, match="not both"):
+        MapfMetricsCallback(2, scene_sizes=[2, 3])
+    with pytest.raises(ValueError, match="scene_sizes must be a non-empty list"):
+        MapfMetricsCallback(scene_sizes=[])
+    with pytest.raises(ValueError, match="scene_sizes must be a non-empty list"):
+        MapfMetricsCallback(scene_sizes=[2, 0])
 
 
 # --- training -------------------------------------------------------------------------
