@@ -1,6 +1,7 @@
 """``mapf-train``: train IPPO, MAPPO or WM-MAPPO from the command line (`sb3_ext.training`).
 
     mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
+    mapf-train --algo mappo --agents 10 20 40 --n-envs 6 --out runs/mix   # a mixed crowd
 
 ``--preset`` picks the recipe (`sb3_ext.presets`: "thesis", every default of
 `sb3_ext.config.PPOConfig` and the env, or "recommended"); options given on the command line
@@ -40,8 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--preset", choices=list(PRESETS), default=_DEFAULTS.preset,
                         help="training recipe (sb3_ext.presets): thesis values, or the "
                              "recommended deviations that learn at large N")
-    parser.add_argument("--agents", type=int, default=_DEFAULTS.n_agents,
-                        help="robots per scene (thesis §5.3: 20)")
+    parser.add_argument("--agents", type=int, nargs="+", default=_DEFAULTS.n_agents,
+                        metavar="N",
+                        help="robots per scene (thesis §5.3: 20); several distinct counts "
+                             "train a mixed crowd, scene k getting the (k mod count)-th, so "
+                             "--n-envs must be at least their number")
     parser.add_argument("--steps", type=int, default=_DEFAULTS.total_steps,
                         help="agent-steps to train for")
     parser.add_argument("--encoder", default=None,
