@@ -108,6 +108,12 @@ class NavigationConfig:
     progress_weight: float = _option(
         1.0, "Weight of the progress term d(t-1) - d(t) (distance to goal).",
         "thesis Table 3.1")
+    shared_progress: bool = _option(
+        False, "Every robot receives the SUM of all robots' progress terms instead of its own, "
+        "as VMAS's navigation scenario does by default (shared_rew=True), so the progress "
+        "term grows with N while the collision term stays per robot. The thesis' Table 3.1 "
+        "defines progress per robot; whether its VMAS runs shared it is not stated.",
+        "VMAS navigation (shared_rew); default ours (Table 3.1 as written)")
     collision_reward: float = _option(-1.0, "Reward per step in collision, per robot.",
                                       "thesis Table 3.1")
     goal_reward: float = _option(10.0, "Reward once, on a robot's first arrival at its goal.",

@@ -73,7 +73,8 @@ class NavigationEnv(ParallelEnv):
     in ``observation_space``.
 
     ## Rewards (per agent, weights in the config; thesis Table 3.1)
-    ``progress_weight * (d(t-1) - d(t))`` (d = distance to goal) ``+ collision_reward`` per step
+    ``progress_weight * (d(t-1) - d(t))`` (d = distance to goal; with ``shared_progress`` the
+    sum of every robot's, as VMAS shares it) ``+ collision_reward`` per step
     with another robot's surface closer than ``collision_margin`` ``+ goal_reward`` once, at the
     first arrival within ``goal_radius`` ``+ team_reward`` to everyone when all robots are on
     their goals at once. Each term is in ``infos[agent]`` as ``reward_progress``,

@@ -5,7 +5,8 @@ reward_i = progress_weight * (d_i(t-1) - d_i(t))           progress toward the g
          + goal_reward * [robot i arrives for the first time]
          + team_reward * [all robots on their goals]       the team event, which terminates
 
-d_i is the distance from robot i's centre to its goal. Two robots are in collision while their
+d_i is the distance from robot i's centre to its goal. With `shared_progress` (VMAS navigation's
+default ``shared_rew``) every robot's progress term is the sum of all robots' progress terms. Two robots are in collision while their
 surfaces are closer than `collision_margin`; each robot of a colliding pair is penalised.
 """
 
@@ -61,8 +62,11 @@ def reward_terms(config: NavigationConfig, previous_distance: np.ndarray,
                  distance: np.ndarray, in_collision: np.ndarray, first_arrival: np.ndarray,
                  all_on_goal: bool) -> RewardTerms:
     """The weighted reward terms of one step for every robot."""
+    progress = config.progress_weight * (previous_distance - distance)
+    if config.shared_progress:
+        progress = np.full(len(progress), progress.sum())
     return RewardTerms(
-        progress=config.progress_weight * (previous_distance - distance),
+        progress=progress,
         collision=np.where(in_collision, config.collision_reward, 0.0),
         goal=np.where(first_arrival, config.goal_reward, 0.0),
         team=np.full(len(distance), config.team_reward if all_on_goal else 0.0),

@@ -79,3 +79,15 @@ def test_weights_scale_terms() -> None:
     assert infos["agent_0"]["reward_collision"] == -3.0
     assert infos["agent_0"]["reward_progress"] == 0.0
     assert rewards["agent_0"] == -3.0
+
+
+def test_shared_progress_gives_every_robot_the_sum_of_all_progress() -> None:
+    agents, goals = [[-0.5, 0.0], [0.5, 0.0], [0.0, 0.6]], [[0.5, 0.5], [0.5, -0.5], [0, -0.6]]
+    forces = [[1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]
+    own = _step(_scene(agents, goals), forces)[4]
+    shared = _step(_scene(agents, goals, shared_progress=True), forces)[4]
+    total = sum(info["reward_progress"] for info in own.values())
+    assert len({info["reward_progress"] for info in own.values()}) == 3  # they differ
+    for agent, info in shared.items():
+        assert info["reward_progress"] == pytest.approx(total, abs=1e-12)
+        assert info["reward_collision"] == own[agent]["reward_collision"]  # still per robot
