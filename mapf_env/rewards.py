@@ -7,8 +7,8 @@ reward_i = progress_weight * (d_i(t-1) - d_i(t))           progress toward the g
 
 d_i is the distance from robot i's centre to its goal. With `shared_progress` (VMAS navigation's
 default ``shared_rew``) every robot's progress term is the sum of all robots' progress terms.
-Two robots are in collision while their
-surfaces are closer than `collision_margin`; each robot of a colliding pair is penalised.
+Two robots are in collision while their surfaces are closer than `collision_margin`; each
+robot of a colliding pair is penalised.
 """
 
 from __future__ import annotations
