@@ -66,12 +66,17 @@ PRESETS: dict[str, Preset] = {
         (Deviation(
             "env_options.collision_reward", -1.0, -0.1,
             "The thesis' -1 per step in contact is 50x the largest progress a step can earn "
-            "(terminal speed 0.19 x dt 0.1 = 0.019). At N >= 40 a random policy spends 2-5 "
-            "steps per episode in contact, so the collision term dominates every return and "
-            "advantage: PPO learns to move less, not to reach the goal, and stalls (agent "
-            "success 0.03-0.14 after 1 M agent-steps at N=40). -0.1 keeps a contact step "
-            "costlier than five steps of full progress and learns at every N measured (N=40: "
-            "agent success 1.00 by 0.4 M; N=100: 1.00 by 0.6 M)."),),
+            "(terminal speed 0.19 x dt 0.1 = 0.019), and a robot's whole episode of progress is "
+            "about its start distance (~1), while a random policy already spends 1.4 (N=40) "
+            "to 5.1 (N=100) steps per episode in contact: PPO does not learn to cross the "
+            "crowd and drifts to moving less. Measured (README 'Training at large N', "
+            "benchmarks/bench_large_n.py; IPPO from scratch, 1 M agent-steps, seed 0, 32 "
+            "held-out episodes): held-out agent success with the thesis' -1 is 0.13 at N=40 "
+            "and 0.03 at N=100; with -0.1 it is 1.00 at both (training episodes at 0.9 from "
+            "0.39 M and 0.49 M agent-steps). -0.3 also reaches 1.00 but later at N=100 "
+            "(0.72 M); -0.1 still makes one contact step cost five steps of full progress. "
+            "Value normalization, VecNormalize, per-agent advantages, an entropy bonus of "
+            "0.01 and VMAS-style shared progress do not learn at N=100 with -1."),),
     ),
 }
 """Every preset by name."""
