@@ -114,6 +114,12 @@ class Budget:
         return data
 
 
+CPU_WORLD_MODEL: dict[str, Any] = {
+    "collect": CollectConfig(agent_counts=(2, 4, 8, 16, 24, 32, 48, 64), episodes_per_count=24,
+                             steps_per_episode=128, episodes_per_shard=8),
+    "autoencoder_steps": 1500, "autoencoder_batch": 64}
+"""The world model of the ``cpu`` and ``large-n`` budgets (the same data and autoencoder)."""
+
 BUDGETS: dict[str, Budget] = {
     "smoke": Budget(
         name="smoke",
@@ -125,19 +131,13 @@ BUDGETS: dict[str, Budget] = {
         return_agents=(4, 6), return_ppo_steps=128 * 2 * 6, return_seeds=(0,), n_envs=2),
     "cpu": Budget(
         name="cpu",
-        collect=CollectConfig(agent_counts=(2, 4, 8, 16, 24, 32, 48, 64),
-                              episodes_per_count=24, steps_per_episode=128,
-                              episodes_per_shard=8),
-        autoencoder_steps=1500, autoencoder_batch=64,
+        **CPU_WORLD_MODEL,
         train_agents=20, ppo_steps=1_500_000, seeds=(0, 1),
         eval_agents=(20, 40, 60, 80, 100), eval_episodes=32,
         return_agents=(20, 40, 60, 80, 100), return_ppo_steps=1_000_000, return_seeds=(0,)),
     "large-n": Budget(
         name="large-n",
-        collect=CollectConfig(agent_counts=(2, 4, 8, 16, 24, 32, 48, 64),
-                              episodes_per_count=24, steps_per_episode=128,
-                              episodes_per_shard=8),
-        autoencoder_steps=1500, autoencoder_batch=64,
+        **CPU_WORLD_MODEL,
         train_agents=20, ppo_steps=1_000_000, seeds=(0,),
         eval_agents=(20, 40, 60, 80, 100, 120, 140), eval_episodes=64,
         return_agents=(20, 40, 60, 80, 100), return_ppo_steps=1_000_000, return_seeds=(0,),

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from mapf_env.metrics import METRICS
@@ -31,6 +30,7 @@ from sb3_ext.runs import CONFIG_FILE, model_timesteps, read_run
 from sb3_ext.training import train
 from sb3_ext.vec_env import make_vec_env
 from tests.sb3_ext.conftest import TINY_MAP
+from tests.sb3_ext.rollouts import StepRecorder, random_actions, rollout
 
 D = 14
 MIX = (2, 3, 5)
@@ -40,14 +40,7 @@ STARTS = (0, 2, 5, 10)
 
 
 def _actions(steps: int, n: int = sum(SIZES), seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
-
-
-def _rollout(venv, actions: np.ndarray) -> list[tuple]:
-    out = [(venv.reset(),)]
-    out += [venv.step(a) for a in actions]
-    venv.close()
-    return out
+    return random_actions(steps, n, seed)
 
 
 # --- config ---------------------------------------------------------------------------
@@ -158,14 +151,14 @@ def test_same_seed_same_trajectories_across_auto_resets(algo: str) -> None:
                             encoder=DownsampledMap(), num_cpus=num_cpus)
 
     actions = _actions(12)
-    first, second = _rollout(build(3), actions), _rollout(build(3), actions)
+    first, second = rollout(build(3), actions), rollout(build(3), actions)
     assert sum(bool(step[2].all()) for step in first[1:]) == 2  # two episode ends
     for a, b in zip(first, second, strict=True):
         for x, y in zip(a[:3], b[:3], strict=True):
             np.testing.assert_array_equal(x, y)
     assert not np.array_equal(first[0][0], build(4).reset())
     if algo == "mappo":  # processes: 2 scenes each, so process 1 starts at scene 2 (seed 5)
-        multi = _rollout(build(3, num_cpus=2), actions)
+        multi = rollout(build(3, num_cpus=2), actions)
         for a, b in zip(first, multi, strict=True):
             for x, y in zip(a[:3], b[:3], strict=True):
                 np.testing.assert_array_equal(x, y)
@@ -178,12 +171,12 @@ def test_same_seed_same_trajectories_across_auto_resets(algo: str) -> None:
 def test_multiprocess_mix_with_uneven_groups_matches_in_process() -> None:
     """3 scenes over 2 processes: (2, 3) and (5): the sub-env total is not scenes · first N."""
     actions = _actions(8, n=10)
-    in_process = _rollout(make_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6},
+    in_process = rollout(make_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6},
                                        seed=9), actions)
     venv = make_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6}, seed=9,
                         num_cpus=2)
     assert venv.num_envs == 10 and venv.venv.venv.idx_starts == [0, 5, 10]
-    multi = _rollout(venv, actions)
+    multi = rollout(venv, actions)
     assert len(venv.reset_infos) == 10
     for a, b in zip(in_process, multi, strict=True):
         for x, y in zip(a[:3], b[:3], strict=True):
@@ -221,26 +214,13 @@ def test_termination_and_truncation_reach_the_right_sub_envs() -> None:
         assert not np.array_equal(own, steps[4][0][i])  # observations are the reset's
 
 
-class _Recorder(BaseCallback):
-    """SB3's own dones, infos and (raw, before bootstrapping) rewards of every step."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.steps: list[tuple[np.ndarray, list[dict], np.ndarray]] = []
-
-    def _on_step(self) -> bool:
-        self.steps.append((self.locals["dones"].copy(), self.locals["infos"],
-                           self.locals["rewards"].copy()))
-        return True
-
-
 def test_ppo_bootstraps_only_the_truncated_scene() -> None:
     """SB3 adds gamma · V(terminal_observation) at the truncated scene's step, not elsewhere."""
     options = {k: v for k, v in DESYNC.items() if k != "seed"}
     venv = make_vec_env("ippo", **options)
     model = PPO("MlpPolicy", venv, n_steps=6, batch_size=15, n_epochs=1, seed=1,
                       device="cpu")
-    recorder = _Recorder()
+    recorder = StepRecorder()
     model.learn(total_timesteps=30, callback=recorder)
     venv.close()
     dones = np.array([step[0] for step in recorder.steps])

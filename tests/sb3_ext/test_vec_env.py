@@ -5,24 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_ext.algos import ALGOS
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_vec_env
+from tests.sb3_ext.rollouts import StepRecorder, random_actions, rollout
 
 D = 14
 
-
-def _random_actions(n: int, steps: int, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
-
-
-def _rollout(venv, actions: np.ndarray) -> list[tuple]:
-    out = [(venv.reset(),)]
-    out += [venv.step(a) for a in actions]
-    venv.close()
-    return out
 
 
 @pytest.mark.parametrize(("layout", "dim"), [("ippo", D), ("mappo", D + 3 * D),
@@ -40,7 +30,7 @@ def test_sizes(layout: str, dim: int) -> None:
 def test_truncation_reaches_sb3_with_terminal_observation_and_metrics() -> None:
     venv = make_vec_env("mappo", 3, 2, env_options={"max_cycles": 5})
     venv.reset()
-    actions = _random_actions(6, 5)
+    actions = random_actions(5, 6)
     for t in range(4):
         _, _, dones, infos = venv.step(actions[t])
         assert not dones.any()
@@ -57,19 +47,6 @@ def test_truncation_reaches_sb3_with_terminal_observation_and_metrics() -> None:
     venv.close()
 
 
-class _Recorder(BaseCallback):
-    """Keeps, for each rollout step, SB3's own dones, infos and (raw) rewards."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.steps: list[tuple[np.ndarray, list[dict], np.ndarray]] = []
-
-    def _on_step(self) -> bool:
-        self.steps.append((self.locals["dones"].copy(), self.locals["infos"],
-                           self.locals["rewards"].copy()))
-        return True
-
-
 def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
     venv = make_vec_env("ippo", 2, 1, env_options={"max_cycles": 5})
     # First episode scripted with every robot on its goal: it terminates at step 1; the
@@ -77,7 +54,7 @@ def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
     on_goal = [[-0.5, 0.0], [0.5, 0.0]]
     venv.set_options({"agent_positions": on_goal, "goal_positions": on_goal})
     model = PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=0, device="cpu")
-    recorder = _Recorder()
+    recorder = StepRecorder()
     model.learn(total_timesteps=16, callback=recorder)
     dones = np.array([step[0] for step in recorder.steps])
     assert dones.tolist() == [[True, True]] + [[False, False]] * 4 + [[True, True]] * 1 + \
@@ -110,8 +87,8 @@ def test_same_seed_same_trajectories(layout: str) -> None:
         return make_vec_env(layout, 3, 2, env_options={"max_cycles": 20}, seed=seed,
                             encoder=DownsampledMap())
 
-    actions = _random_actions(6, 60)
-    first, second = _rollout(build(7), actions), _rollout(build(7), actions)
+    actions = random_actions(60, 6)
+    first, second = rollout(build(7), actions), rollout(build(7), actions)
     assert sum(bool(step[2].any()) for step in first[1:]) == 3  # episode boundaries crossed
     for a, b in zip(first, second, strict=True):
         for x, y in zip(a[:3], b[:3], strict=True):
@@ -133,10 +110,10 @@ def test_seed_applies_at_next_reset_and_ppo_seed_works() -> None:
 
 
 def test_multiprocess_matches_in_process() -> None:
-    actions = _random_actions(8, 25)
-    in_process = _rollout(make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}), actions)
+    actions = random_actions(25, 8)
+    in_process = rollout(make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}), actions)
     venv = make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}, num_cpus=2)
-    multi = _rollout(venv, actions)
+    multi = rollout(venv, actions)
     assert len(venv.reset_infos) == 8 and all(info == {} for info in venv.reset_infos)
     for a, b in zip(in_process, multi, strict=True):
         for x, y in zip(a[:3], b[:3], strict=True):
@@ -179,7 +156,7 @@ def test_batched_maps_match_per_scene_encoding(encoder_kind: str) -> None:
         venv = make_vec_env("wm-mappo", 3, 3, env_options={"max_cycles": 5}, seed=4,
                             encoder=encoder, batch_maps=batch_maps)
         out = [venv.reset()]
-        for actions in _random_actions(9, 12):
+        for actions in random_actions(12, 9):
             observations, _, dones, infos = venv.step(actions)
             out.append(observations)
             out += [info["terminal_observation"] for info in infos if "terminal_observation"
