@@ -16,6 +16,12 @@ Two guards make impossible requests fail fast instead of hanging:
   `ValueError` before any sampling, saying how many points could fit;
 - sampling gives up after `max_rounds` and raises `ValueError` with the number it managed to
   place, which is what fits in practice at that density.
+
+`max_rounds` is 2000: near the density where random sequential adsorption jams, the last few
+points need many small rounds. With 200, 2 of 64 evaluation scenes of 140 robots (of the
+default config, about 150 fit) failed to spawn; with 1000 or more none did, in the same time.
+A scene that spawned within 200 rounds is unchanged (the loop ends as soon as every point is
+placed, so the random stream up to there is the same).
 """
 
 from __future__ import annotations
@@ -60,7 +66,7 @@ def check_spawnable(config: NavigationConfig) -> None:
 def spawn_points(rng: np.random.Generator, n_points: int, half_extent: float,
                  min_separation: float, clearance: float,
                  disc_obstacles: np.ndarray, box_obstacles: np.ndarray,
-                 max_rounds: int = 200, oversample: int = 4) -> np.ndarray:
+                 max_rounds: int = 2000, oversample: int = 4) -> np.ndarray:
     """`n_points` (n, 2) positions in [-half_extent, half_extent]^2, pairwise >= min_separation.
 
     Each point is at least `clearance` from every obstacle's surface. Raises `ValueError` when

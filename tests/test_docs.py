@@ -7,6 +7,8 @@ import doctest
 import pathlib
 import re
 
+import pytest
+
 import mapf_env
 from mapf_env.config import NavigationConfig
 
@@ -76,33 +78,42 @@ def test_readme_layout_lists_only_existing_modules() -> None:
     assert not missing, missing
 
 
-EXPERIMENT = README.parent / "docs" / "experiment" / "cpu"
+EXPERIMENTS = sorted((README.parent / "docs" / "experiment").iterdir())
+"""The committed experiments, docs/experiment/<budget>: each has its block in the README."""
 
 
-def test_readme_result_tables_are_the_committed_experiment_files() -> None:
-    """The tables under "Results of the `cpu` budget" are generated from docs/experiment/cpu.
+def test_every_budget_in_docs_is_committed() -> None:
+    assert {path.name for path in EXPERIMENTS} >= {"cpu", "large-n"}
 
-    After a rerun: ``python -m mapf_experiment.readme_tables docs/experiment/cpu --from
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS, ids=lambda path: path.name)
+def test_readme_result_tables_are_the_committed_experiment_files(
+        experiment: pathlib.Path) -> None:
+    """The tables under "Results of the `<budget>` budget" come from docs/experiment/<budget>.
+
+    After a rerun: ``python -m mapf_experiment.readme_tables docs/experiment/<budget> --from
     <experiment folder> --write README.md``.
     """
     from mapf_experiment.readme_tables import readme_section, section_in
 
     text = README.read_text()
-    results = text.index("### Results of the `cpu` budget")
-    block = section_in(text, "cpu")
-    assert text.index(block) > results, "the generated block is not in the cpu results section"
-    assert block == readme_section(EXPERIMENT)
+    results = text.index(f"### Results of the `{experiment.name}` budget")
+    block = section_in(text, experiment.name)
+    assert text.index(block) > results, "the generated block is not in its results section"
+    assert block == readme_section(experiment)
 
 
-def test_committed_results_md_holds_the_tables_of_its_summaries() -> None:
-    """docs/experiment/cpu/results.md shows exactly the tables of the summaries beside it."""
+@pytest.mark.parametrize("experiment", EXPERIMENTS, ids=lambda path: path.name)
+def test_committed_results_md_holds_the_tables_of_its_summaries(
+        experiment: pathlib.Path) -> None:
+    """docs/experiment/<budget>/results.md shows exactly the tables of the summaries beside it."""
     import json
 
     from mapf_experiment.report import markdown_table
 
-    results = (EXPERIMENT / "results.md").read_text()
+    results = (experiment / "results.md").read_text()
     for name in ("sweep_summary.json", "return_summary.json"):
-        summaries = json.loads((EXPERIMENT / name).read_text())
+        summaries = json.loads((experiment / name).read_text())
         assert markdown_table(summaries) in results, name
 
 
@@ -123,7 +134,9 @@ def _csv_rows(path: pathlib.Path) -> list[dict]:
                 for row in csv.DictReader(handle)]
 
 
-def test_committed_summaries_are_what_the_current_code_computes_from_the_rows() -> None:
+@pytest.mark.parametrize("experiment", EXPERIMENTS, ids=lambda path: path.name)
+def test_committed_summaries_are_what_the_current_code_computes_from_the_rows(
+        experiment: pathlib.Path) -> None:
     """The committed summaries are what the current `summarize` makes of the committed rows.
 
     So no summary from older code (e.g. intervals leaving a metric's range) stays committed.
@@ -134,8 +147,8 @@ def test_committed_summaries_are_what_the_current_code_computes_from_the_rows() 
     from mapf_experiment.stats import summarize
 
     for kind in ("sweep", "return"):
-        rows = _csv_rows(EXPERIMENT / f"{kind}_rows.csv")
-        expected = json.loads((EXPERIMENT / f"{kind}_summary.json").read_text())
+        rows = _csv_rows(experiment / f"{kind}_rows.csv")
+        expected = json.loads((experiment / f"{kind}_summary.json").read_text())
         computed = summarize(rows, unit="train_seed")
         assert len(computed) == len(expected), kind
         for got, want in zip(computed, expected, strict=True):

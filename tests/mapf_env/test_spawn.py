@@ -51,3 +51,11 @@ def test_env_spawn_with_100_agents_keeps_agents_off_goals() -> None:
     env.reset(seed=0)
     both = np.concatenate([env.positions, env.goals])
     assert _min_distance(both) >= env.config.min_spawn_separation
+
+
+def test_dense_scenes_near_the_jamming_limit_spawn() -> None:
+    """140 robots (about 150 fit): every scene of a 64-episode sweep spawns (200 rounds: 2 fail)."""
+    env = mapf_env.parallel_env(n_agents=140)
+    for i in range(64):
+        env.reset(seed=1_000_000_000 + 140 * 1_000_000 + i)  # mapf_experiment's episode seeds
+        assert env.positions.shape == (140, 2)
