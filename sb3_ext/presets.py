@@ -75,9 +75,10 @@ PRESETS: dict[str, Preset] = {
             "(0.76 in a rerun that differed only in torch's thread count: it learns slowly "
             "and unevenly there) and 0.03 at N=100; with -0.1 it is 1.00 at both (training "
             "episodes at 0.9 from 0.39 M and 0.49 M agent-steps). -0.3 also reaches 1.00 but "
-            "later at N=100 (0.72 M); -0.1 still makes one contact step cost five steps of full progress. "
-            "Value normalization, VecNormalize, per-agent advantages, an entropy bonus of "
-            "0.01 and VMAS-style shared progress do not learn at N=100 with -1."),),
+            "later at N=100 (0.72 M); -0.1 still makes one contact step cost five steps of "
+            "full progress. Value normalization, VecNormalize, per-agent advantages, an "
+            "entropy bonus of 0.01 and VMAS-style shared progress do not learn at N=100 with "
+            "-1."),),
     ),
 }
 """Every preset by name."""
