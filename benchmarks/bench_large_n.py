@@ -47,6 +47,7 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "value-norm": {"value_norm": True},
     "agent-advantages": {"advantage_normalization": "agent"},
     "entropy-0.01": {"ent_coef": 0.01},
+    "shared-progress": {"env_options": {"shared_progress": True}},
     "curriculum": {},
 }
 """Each candidate's PPOConfig changes to the thesis preset."""
