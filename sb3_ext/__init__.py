@@ -6,9 +6,11 @@ Extends SB3 through its documented hooks only: a Tanh-Normal action distribution
 
 What users call is importable from the package itself::
 
-    from sb3_ext import PPOConfig, train, load_actor
+    from sb3_ext import PPOConfig, preset_config, train, load_actor
     train(PPOConfig(algo="ippo", n_agents=20, total_steps=1_500_000), "runs/ippo")
     actor = load_actor("runs/ippo").actor        # an ActorPolicy, for any number of robots
+    # the recipe that learns at large N, on a mixed crowd of 10, 20 and 40 robots
+    train(preset_config("recommended", n_agents=[10, 20, 40], n_envs=6), "runs/mix")
 
 The names are imported on first use (PEP 562), not with the package, so that the light
 modules (`sb3_ext.config`, `sb3_ext.observations`, `sb3_ext.cli`'s argument parser) work
@@ -24,6 +26,9 @@ from typing import Any
 _HOMES = {
     "ALGOS": "sb3_ext.algos",
     "PPOConfig": "sb3_ext.config",
+    "preset_config": "sb3_ext.presets",
+    "PRESETS": "sb3_ext.presets",
+    "TrainingDiagnostics": "sb3_ext.diagnostics",
     "make_vec_env": "sb3_ext.vec_env",
     "MapfVecEnv": "sb3_ext.vec_env",
     "LayoutWrapper": "sb3_ext.observations",
