@@ -407,7 +407,7 @@ def learning_figures(budget: Budget, results: Path, curves: dict[tuple[str, int,
     preset's runs next to the budget preset's at the same N. Runs without a diagnostics.csv
     (trained before it existed) are left out.
     """
-    from mapf_experiment.training_curves import Curve, plot_training_curves
+    from mapf_experiment.training_curves import plot_training_curves
     from sb3_ext.diagnostics import DIAGNOSTICS_FILE
 
     seed = budget.return_seeds[0] if budget.return_seeds else None
@@ -415,32 +415,35 @@ def learning_figures(budget: Budget, results: Path, curves: dict[tuple[str, int,
     for algo in ALGOS:
         thesis_label = return_label(algo, "thesis", budget)
         runs = {(label, n): run / DIAGNOSTICS_FILE for (label, n, s), run in curves.items()
-                if s == seed and label in (algo, thesis_label)
-                and (run / DIAGNOSTICS_FILE).exists()}
-
-        def line(label: str, n: int, thesis: str = thesis_label, runs: dict = runs) -> Curve:
-            dashed = label == thesis and budget.preset != "thesis"
-            return Curve(f"N={n}" + (" (thesis preset)" if dashed else ""), runs[label, n],
-                         dashed=dashed)
-
-        mine = sorted(n for label, n in runs if label == algo)
-        theirs = sorted(n for label, n in runs if label == thesis_label and label != algo)
+                if s == seed and (run / DIAGNOSTICS_FILE).exists()}
+        mine = {n: path for (label, n), path in sorted(runs.items()) if label == algo}
+        theirs = {n: path for (label, n), path in sorted(runs.items())
+                  if label == thesis_label != algo}  # none when the budget's preset is thesis
         if not mine:
             continue
         name = f"learning_{_slug(algo)}.png"
         figures[name] = plot_training_curves(
-            [line(algo, n) for n in mine] + [line(thesis_label, n) for n in theirs],
+            [_curve(n, path, False) for n, path in mine.items()]
+            + [_curve(n, path, True) for n, path in theirs.items()],
             LEARNING_METRICS, results / name,
             title=f"{algo}: training episodes while training at N ({budget.preset} preset)")
         compared = [n for n in theirs if n in mine]
         if compared:
             name = f"diagnosis_{_slug(algo)}.png"
             figures[name] = plot_training_curves(
-                [line(label, n) for n in compared for label in (thesis_label, algo)],
+                [curve for n in compared
+                 for curve in (_curve(n, theirs[n], True), _curve(n, mine[n], False))],
                 DIAGNOSIS_METRICS, results / name, columns=4,
                 title=f"{algo}: what training does, thesis preset (dashed) vs "
                       f"{budget.preset}")
     return figures
+
+
+def _curve(n_agents: int, path: Path, thesis: bool) -> Any:
+    """One line of a learning figure: "N=40", dashed and marked for a thesis-preset run."""
+    from mapf_experiment.training_curves import Curve
+
+    return Curve(f"N={n_agents}" + (" (thesis preset)" if thesis else ""), path, dashed=thesis)
 
 
 def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],

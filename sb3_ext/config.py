@@ -229,8 +229,7 @@ class PPOConfig:
     @property
     def scene_agents(self) -> tuple[int, ...]:
         """Robots of each of the n_envs scenes: scene k has the (k mod len)-th agent count."""
-        counts = self.agent_counts
-        return tuple(counts[k % len(counts)] for k in range(self.n_envs))
+        return scene_sizes(self.agent_counts, self.n_envs)
 
     @property
     def navigation(self) -> NavigationConfig:
@@ -278,6 +277,15 @@ class PPOConfig:
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
             out.append((f.name, default, f.metadata["doc"], f.metadata["source"]))
         return out
+
+
+def scene_sizes(agent_counts: Sequence[int], n_envs: int) -> tuple[int, ...]:
+    """Robots of each of `n_envs` scenes: scene k gets ``agent_counts[k % len(agent_counts)]``.
+
+    The one round-robin rule of a mixed crowd (`PPOConfig.scene_agents`,
+    `sb3_ext.vec_env.make_vec_env`).
+    """
+    return tuple(agent_counts[k % len(agent_counts)] for k in range(n_envs))
 
 
 def check_agent_mix(value: Any) -> int | tuple[int, ...]:

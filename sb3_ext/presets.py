@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from mapf_env.config import NavigationConfig
 from sb3_ext.config import PPOConfig
 
 
@@ -114,8 +115,9 @@ def preset_deviations(config: PPOConfig) -> dict[str, tuple[Any, Any]]:
     recipe = preset_config(config.preset)
     ours, theirs = config.to_dict(), recipe.to_dict()
     differences: dict[str, tuple[Any, Any]] = {}
+    env_defaults = NavigationConfig().describe()
     for name in sorted(set(ours["env_options"]) | set(theirs["env_options"])):
-        default = _env_default(name)
+        default = env_defaults.get(name, {}).get("value")  # render_mode: no default, None
         mine = ours["env_options"].get(name, default)
         wanted = theirs["env_options"].get(name, default)
         if mine != wanted:
@@ -131,9 +133,3 @@ SCALE_FIELDS: frozenset[str] = frozenset({
     "n_envs", "num_cpus", "seed", "checkpoint_every", "device", "preset"})
 """`PPOConfig` fields that say what is trained and at what scale, not how: every other field
 (and every env option) is part of the recipe that `preset_deviations` compares."""
-
-
-def _env_default(name: str) -> Any:
-    from mapf_env.config import NavigationConfig
-
-    return NavigationConfig().describe().get(name, {}).get("value")

@@ -8,6 +8,7 @@ What a run folder holds::
                                         # package versions, observation layout, encoder hash,
                                         # source provenance (mapf_env.provenance)
     out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
+    out_dir/diagnostics.csv             # one row per PPO rollout (sb3_ext.diagnostics)
     out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
     out_dir/model.zip                   # the final model (with value_norm its policy.pth
                                         # also holds the ValueNorm statistics)

@@ -78,7 +78,7 @@ from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
 import mapf_env
 from sb3_ext.algos import check_algo
-from sb3_ext.config import check_agent_mix
+from sb3_ext.config import check_agent_mix, scene_sizes
 from sb3_ext.map_to_latent import MapEncoderLike
 from sb3_ext.observations import LayoutWrapper
 
@@ -260,7 +260,7 @@ def make_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
     first = prototypes[counts[0]]
     # one pickle per count (env, layout, encoder), one copy of it per scene
     pickles = {count: cloudpickle.dumps(prototype) for count, prototype in prototypes.items()}
-    sizes = [counts[k % len(counts)] for k in range(n_envs)]
+    sizes = scene_sizes(counts, n_envs)
     scene_fns = [_Copy(pickles[size]) for size in sizes]
     if min(num_cpus, n_envs) <= 1:
         scenes = ConcatVecEnv(scene_fns, first.observation_space, first.action_space)
