@@ -408,7 +408,7 @@ def learning_figures(budget: Budget, results: Path, curves: dict[tuple[str, int,
     (trained before it existed) are left out.
     """
     from mapf_experiment.training_curves import plot_training_curves
-    from sb3_ext.diagnostics import DIAGNOSTICS_FILE
+    from sb3_ext.diagnostics_file import DIAGNOSTICS_FILE
 
     seed = budget.return_seeds[0] if budget.return_seeds else None
     figures: dict[str, Path] = {}

@@ -7,12 +7,11 @@ N = 20 vs 40). The rows come from `sb3_ext.diagnostics` (one per PPO rollout); a
 which no episode ended has no ``mapf/`` values and leaves a gap. Like `mapf_experiment.figures`
 it draws on a bare matplotlib ``Figure`` (Agg) and writes the PNG atomically.
 
-This module reads the CSV itself (no SB3 or torch needed to plot).
+It reads the CSV through `sb3_ext.diagnostics_file` (no SB3 or torch needed to plot).
 """
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 import os
@@ -21,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mapf_env.files import write_atomic
+from sb3_ext.diagnostics_file import read_diagnostics
 
 DPI = 120
 PANEL_SIZE = (4.6, 3.4)  # inches per panel
@@ -56,25 +56,11 @@ class Curve:
 def read_curve(path: str | os.PathLike, metric: str) -> tuple[list[float], list[float]]:
     """(agent-steps, values) of `metric` in a diagnostics CSV; rows without it are skipped.
 
-    ValueError names the file if it has no ``timesteps`` column or a cell is not a number.
+    ValueError (`sb3_ext.diagnostics_file.read_diagnostics`) names the file and the cell if
+    one is not a number or a row has no ``timesteps``.
     """
-    steps: list[float] = []
-    values: list[float] = []
-    with open(path, newline="", encoding="utf-8") as handle:
-        reader = csv.DictReader(handle)
-        if "timesteps" not in (reader.fieldnames or ()):
-            raise ValueError(f"{path} is not a diagnostics CSV (no 'timesteps' column)")
-        for line, row in enumerate(reader, start=2):
-            cell = row.get(metric) or ""
-            if not cell:
-                continue
-            try:
-                steps.append(float(row["timesteps"]))
-                values.append(float(cell))
-            except ValueError as error:
-                raise ValueError(f"{path}: line {line}: not a number in 'timesteps' or "
-                                 f"{metric!r}") from error
-    return steps, values
+    rows = [row for row in read_diagnostics(path) if metric in row]
+    return [row["timesteps"] for row in rows], [row[metric] for row in rows]
 
 
 def smooth(values: Sequence[float], window: int) -> list[float]:

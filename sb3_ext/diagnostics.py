@@ -34,9 +34,6 @@ that the resume trains again). Columns are the union of the rows' keys; a value 
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 from pathlib import Path
 from typing import Any
 
@@ -44,10 +41,10 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from mapf_env.files import write_atomic
+from sb3_ext.diagnostics_file import DIAGNOSTICS_FILE, read_diagnostics, write_diagnostics
 
-DIAGNOSTICS_FILE = "diagnostics.csv"
-"""The CSV in a run folder, one row per rollout."""
+__all__ = ["DIAGNOSTICS_FILE", "LOG_STD_SAMPLE", "TrainingDiagnostics", "policy_log_std",
+           "read_diagnostics", "rollout_statistics", "write_diagnostics"]
 
 LOG_STD_SAMPLE = 4096
 """At most this many of a rollout's observations (evenly strided) give ``diag/log_std``."""
@@ -136,37 +133,3 @@ class TrainingDiagnostics(BaseCallback):
         self.rows.append({**self._pending, **update})
         self._pending = None
         write_diagnostics(self.csv_path, self.rows)
-
-
-def write_diagnostics(path: str | Path, rows: list[dict[str, float]]) -> Path:
-    """Write `rows` as a CSV atomically: ``timesteps`` first, then the other keys sorted."""
-    keys = sorted({key for row in rows for key in row} - {"timesteps"})
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=["timesteps", *keys], restval="",
-                            lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return write_atomic(Path(path), text.getvalue().encode("utf-8"))
-
-
-def read_diagnostics(path: str | Path) -> list[dict[str, float]]:
-    """The rows of a diagnostics CSV as floats (empty cells left out).
-
-    ValueError names the file and the cell if one is not a number (not a file this wrote).
-    """
-    rows: list[dict[str, float]] = []
-    with open(path, newline="", encoding="utf-8") as handle:
-        for line, row in enumerate(csv.DictReader(handle), start=2):
-            parsed: dict[str, Any] = {}
-            for key, cell in row.items():
-                if cell in ("", None):
-                    continue
-                try:
-                    parsed[key] = float(cell)
-                except (TypeError, ValueError) as error:
-                    raise ValueError(f"{path}: line {line}, column {key!r}: {cell!r} is not "
-                                     "a number") from error
-            if not math.isfinite(parsed.get("timesteps", math.nan)):
-                raise ValueError(f"{path}: line {line} has no timesteps")
-            rows.append(parsed)
-    return rows
