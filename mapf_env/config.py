@@ -132,6 +132,14 @@ class NavigationConfig:
     render_resolution: int = _option(512, "Side in pixels of the frames render() returns.",
                                      "ours", low=64)
 
+    # --- API ---------------------------------------------------------------------------
+    reset_infos: bool = _option(
+        True, "reset() returns every step info key with a neutral value, so the info keys "
+        "are the same from reset on (TorchRL builds its info spec from the reset infos). "
+        "False: empty reset infos, as SuperSuit's vector env needs: it merges each auto-reset's "
+        "infos into the episode's last step infos, so full reset infos would overwrite "
+        "that step's TimeLimit.truncated and metrics (sb3_ext.vec_env sets False).", "ours")
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)

@@ -4,7 +4,9 @@
 policy: the observation is the robots' observations concatenated (N * obs_dim), the action is
 their forces concatenated (N * 2), the reward is the sum of the robots' rewards. With
 ``n_agents=1`` this is the classic single-robot navigation task. Termination, truncation and
-the episode metrics are those of the underlying ParallelEnv (``info["metrics"]`` at the end).
+the episode metrics are those of the underlying ParallelEnv: the info holds its team entries
+``metric_<name>`` and ``episode_over`` (0.0 and False until the episode ends;
+`mapf_env.metrics.episode_metrics` reads them) and ``"TimeLimit.truncated"``, from reset on.
 """
 
 from __future__ import annotations
@@ -14,7 +16,10 @@ from typing import Any
 import gymnasium
 import numpy as np
 
+from mapf_env.metrics import EPISODE_OVER, INFO_KEYS
 from mapf_env.navigation import NavigationEnv
+
+_TEAM_KEYS = (EPISODE_OVER, *INFO_KEYS.values(), "TimeLimit.truncated")
 
 
 class NavigationGymEnv(gymnasium.Env):
@@ -36,8 +41,8 @@ class NavigationGymEnv(gymnasium.Env):
               ) -> tuple[np.ndarray, dict]:
         """Reset the underlying env; ``seed`` seeds it."""
         super().reset(seed=seed)
-        observations, _ = self.parallel.reset(seed=seed, options=options)
-        return self._joint(observations), {}
+        observations, infos = self.parallel.reset(seed=seed, options=options)
+        return self._joint(observations), self._team_info(infos)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Split the joint action into per-robot forces and step all robots."""
@@ -48,14 +53,18 @@ class NavigationGymEnv(gymnasium.Env):
         agents = self.parallel.possible_agents
         actions = dict(zip(agents, action.reshape(len(agents), 2), strict=True))
         observations, rewards, terminations, truncations, infos = self.parallel.step(actions)
-        first = infos[agents[0]]
-        info = {key: first[key] for key in ("metrics", "TimeLimit.truncated") if key in first}
         return (self._joint(observations), float(sum(rewards.values())),
-                bool(terminations[agents[0]]), bool(truncations[agents[0]]), info)
+                bool(terminations[agents[0]]), bool(truncations[agents[0]]),
+                self._team_info(infos))
 
     def render(self) -> np.ndarray | None:
         """The ParallelEnv's frame."""
         return self.parallel.render()
+
+    def _team_info(self, infos: dict[str, dict]) -> dict:
+        """The joint agent's info: the team metric entries and the truncation flag."""
+        first = infos[self.parallel.possible_agents[0]]
+        return {key: first[key] for key in _TEAM_KEYS}
 
     def _joint(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([observations[a] for a in self.parallel.possible_agents])

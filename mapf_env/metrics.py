@@ -19,9 +19,20 @@ the mean length of a contact in steps.
 
 A robot's cost is the step (1-based) at which it last arrived on its goal if it is on its goal
 when the episode ends, and the episode length otherwise (it did not finish).
+
+**In the infos.** Every agent's info holds the same keys from ``reset`` to the last step (so
+that TorchRL, which builds its info spec from the reset infos, and RLlib see them): the team
+metrics as ``"metric_<name>"`` (`INFO_KEYS`) and the agent's own as ``"agent_<name>"``
+(`AGENT_INFO_KEYS`), all floats, and the flag ``"episode_over"``. Until the step that ends
+the episode the flag is False and every metric entry 0.0 (`PENDING`; not NaN, which would make
+equal infos compare unequal in Gymnasium's and PettingZoo's determinism checks).
+`episode_metrics` and `own_metrics` read them back as plain dicts (None before the end).
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +49,43 @@ TERM_METRICS: tuple[str, ...] = tuple(f"return_{term}" for term in REWARD_TERMS)
 DIAGNOSTIC_METRICS: tuple[str, ...] = (*TERM_METRICS, "contacts_per_agent")
 """The summary's entries beyond `METRICS`, for a training diagnosis (which reward term drives
 the return, how long contacts last; `sb3_ext.diagnostics`)."""
+
+
+SUMMARY_METRICS: tuple[str, ...] = (*METRICS, "episode_length", *DIAGNOSTIC_METRICS)
+"""Every entry of `EpisodeTracker.summary`, in its order."""
+
+AGENT_METRICS: tuple[str, ...] = ("return", "reached_goal", "cost", "collision_steps")
+"""Every entry of `EpisodeTracker.agent_summaries` (a robot's own statistics)."""
+
+INFO_KEYS: dict[str, str] = {name: f"metric_{name}" for name in SUMMARY_METRICS}
+"""Team metric name → its key in every agent's info."""
+
+AGENT_INFO_KEYS: dict[str, str] = {name: f"agent_{name}" for name in AGENT_METRICS}
+"""Own metric name → its key in the agent's info."""
+
+EPISODE_OVER = "episode_over"
+"""The info flag that says the metric entries hold the episode's values (its last step)."""
+
+PENDING: dict[str, Any] = {EPISODE_OVER: False,
+                           **dict.fromkeys([*INFO_KEYS.values(), *AGENT_INFO_KEYS.values()], 0.0)}
+"""The metric entries of an info before the episode's last step: not over, every metric 0."""
+
+
+def episode_metrics(info: Mapping[str, Any]) -> dict[str, float] | None:
+    """The team metrics in one agent's info (`INFO_KEYS`) at an episode's end; None before.
+
+    The same for every agent of the scene; ``{"episode_success": 1.0, "makespan": 57.0, ...}``.
+    """
+    if not info.get(EPISODE_OVER, False):
+        return None
+    return {name: info[key] for name, key in INFO_KEYS.items()}
+
+
+def own_metrics(info: Mapping[str, Any]) -> dict[str, float] | None:
+    """The agent's own metrics in its info (`AGENT_INFO_KEYS`) at an episode's end; None before."""
+    if not info.get(EPISODE_OVER, False):
+        return None
+    return {name: info[key] for name, key in AGENT_INFO_KEYS.items()}
 
 
 class EpisodeTracker:
@@ -97,10 +145,20 @@ class EpisodeTracker:
         }
 
     def agent_summaries(self) -> list[dict[str, float]]:
-        """Per-robot statistics: own return, whether it reached its goal, cost, collisions."""
-        costs = self.costs().tolist()
-        return [
-            {"return": r, "reached_goal": bool(g), "cost": float(c), "collision_steps": int(k)}
-            for r, g, c, k in zip(self.returns.tolist(), self.reached.tolist(), costs,
-                                  self.collision_steps.tolist(), strict=True)
-        ]
+        """Per-robot statistics (`AGENT_METRICS`), as floats.
+
+        Own return, whether it reached its goal (1.0 or 0.0), cost, steps in collision.
+        """
+        columns = (self.returns, self.reached, self.costs(), self.collision_steps)
+        rows = np.stack(columns, axis=1).astype(np.float64).tolist()
+        return [dict(zip(AGENT_METRICS, row, strict=True)) for row in rows]
+
+    def info_entries(self) -> list[dict[str, float]]:
+        """Per robot, the metric entries of its info at the episode's end.
+
+        ``episode_over`` True, `INFO_KEYS` with the team summary, `AGENT_INFO_KEYS` with its own.
+        """
+        team = {EPISODE_OVER: True,
+                **{INFO_KEYS[name]: value for name, value in self.summary().items()}}
+        return [{**team, **{AGENT_INFO_KEYS[name]: value for name, value in own.items()}}
+                for own in self.agent_summaries()]

@@ -12,13 +12,19 @@ from pettingzoo import ParallelEnv
 from mapf_env.config import NavigationConfig
 from mapf_env.global_map import GlobalMapRenderer
 from mapf_env.lidar import cast_lidar, ray_directions
-from mapf_env.metrics import EpisodeTracker
+from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
 from mapf_env.spawn import check_spawnable, clear_of_obstacles, spawn_points
 from mapf_env.world import PhysicsWorld
 
 AgentID = str
+
+
+_INFO_TEMPLATE: dict[str, Any] = {
+    "reward_progress": 0.0, "reward_collision": 0.0, "reward_goal": 0.0, "reward_team": 0.0,
+    "on_goal": False, "in_collision": False, "TimeLimit.truncated": False, **PENDING}
+"""An agent's info before its step values are set: every key, neutral values."""
 
 
 class NavigationEnv(ParallelEnv):
@@ -77,16 +83,27 @@ class NavigationEnv(ParallelEnv):
     sum of every robot's, as VMAS shares it) ``+ collision_reward`` per step
     with another robot's surface closer than ``collision_margin`` ``+ goal_reward`` once, at the
     first arrival within ``goal_radius`` ``+ team_reward`` to everyone when all robots are on
-    their goals at once. Each term is in ``infos[agent]`` as ``reward_progress``,
-    ``reward_collision``, ``reward_goal``, ``reward_team``, with the flags ``on_goal`` and
-    ``in_collision``.
+    their goals at once.
+
+    ## Infos
+    Every agent's info holds the same keys from ``reset`` to the last step (TorchRL builds
+    its info spec from the reset infos; option ``reset_infos=False`` gives empty reset infos,
+    which SuperSuit's vector env needs, see `NavigationConfig`):
+    - the step's reward terms ``reward_progress``, ``reward_collision``, ``reward_goal``,
+      ``reward_team`` (0 at reset), the flags ``on_goal`` and ``in_collision``, and
+      ``"TimeLimit.truncated"`` (see below);
+    - the episode metrics of ``mapf_env.metrics``: the team's as ``metric_<name>`` (the same
+      for all agents) and the agent's own as ``agent_<name>``, with the flag
+      ``episode_over``. Until the step that ends the episode they are 0.0 and False; there
+      they hold the episode's values and True. ``mapf_env.metrics.episode_metrics(info)`` and
+      ``own_metrics(info)`` read them back as dicts (None before the end).
 
     ## Episode end
     - All robots on their goals at the same step: ``terminations`` all True.
     - ``max_cycles`` steps (default 128): ``truncations`` all True and every agent's info has
-      ``"TimeLimit.truncated": True`` (so SB3 bootstraps through SuperSuit).
-    After the last step ``agents`` is empty and every agent's info holds ``"metrics"`` (the
-    team metrics of ``mapf_env.metrics``, the same for all) and ``"agent_metrics"`` (its own).
+      ``"TimeLimit.truncated": True`` (False at every other step, so SB3 bootstraps through
+      SuperSuit only at the step limit).
+    After the last step ``agents`` is empty.
 
     ## Arguments
     ``render_mode``: None or ``"rgb_array"`` (``render()`` returns a ``render_resolution``
@@ -104,7 +121,9 @@ class NavigationEnv(ParallelEnv):
     soft contacts; our own goal radius (0.05) and physical constants from VMAS.
 
     ## Version history
-    v0: first release.
+    v0: first release. 2026-12: the info keys are constant from ``reset`` on; the episode
+    metrics moved from the end-of-episode dicts ``"metrics"`` / ``"agent_metrics"`` to the
+    flat ``metric_<name>`` / ``agent_<name>`` entries (dynamics and rewards unchanged).
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
@@ -189,7 +208,9 @@ class NavigationEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self._sense()
         self._map: np.ndarray | None = None
-        return self._observation_dict(), {agent: {} for agent in self.agents}
+        infos = self._infos(None, False, episode_over=False) if cfg.reset_infos else \
+            {agent: {} for agent in self.agents}
+        return self._observation_dict(), infos
 
     def step(self, actions: dict[AgentID, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Advance the simulation by one step of ``dt`` seconds."""
@@ -289,24 +310,32 @@ class NavigationEnv(ParallelEnv):
         observations = np.concatenate(parts, axis=1, dtype=np.float32)
         return dict(zip(self.possible_agents, observations, strict=True))
 
-    def _infos(self, terms: RewardTerms, truncated: bool, episode_over: bool
+    def _infos(self, terms: RewardTerms | None, truncated: bool, episode_over: bool
                ) -> dict[AgentID, dict]:
-        rows = zip(self.possible_agents, terms.progress.tolist(), terms.collision.tolist(),
-                   terms.goal.tolist(), terms.team.tolist(), self._on_goal.tolist(),
+        """Every agent's info: the same keys at every step, reset included (class docstring).
+
+        `terms` None (at reset) gives zero reward terms. Each info is a copy of `_INFO_TEMPLATE`
+        with the step's values set (a C-level dict copy: cheaper than building 25 keys).
+        """
+        n = self.config.n_agents
+        columns = [np.zeros(n)] * 4 if terms is None else \
+            [terms.progress, terms.collision, terms.goal, terms.team]
+        rows = zip(*(column.tolist() for column in columns), self._on_goal.tolist(),
                    self._in_collision.tolist(), strict=True)
-        infos = {
-            agent: {"reward_progress": p, "reward_collision": c, "reward_goal": g,
-                    "reward_team": t, "on_goal": on, "in_collision": hit}
-            for agent, p, c, g, t, on, hit in rows
-        }
+        infos = {}
+        for agent, (progress, collision, goal, team, on_goal, hit) in zip(
+                self.possible_agents, rows, strict=True):
+            info = _INFO_TEMPLATE.copy()
+            info["reward_progress"], info["reward_collision"] = progress, collision
+            info["reward_goal"], info["reward_team"] = goal, team
+            info["on_goal"], info["in_collision"] = on_goal, hit
+            infos[agent] = info
         if truncated:
             for info in infos.values():
                 info["TimeLimit.truncated"] = True
         if episode_over:
-            metrics = self._tracker.summary()
-            for info, own in zip(infos.values(), self._tracker.agent_summaries(), strict=True):
-                info["metrics"] = dict(metrics)
-                info["agent_metrics"] = own
+            for info, entries in zip(infos.values(), self._tracker.info_entries(), strict=True):
+                info.update(entries)
         return infos
 
     def _actions_to_forces(self, actions: dict[AgentID, Any]) -> np.ndarray:

@@ -10,6 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from mapf_env.metrics import episode_metrics
 from mapf_env.navigation import NavigationEnv
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
@@ -37,4 +38,4 @@ def run_episode(env: NavigationEnv, policy: BatchPolicy, seed: int,
         if frames is not None:
             frames.append(env.render())
         if terminations[agents[0]] or truncations[agents[0]]:
-            return infos[agents[0]]["metrics"]
+            return episode_metrics(infos[agents[0]])

@@ -5,8 +5,8 @@ row per episode::
 
     {"controller": name, "n_agents": N, "episode": i, "seed": s, **metrics, **extra}
 
-with the env's own end-of-episode team metrics (``infos[agent]["metrics"]``, see
-``mapf_env.metrics``).
+with the env's own end-of-episode team metrics (``metric_<name>`` in every agent's info, read
+by ``mapf_env.metrics.episode_metrics``).
 
 **Seeds.** Episode i with N agents is ``reset(seed=episode_seed(seed, N, i))`` =
 ``seed + N·1_000_000 + i``, so every (N, i) has its own scene and the same seed gives the same
@@ -53,7 +53,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import mapf_env
-from mapf_env.metrics import EpisodeTracker
+from mapf_env.metrics import SUMMARY_METRICS, episode_metrics
 from mapf_env.navigation import NavigationEnv
 from mapf_env.video import write_video
 from mapf_experiment.controllers import Controller
@@ -65,7 +65,7 @@ EVAL_SEED = 1_000_000_000
 SEED_STRIDE = 1_000_000  # seeds per number of agents: episodes must stay below it
 AGENT_COUNTS = (20, 40, 60, 80, 100)
 ROW_KEYS = ("controller", "n_agents", "episode", "seed")
-METRIC_KEYS = tuple(EpisodeTracker(1).summary())
+METRIC_KEYS = SUMMARY_METRICS
 
 
 def episode_seed(seed: int, n_agents: int, episode: int) -> int:
@@ -284,7 +284,7 @@ class _Scene:
         if self.frames is not None:
             self.frames.append(self.env.render())
         if terminations[agents[0]] or truncations[agents[0]]:
-            self.metrics = dict(infos[agents[0]]["metrics"])
+            self.metrics = episode_metrics(infos[agents[0]])
             self.observations = None
         else:
             self.observations = _stack(self.env, observations)

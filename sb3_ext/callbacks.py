@@ -3,11 +3,12 @@
 SB3 only sees one agent per sub-env, so its own ``rollout/ep_rew_mean`` is a per-agent return.
 The task's team metrics (`mapf_env.metrics`: episode success, agent success, collisions per
 agent, makespan, sum of costs, return per agent; and `DIAGNOSTIC_METRICS`: the return split into
-its reward terms, contacts per agent) arrive in ``info["metrics"]`` at a scene's last step,
-in the info of **every** one of its N agents. This callback counts each scene's episode once
-(the first of its sub-envs that carries the metrics) and records the means over the episodes
-that ended during the rollout as ``mapf/<name>``, plus ``mapf/episodes`` (how many ended), once
-per rollout; SB3 writes them at its next log dump.
+its reward terms, contacts per agent) arrive in the info of **every** one of a scene's N
+agents at its last step (``metric_<name>``, read by `mapf_env.metrics.episode_metrics`).
+This callback counts each scene's episode once (the first of its sub-envs that carries
+them) and records the means over the episodes that ended during the rollout as
+``mapf/<name>``, plus ``mapf/episodes`` (how many ended), once per rollout; SB3 writes them
+at its next log dump.
 
 In a mixed crowd (scenes of different N, `sb3_ext.vec_env`) sub-envs map to scenes through the
 vec env's ``scene_of_env``, and each count N also gets its own means as ``mapf/n<N>/<name>``
@@ -23,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from mapf_env.metrics import DIAGNOSTIC_METRICS, METRICS
+from mapf_env.metrics import DIAGNOSTIC_METRICS, METRICS, episode_metrics
 
 
 class MapfMetricsCallback(BaseCallback):
@@ -74,7 +75,7 @@ class MapfMetricsCallback(BaseCallback):
     def _on_step(self) -> bool:
         seen: set[int] = set()
         for index, info in enumerate(self.locals["infos"]):
-            metrics = info.get("metrics")
+            metrics = episode_metrics(info)
             scene = int(self._scene_of_env[index])
             if metrics is None or scene in seen:
                 continue

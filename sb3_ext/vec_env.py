@@ -43,7 +43,11 @@ What SuperSuit 3.11 does, read from its source and checked by ``tests/sb3_ext``:
   plus ``info["terminal_observation"]``. ``mapf_env`` puts the first in every agent's info at
   the step limit (never at termination) and ``MarkovVectorEnv`` adds the second (this
   layout's observation) to every agent's info at the end of the episode, so nothing needs
-  fixing there; the last step's infos also keep ``"metrics"`` and ``"agent_metrics"``.
+  fixing there; the last step's infos also keep the episode metrics (``metric_<name>``,
+  ``agent_<name>``). That needs empty reset infos (env option ``reset_infos=False``, which
+  `make_vec_env` sets): ``MarkovVectorEnv`` merges the auto-reset's infos over the last
+  step's, and mapf_env's full reset infos (the same keys, neutral values) would overwrite
+  ``TimeLimit.truncated`` and the metrics.
 
 **WM-MAPPO encodes all scenes at once.** In-process (``num_cpus`` 0 or 1, ``batch_maps``),
 every scene's `LayoutWrapper` defers h (``defer_h``) and `MapfVecEnv` encodes the queued maps
@@ -252,6 +256,10 @@ def make_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
     options = dict(env_options or {})
     if "n_agents" in options:
         raise ValueError("give n_agents as make_vec_env's argument, not in env_options")
+    if options.get("reset_infos", False):
+        raise ValueError("env option reset_infos must be False in a SuperSuit vec env (its "
+                         "auto-reset merges reset infos over the last step's); leave it out")
+    options["reset_infos"] = False
     critic_agents = max(counts) if algo == "mappo" else None
     layouts = {count: LayoutWrapper(mapf_env.parallel_env(n_agents=count, **options), algo,
                                     encoder, critic_agents) for count in counts}

@@ -31,7 +31,8 @@ def test_joint_view_matches_parallel_env() -> None:
         assert np.array_equal(obs, np.concatenate(list(pobs.values())))
         assert reward == pytest.approx(sum(prew.values()))
     assert truncated and not terminated and info["TimeLimit.truncated"]
-    assert "episode_success" in info["metrics"]
+    assert info["episode_over"] and info["metric_episode_length"] == 4.0
+    assert set(info) == set(joint.reset(seed=2)[1])  # the same keys from reset on
     with pytest.raises(ValueError, match="shape"):
         joint.reset(seed=0)
         joint.step(np.zeros(5))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapf_env.metrics import EpisodeTracker
+from mapf_env.metrics import EpisodeTracker, episode_metrics
 
 F, T = False, True
 
@@ -62,7 +62,7 @@ def _scripted_episode(agents, goals, max_cycles: int) -> dict[str, float]:
         *_, terminations, truncations, infos = env.step(
             {agent: np.zeros(2) for agent in env.possible_agents})
         if terminations["agent_0"] or truncations["agent_0"]:
-            return infos["agent_0"]["metrics"]
+            return episode_metrics(infos["agent_0"])
 
 
 def test_env_episode_everyone_starting_on_goal_ends_at_step_1() -> None:
@@ -121,7 +121,7 @@ def test_env_episode_metrics_split_the_return_into_its_terms() -> None:
         for info in infos.values():
             for term in sums:
                 sums[term] += info[f"reward_{term}"]
-    metrics = next(iter(infos.values()))["metrics"]
+    metrics = episode_metrics(next(iter(infos.values())))
     for term, total in sums.items():
         assert metrics[f"return_{term}"] == pytest.approx(total / 100)
     assert metrics["return_collision"] < 0  # 100 random robots in 40 steps do touch

@@ -19,6 +19,7 @@ from pettingzoo.test import (
 
 import mapf_env
 from mapf_env import navigation_v0
+from mapf_env.metrics import episode_metrics, own_metrics
 
 
 def test_parallel_api() -> None:
@@ -89,7 +90,48 @@ def test_agents_stay_until_the_end_and_truncate_with_flag() -> None:
     assert env.agents == []
     assert all(truncs.values()) and not any(terms.values())
     assert all(info["TimeLimit.truncated"] for info in infos.values())
-    assert all("metrics" in info and "agent_metrics" in info for info in infos.values())
+    assert all(episode_metrics(info) is not None and own_metrics(info) is not None
+               for info in infos.values())
+
+
+@pytest.mark.parametrize("max_cycles", [1, 6])
+def test_info_keys_are_the_same_from_reset_to_the_last_step(max_cycles: int) -> None:
+    """TorchRL builds its info spec from the reset infos: no key may appear or vanish later."""
+    env = mapf_env.parallel_env(n_agents=3, max_cycles=max_cycles)
+    _, infos = env.reset(seed=0)
+    keys = set(infos["agent_0"])
+    assert {"reward_progress", "in_collision", "TimeLimit.truncated", "episode_over",
+            "metric_episode_success", "metric_return_collision", "agent_return"} <= keys
+    assert not infos["agent_0"]["episode_over"] and episode_metrics(infos["agent_0"]) is None
+    steps = 0
+    while env.agents:
+        _, _, _, _, infos = env.step({a: np.ones(2) for a in env.agents})
+        steps += 1
+        assert all(set(info) == keys for info in infos.values())
+        assert all(info["episode_over"] == (not env.agents) for info in infos.values())
+        assert all(np.isscalar(value) for value in infos["agent_1"].values())
+    assert steps == max_cycles
+    assert episode_metrics(infos["agent_2"])["episode_length"] == max_cycles
+
+
+def test_reset_infos_false_gives_empty_reset_infos_and_the_same_steps() -> None:
+    full, empty = (mapf_env.parallel_env(n_agents=2, max_cycles=3, reset_infos=flag)
+                   for flag in (True, False))
+    assert empty.reset(seed=5)[1] == {"agent_0": {}, "agent_1": {}}
+    full.reset(seed=5)
+    actions = {"agent_0": np.ones(2), "agent_1": -np.ones(2)}
+    assert full.step(actions)[4] == empty.step(actions)[4]
+
+
+def test_end_of_episode_metrics_are_the_trackers() -> None:
+    env = mapf_env.parallel_env(n_agents=5, max_cycles=9)
+    env.reset(seed=4)
+    rng = np.random.default_rng(1)
+    while env.agents:
+        infos = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})[4]
+    tracker = env.unwrapped._tracker
+    assert episode_metrics(infos["agent_3"]) == tracker.summary()
+    assert [own_metrics(infos[a]) for a in env.possible_agents] == tracker.agent_summaries()
 
 
 def test_env_pickles_before_and_after_reset() -> None:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import mapf_env
+from mapf_env.metrics import episode_metrics
 
 
 def _scene(agents, goals, **options):
@@ -67,8 +68,8 @@ def test_team_reward_and_termination_when_all_arrive() -> None:
     assert all(terms.values()) and not any(truncs.values())
     for agent in env.possible_agents:
         assert infos[agent]["reward_team"] == 10.0
-        assert "TimeLimit.truncated" not in infos[agent]
-        assert infos[agent]["metrics"]["episode_success"] == 1.0
+        assert infos[agent]["TimeLimit.truncated"] is False
+        assert episode_metrics(infos[agent])["episode_success"] == 1.0
     assert env.agents == []
 
 

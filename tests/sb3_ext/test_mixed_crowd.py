@@ -16,7 +16,7 @@ import pytest
 from stable_baselines3 import PPO
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from mapf_env.metrics import METRICS
+from mapf_env.metrics import METRICS, episode_metrics
 from sb3_ext import cli
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
@@ -198,15 +198,15 @@ def test_termination_and_truncation_reach_the_right_sub_envs() -> None:
     dones = np.array([step[2] for step in steps])
     assert dones.tolist() == [[True] + [False] * 4] + [[False] * 5] * 3 + [[False] + [True] * 4]
     terminated, truncated = steps[0][3], steps[4][3]
-    assert "TimeLimit.truncated" not in terminated[0]
-    assert terminated[0]["metrics"]["episode_success"] == 1.0
+    assert terminated[0]["TimeLimit.truncated"] is False
+    assert episode_metrics(terminated[0])["episode_success"] == 1.0
     assert terminated[0]["terminal_observation"].shape == (D + 4 * D,)
     assert not any("terminal_observation" in info for info in terminated[1:])
-    assert not any("TimeLimit.truncated" in info or "terminal_observation" in info
+    assert not any(info["TimeLimit.truncated"] or "terminal_observation" in info
                    for info in truncated[:1])
     for i in range(1, 5):
         assert truncated[i]["TimeLimit.truncated"] is True
-        assert truncated[i]["metrics"] == truncated[1]["metrics"]  # one team summary
+        assert episode_metrics(truncated[i]) == episode_metrics(truncated[1])  # one summary
         # the terminal observation is that agent's own row of the truncated scene
         own = truncated[i]["terminal_observation"]
         block = own[D:].reshape(4, D)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 
+from mapf_env.metrics import episode_metrics, own_metrics
 from sb3_ext.algos import ALGOS
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_vec_env
@@ -34,7 +35,7 @@ def test_truncation_reaches_sb3_with_terminal_observation_and_metrics() -> None:
     for t in range(4):
         _, _, dones, infos = venv.step(actions[t])
         assert not dones.any()
-        assert not any("TimeLimit.truncated" in i or "metrics" in i for i in infos)
+        assert not any(i["TimeLimit.truncated"] or i["episode_over"] for i in infos)
     observations, _, dones, infos = venv.step(actions[4])
     assert dones.all()
     for i, info in enumerate(infos):
@@ -42,9 +43,17 @@ def test_truncation_reaches_sb3_with_terminal_observation_and_metrics() -> None:
         terminal = info["terminal_observation"]
         assert terminal.shape == (D + 3 * D,) and venv.observation_space.contains(terminal)
         assert not np.array_equal(terminal, observations[i])  # observations are the reset's
-        assert info["metrics"] == infos[3 * (i // 3)]["metrics"]  # one team summary per scene
-        assert "agent_metrics" in info
+        # one team summary per scene
+        assert episode_metrics(info) == episode_metrics(infos[3 * (i // 3)]) is not None
+        assert own_metrics(info) is not None
     venv.close()
+
+
+def test_full_reset_infos_are_refused_in_a_supersuit_vec_env() -> None:
+    # SuperSuit merges an auto-reset's infos over the last step's: full ones would erase
+    # TimeLimit.truncated and the metrics
+    with pytest.raises(ValueError, match="reset_infos must be False"):
+        make_vec_env("ippo", 2, 1, env_options={"reset_infos": True})
 
 
 def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
@@ -60,10 +69,10 @@ def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
     assert dones.tolist() == [[True, True]] + [[False, False]] * 4 + [[True, True]] * 1 + \
         [[False, False]] * 2
     terminated, truncated = recorder.steps[0][1], recorder.steps[5][1]
-    assert all("TimeLimit.truncated" not in info and "terminal_observation" in info
-               and info["metrics"]["episode_success"] == 1.0 for info in terminated)
+    assert all(not info["TimeLimit.truncated"] and "terminal_observation" in info
+               and episode_metrics(info)["episode_success"] == 1.0 for info in terminated)
     assert all(info["TimeLimit.truncated"] and "terminal_observation" in info
-               and "metrics" in info for info in truncated)
+               and info["episode_over"] for info in truncated)
     buffer = model.rollout_buffer.rewards
     np.testing.assert_array_equal(buffer[0], recorder.steps[0][2])  # no bootstrap
     assert np.all(buffer[5] != recorder.steps[5][2])  # += gamma * V(terminal_observation)
@@ -76,8 +85,8 @@ def test_termination_by_reaching_goals_is_not_truncation() -> None:
     venv.reset()
     _, _, dones, infos = venv.step(np.zeros((4, 2), np.float32))
     assert dones.all()
-    assert all("TimeLimit.truncated" not in info and "terminal_observation" in info
-               and info["metrics"]["episode_success"] == 1.0 for info in infos)
+    assert all(not info["TimeLimit.truncated"] and "terminal_observation" in info
+               and episode_metrics(info)["episode_success"] == 1.0 for info in infos)
     venv.close()
 
 
@@ -119,7 +128,7 @@ def test_multiprocess_matches_in_process() -> None:
         for x, y in zip(a[:3], b[:3], strict=True):
             np.testing.assert_array_equal(x, y)
     last_infos = multi[10][3]
-    assert all(info["TimeLimit.truncated"] and "metrics" in info for info in last_infos)
+    assert all(info["TimeLimit.truncated"] and info["episode_over"] for info in last_infos)
 
 
 def test_bad_arguments() -> None:
