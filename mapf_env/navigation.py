@@ -193,7 +193,53 @@ class NavigationEnv(ParallelEnv):
 
     def step(self, actions: dict[AgentID, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Advance the simulation by one step of ``dt`` seconds."""
-        forces = self._actions_to_forces(actions)
+        terms, all_on_goal, truncated = self._advance(self._actions_to_forces(actions))
+        agents = self.agents
+        observations = self._observation_dict()
+        infos = self._infos(terms, truncated, episode_over=all_on_goal or truncated)
+        reward_dict = dict(zip(agents, terms.total.tolist(), strict=True))
+        terminations = dict.fromkeys(agents, all_on_goal)
+        truncations = dict.fromkeys(agents, truncated)
+        if all_on_goal or truncated:
+            self.agents = []
+        return observations, reward_dict, terminations, truncations, infos
+
+    def step_arrays(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+        """`step` with arrays in and out, for evaluation loops (no per-agent dicts).
+
+        Args:
+            actions: (N, 2) real array, row i the action of ``agent_i``; checked and clipped
+                as `step` checks each agent's action (a bad array raises ValueError and
+                leaves the env unchanged).
+
+        Returns:
+            ``(observations, rewards, terminated, truncated)``: the (N, D) float32 array of
+            `step`'s observation rows, the (N,) float64 rewards, and the episode's
+            termination and truncation flags (shared by all agents). The transition is
+            exactly that of ``step(dict(zip(possible_agents, actions)))``; only the infos are
+            not built (`episode_metrics` gives the team metrics after the last step).
+            ``mapf_experiment.sweep`` plays its episodes through it: at N = 100 the dicts
+            cost about a third of a step.
+        """
+        self._require_reset("step")
+        if not self.agents:
+            raise RuntimeError("the episode is over; call reset() before step_arrays()")
+        terms, all_on_goal, truncated = self._advance(self._array_to_forces(actions))
+        if all_on_goal or truncated:
+            self.agents = []
+        return self._observation_array(), terms.total, all_on_goal, truncated
+
+    def episode_metrics(self) -> dict[str, float]:
+        """The team metrics of the episode so far (`mapf_env.metrics.EpisodeTracker.summary`).
+
+        After an episode's last step they are the ``"metrics"`` that `step` puts in every
+        agent's info.
+        """
+        self._require_reset("episode_metrics")
+        return self._tracker.summary()
+
+    def _advance(self, forces: np.ndarray) -> tuple[RewardTerms, bool, bool]:
+        """Apply the (N, 2) forces for one step; the reward terms, all-on-goal, truncated."""
         cfg = self.config
         previous_distance = self._distance
         self._world.step(forces)
@@ -202,19 +248,10 @@ class NavigationEnv(ParallelEnv):
         all_on_goal = bool(self._on_goal.all())
         terms = reward_terms(cfg, previous_distance, self._distance, self._in_collision,
                              first_arrival, all_on_goal)
-        rewards = terms.total
-        self._tracker.update(rewards, self._in_collision, self._on_goal, terms)
+        self._tracker.update(terms.total, self._in_collision, self._on_goal, terms)
         self._map = None
         truncated = not all_on_goal and self._tracker.steps >= cfg.max_cycles
-        agents = self.agents
-        observations = self._observation_dict()
-        infos = self._infos(terms, truncated, episode_over=all_on_goal or truncated)
-        reward_dict = dict(zip(agents, rewards.tolist(), strict=True))
-        terminations = dict.fromkeys(agents, all_on_goal)
-        truncations = dict.fromkeys(agents, truncated)
-        if all_on_goal or truncated:
-            self.agents = []
-        return observations, reward_dict, terminations, truncations, infos
+        return terms, all_on_goal, truncated
 
     # --- views ----------------------------------------------------------------------------
     def state(self) -> np.ndarray:
@@ -282,12 +319,15 @@ class NavigationEnv(ParallelEnv):
         self._in_collision = collision_flags(positions, pair_i, pair_j,
                                              2 * cfg.agent_radius + cfg.collision_margin)
 
-    def _observation_dict(self) -> dict[AgentID, np.ndarray]:
+    def _observation_array(self) -> np.ndarray:
+        """(N, D) float32 observations, row i that of agent_i (class docstring)."""
         parts = [self._displacement, self._lidar]
         if self.config.observe_velocity:
             parts.append(self._world.velocities)
-        observations = np.concatenate(parts, axis=1, dtype=np.float32)
-        return dict(zip(self.possible_agents, observations, strict=True))
+        return np.concatenate(parts, axis=1, dtype=np.float32)
+
+    def _observation_dict(self) -> dict[AgentID, np.ndarray]:
+        return dict(zip(self.possible_agents, self._observation_array(), strict=True))
 
     def _infos(self, terms: RewardTerms, truncated: bool, episode_over: bool
                ) -> dict[AgentID, dict]:
@@ -333,6 +373,26 @@ class NavigationEnv(ParallelEnv):
         if (stacked is None or stacked.dtype.kind not in _REAL_KINDS
                 or stacked.shape != (self.config.n_agents, 2) or not np.isfinite(stacked).all()):
             raise self._action_error(values)
+        return self._clipped_forces(stacked)
+
+    def _array_to_forces(self, actions: Any) -> np.ndarray:
+        """`_actions_to_forces` for an (N, 2) array of actions, row i that of agent_i."""
+        try:
+            stacked = np.array(actions)  # a copy: never the caller's array
+        except (TypeError, ValueError):
+            stacked = None
+        n = self.config.n_agents
+        if (stacked is None or stacked.dtype.kind not in _REAL_KINDS
+                or stacked.shape != (n, 2) or not np.isfinite(stacked).all()):
+            if stacked is not None and stacked.ndim >= 1 and len(stacked) == n:
+                raise self._action_error(list(stacked))  # names the first bad row's agent
+            shape = None if stacked is None else stacked.shape
+            raise ValueError(f"actions must be an ({n}, 2) array, row i the action of agent_i"
+                             f" (2 finite real numbers), got shape {shape}")
+        return self._clipped_forces(stacked)
+
+    def _clipped_forces(self, stacked: np.ndarray) -> np.ndarray:
+        """Forces (N, 2) float64 of the checked action array `stacked` (modified in place)."""
         stacked = stacked.astype(np.float64, copy=False)  # np.array made it: never the caller's
         np.maximum(stacked, -1.0, out=stacked)  # clip in place (np.clip's wrapper is slower)
         np.minimum(stacked, 1.0, out=stacked)

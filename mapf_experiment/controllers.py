@@ -22,8 +22,9 @@ folder.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -211,6 +212,11 @@ class TrainedBatchController:
         float64: run the actor in double precision, rounding to float32 at the end
             (`ActorPolicy.act_inputs`), so that a scene's actions do not depend on how many
             scenes share the forward; False gives the plain float32 forward of training.
+        torch_threads: torch's intra-op threads while it acts (restored after each call);
+            None leaves torch's setting. One by default: these forwards are small (a few
+            thousand rows, ~2 ms at N = 100 with 16 scenes), and OpenMP's spinning threads
+            made them up to 30x slower on a machine whose cores are busy (2 threads on 2
+            shared cores: 78 ms instead of 2.5 ms per forward), the sweep's main cost.
 
     Per step: one encoder call (`MapToLatent.encode_maps`) on the maps the playing scenes
     need, one actor forward on all their agents' ``[local | h]`` rows; the actions are the
@@ -220,7 +226,7 @@ class TrainedBatchController:
 
     def __init__(self, actor: ActorPolicy, name: str, h_mode: str = "real", *,
                  run_config: PPOConfig | None = None, resumed_steps: Sequence[int] = (),
-                 float64: bool = True) -> None:
+                 float64: bool = True, torch_threads: int | None = 1) -> None:
         from sb3_ext.evaluate import ActorPolicy  # the rl extra, needed by any trained actor
 
         if not isinstance(actor, ActorPolicy):
@@ -238,6 +244,12 @@ class TrainedBatchController:
         self.run_config = run_config
         self.resumed_steps = tuple(int(steps) for steps in resumed_steps)
         self.float64 = float64
+        if torch_threads is not None and (not isinstance(torch_threads, int)
+                                          or isinstance(torch_threads, bool)
+                                          or torch_threads < 1):
+            raise ValueError(f"torch_threads must be None or an int >= 1, got "
+                             f"{torch_threads!r}")
+        self.torch_threads = torch_threads
         self.needs_maps = actor.map_to_h is not None and h_mode != "zeros"
         self._n_scenes = 0
 
@@ -280,10 +292,11 @@ class TrainedBatchController:
         local = [self._local(observations[k]) for k in active]
         counts = [len(block) for block in local]
         inputs = np.concatenate(local)
-        if self.actor.map_to_h is not None:
-            h = np.repeat(self._latents(active, maps), counts, axis=0)
-            inputs = np.concatenate([inputs, h], axis=1)
-        actions = self.actor.act_inputs(inputs, float64=self.float64)
+        with _torch_threads(self.torch_threads):
+            if self.actor.map_to_h is not None:
+                h = np.repeat(self._latents(active, maps), counts, axis=0)
+                inputs = np.concatenate([inputs, h], axis=1)
+            actions = self.actor.act_inputs(inputs, float64=self.float64)
         return _scatter(len(observations), active, _split_rows(actions, counts))
 
     def _local(self, observations: np.ndarray) -> np.ndarray:
@@ -305,6 +318,22 @@ class TrainedBatchController:
         if self.h_mode == "shuffled":
             sources = (sources + 1) % self._n_scenes
         return map_to_h.encode_maps(np.asarray(maps)[sources])
+
+
+@contextlib.contextmanager
+def _torch_threads(threads: int | None) -> Iterator[None]:
+    """Run the block on `threads` torch intra-op threads (None: as set), then restore them."""
+    import torch  # only trained actors get here
+
+    before = torch.get_num_threads()
+    if threads is None or threads == before:
+        yield
+        return
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def default_trained_name(algo: str, h_mode: str = "real") -> str:

@@ -274,20 +274,31 @@ class _Scene:
         self.frames: list[np.ndarray] | None = [env.render()] if record else None
 
     def step(self, actions: np.ndarray | None, controller_name: str) -> None:
-        """One env step with `actions`; records the metrics when the episode ends."""
+        """One env step with `actions`; records the metrics when the episode ends.
+
+        Through the env's array form of ``step`` (``NavigationEnv.step_arrays``, the same
+        transition without the per-agent dicts).
+        """
         if actions is None:
             raise ValueError(f"controller {controller_name!r} returned no actions for the "
                              f"playing scene of episode seed {self.seed}")
-        agents = self.env.possible_agents
-        observations, _, terminations, truncations, infos = self.env.step(
-            dict(zip(agents, actions, strict=True)))
+        observations, _, terminated, truncated = self.env.step_arrays(actions)
         if self.frames is not None:
             self.frames.append(self.env.render())
-        if terminations[agents[0]] or truncations[agents[0]]:
-            self.metrics = dict(infos[agents[0]]["metrics"])
+        if terminated or truncated:
+            self.metrics = _episode_metrics(self.env)
             self.observations = None
         else:
-            self.observations = _stack(self.env, observations)
+            self.observations = observations
+
+
+def _episode_metrics(env: NavigationEnv) -> dict[str, float]:
+    """The team metrics of `env`'s episode that just ended: the row's metric columns.
+
+    The values ``step`` puts in every agent's info at the end (``infos[agent]["metrics"]``);
+    the only place the sweep reads them.
+    """
+    return dict(env.episode_metrics())
 
 
 def _play_batch(controller: Controller, envs: list[NavigationEnv], n_agents: int,

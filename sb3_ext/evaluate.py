@@ -15,6 +15,7 @@ and returns each episode's team metrics.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -116,10 +117,12 @@ class ActorPolicy:
         The rows may come from many scenes (``[local | h]`` rows built by the caller, e.g.
         one forward for all agents of B scenes). In float32 a row's action can change by
         about 1e-7 with the number of rows, because the CPU matmul kernels change with it.
-        ``float64=True`` runs the same weights in double precision (cast on every call, so
-        the policy itself is never modified) and rounds to float32 once at the end: a row's
-        action then no longer depends on the other rows, except in the rare case where the
-        double result sits within rounding of a float32 boundary.
+        ``float64=True`` runs the same weights in double precision and rounds to float32 once
+        at the end: a row's action then no longer depends on the other rows, except in the
+        rare case where the double result sits within rounding of a float32 boundary. The
+        double-precision copy of the actor is made once and remade whenever a parameter of
+        the policy changes (`_float64_actor`), so the policy itself is never modified and
+        evaluation does not pay for a cast of every weight on every call.
         """
         inputs = np.asarray(inputs)
         if inputs.ndim != 2 or inputs.shape[1] != self.input_dim:
@@ -129,18 +132,30 @@ class ActorPolicy:
         x = th.as_tensor(inputs, dtype=dtype, device=self.policy.device)
         with th.no_grad():
             if float64:  # forward_actor is the actor trunk on columns [0, input_dim) (checked)
-                trunk, head = self.policy.mlp_extractor.actor, self.policy.action_net
-                mean = _call_as(head, _call_as(trunk, x, dtype), dtype)
+                trunk, head = self._float64_actor()
+                mean = head(trunk(x))
             else:
                 mean = self.policy.action_net(self.policy.mlp_extractor.forward_actor(x))
         return th.tanh(mean).to(th.float32).cpu().numpy()
 
+    def _float64_actor(self) -> tuple[th.nn.Module, th.nn.Module]:
+        """Double-precision copies of the actor trunk and the action head, cached.
 
-def _call_as(module: th.nn.Module, x: th.Tensor, dtype: th.dtype) -> th.Tensor:
-    """``module(x)`` with its floating parameters and buffers cast to `dtype` (not in place)."""
-    tensors = {name: t.to(dtype) if t.is_floating_point() else t
-               for name, t in (*module.named_parameters(), *module.named_buffers())}
-    return th.func.functional_call(module, tensors, (x,))
+        The cache key is every parameter's and buffer's identity, storage and in-place
+        version counter: an optimizer step, ``load_state_dict`` or a replaced module all
+        change it, so the copies always hold the policy's current weights. The copies run
+        the same modules' forward on the same weights cast to float64, so their output is
+        bit for bit that of casting the weights on every call.
+        """
+        trunk, head = self.policy.mlp_extractor.actor, self.policy.action_net
+        key = tuple((id(t), t.data_ptr(), t._version)
+                    for module in (trunk, head)
+                    for t in (*module.parameters(), *module.buffers()))
+        cached = getattr(self, "_float64_cache", None)
+        if cached is None or cached[0] != key:
+            copies = tuple(copy.deepcopy(module).to(th.float64) for module in (trunk, head))
+            cached = self._float64_cache = (key, copies)
+        return cached[1]
 
 
 def actor_policy(model: BaseAlgorithm | ThesisPolicy, algo: str,

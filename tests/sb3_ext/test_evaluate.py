@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
 
 import mapf_env
@@ -112,3 +113,35 @@ def test_errors(mappo: PPO) -> None:
         ActorPolicy(mappo, "mappo")(np.zeros((3, 5), np.float32))
     with pytest.raises(ValueError, match="algo must be one of"):
         ActorPolicy(mappo, "qmix")
+
+
+def _float64_by_hand(policy: ThesisPolicy, inputs: np.ndarray) -> np.ndarray:
+    """tanh(mean) of the actor with its weights cast to float64 on the spot (the reference)."""
+    trunk, head = policy.mlp_extractor.actor, policy.action_net
+    x = torch.as_tensor(inputs, dtype=torch.float64)
+    with torch.no_grad():
+        for module in (trunk, head):
+            weights = {name: t.to(torch.float64) for name, t in module.named_parameters()}
+            x = torch.func.functional_call(module, weights, (x,))
+    return torch.tanh(x).to(torch.float32).numpy()
+
+
+def test_float64_actor_is_cached_and_follows_the_weights(mappo: PPO) -> None:
+    actor = ActorPolicy(mappo, "mappo")
+    inputs = np.concatenate([_local_observations(20, seed) for seed in (1, 2)])
+    reference = _float64_by_hand(actor.policy, inputs)
+    np.testing.assert_array_equal(actor.act_inputs(inputs, float64=True), reference)
+    copies = actor._float64_actor()
+    assert actor._float64_actor() is copies  # made once, not on every call
+    assert all(p.dtype == torch.float64 for m in copies for p in m.parameters())
+    assert actor.policy.action_net.weight.dtype == torch.float32  # the policy is untouched
+    weight = actor.policy.action_net.weight
+    saved = weight.detach().clone()
+    with torch.no_grad():  # an in-place update, as an optimizer step makes
+        weight.mul_(-1.5)
+    changed = actor.act_inputs(inputs, float64=True)
+    assert actor._float64_actor() is not copies
+    assert not np.allclose(changed, reference, atol=1e-3)
+    np.testing.assert_array_equal(changed, _float64_by_hand(actor.policy, inputs))
+    with torch.no_grad():
+        weight.copy_(saved)  # leave the module-scoped model as it was
