@@ -25,7 +25,9 @@ shared by all its agents), after which it is no longer stepped; its final map st
 to the controller (the "shuffled" ablation's pool). A scene's episode depends only on its
 seed for the random, heuristic, IPPO, MAPPO and "zeros" controllers, so the results do not
 depend on ``batch_scenes`` (for "real", up to the encoder's float rounding across batch
-sizes); "shuffled" pairs scenes within a batch by design.
+sizes); "shuffled" pairs scenes within a batch by design. Scenes are stepped through
+``NavigationEnv.step_arrays``, ``step``'s transition with arrays instead of per-agent dicts
+(a third of a step's cost at N = 100), so the rows are those of the PettingZoo API.
 
 **Checks before any episode.** Every N is built and spawned once (``reset`` of its first
 episode): a too-large N raises ValueError naming it (``mapf_env`` refuses it either when the

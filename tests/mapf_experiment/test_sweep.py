@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import mapf_env
 from mapf_env.rollout import random_policy, run_episode
@@ -214,3 +215,30 @@ def test_videos_are_written_and_change_nothing(tmp_path: Path) -> None:
                                                      "runs_heuristic_n3_ep1"]
     assert all(Path(name).suffix in (".mp4", ".gif") for name in written)
     assert all((tmp_path / "videos" / name).stat().st_size > 0 for name in written)
+
+
+def test_a_trained_run_gives_the_same_rows_for_any_batch_size(ippo_run: Path) -> None:
+    """Strict: every row equal for batch_scenes 1, 3 and 8 (each N: 8 episodes, 1..8 scenes)."""
+    trained = controller_from_spec(ippo_run)
+    runs = {b: evaluate_sweep(trained, (7, 30), 8, env_options=SHORT, batch_scenes=b)
+            for b in (1, 3, 8)}
+    assert len(runs[1]) == 16 and runs[3] == runs[1] and runs[8] == runs[1]
+    # the episodes differ from each other, so equal rows are not a coincidence of constants
+    assert len({row["return_per_agent"] for row in runs[1]}) == 16
+
+
+def test_torch_threads_change_the_speed_only(ippo_run: Path) -> None:
+    """The actor on 1 thread (default) or on torch's own 2: the same rows; 2 is restored."""
+    one_thread = controller_from_spec(ippo_run)
+    assert one_thread.torch_threads == 1
+    torch_default = TrainedBatchController(one_thread.actor, "ippo", torch_threads=None)
+    torch.set_num_threads(2)  # the module's fixture restores its own setting afterwards
+    try:
+        rows = evaluate_sweep(one_thread, (12,), 3, env_options=SHORT, batch_scenes=3)
+        assert torch.get_num_threads() == 2
+        assert evaluate_sweep(torch_default, (12,), 3, env_options=SHORT,
+                              batch_scenes=3) == rows
+    finally:
+        torch.set_num_threads(1)
+    with pytest.raises(ValueError, match="torch_threads must be None or an int >= 1"):
+        TrainedBatchController(one_thread.actor, "ippo", torch_threads=0)
