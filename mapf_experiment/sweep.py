@@ -5,8 +5,8 @@ row per episode::
 
     {"controller": name, "n_agents": N, "episode": i, "seed": s, **metrics, **extra}
 
-with the env's own end-of-episode team metrics (``metric_<name>`` in every agent's info, read
-by ``mapf_env.metrics.episode_metrics``).
+with the env's own end-of-episode team metrics (`NavigationEnv.episode_summary`, the
+``metric_<name>`` entries of every agent's last info).
 
 **Seeds.** Episode i with N agents is ``reset(seed=episode_seed(seed, N, i))`` =
 ``seed + N·1_000_000 + i``, so every (N, i) has its own scene and the same seed gives the same
@@ -25,7 +25,9 @@ shared by all its agents), after which it is no longer stepped; its final map st
 to the controller (the "shuffled" ablation's pool). A scene's episode depends only on its
 seed for the random, heuristic, IPPO, MAPPO and "zeros" controllers, so the results do not
 depend on ``batch_scenes`` (for "real", up to the encoder's float rounding across batch
-sizes); "shuffled" pairs scenes within a batch by design.
+sizes); "shuffled" pairs scenes within a batch by design. Scenes are stepped through
+``NavigationEnv.step_arrays``, ``step``'s transition with arrays instead of per-agent dicts
+(a third of a step's cost at N = 100), so the rows are those of the PettingZoo API.
 
 **Checks before any episode.** Every N is built and spawned once (``reset`` of its first
 episode): a too-large N raises ValueError naming it (``mapf_env`` refuses it either when the
@@ -53,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import mapf_env
-from mapf_env.metrics import SUMMARY_METRICS, episode_metrics
+from mapf_env.metrics import SUMMARY_METRICS
 from mapf_env.navigation import NavigationEnv
 from mapf_env.video import write_video
 from mapf_experiment.controllers import Controller
@@ -274,20 +276,31 @@ class _Scene:
         self.frames: list[np.ndarray] | None = [env.render()] if record else None
 
     def step(self, actions: np.ndarray | None, controller_name: str) -> None:
-        """One env step with `actions`; records the metrics when the episode ends."""
+        """One env step with `actions`; records the metrics when the episode ends.
+
+        Through the env's array form of ``step`` (``NavigationEnv.step_arrays``, the same
+        transition without the per-agent dicts).
+        """
         if actions is None:
             raise ValueError(f"controller {controller_name!r} returned no actions for the "
                              f"playing scene of episode seed {self.seed}")
-        agents = self.env.possible_agents
-        observations, _, terminations, truncations, infos = self.env.step(
-            dict(zip(agents, actions, strict=True)))
+        observations, _, terminated, truncated = self.env.step_arrays(actions)
         if self.frames is not None:
             self.frames.append(self.env.render())
-        if terminations[agents[0]] or truncations[agents[0]]:
-            self.metrics = episode_metrics(infos[agents[0]])
+        if terminated or truncated:
+            self.metrics = _episode_metrics(self.env)
             self.observations = None
         else:
-            self.observations = _stack(self.env, observations)
+            self.observations = observations
+
+
+def _episode_metrics(env: NavigationEnv) -> dict[str, float]:
+    """The team metrics of `env`'s episode that just ended: the row's metric columns.
+
+    The values ``step`` puts in every agent's info at the end (``metric_<name>``); the only
+    place the sweep reads them.
+    """
+    return dict(env.episode_summary())
 
 
 def _play_batch(controller: Controller, envs: list[NavigationEnv], n_agents: int,
