@@ -29,7 +29,17 @@ wall time, the mean reward per agent-step of the batch and the mean metrics of t
 that ended in the batch (the stochastic training policy, not a held-out evaluation).
 
 **Measured** (2026-12-15, this shared 2-core CPU, ``OMP_NUM_THREADS=1``, torchrl 0.15.0,
-torch 2.13 CPU): see MEASURED below.
+torch 2.13 CPU), ``python examples/torchrl_ppo.py --agents 4 --frames 30720 --seed S``:
+
+| seed | first iteration with agent success ≥ 0.9 | at 30,720 frames (agent / episode success) |
+|---|---|---|
+| 0 | 20,480 frames (81,920 agent-steps), 1.7 min: 0.97 | 1.00 / 1.00 after 2.2 min |
+| 1 | 20,480 frames, 1.9 min: 0.91 (0.84–0.97 after) | 1.00 / 1.00 after 3.5 min |
+
+Training episodes with the stochastic policy, 8–12 per iteration, so single iterations are
+noisy. The whole run is about 150–250 frames/s here, most of it TorchRL's wrapper: a random
+policy through `PettingZooWrapper` steps about 170 frames/s, the bare env about 3,900 (the
+wrapper converts every info entry of every robot to a tensor, one call each).
 """
 
 from __future__ import annotations
