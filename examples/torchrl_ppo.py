@@ -22,7 +22,12 @@ step of an episode (``("next", "done")`` True) ``("next", "agent", "info",
 "metric_<name>")`` holds the episode's metrics of `mapf_env.metrics`, the same for every robot,
 and that is where this script reads agent success, episode success and collisions per agent.
 The collector resets the env after that step; the reset's infos are the neutral ones (metrics
-0.0, ``episode_over`` 0.0).
+0.0, ``episode_over`` 0.0). The wrapper's defaults fit the task: ``done_on_any`` (True for a
+parallel env) is exact because every robot's episode ends at the same step, and
+``use_mask=False`` because no robot leaves early. With ``use_mask=True`` the mask would be False
+for every robot at each episode's last step (PettingZoo empties ``env.agents`` after it, and
+TorchRL's mask reads that list), though that step's rewards and metrics are there. Keep
+``reset_infos`` at its default (True): with False TorchRL sees no info keys at all.
 
 Each line printed is one iteration (one collected batch and its PPO update): frames so far,
 wall time, the mean reward per agent-step of the batch and the mean metrics of the episodes
