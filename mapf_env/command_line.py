@@ -43,6 +43,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "supersuit": "rl",
     "rich": "rl",
     "imageio": "video",
+    "ray": "distributed",
 }
 """Top-level modules of the optional extras (pyproject.toml) and the extra providing each."""
 

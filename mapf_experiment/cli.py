@@ -4,6 +4,7 @@
     mapf-eval heuristic --out eval/heuristic
     mapf-eval runs/wm --h-mode zeros --out eval/wm-zeros          # world-model ablation
     mapf-experiment --budget cpu --out experiments/cpu             # resumable
+    mapf-experiment --budget cpu --out experiments/cpu --executor ray   # tasks in parallel
 
 ``mapf-eval`` writes ``rows.csv`` and ``rows.json`` (one row per episode), ``summary.csv`` /
 ``summary.json`` (per N: mean and 95% interval of every metric across episodes) and
@@ -13,6 +14,12 @@ file, a device or not writable, or that another writer holds) is reported before
 runs. Both commands follow the shared error contract (`mapf_env.command_line`): one
 ``prog: error: ...`` line on stderr and exit status 2, a missing extra included. Each holds
 its output folder's writer lock (`mapf_env.folder_lock`) while it writes there.
+
+``mapf-experiment --executor ray`` runs each training and evaluation unit as a Ray task
+(`mapf_experiment.executors`) on a local Ray or, with ``--ray-address``, on a cluster whose
+nodes all see ``--out`` (shared storage: the tasks write their run folders there). Without Ray
+installed it names the "distributed" extra; an unreachable address is an error within about
+30 s; the results are those of ``--executor serial`` at the same ``--cpus-per-task``.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ from mapf_env.command_line import command, require_modules
 from mapf_env.folder_lock import folder_lock
 from mapf_experiment.budgets import BUDGETS
 from mapf_experiment.controllers import H_MODES
+from mapf_experiment.executors import Executor, RayExecutor, SerialExecutor
 from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
 
 
@@ -119,8 +127,46 @@ def experiment_parser() -> argparse.ArgumentParser:
     parser.add_argument("--budget", choices=list(BUDGETS), default="smoke",
                         help="smoke: minutes (CI); cpu: about an hour here; full: thesis scale")
     parser.add_argument("--out", required=True, help="experiment folder")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bars in the tasks' logs")
+    parser.add_argument("--executor", choices=("serial", "ray"), default="serial",
+                        help="serial: every task here, one after another; ray: each training "
+                             "and evaluation unit a Ray task (needs the distributed extra)")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --executor ray: an existing cluster (host:port, "
+                             "ray://host:port or auto); default: a local Ray on this "
+                             "machine's cores")
+    parser.add_argument("--cpus-per-task", type=int, default=None,
+                        help="CPUs (and torch threads) of each task; default: 1 with ray, "
+                             "torch's default with serial")
+    parser.add_argument("--gpus-per-task", type=float, default=None,
+                        help="with --executor ray: GPUs of each task (default 0)")
+    parser.add_argument("--retries", type=int, default=None,
+                        help="with --executor ray: attempts after the first of a task whose "
+                             "worker died or that raised (default 2); tasks resume from "
+                             "their checkpoints")
     return parser
+
+
+def make_executor(args: argparse.Namespace) -> Executor:
+    """The executor of `args` (``--executor`` and its options), connected.
+
+    ValueError naming the option for an option of the ray executor without
+    ``--executor ray``, bad numbers or an unreachable ``--ray-address``; ModuleNotFoundError
+    for "ray" when it is not installed.
+    """
+    if args.executor == "serial":
+        for option in ("ray_address", "gpus_per_task", "retries"):
+            if getattr(args, option) is not None:
+                raise ValueError(f"--{option.replace('_', '-')} needs --executor ray")
+        return SerialExecutor(args.cpus_per_task)
+    require_modules("ray")
+    defaults = {"cpus_per_task": 1, "gpus_per_task": 0, "retries": 2}
+    options = {name: default if getattr(args, name) is None else getattr(args, name)
+               for name, default in defaults.items()}
+    executor = RayExecutor(args.ray_address, **options)
+    executor.connect()
+    return executor
 
 
 EXPERIMENT_MODULES = ("torch", "tqdm", "tensorboard", "matplotlib", "stable_baselines3",
@@ -135,7 +181,9 @@ def experiment_main(argv: Sequence[str] | None = None) -> int:
     require_modules(*EXPERIMENT_MODULES)  # not after an hour of stages
     from mapf_experiment.pipeline import run_experiment
 
-    results = run_experiment(args.budget, args.out, progress=not args.no_progress)
+    executor = make_executor(args)
+    results = run_experiment(args.budget, args.out, progress=not args.no_progress,
+                             executor=executor)
     print(f"results written to {results}")
     return 0
 

@@ -43,18 +43,21 @@ of policies trained and evaluated at each N: Fig 5.3 analogue).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import time
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import describe, provenance
 from mapf_experiment.budgets import Budget, get_budget
+from mapf_experiment.executors import Executor, SerialExecutor, Task
 from mapf_experiment.figures import plot_vs_agents
+from mapf_experiment.progress import Progress
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
 from mapf_experiment.stats import summarize
 from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
@@ -68,46 +71,107 @@ PROVENANCE_FILE = "provenance.json"  # in out/results/
 
 @holds_folder_lock("out_dir")  # one experiment per folder; stages lock their own sub-folders
 def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool = True,
-                   log: Callable[[str], None] = print) -> Path:
+                   log: Callable[[str], None] = print, executor: Executor | None = None
+                   ) -> Path:
     """Run (or finish) the experiment of `budget` (a `Budget` or its name) in `out_dir`.
 
-    Returns results.md.
+    The work is four waves of independent tasks (`plan_experiment`), each run by `executor`
+    (`mapf_experiment.executors`; default `SerialExecutor`: here, one after another) and each
+    waiting for the one before: collect the world-model data; train the autoencoders; train
+    every policy; evaluate every (controller, N). Then this process assembles the per-controller
+    files and writes the results. `log` gets one progress line whenever a task starts or ends;
+    the tasks' own output goes to out/logs/<task>.log. Returns results.md.
 
     ValueError (before any work) for an unknown budget name or a folder holding another
     budget's experiment.
     """
     budget = get_budget(budget) if isinstance(budget, str) else budget
     out = Path(out_dir)
+    executor = SerialExecutor() if executor is None else executor
+    executor.connect()
     _claim_folder(out, budget)
+    plan = plan_experiment(budget, out, progress)
+    tracker = Progress(budget.name, sum(len(tasks) for _, tasks in plan.waves), log)
     timings: dict[str, float] = {}
+    run_start = time.perf_counter()
+    for number, (wave, tasks) in enumerate(plan.waves, 1):
+        wave_start = time.perf_counter()
+        for task, (_, seconds) in zip(tasks, executor.run(tasks, tracker), strict=True):
+            timings[task.name] = round(seconds, 1)
+        if executor.parallel:
+            timings[f"wave {number}: {wave}"] = round(time.perf_counter() - wave_start, 1)
+    log(f"[{budget.name}] write results ...")
+    start = time.perf_counter()
+    sweep_rows = [row for path, parts in plan.sweep_files for row in _assemble(path, parts)]
+    return_rows = [row for path in plan.return_files for row in _read_rows(path)]
+    results = write_results(budget, out, sweep_rows, return_rows,
+                            runs=[*plan.runs.values(), *plan.return_runs.values()],
+                            curves=plan.return_runs)
+    timings["write results"] = round(time.perf_counter() - start, 1)
+    log(f"[{budget.name}] write results done in {timings['write results']:.1f} s")
+    if executor.parallel:
+        timings["whole run"] = round(time.perf_counter() - run_start, 1)
+    _record_timings(out, timings)
+    return results
 
-    @contextmanager
-    def stage(name: str) -> Iterator[None]:
-        log(f"[{budget.name}] {name} ...")
-        start = time.perf_counter()
-        yield
-        timings[name] = round(time.perf_counter() - start, 1)
-        log(f"[{budget.name}] {name} done in {timings[name]:.1f} s")
 
-    with stage("collect world-model data"):
-        data = collect_maps(budget, out, progress)
-    encoders = {}
-    for variant in (WM_VARIANTS if budget.ablations else {"skip": True}):
-        with stage(f"train autoencoder ({variant})"):
-            encoders[variant] = train_world_model(budget, out, data, variant, progress)
-    runs = {}
+@dataclass
+class ExperimentPlan:
+    """The tasks of an experiment and where their results land (`plan_experiment`).
+
+    Attributes:
+        waves: (name, tasks) in order; a wave's tasks only need the waves before it.
+        runs: the swept policies' run folders by (label, training seed).
+        return_runs: the Fig 5.3 run folders by (label, N, training seed).
+        sweep_files: each swept controller's rows file (eval/sweep/<controller>.json) with its
+            per-N parts (eval/sweep/parts/<controller>_n<N>.json, in eval_agents order).
+        return_files: each Fig 5.3 policy's rows file.
+    """
+
+    waves: list[tuple[str, list[Task]]]
+    runs: dict[tuple[str, int], Path]
+    return_runs: dict[tuple[str, int, int], Path]
+    sweep_files: list[tuple[Path, list[Path]]]
+    return_files: list[Path]
+
+
+def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan:
+    """Every task of the experiment, in four waves (see `run_experiment`).
+
+    Each task skips what it finds finished (a complete model.zip, an encoder file, a rows
+    file), so a resumed experiment's finished tasks return at once. An evaluation whose
+    per-controller file exists gets no tasks at all: that file is read as it is. The sweep of
+    one controller is one task per N (the rows of one N do not depend on the other N:
+    `mapf_experiment.sweep.episode_seed` seeds per N and episode), each cached in its part
+    file until the controller's file is assembled.
+    """
+    logs = out / "logs"
+
+    def task(name: str, function: Callable[..., Any], *args: Any, **kwargs: Any) -> Task:
+        return Task(name, function, args, logs / f"{_slug(name)}.log", kwargs)
+
+    data = out / "world_model" / "data"
+    variants = WM_VARIANTS if budget.ablations else {"skip": True}
+    encoders = {variant: encoder_path(out, variant) for variant in variants}
+    trainings = []
+    runs: dict[tuple[str, int], Path] = {}
+
+    def train(name: str, label: str, seed: int, root: Path, algo: str,
+              n_agents: int | tuple[int, ...], steps: int, preset: str | None = None) -> Path:
+        trainings.append(task(name, train_policy, budget, root, algo, n_agents, seed, steps,
+                              encoders, progress, preset=preset))
+        return policy_dir(budget, root, algo, n_agents, seed, preset)
+
     for seed in budget.seeds:
         for algo in (*ALGOS, NO_SKIP) if budget.ablations else ALGOS:
-            with stage(f"train {algo} N={budget.train_agents} seed {seed}"):
-                runs[algo, seed] = train_policy(budget, out / "runs", algo, budget.train_agents,
-                                                seed, budget.ppo_steps, encoders, progress)
+            runs[algo, seed] = train(f"train {algo} N={budget.train_agents} seed {seed}", algo,
+                                     seed, out / "runs", algo, budget.train_agents,
+                                     budget.ppo_steps)
         for algo in ALGOS if budget.mixed_agents else ():
             label = mixed_label(algo, budget.mixed_agents)
-            with stage(f"train {label} seed {seed}"):
-                runs[label, seed] = train_policy(budget, out / "runs", algo,
-                                                 budget.mixed_agents, seed, budget.ppo_steps,
-                                                 encoders, progress)
-    return_runs = {}
+            runs[label, seed] = train(f"train {label} seed {seed}", label, seed, out / "runs",
+                                      algo, budget.mixed_agents, budget.ppo_steps)
+    return_runs: dict[tuple[str, int, int], Path] = {}
     for preset, agent_counts in return_plan(budget):
         for n_agents in agent_counts:
             for seed in budget.return_seeds:
@@ -118,32 +182,64 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
                             and budget.return_ppo_steps == budget.ppo_steps:
                         return_runs[label, n_agents, seed] = reuse
                         continue
-                    with stage(f"train {label} N={n_agents} seed {seed} (Fig 5.3)"):
-                        return_runs[label, n_agents, seed] = train_policy(
-                            budget, out / "return_runs", algo, n_agents, seed,
-                            budget.return_ppo_steps, encoders, progress, preset=preset)
+                    return_runs[label, n_agents, seed] = train(
+                        f"train {label} N={n_agents} seed {seed} (Fig 5.3)", label, seed,
+                        out / "return_runs", algo, n_agents, budget.return_ppo_steps, preset)
 
-    sweep_rows: list[dict[str, Any]] = []
+    evaluations = []
+    sweep_files = []
     for label, spec, h_mode, seed in sweep_controllers(budget, runs):
-        with stage(f"evaluate {label}" + ("" if seed is None else f" seed {seed}")):
-            sweep_rows += evaluate_cached(
-                out / "eval" / "sweep" / f"{_slug(label)}{_seed_suffix(seed)}.json", spec,
-                label,
-                h_mode, seed, budget, budget.eval_agents,
-                videos=out / "videos" if label in ALGOS and seed == budget.seeds[0] else None)
-    return_rows: list[dict[str, Any]] = []
+        name = f"{_slug(label)}{_seed_suffix(seed)}"
+        parts = [out / "eval" / "sweep" / "parts" / f"{name}_n{n}.json"
+                 for n in budget.eval_agents]
+        sweep_files.append((out / "eval" / "sweep" / f"{name}.json", parts))
+        if sweep_files[-1][0].exists():
+            continue
+        videos = out / "videos" if label in ALGOS and seed == budget.seeds[0] else None
+        evaluations += [
+            task(f"evaluate {label}" + ("" if seed is None else f" seed {seed}") + f" N={n}",
+                 evaluate_cached, part, spec, label, h_mode, seed, budget, (n,), videos=videos)
+            for n, part in zip(budget.eval_agents, parts, strict=True)]
+    return_files = []
     for (label, n_agents, seed), run_dir in return_runs.items():
-        with stage(f"evaluate {label} N={n_agents} seed {seed} (Fig 5.3)"):
-            return_rows += evaluate_cached(
-                out / "eval" / "return" / f"{_slug(label)}_n{n_agents}_seed{seed}.json",
-                run_dir, label, "real", seed, budget, (n_agents,),
-                episodes=budget.return_episodes)
-    with stage("write results"):
-        results = write_results(budget, out, sweep_rows, return_rows,
-                                runs=[*runs.values(), *return_runs.values()],
-                                curves=return_runs)
-    _record_timings(out, timings)
-    return results
+        path = out / "eval" / "return" / f"{_slug(label)}_n{n_agents}_seed{seed}.json"
+        return_files.append(path)
+        if not path.exists():
+            evaluations.append(task(
+                f"evaluate {label} N={n_agents} seed {seed} (Fig 5.3)", evaluate_cached,
+                path, run_dir, label, "real", seed, budget, (n_agents,),
+                episodes=budget.return_episodes))
+    waves = [
+        ("collect world-model data", [task("collect world-model data", collect_maps, budget,
+                                           out, progress)]),
+        ("train autoencoders", [task(f"train autoencoder ({variant})", train_world_model,
+                                     budget, out, data, variant, progress)
+                                for variant in variants]),
+        ("train policies", trainings),
+        ("evaluate", evaluations),
+    ]
+    return ExperimentPlan([wave for wave in waves if wave[1]], runs, return_runs, sweep_files,
+                          return_files)
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def _assemble(path: Path, parts: list[Path]) -> list[dict[str, Any]]:
+    """A swept controller's rows: its file, or (first written from) its per-N parts.
+
+    The parts are removed once the controller's file holds their rows.
+    """
+    if path.exists():
+        return _read_rows(path)
+    rows = [row for part in parts for row in _read_rows(part)]
+    write_json(path, rows)
+    for part in parts:
+        part.unlink()
+    with contextlib.suppress(OSError):  # the last controller's parts leave it empty
+        parts[0].parent.rmdir()
+    return rows
 
 
 def mixed_label(algo: str, agent_counts: tuple[int, ...]) -> str:
@@ -193,6 +289,11 @@ def collect_maps(budget: Budget, out: Path, progress: bool) -> Path:
     return root
 
 
+def encoder_path(out: Path, variant: str) -> Path:
+    """The frozen encoder file of autoencoder `variant` ("skip", "noskip") of experiment `out`."""
+    return out / "world_model" / f"encoder_{variant}.pt"
+
+
 def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
                       progress: bool) -> Path:
     """Train (or finish) one autoencoder and export its frozen encoder; the encoder file."""
@@ -200,7 +301,7 @@ def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
     from wm_encoder.export import export_encoder
     from wm_encoder.training import train_on_dataset
 
-    encoder_file = out / "world_model" / f"encoder_{variant}.pt"
+    encoder_file = encoder_path(out, variant)
     if encoder_file.exists():
         return encoder_file
     steps = budget.autoencoder_steps
@@ -235,6 +336,13 @@ def run_name(algo: str, n_agents: int | tuple[int, ...], seed: int, preset: str 
     return f"{_slug(algo)}_{crowd}_seed{seed}" + (f"_{preset}" if preset else "")
 
 
+def policy_dir(budget: Budget, root: Path, algo: str, n_agents: int | tuple[int, ...],
+               seed: int, preset: str | None = None) -> Path:
+    """The run folder `train_policy` trains into (named by `run_name`)."""
+    preset = budget.preset if preset is None else preset
+    return root / run_name(algo, n_agents, seed, "" if preset == budget.preset else preset)
+
+
 def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[int, ...],
                  seed: int, steps: int, encoders: dict[str, Path], progress: bool,
                  preset: str | None = None) -> Path:
@@ -252,7 +360,7 @@ def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[in
     preset = budget.preset if preset is None else preset
     encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
     ppo_algo = "wm-mappo" if algo == NO_SKIP else algo
-    run_dir = root / run_name(algo, n_agents, seed, "" if preset == budget.preset else preset)
+    run_dir = policy_dir(budget, root, algo, n_agents, seed, preset)
     model = run_dir / MODEL_FILE
     if model.exists() and model_timesteps(model) >= steps:
         return run_dir

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,3 +20,19 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def smoke_experiment(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One smoke experiment, run through the CLI with the serial executor on one thread.
+
+    Shared by the pipeline tests and the executor tests (which compare a Ray run with it).
+    One thread per task, explicitly: the module-scoped one_torch_thread is not yet active
+    when a session fixture is made, and results depend on torch's thread count.
+    """
+    from mapf_experiment.cli import experiment_main
+
+    out = tmp_path_factory.mktemp("experiment") / "smoke"
+    assert experiment_main(["--budget", "smoke", "--out", str(out), "--no-progress",
+                            "--cpus-per-task", "1"]) == 0
+    return out

@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 from mapf_experiment.budgets import BUDGETS, Budget, get_budget
-from mapf_experiment.cli import experiment_main
 from mapf_experiment.pipeline import NO_SKIP, SHUFFLED, ZEROS, _slug, run_experiment
 
 SMOKE = BUDGETS["smoke"]
@@ -17,11 +16,9 @@ CONTROLLERS = {"ippo", "mappo", "wm-mappo", ZEROS, SHUFFLED, NO_SKIP, "heuristic
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One smoke experiment, run through the CLI."""
-    out = tmp_path_factory.mktemp("experiment") / "smoke"
-    assert experiment_main(["--budget", "smoke", "--out", str(out), "--no-progress"]) == 0
-    return out
+def smoke(smoke_experiment: Path) -> Path:
+    """One smoke experiment, run through the CLI (conftest.py)."""
+    return smoke_experiment
 
 
 def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path) -> None:
