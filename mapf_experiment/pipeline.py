@@ -11,6 +11,8 @@ simply redone or, for the resumable trainers, continued)::
     out/runs/<algo>_n<N>_seed<s>/            sb3_ext.training: the swept policies (N = 20)
     out/return_runs/<algo>_n<N>_seed<s>/     sb3_ext.training: the Fig 5.3 policies, one per N
     out/eval/sweep/<controller>[_seed<s>].json  per-episode rows of the generalization sweep
+    out/eval/sweep/parts/<controller>_n<N>.json the rows of one N until the controller's file
+                                             is assembled (then removed)
     out/eval/return/<algo>_n<N>_seed<s>.json per-episode rows of each Fig 5.3 policy at its N
     out/videos/                              episode 0 of each main variant at every N
     out/results/                             rows (CSV), summaries (CSV/JSON), figures (PNG)
@@ -18,7 +20,18 @@ simply redone or, for the resumable trainers, continued)::
                                              each policy (`experiment_provenance`)
     out/results.md                           tables, figures, the configuration, seeds and
                                              source revisions
-    out/timings.json                         wall time of every stage (0 when skipped)
+    out/timings.json                         wall time of every task (~0 when skipped), of
+                                             writing the results and, with a parallel
+                                             executor, of every wave and the whole run; one
+                                             entry per run of `run_experiment`
+    out/logs/<task>.log                      each task's output (progress bars, SB3 logs,
+                                             a traceback), appended by every attempt
+
+**Executors.** The stages are waves of independent tasks (`plan_experiment`) run by an
+executor (`mapf_experiment.executors`): `SerialExecutor` runs them here one after another;
+`RayExecutor` runs every training and every (controller, N) evaluation as a Ray task, on this
+machine or a cluster whose nodes share ``out``. Both give the same files and numbers at the
+same threads per task.
 
 **What is compared.** Swept controllers, each evaluated on ``eval_agents`` over
 ``eval_episodes`` episodes per N with deterministic actions and evaluation seeds disjoint
