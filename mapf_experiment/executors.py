@@ -288,12 +288,20 @@ class RayExecutor:
 
 
 def _cause(error: BaseException) -> str:
-    """The last line of a Ray error: the task's exception or how its worker died."""
+    """The gist of a Ray error: the task's exception or how its worker died, in one line.
+
+    A worker that cannot import the task's code (a cluster node without mapf-env) gets a hint.
+    """
     cause = getattr(error, "cause", None)
-    if isinstance(cause, BaseException):
-        return f"{type(cause).__name__}: {cause}".strip()
-    lines = [line for line in str(error).splitlines() if line.strip()]
-    return f"{type(error).__name__}: {lines[-1] if lines else ''}"
+    text = str(cause if isinstance(cause, BaseException) else error)
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    name = type(cause if isinstance(cause, BaseException) else error).__name__
+    gist = lines[-1] if lines else name
+    if not gist.startswith(name) and ":" not in gist.split(" ")[0]:
+        gist = f"{name}: {gist}"
+    if "failed to import on the worker" in text:
+        gist += " (install mapf-env with its extras on every node of the cluster)"
+    return gist
 
 
 def check_address(address: str) -> tuple[str, int] | None:
