@@ -43,11 +43,12 @@ from mapf_experiment.progress import Progress
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 """Environment variables that size the math libraries' thread pools."""
 
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
 """How long `check_reachable` waits for a cluster's port to answer."""
 
 PROBE_TIMEOUT_S = 25.0
-"""How long `probe_cluster` lets a trial ``ray.init`` take (it would wait minutes)."""
+"""How long `probe_cluster` lets a trial ``ray.init`` take (it would wait minutes); with
+`CONNECT_TIMEOUT_S` an unreachable address is an error within 30 s."""
 
 _PROBE = "import sys, ray\nray.init(address=sys.argv[1], log_to_driver=False)\nray.shutdown()\n"
 
