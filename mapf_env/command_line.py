@@ -31,8 +31,8 @@ from collections.abc import Callable, Sequence
 
 from mapf_env.folder_lock import FolderInUseError
 
-__all__ = ["EXTRA_OF_MODULE", "TRACEBACK_VARIABLE", "command", "error_message",
-           "missing_extra_message", "require_modules"]
+__all__ = ["EXTRA_OF_MODULE", "TRACEBACK_VARIABLE", "UserFacingError", "command",
+           "error_message", "missing_extra_message", "require_modules"]
 
 EXTRA_OF_MODULE: dict[str, str] = {
     "torch": "world-model",
@@ -52,6 +52,14 @@ TORCH_HINT = ("install the CPU build of torch first: pip install torch --index-u
 TRACEBACK_VARIABLE = "MAPF_TRACEBACK"
 
 Main = Callable[[Sequence[str] | None], "int | None"]
+
+
+class UserFacingError(Exception):
+    """Base of errors whose message is complete for a user: a command prints it as one line.
+
+    E.g. `mapf_experiment.executors.TaskFailedError` (a task failed on every attempt; its
+    traceback is in the task's log file, which the message names).
+    """
 
 
 def missing_extra_message(module: str, extras: Sequence[str]) -> str:
@@ -95,7 +103,7 @@ def error_message(error: BaseException, extras: Sequence[str] = ()) -> str | Non
     if isinstance(error, OSError) and error.strerror and error.filename is not None:
         where = str(error.filename) + (f" -> {error.filename2}" if error.filename2 else "")
         return _one_line(f"{where}: {error.strerror}")
-    if isinstance(error, (ValueError, OSError, FolderInUseError)):
+    if isinstance(error, (ValueError, OSError, FolderInUseError, UserFacingError)):
         return _one_line(str(error)) or type(error).__name__
     return None
 

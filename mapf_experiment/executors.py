@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from mapf_env.command_line import UserFacingError
 from mapf_experiment.progress import Progress
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -72,8 +73,8 @@ class Task:
     kwargs: dict[str, Any] = field(default_factory=dict)
 
 
-class TaskFailedError(RuntimeError):
-    """A task failed on every attempt (`RayExecutor`)."""
+class TaskFailedError(UserFacingError, RuntimeError):
+    """A task failed on every attempt (`RayExecutor`); the CLIs print its message as one line."""
 
 
 class Executor(Protocol):

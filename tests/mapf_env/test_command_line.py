@@ -10,7 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env.command_line import TRACEBACK_VARIABLE, command, missing_extra_message
+from mapf_env.command_line import (
+    TRACEBACK_VARIABLE,
+    UserFacingError,
+    command,
+    missing_extra_message,
+)
 from mapf_env.folder_lock import FolderInUseError
 
 
@@ -42,6 +47,10 @@ CASES: dict[str, tuple[Callable[[Path], BaseException], str]] = {
     "missing file": (_open_missing, "prog: error: {tmp}/missing.pt: No such file or directory\n"),
     "permission": (lambda _: PermissionError("cannot write folder x: / is not writable"),
                    "prog: error: cannot write folder x: / is not writable\n"),
+    "user-facing": (lambda _: UserFacingError("task 'train ippo' failed on 3 attempts;\n see "
+                                              "logs/train_ippo.log"),
+                    "prog: error: task 'train ippo' failed on 3 attempts; see "
+                    "logs/train_ippo.log\n"),
     "busy": (lambda tmp: FolderInUseError(tmp, 1234),
              "prog: error: {tmp} is in use by another writer (pid 1234); wait for it to finish "
              "or choose another output folder\n"),
