@@ -8,11 +8,11 @@ default, a description, the range it accepts and where the value comes from:
 - "ours": our own choice, with the reason in the description.
 
 Construction validates every field and raises `ValueError` naming the option and its allowed
-range, so a bad option never reaches the simulation. A numpy scalar counts as the Python
-scalar it holds (``np.int64(20)`` is the int 20, ``np.float32(0.5)`` a float, ``np.bool_`` a
-bool) and is stored as that; a bool is never an int, nor a float an int. Unknown keys are
-rejected by `NavigationConfig.from_options`, which is what `mapf_env.parallel_env(**options)`
-calls.
+range (or, for a str option, its allowed values), so a bad option never reaches the simulation.
+A numpy scalar counts as the Python scalar it holds (``np.int64(20)`` is the int 20,
+``np.float32(0.5)`` a float, ``np.bool_`` a bool) and is stored as that; a bool is never an
+int, nor a float an int. Unknown keys are rejected by `NavigationConfig.from_options`, which is
+what `mapf_env.parallel_env(**options)` calls.
 """
 
 from __future__ import annotations
@@ -29,10 +29,16 @@ Box = tuple[float, float, float, float]
 
 
 def _option(default: Any, doc: str, source: str, *, low: float | None = None,
-            low_open: bool = False, high: float | None = None) -> Any:
-    """A dataclass field with its description, source and numeric range kept beside it."""
+            low_open: bool = False, high: float | None = None,
+            choices: tuple[str, ...] | None = None) -> Any:
+    """A dataclass field with its description, source and allowed values kept beside it.
+
+    `low`, `low_open` and `high` bound a number; `choices` lists the values a str option
+    accepts.
+    """
     return field(default=default, metadata={
         "doc": doc, "source": source, "low": low, "low_open": low_open, "high": high,
+        "choices": choices,
     })
 
 
@@ -103,6 +109,15 @@ class NavigationConfig:
     collision_margin: float = _option(
         0.005, "Two robots are in collision when their surfaces are closer than this.",
         "VMAS", low=0.0)
+    on_collision: str = _option(
+        "none", "What a contact does to the robots in it. 'none': nothing beyond the elastic "
+        "impulse and collision_reward, so a robot can push through a crowd (pymunk, as the "
+        "thesis). 'stop': a hard contact, as in grid MAPF where a move into an occupied cell "
+        "is cancelled: after every step each robot in collision (the flag of collision_reward:"
+        " another robot's surface closer than collision_margin) loses its velocity, so it "
+        "starts the next step at rest; positions are untouched (the containment guarantee "
+        "holds) and the observation's velocity is then 0.",
+        "ours", choices=("none", "stop"))
     max_cycles: int = _option(128, "Step limit; reaching it truncates the episode.",
                               "thesis §3.2 (128-step episodes)", low=1)
     progress_weight: float = _option(
@@ -148,6 +163,7 @@ class NavigationConfig:
                 object.__setattr__(self, f.name, value)
             _check_type(f, value)
             _check_range(f, getattr(self, f.name))
+            _check_choice(f, value)
         object.__setattr__(self, "disc_obstacles", _as_shapes(self.disc_obstacles, 3,
                                                               "disc_obstacles"))
         object.__setattr__(self, "box_obstacles", _as_shapes(self.box_obstacles, 4,
@@ -221,6 +237,9 @@ def _check_type(f: dataclasses.Field, value: Any) -> None:
     elif annotation == "bool":
         ok = isinstance(value, bool)
         expected = "a bool"
+    elif annotation == "str":
+        ok = isinstance(value, str)
+        expected = f"one of {list(f.metadata['choices'])}"
     else:  # obstacle tuples, checked by _as_shapes
         return
     if not ok:
@@ -232,7 +251,7 @@ def _check_type(f: dataclasses.Field, value: Any) -> None:
 def _check_range(f: dataclasses.Field, value: Any) -> None:
     """Reject numeric values outside the field's declared range."""
     low, low_open, high = f.metadata["low"], f.metadata["low_open"], f.metadata["high"]
-    if value is None or isinstance(value, (bool, tuple)):
+    if value is None or isinstance(value, (bool, tuple, str)):
         return
     below = low is not None and (value <= low if low_open else value < low)
     above = high is not None and value > high
@@ -241,6 +260,13 @@ def _check_range(f: dataclasses.Field, value: Any) -> None:
         hi = "inf" if high is None else f"{high}"
         bracket = "(" if low_open else "["
         raise ValueError(f"{f.name}={value!r} is out of range; allowed {bracket}{lo}, {hi}]")
+
+
+def _check_choice(f: dataclasses.Field, value: Any) -> None:
+    """Reject a str option's value that is not one of the field's declared choices."""
+    choices = f.metadata["choices"]
+    if choices is not None and value not in choices:
+        raise ValueError(f"{f.name}={value!r} is not allowed; choose one of {list(choices)}")
 
 
 def _as_shapes(value: Any, width: int, name: str) -> tuple[tuple[float, ...], ...]:

@@ -6,8 +6,11 @@ where "on goal" means within `goal_radius` and a robot may leave its goal again:
 | metric | definition |
 |---|---|
 | episode_success | 1 if all robots were on their goals at the same step (POGEMA's CSR) |
+| episode_success_collision_free | 1 if so with no robot in collision up to that step (below) |
 | agent_success | fraction of robots that reached their goal at least once (ISR) |
+| agent_success_collision_free | fraction that reached it, never in collision until then (below) |
 | collisions_per_agent | mean over robots of the number of steps spent in collision |
+| collision_rate | steps in collision summed over robots / (N x episode length), in [0, 1] |
 | makespan | max over robots of its cost |
 | sum_of_costs | sum over robots of its cost |
 | return_per_agent | mean over robots of the undiscounted episode return |
@@ -16,6 +19,27 @@ where "on goal" means within `goal_radius` and a robot may leave its goal again:
 
 The four return_<term> add up to return_per_agent; collisions_per_agent / contacts_per_agent is
 the mean length of a contact in steps.
+
+**Collision-aware success.** Elastic contacts cost reward but never stop a robot, so a policy
+can reach every goal by pushing through the crowd; grid MAPF counts such a plan as invalid.
+"In collision" is the env's flag: another robot's surface closer than ``collision_margin`` at
+the end of a step (the flag that the collision reward and `collisions_per_agent` count; a bounce
+that begins and ends within one step's substeps is not seen, by any of them).
+
+- A robot succeeds *collision-free* when it reaches its goal and has not been in collision at
+  any step from the first one up to and including its first arrival. Contacts after the
+  first arrival do not count: a robot parked on its goal is often hit by others it cannot
+  avoid (in grid MAPF where agents leave on arrival, POGEMA's ``on_target="finish"``, nothing
+  can hit it at all). The robot that runs into it is in collision too and, unless it has
+  arrived already, loses its own collision-free success. So
+  ``agent_success_collision_free <= agent_success``.
+- An episode succeeds collision-free when all robots are on their goals at the same step and
+  no robot was in collision at any step up to that one, which ends the episode: a
+  collision-free plan, as a grid MAPF solution must be. Then every robot also succeeded
+  collision-free, so ``episode_success_collision_free = 1`` implies
+  ``agent_success_collision_free = 1``.
+- ``collision_rate`` = collisions_per_agent / episode_length: the probability that a
+  robot-step is spent in collision, comparable across episode lengths and crowd sizes.
 
 A robot's cost is the step (1-based) at which it last arrived on its goal if it is on its goal
 when the episode ends, and the episode length otherwise (it did not finish).
@@ -38,8 +62,10 @@ import numpy as np
 
 from mapf_env.rewards import REWARD_TERMS, RewardTerms
 
-METRICS: tuple[str, ...] = ("episode_success", "agent_success", "collisions_per_agent",
-                            "makespan", "sum_of_costs", "return_per_agent")
+METRICS: tuple[str, ...] = ("episode_success", "episode_success_collision_free",
+                            "agent_success", "agent_success_collision_free",
+                            "collisions_per_agent", "collision_rate", "makespan",
+                            "sum_of_costs", "return_per_agent")
 """The team metrics of an episode (the module table), in reporting order: the one list that
 the demo, SB3's TensorBoard callback and the experiment's tables use."""
 
@@ -54,7 +80,8 @@ the return, how long contacts last; `sb3_ext.diagnostics`)."""
 SUMMARY_METRICS: tuple[str, ...] = (*METRICS, "episode_length", *DIAGNOSTIC_METRICS)
 """Every entry of `EpisodeTracker.summary`, in its order."""
 
-AGENT_METRICS: tuple[str, ...] = ("return", "reached_goal", "cost", "collision_steps")
+AGENT_METRICS: tuple[str, ...] = ("return", "reached_goal", "reached_goal_collision_free",
+                                  "cost", "collision_steps")
 """Every entry of `EpisodeTracker.agent_summaries` (a robot's own statistics)."""
 
 INFO_KEYS: dict[str, str] = {name: f"metric_{name}" for name in SUMMARY_METRICS}
@@ -99,9 +126,13 @@ class EpisodeTracker:
         self.contacts = np.zeros(n_agents, dtype=np.int64)
         self.in_collision = np.zeros(n_agents, dtype=bool)
         self.reached = np.zeros(n_agents, dtype=bool)
+        self.reached_clean = np.zeros(n_agents, dtype=bool)
+        """Reached the goal with no step in collision up to the first arrival."""
         self.on_goal = np.zeros(n_agents, dtype=bool)
         self.last_arrival = np.zeros(n_agents, dtype=np.int64)
         self.all_on_goal = False
+        self.all_on_goal_clean = False
+        """All on goal at once, with no robot in collision up to the first such step."""
 
     def update(self, rewards: np.ndarray, in_collision: np.ndarray, on_goal: np.ndarray,
                terms: RewardTerms | None = None) -> None:
@@ -120,9 +151,13 @@ class EpisodeTracker:
         self.in_collision = in_collision.copy()
         arrived = on_goal & ~self.on_goal
         self.last_arrival[arrived] = self.steps
+        # collision_steps already holds this step: a contact at the arrival step counts
+        self.reached_clean |= on_goal & ~self.reached & (self.collision_steps == 0)
         self.reached |= on_goal
         self.on_goal = on_goal.copy()
-        self.all_on_goal = self.all_on_goal or bool(on_goal.all())
+        if not self.all_on_goal and on_goal.all():
+            self.all_on_goal = True
+            self.all_on_goal_clean = not self.collision_steps.any()
 
     def costs(self) -> np.ndarray:
         """Per-robot cost: last arrival step if on goal now, else the episode length."""
@@ -131,10 +166,14 @@ class EpisodeTracker:
     def summary(self) -> dict[str, float]:
         """The team-level metrics of the episode so far (see the module table)."""
         costs = self.costs()
+        collisions = float(self.collision_steps.mean())
         return {
             "episode_success": float(self.all_on_goal),
+            "episode_success_collision_free": float(self.all_on_goal_clean),
             "agent_success": float(self.reached.mean()),
-            "collisions_per_agent": float(self.collision_steps.mean()),
+            "agent_success_collision_free": float(self.reached_clean.mean()),
+            "collisions_per_agent": collisions,
+            "collision_rate": collisions / self.steps if self.steps else 0.0,
             "makespan": float(costs.max()),
             "sum_of_costs": float(costs.sum()),
             "return_per_agent": float(self.returns.mean()),
@@ -147,9 +186,11 @@ class EpisodeTracker:
     def agent_summaries(self) -> list[dict[str, float]]:
         """Per-robot statistics (`AGENT_METRICS`), as floats.
 
-        Own return, whether it reached its goal (1.0 or 0.0), cost, steps in collision.
+        Own return, whether it reached its goal and whether collision-free (1.0 or 0.0; see
+        the module docstring), cost, steps in collision.
         """
-        columns = (self.returns, self.reached, self.costs(), self.collision_steps)
+        columns = (self.returns, self.reached, self.reached_clean, self.costs(),
+                   self.collision_steps)
         rows = np.stack(columns, axis=1).astype(np.float64).tolist()
         return [dict(zip(AGENT_METRICS, row, strict=True)) for row in rows]
 

@@ -78,6 +78,17 @@ class NavigationEnv(ParallelEnv):
     and never touches ordinary contacts (see ``mapf_env.world``). So every observation lies
     in ``observation_space``.
 
+    ## Contacts
+    A robot is *in collision* when another robot's surface is closer than
+    ``collision_margin`` after a step (info ``in_collision``; it drives the collision reward
+    and the collision metrics). With ``on_collision="none"`` (default) contacts are pymunk's
+    elastic impulses only, so a robot can push through a crowd at the price of the collision
+    reward. ``on_collision="stop"`` makes contacts hard, as in grid MAPF where a move into an
+    occupied cell is cancelled: after every step each robot in collision loses its velocity
+    (positions untouched, so the containment guarantee holds) and starts the next step at
+    rest, so that pushing through costs time. The rule is deterministic; the elastic bounce
+    within the step still happens.
+
     ## Rewards (per agent, weights in the config; thesis Table 3.1)
     ``progress_weight * (d(t-1) - d(t))`` (d = distance to goal; with ``shared_progress`` the
     sum of every robot's, as VMAS shares it) ``+ collision_reward`` per step
@@ -124,6 +135,10 @@ class NavigationEnv(ParallelEnv):
     v0: first release. 2026-12: the info keys are constant from ``reset`` on; the episode
     metrics moved from the end-of-episode dicts ``"metrics"`` / ``"agent_metrics"`` to the
     flat ``metric_<name>`` / ``agent_<name>`` entries (dynamics and rewards unchanged).
+    Issue 13: the collision-aware metrics (``metric_agent_success_collision_free``,
+    ``metric_episode_success_collision_free``, ``metric_collision_rate``,
+    ``agent_reached_goal_collision_free``) and the option ``on_collision`` (default "none":
+    trajectories unchanged).
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
@@ -219,6 +234,8 @@ class NavigationEnv(ParallelEnv):
         previous_distance = self._distance
         self._world.step(forces)
         self._sense()
+        if cfg.on_collision == "stop":  # hard contacts: robots in collision end at rest
+            self._world.halt(self._in_collision)
         first_arrival = self._on_goal & ~self._tracker.reached
         all_on_goal = bool(self._on_goal.all())
         terms = reward_terms(cfg, previous_distance, self._distance, self._in_collision,

@@ -83,6 +83,7 @@ DRAG_INTERVAL = 0.05
 
 _STATE_FIELDS = batch.BodyFields.POSITION | batch.BodyFields.VELOCITY
 _FORCE_FIELDS = batch.BodyFields.FORCE
+_VELOCITY_FIELDS = batch.BodyFields.VELOCITY
 
 
 class NativeBuffer(batch.Buffer):
@@ -194,7 +195,8 @@ class PhysicsWorld:
         """
         state = self.__dict__.copy()
         for key in ("_rows", "_n_records", "_force_records", "_position_index",
-                    "_velocity_index", "_read_buffer", "_write_buffer"):
+                    "_velocity_index", "_read_buffer", "_write_buffer", "_velocity_records",
+                    "_velocity_buffer"):
             del state[key]
         return state
 
@@ -214,6 +216,9 @@ class PhysicsWorld:
         self._write_buffer = NativeBuffer()
         self._write_buffer.set_float_buf(self._force_records)
         self._read_buffer = NativeBuffer()
+        self._velocity_records = np.zeros((self._n_records, 2))  # written by `halt`
+        self._velocity_buffer = NativeBuffer()
+        self._velocity_buffer.set_float_buf(self._velocity_records)
         # Flat indices of each robot's (x, y) position and velocity in the state records.
         layout = batch.get_body_layout(_STATE_FIELDS)
         first = self._rows[:, None] * layout.float_stride + np.arange(2)
@@ -234,6 +239,20 @@ class PhysicsWorld:
         previous = self.positions
         self._read_state()
         self._keep_clear(previous)
+
+    def halt(self, robots: np.ndarray) -> None:
+        """Set the velocity of the robots where `robots` (N,) bool is True to zero.
+
+        The hard-contact rule ``on_collision="stop"`` (`NavigationConfig`): the env calls it
+        after a step with the robots in collision. Positions are untouched, so the containment
+        guarantee still holds. Every robot's velocity goes back into pymunk in one batch write
+        (the others' unchanged, bit for bit); nothing is written when no robot is halted.
+        """
+        if not robots.any():
+            return
+        self.velocities = np.where(robots[:, None], 0.0, self.velocities)
+        self._velocity_records[self._rows] = self.velocities
+        batch.set_space_bodies(self.space, _VELOCITY_FIELDS, self._velocity_buffer)
 
     def _keep_clear(self, previous: np.ndarray) -> None:
         """The containment backstop: put robots that went too deep back to the clearance.

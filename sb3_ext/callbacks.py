@@ -1,14 +1,14 @@
 """`MapfMetricsCallback`: the navigation task's episode metrics in SB3's logger (TensorBoard).
 
 SB3 only sees one agent per sub-env, so its own ``rollout/ep_rew_mean`` is a per-agent return.
-The task's team metrics (`mapf_env.metrics`: episode success, agent success, collisions per
-agent, makespan, sum of costs, return per agent; and `DIAGNOSTIC_METRICS`: the return split into
-its reward terms, contacts per agent) arrive in the info of **every** one of a scene's N
-agents at its last step (``metric_<name>``, read by `mapf_env.metrics.episode_metrics`).
-This callback counts each scene's episode once (the first of its sub-envs that carries
-them) and records the means over the episodes that ended during the rollout as
-``mapf/<name>``, plus ``mapf/episodes`` (how many ended), once per rollout; SB3 writes them
-at its next log dump.
+The task's team metrics (`mapf_env.metrics.METRICS`: episode and agent success, each also
+collision-free, collisions per agent, collision rate, makespan, sum of costs, return per agent;
+and `DIAGNOSTIC_METRICS`: the return split into its reward terms, contacts per agent) arrive in
+the info of **every** one of a scene's N agents at its last step (``metric_<name>``, read by
+`mapf_env.metrics.episode_metrics`). This callback counts each scene's episode once (the first
+of its sub-envs that carries them) and records the means over the episodes that ended during
+the rollout as ``mapf/<name>``, plus ``mapf/episodes`` (how many ended), once per rollout; SB3
+writes them at its next log dump.
 
 In a mixed crowd (scenes of different N, `sb3_ext.vec_env`) sub-envs map to scenes through the
 vec env's ``scene_of_env``, and each count N also gets its own means as ``mapf/n<N>/<name>``

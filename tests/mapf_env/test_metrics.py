@@ -45,7 +45,8 @@ def test_collisions_and_returns_per_agent() -> None:
     assert summary["return_per_agent"] == pytest.approx(4.5)
     assert summary["agent_success"] == 0.0
     agents = tracker.agent_summaries()
-    assert agents[0] == {"return": 3.0, "reached_goal": False, "cost": 3.0,
+    assert agents[0] == {"return": 3.0, "reached_goal": False,
+                         "reached_goal_collision_free": False, "cost": 3.0,
                          "collision_steps": 2}
 
 
@@ -133,3 +134,87 @@ def test_contacts_count_entries_into_collision() -> None:
     summary = _run([[F, F, F]] * 4, collisions=collisions).summary()
     assert summary["contacts_per_agent"] == pytest.approx(3 / 3)
     assert summary["collisions_per_agent"] == pytest.approx(5 / 3)
+
+
+# --- collision-aware metrics ---------------------------------------------------------------
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
+def test_a_contact_at_step_k_up_to_the_first_arrival_loses_collision_free_success(k) -> None:
+    # robot 0 arrives at step 3 and stays; robot 1 never touches anyone and arrives at step 5.
+    # Robot 0 is in collision at step k only: up to and including its arrival (k <= 3) that
+    # costs its collision-free success, afterwards (parked on its goal) it does not.
+    steps = 5
+    on_goal = [[t >= 3, t >= 5] for t in range(1, steps + 1)]
+    collisions = [[t == k, False] for t in range(1, steps + 1)]
+    tracker = _run(on_goal, collisions=collisions)
+    agents = tracker.agent_summaries()
+    assert agents[0]["reached_goal"] == 1.0
+    assert agents[0]["reached_goal_collision_free"] == (0.0 if k <= 3 else 1.0)
+    assert agents[1]["reached_goal_collision_free"] == 1.0
+    summary = tracker.summary()
+    assert summary["agent_success"] == 1.0
+    assert summary["agent_success_collision_free"] == (0.5 if k <= 3 else 1.0)
+    assert summary["episode_success"] == 1.0  # both on goal at step 5
+    assert summary["episode_success_collision_free"] == 0.0  # a contact before step 5
+    assert summary["collision_rate"] == pytest.approx(1 / (2 * steps))
+
+
+def test_collision_free_episode_success_needs_no_contact_up_to_all_on_goal() -> None:
+    clean = _run([[F, F], [T, F], [T, T]], collisions=[[F, F], [F, F], [F, F]]).summary()
+    assert clean["episode_success_collision_free"] == 1.0
+    assert clean["agent_success_collision_free"] == 1.0
+    touched = _run([[F, F], [T, F], [T, T]], collisions=[[F, F], [T, T], [F, F]]).summary()
+    assert touched["episode_success"] == 1.0 and touched["episode_success_collision_free"] == 0.0
+    # a contact after the first all-on-goal step (the env would have ended the episode there)
+    later = _run([[T, T], [T, T]], collisions=[[F, F], [T, T]]).summary()
+    assert later["episode_success_collision_free"] == 1.0
+
+
+def test_never_arriving_robots_are_not_collision_free_successes() -> None:
+    summary = _run([[F, T], [F, T]]).summary()
+    assert summary["agent_success"] == summary["agent_success_collision_free"] == 0.5
+    assert summary["collision_rate"] == 0.0
+
+
+def test_collision_rate_is_the_fraction_of_robot_steps_in_collision() -> None:
+    collisions = [[T, T, F], [T, F, F], [T, T, F], [F, F, F]]
+    summary = _run([[F, F, F]] * 4, collisions=collisions).summary()
+    assert summary["collision_rate"] == pytest.approx(5 / (3 * 4))
+    assert summary["collision_rate"] == pytest.approx(summary["collisions_per_agent"] / 4)
+
+
+def _graze_episode(offset: float, **options) -> tuple[list[int], dict, list[dict]]:
+    """Robot 0 sits on its goal at the origin; robot 1 drives past it, `offset` to the side.
+
+    Returns the steps at which robot 1 was in collision, the team metrics and the own ones.
+    """
+    import mapf_env
+    from mapf_env.metrics import own_metrics
+
+    env = mapf_env.parallel_env(n_agents=2, max_cycles=80, **options)
+    observations, _ = env.reset(seed=0, options={
+        "agent_positions": [[0.0, 0.0], [-0.3, offset]],
+        "goal_positions": [[0.0, 0.0], [0.3, offset]]})
+    contacts, step = [], 0
+    while env.agents:  # straight at the goal: no avoidance
+        actions = {a: np.clip(8.0 * o[:2], -1.0, 1.0) for a, o in observations.items()}
+        observations, _, _, _, infos = env.step(actions)
+        step += 1
+        if infos["agent_1"]["in_collision"]:
+            contacts.append(step)
+    return contacts, episode_metrics(infos["agent_0"]), [own_metrics(i) for i in infos.values()]
+
+
+def test_env_scene_a_robot_pushing_past_a_parked_one_is_not_a_collision_free_success() -> None:
+    contacts, team, own = _graze_episode(0.03)  # centres 0.03 apart sideways: they touch
+    assert contacts, "the scene must have a contact"
+    assert team["episode_success"] == 1.0 and team["agent_success"] == 1.0
+    # robot 0 arrived at step 1, before the contact; robot 1 touched it on its way
+    assert own[0]["reached_goal_collision_free"] == 1.0
+    assert own[1]["reached_goal_collision_free"] == 0.0
+    assert team["agent_success_collision_free"] == 0.5
+    assert team["episode_success_collision_free"] == 0.0
+    assert team["collision_rate"] == pytest.approx(len(contacts) / team["episode_length"])
+    contacts, team, own = _graze_episode(0.1)  # clear of each other
+    assert not contacts
+    assert team["agent_success_collision_free"] == team["episode_success_collision_free"] == 1.0
