@@ -37,8 +37,11 @@ commits trained the policies (`mapf_env.provenance`, read from each run's config
 the dirty flag of each.
 
 **Figures.** ``success_vs_agents.png`` (episode success, Fig 5.4 analogue),
-``agent_success_vs_agents.png`` and ``return_vs_agents.png`` (mean episode return per agent
-of policies trained and evaluated at each N: Fig 5.3 analogue).
+``agent_success_vs_agents.png``, their collision-free counterparts
+``collision_free_success_vs_agents.png`` and ``collision_free_agent_success_vs_agents.png``
+and ``collision_rate_vs_agents.png`` (`mapf_env.metrics`; left out when the sweep rows come
+from code older than those metrics), and ``return_vs_agents.png`` (mean episode return per
+agent of policies trained and evaluated at each N: Fig 5.3 analogue).
 """
 
 from __future__ import annotations
@@ -375,6 +378,7 @@ def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
             title=f"Agent success vs N (trained on N={budget.train_agents})",
             ylabel="agent success (fraction of robots)", ylim=(-0.02, 1.02)),
     }
+    figures.update(_collision_figures(budget, results, sweep))
     returns: list[dict[str, Any]] = []
     if return_rows:
         returns = summarize(return_rows, unit="train_seed")
@@ -388,6 +392,27 @@ def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
     figures.update(learning_figures(budget, results, curves or {}))
     text = results_markdown(budget, out, sweep, returns, figures, source)
     return write_text(out / "results.md", text)
+
+
+def _collision_figures(budget: Budget, results: Path, sweep: list[dict[str, Any]]
+                       ) -> dict[str, Path]:
+    """The figures of the collision-aware metrics that the sweep summaries hold."""
+    trained = f"trained on N={budget.train_agents}"
+    plots = {
+        "collision_free_success_vs_agents.png": (
+            "episode_success_collision_free", f"Collision-free episode success vs N ({trained})",
+            "episode success, no robot ever in collision", (-0.02, 1.02)),
+        "collision_free_agent_success_vs_agents.png": (
+            "agent_success_collision_free", f"Collision-free agent success vs N ({trained})",
+            "fraction of robots on goal, never in collision before", (-0.02, 1.02)),
+        "collision_rate_vs_agents.png": (
+            "collision_rate", f"Collision rate vs N ({trained})",
+            "fraction of robot-steps in collision", None),
+    }
+    return {name: plot_vs_agents(sweep, metric, results / name, title=title, ylabel=ylabel,
+                                 ylim=ylim)
+            for name, (metric, title, ylabel, ylim) in plots.items()
+            if all(metric in summary for summary in sweep)}
 
 
 LEARNING_METRICS = ("mapf/agent_success", "mapf/return_per_agent")

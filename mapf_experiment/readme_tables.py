@@ -6,7 +6,8 @@ r"""The README's result tables, generated from an experiment's committed files.
         --write README.md                      # after a rerun: copy its files, then update
 
 The README shows, under "Results of the `cpu` budget", the episode-success and agent-success
-tables of the generalization sweep pivoted to one row per controller and one column per N.
+tables of the generalization sweep pivoted to one row per controller and one column per N,
+and the collision-free agent success where the sweep has it (experiments since issue 13).
 They sit between two marker comments (`BEGIN`, `END`) and are exactly what `readme_section`
 makes from the folder's ``sweep_summary.json`` and ``budget.json`` (and, from experiments
 that record it, ``provenance.json``: which code wrote them). ``tests/test_docs.py`` checks
@@ -137,11 +138,21 @@ def readme_section(folder: str | Path) -> str:
         pivot_table(sweep, "episode_success"), "",
         "**Agent success** (fraction of robots that reached their goal):", "",
         pivot_table(sweep, "agent_success"), "",
+        *_collision_free_table(sweep),
         *_return_tables(folder, plan),
         textwrap.fill(_source_text(source), 95, break_on_hyphens=False),
         END.format(name=name),
     ]
     return "\n".join(lines) + "\n"
+
+
+def _collision_free_table(sweep: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The collision-free agent success table, if the sweep holds that metric."""
+    if not all("agent_success_collision_free" in summary for summary in sweep):
+        return []  # an experiment from before the collision-aware metrics
+    return ["**Collision-free agent success** (fraction of robots that reached their goal "
+            "without being in collision before; `mapf_env.metrics`):", "",
+            pivot_table(sweep, "agent_success_collision_free"), ""]
 
 
 def _return_tables(folder: Path, plan: Mapping[str, Any]) -> list[str]:

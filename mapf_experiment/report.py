@@ -21,13 +21,16 @@ from typing import Any
 import numpy as np
 
 from mapf_env.files import write_atomic
-from mapf_experiment.stats import METRICS
+from mapf_experiment.stats import default_metrics
 
 # readable column headers of the metrics and of the usual key columns
 METRIC_LABELS: dict[str, str] = {
     "episode_success": "episode success",
+    "episode_success_collision_free": "collision-free episode success",
     "agent_success": "agent success",
+    "agent_success_collision_free": "collision-free agent success",
     "collisions_per_agent": "collisions/agent",
+    "collision_rate": "collision rate",
     "makespan": "makespan",
     "sum_of_costs": "sum of costs",
     "return_per_agent": "return/agent",
@@ -39,11 +42,15 @@ COLUMN_LABELS: dict[str, str] = {
     "train_seed": "train seed",
 }
 
-# decimals per metric in tables: rates to 2, step counts and returns to 1
+# decimals per metric in tables: rates to 2 (the collision rate, a few hundredths, to 3),
+# step counts and returns to 1
 METRIC_DIGITS: dict[str, int] = {
     "episode_success": 2,
+    "episode_success_collision_free": 2,
     "agent_success": 2,
+    "agent_success_collision_free": 2,
     "collisions_per_agent": 2,
+    "collision_rate": 3,
     "makespan": 1,
     "sum_of_costs": 1,
     "return_per_agent": 1,
@@ -91,18 +98,23 @@ def _bound(summary: Mapping[str, Any], key: str) -> float:
     return math.nan if value is None else float(value)
 
 
-def markdown_table(summaries: Iterable[Mapping[str, Any]], metrics: Sequence[str] = METRICS,
+def markdown_table(summaries: Iterable[Mapping[str, Any]],
+                   metrics: Sequence[str] | None = None,
                    columns: Sequence[str] = ("controller", "n_agents"),
                    digits: int | Mapping[str, int] | None = None) -> str:
     """A GitHub markdown table of `summaries` (from `stats.summarize`), one row per summary.
 
     The `columns` come first (left-aligned), then one right-aligned column per metric holding
     ``mean [low, high]``. `digits` is None for the per-metric defaults (`METRIC_DIGITS`), one
-    int for every metric, or a mapping overriding some metrics. The text ends with a newline.
+    int for every metric, or a mapping overriding some metrics. `metrics` None means
+    `mapf_experiment.stats.default_metrics` of the summaries (all of `stats.METRICS` but the
+    collision-aware ones that summaries of older rows lack). The text ends with a newline.
     A summary missing a metric's mean raises ValueError naming it; missing or None bounds
     print as the mean alone.
     """
     summaries = list(summaries)
+    if metrics is None:
+        metrics = default_metrics(summaries)
     metrics = (metrics,) if isinstance(metrics, str) else tuple(metrics)
     columns = (columns,) if isinstance(columns, str) else tuple(columns)
     chosen = _metric_digits(metrics, digits)

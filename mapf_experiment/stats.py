@@ -9,14 +9,25 @@ metric                   meaning
 =======================  ==================================================================
 episode_success          1 if all robots were on their goals at the same step, else 0
                          (POGEMA's CSR, cooperative success rate)
+episode_success_         1 if that happened with no robot in collision at any step up to
+collision_free           then (a collision-free plan, as grid MAPF requires), else 0
 agent_success            fraction of the robots that reached their goal (POGEMA's ISR,
                          individual success rate)
+agent_success_           fraction of the robots that reached their goal without being in
+collision_free           collision at any step up to their first arrival
 collisions_per_agent     mean number of steps a robot spent in a collision
+collision_rate           fraction of the robot-steps spent in collision:
+                         collisions_per_agent / episode length
 makespan                 steps until the last robot last arrived on its goal (a robot not on
                          its goal at the end counts the episode length): max over robots
 sum_of_costs             the same arrival steps, summed over the robots
 return_per_agent         mean undiscounted episode return per robot
 =======================  ==================================================================
+
+The collision-aware metrics are defined exactly in `mapf_env.metrics`. Rows written before
+they existed (issue 13: e.g. the committed ``docs/experiment`` files) lack them, and
+`default_metrics` leaves them out of the default set for such rows, so that old results can
+still be summarized and tabulated as they were.
 
 `summarize` turns the rows into one summary per group (by default per controller and agent
 count) with a mean and a confidence interval per metric. The Student-t quantile it needs is
@@ -50,17 +61,29 @@ import numpy as np
 
 METRICS: tuple[str, ...] = (
     "episode_success",
+    "episode_success_collision_free",
     "agent_success",
+    "agent_success_collision_free",
     "collisions_per_agent",
+    "collision_rate",
     "makespan",
     "sum_of_costs",
     "return_per_agent",
 )
+"""The reported metrics (the module table), in table order: each collision-aware one next to
+the metric it qualifies."""
+
+COLLISION_METRICS: tuple[str, ...] = ("episode_success_collision_free",
+                                      "agent_success_collision_free", "collision_rate")
+"""The metrics of `METRICS` that rows written before issue 13 lack (see `default_metrics`)."""
 
 METRIC_RANGES: dict[str, tuple[float, float]] = {
     "episode_success": (0.0, 1.0),
+    "episode_success_collision_free": (0.0, 1.0),
     "agent_success": (0.0, 1.0),
+    "agent_success_collision_free": (0.0, 1.0),
     "collisions_per_agent": (0.0, math.inf),
+    "collision_rate": (0.0, 1.0),
     "makespan": (0.0, math.inf),
     "sum_of_costs": (0.0, math.inf),
     "return_per_agent": (-math.inf, math.inf),
@@ -75,7 +98,7 @@ METRIC_RANGES: dict[str, tuple[float, float]] = {
 metric `summarize` is asked for must be declared here or passed in its ``ranges``."""
 
 # metrics that are 0 or 1 per episode: a proportion, whose episode-level interval is Wilson's
-BINARY_METRICS: frozenset[str] = frozenset({"episode_success"})
+BINARY_METRICS: frozenset[str] = frozenset({"episode_success", "episode_success_collision_free"})
 RATE_METRICS: frozenset[str] = frozenset(
     metric for metric, bounds in METRIC_RANGES.items() if bounds == (0.0, 1.0))
 """Metrics bounded by [0, 1] (from `METRIC_RANGES`)."""
@@ -397,6 +420,19 @@ def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, flo
     return out
 
 
+def default_metrics(records: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
+    """`METRICS`, less each of `COLLISION_METRICS` that some of `records` lacks.
+
+    `records` are rows or summaries. Rows written before the collision-aware metrics existed
+    (or an experiment resumed over such evaluation files, where only some rows hold them)
+    are summarized and tabulated with the metrics they all have; the other metrics of
+    `METRICS` stay required. Pass ``metrics=`` explicitly to get an error for a missing one.
+    """
+    records = list(records)
+    return tuple(metric for metric in METRICS if metric not in COLLISION_METRICS
+                 or all(metric in record for record in records))
+
+
 def _summarize_group(rows: Sequence[Mapping], metrics: Sequence[str], unit: str | None,
                      confidence: float, ranges: Mapping[str, tuple[float, float]]
                      ) -> dict[str, Any]:
@@ -431,7 +467,7 @@ def _summarize_group(rows: Sequence[Mapping], metrics: Sequence[str], unit: str 
 
 def summarize(rows: Iterable[Mapping[str, Any]],
               group_by: Sequence[str] = ("controller", "n_agents"),
-              metrics: Sequence[str] = METRICS, unit: str | None = None,
+              metrics: Sequence[str] | None = None, unit: str | None = None,
               confidence: float = 0.95,
               ranges: Mapping[str, tuple[float, float]] | None = None
               ) -> list[dict[str, Any]]:
@@ -440,7 +476,9 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     Groups are the distinct values of the `group_by` keys (a missing key counts as None),
     sorted by those values (numbers, then strings, then None), so the output order does not
     depend on the order the evaluation ran in. Each summary holds the group keys,
-    ``n_episodes`` and, per metric m, ``m`` (the mean), ``m_low`` and ``m_high``.
+    ``n_episodes`` and, per metric m, ``m`` (the mean), ``m_low`` and ``m_high``. `metrics`
+    None means `default_metrics` of the rows: `METRICS`, less the collision-aware ones that
+    not every row holds (rows from older code).
 
     With ``unit=None`` the episodes are the independent samples: ``episode_success`` (0 or 1)
     gets the Wilson interval on the pooled episodes, the other metrics the t interval. This
@@ -466,6 +504,8 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     if not rows:
         raise ValueError("rows must hold at least one row")
     group_by = (group_by,) if isinstance(group_by, str) else tuple(group_by)
+    if metrics is None:
+        metrics = default_metrics(rows)
     metrics = (metrics,) if isinstance(metrics, str) else tuple(metrics)
     if not metrics:
         raise ValueError("metrics must name at least one metric")

@@ -168,3 +168,27 @@ def test_large_n_structure_trains_presets_mixes_and_draws_learning_curves(
             assert (out / "results" / figure).read_bytes().startswith(b"\x89PNG")
             assert f"(results/{figure})" in results
     assert "preset `recommended`" in results and "thesis preset" in results
+
+
+def _sweep_rows(metrics: tuple[str, ...]) -> list[dict]:
+    return [{"controller": controller, "n_agents": n, "episode": i,
+             **{m: float((i + n) % 2) for m in metrics}}
+            for controller in ("heuristic", "random") for n in (4, 8) for i in range(3)]
+
+
+def test_results_show_the_collision_aware_metrics_when_the_rows_have_them(tmp_path: Path
+                                                                          ) -> None:
+    """Tables and figures of the collision-aware metrics; left out for rows of older code."""
+    from mapf_experiment.pipeline import write_results
+    from mapf_experiment.stats import COLLISION_METRICS, METRICS
+
+    figures = ("collision_free_success_vs_agents.png",
+               "collision_free_agent_success_vs_agents.png", "collision_rate_vs_agents.png")
+    new = write_results(SMOKE, tmp_path / "new", _sweep_rows(METRICS), []).read_text()
+    assert "collision-free agent success" in new and "collision rate" in new
+    for name in figures:
+        assert f"(results/{name})" in new and (tmp_path / "new" / "results" / name).is_file()
+    old_metrics = tuple(m for m in METRICS if m not in COLLISION_METRICS)
+    old = write_results(SMOKE, tmp_path / "old", _sweep_rows(old_metrics), []).read_text()
+    assert "collision-free" not in old and "collision rate" not in old
+    assert not any((tmp_path / "old" / "results" / name).exists() for name in figures)

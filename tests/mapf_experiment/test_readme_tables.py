@@ -63,3 +63,20 @@ def test_write_replaces_only_the_block(tmp_path: Path, capsys: pytest.CaptureFix
     assert "no generated block for budget 'cpu'" in capsys.readouterr().err
     assert main([str(tmp_path / "nowhere")]) == 2
     assert "no budget.json" in capsys.readouterr().err
+
+
+def test_the_collision_free_table_appears_when_the_sweep_has_the_metric(tmp_path: Path) -> None:
+    copy = tmp_path / "cpu"
+    shutil.copytree(DOCS, copy)
+    old = readme_section(copy)
+    assert "Collision-free agent success" not in old  # files from before the metric
+    summaries = json.loads((copy / "sweep_summary.json").read_text())
+    for summary in summaries:
+        summary |= {"agent_success_collision_free": 0.25,
+                    "agent_success_collision_free_low": 0.125,
+                    "agent_success_collision_free_high": 0.5}
+    (copy / "sweep_summary.json").write_text(json.dumps(summaries))
+    new = readme_section(copy)
+    table = pivot_table(summaries, "agent_success_collision_free")
+    assert "**Collision-free agent success**" in new and table in new
+    assert "| 0.25 [0.12, 0.50] |" in table

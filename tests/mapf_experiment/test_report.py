@@ -152,3 +152,19 @@ def test_write_text_writes_utf8_atomically(tmp_path):
     with pytest.raises(ValueError, match="text must be a str"):
         write_text(path, b"bytes")
     assert path.read_text(encoding="utf-8") == "| θ | N |\n"
+
+
+def test_default_table_shows_the_collision_metrics_where_the_summaries_have_them():
+    from mapf_experiment.stats import METRICS, summarize
+
+    rows = [{"controller": "heuristic", "n_agents": 20, **dict.fromkeys(METRICS, 0.0),
+             "collision_rate": 0.0123} for _ in range(3)]
+    header, _, row = markdown_table(summarize(rows)).splitlines()
+    assert header.count("|") == len(METRICS) + 3  # controller, agents and every metric
+    assert "collision-free episode success | agent success | collision-free agent success" \
+        in header
+    assert "| 0.012 [0.012, 0.012] |" in row  # the collision rate to 3 decimals
+    old = [{key: value for key, value in r.items() if "collision_" not in key} for r in rows]
+    header = markdown_table(summarize(old)).splitlines()[0]
+    assert "collision-free" not in header and "collision rate" not in header
+    assert "collisions/agent" in header

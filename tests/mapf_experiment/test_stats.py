@@ -303,7 +303,7 @@ def test_every_metric_has_a_declared_range():
     from mapf_experiment.sweep import METRIC_KEYS
 
     assert set(METRICS) | set(METRIC_KEYS) <= set(stats.METRIC_RANGES)
-    assert {"episode_success", "agent_success"} == stats.RATE_METRICS
+    assert {"episode_success", "agent_success", *stats.COLLISION_METRICS} == stats.RATE_METRICS
     assert stats.METRIC_RANGES["return_per_agent"] == (-math.inf, math.inf)
     for metric in ("collisions_per_agent", "makespan", "sum_of_costs"):
         assert stats.METRIC_RANGES[metric] == (0.0, math.inf)
@@ -378,3 +378,48 @@ def test_ranges_can_be_given_and_must_be_declared():
     negative = [{"controller": "c", "n_agents": 2, "makespan": value} for value in (3.0, -1.0)]
     with pytest.raises(ValueError, match=r"'makespan' must lie in its declared range"):
         summarize(negative, metrics=("makespan",))
+
+
+# --------------------------------------------------------------------------------------------
+# collision-aware metrics and rows from older code
+
+OLD = ("episode_success", "agent_success", "collisions_per_agent", "makespan", "sum_of_costs",
+       "return_per_agent")
+"""The metrics of rows written before the collision-aware ones existed."""
+
+
+def _rows(metrics, n=4):
+    return [{"controller": "heuristic", "n_agents": 20, "episode": i,
+             **{m: float(i % 2) for m in metrics}} for i in range(n)]
+
+
+def test_default_metrics_are_all_metrics_for_new_rows_and_the_old_ones_for_old_rows():
+    assert stats.default_metrics(_rows(METRICS)) == METRICS
+    assert stats.default_metrics(_rows(OLD)) == OLD
+    # an experiment resumed over older evaluation files: only some rows hold them
+    assert stats.default_metrics(_rows(METRICS) + _rows(OLD)) == OLD
+    (summary,) = summarize(_rows(OLD))
+    assert "collision_rate" not in summary and summary["agent_success"] == 0.5
+    (summary,) = summarize(_rows(METRICS))
+    assert summary["agent_success_collision_free"] == 0.5 and "collision_rate_low" in summary
+
+
+def test_old_rows_still_miss_a_collision_metric_asked_for_by_name():
+    with pytest.raises(ValueError, match="'episode_success_collision_free' is missing"):
+        summarize(_rows(OLD), metrics=METRICS)
+    with pytest.raises(ValueError, match="'makespan' is missing"):  # the others stay required
+        summarize(_rows(set(METRICS) - {"makespan"}))
+
+
+def test_collision_free_episode_success_is_a_proportion_with_a_wilson_interval():
+    (summary,) = summarize(_rows(METRICS), metrics=("episode_success_collision_free",))
+    wilson = wilson_interval(2, 4)
+    assert (summary["episode_success_collision_free_low"],
+            summary["episode_success_collision_free_high"]) == (wilson.low, wilson.high)
+    rows = _rows(METRICS)
+    rows[0]["episode_success_collision_free"] = 0.5
+    with pytest.raises(ValueError, match="must be 0 or 1 per episode"):
+        summarize(rows, metrics=("episode_success_collision_free",))
+    rows[0]["collision_rate"] = 1.5
+    with pytest.raises(ValueError, match=r"'collision_rate' must lie in its declared range"):
+        summarize(rows, metrics=("collision_rate",))
