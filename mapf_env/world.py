@@ -216,7 +216,8 @@ class PhysicsWorld:
         self._write_buffer = NativeBuffer()
         self._write_buffer.set_float_buf(self._force_records)
         self._read_buffer = NativeBuffer()
-        self._velocity_records = np.zeros((self._n_records, 2))  # written by `halt`
+        # written by `halt`; rows that are not robots (the static body) keep velocity 0
+        self._velocity_records = np.zeros((self._n_records, 2))
         self._velocity_buffer = NativeBuffer()
         self._velocity_buffer.set_float_buf(self._velocity_records)
         # Flat indices of each robot's (x, y) position and velocity in the state records.
