@@ -107,7 +107,8 @@ class NavigationEnv(ParallelEnv):
 
     ## Arguments
     ``render_mode``: None or ``"rgb_array"`` (``render()`` returns a ``render_resolution``
-    square RGB frame with robots, goals, LIDAR rays, walls and obstacles). Every other keyword
+    square RGB frame with robots, goals, LIDAR rays, walls and obstacles; it also accepts
+    RLlib's ``ParallelPettingZooEnv.render()`` argument, see `render`). Every other keyword
     is a field of ``mapf_env.config.NavigationConfig`` (defaults, ranges and sources there);
     unknown keys and out-of-range values raise ``ValueError``.
 
@@ -245,8 +246,21 @@ class NavigationEnv(ParallelEnv):
             self._map = self._map_renderer.draw(self._world.positions)
         return self._map.copy()
 
-    def render(self) -> np.ndarray | None:
-        """An RGB frame for people in ``rgb_array`` mode; None when ``render_mode`` is None."""
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """An RGB frame for people in ``rgb_array`` mode; None when ``render_mode`` is None.
+
+        `mode` accepts RLlib's ``ParallelPettingZooEnv.render()``, which passes its own
+        ``render_mode`` (None unless set on the wrapper) positionally, although PettingZoo's
+        ``render()`` takes no argument. None means the env's ``render_mode``; anything else
+        must equal it, since the mode is fixed at construction.
+
+        Raises:
+            ValueError: If `mode` is neither None nor the env's ``render_mode``.
+        """
+        if mode is not None and mode != self.render_mode:
+            raise ValueError(f"render({mode!r}) on an env made with render_mode="
+                             f"{self.render_mode!r}: the mode is fixed at construction; pass "
+                             "render_mode to mapf_env.parallel_env instead")
         if self.render_mode is None:
             gymnasium.logger.warn("render() called with render_mode=None; pass "
                                   "render_mode='rgb_array' to the constructor")

@@ -157,3 +157,17 @@ def test_raw_env_is_the_unwrapped_aec_env() -> None:
     assert isinstance(raw, NavigationAECEnv) and isinstance(raw, AECEnv)
     assert not isinstance(raw, OrderEnforcingWrapper)
     assert isinstance(env(n_agents=3), OrderEnforcingWrapper)
+
+
+def test_render_accepts_rllibs_mode_argument_and_refuses_another_mode() -> None:
+    """RLlib's ParallelPettingZooEnv.render() passes a mode; None or the env's own is accepted."""
+    env = mapf_env.parallel_env(n_agents=2, render_mode="rgb_array", render_resolution=64)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (64, 64, 3)
+    np.testing.assert_array_equal(env.render(None), frame)
+    np.testing.assert_array_equal(env.render("rgb_array"), frame)
+    with pytest.raises(ValueError, match="fixed at construction"):
+        env.render("human")
+    with pytest.raises(ValueError, match="render_mode=None"):
+        mapf_env.parallel_env(n_agents=2).render("rgb_array")

@@ -1,0 +1,163 @@
+"""Parameter-shared PPO on mapf_env with RLlib, reporting the mapf episode metrics.
+
+    python examples/rllib_ppo.py --agents 4 --iterations 40
+
+One RLModule ("shared") drives every robot of ``ParallelPettingZooEnv(mapf_env.parallel_env())``
+(RLlib's new API stack, RLlib 2.61). RLlib by itself reports only returns and lengths;
+`MapfMetricsCallback` adds the team metrics of `mapf_env.metrics` (`METRICS` and
+`DIAGNOSTIC_METRICS`) to every result as ``result["env_runners"]["mapf/<name>"]``, a mean over
+the last ``metrics_num_episodes_for_smoothing`` (100) episodes like RLlib's own
+``episode_return_mean``. Each iteration prints the env steps so far, the time, and agent
+success, episode success and collisions per agent.
+
+What to expect (2 shared CPU cores, ``--num-env-runners 0``, 4 agents, 128-step episodes,
+4000 env steps per iteration): see the timings in the module's report; the callback, not the
+hyperparameters, is the point here.
+
+The callback lives in this file so that the example stays one file to copy; the tests import
+it from here (``tests/test_examples_rllib.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import ray
+from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+from ray.tune.registry import register_env
+
+import mapf_env
+from mapf_env.metrics import DIAGNOSTIC_METRICS, METRICS, episode_metrics
+
+ENV_NAME = "mapf_env_parallel"
+"""The name under which `register` makes the env known to RLlib."""
+
+MODULE_ID = "shared"
+"""The one RLModule (policy) every agent maps to: parameter sharing."""
+
+LOGGED_METRICS: tuple[str, ...] = (*METRICS, *DIAGNOSTIC_METRICS)
+"""The team metrics the callback logs, each as ``"mapf/<name>"``."""
+
+
+def mapf_metric_values(last_infos: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
+    """``{"mapf/<name>": value}`` for `LOGGED_METRICS`, from the infos of an episode's last step.
+
+    The team metrics are the same in every agent's info, so one agent's is read.
+
+    Raises:
+        ValueError: If the infos hold no episode metrics (``episode_over`` False): the episode
+            was cut by something other than the env, or a wrapper dropped the infos.
+    """
+    if not last_infos:
+        raise ValueError("the episode's last step has no agent infos to read the metrics from")
+    agent, info = next(iter(last_infos.items()))
+    metrics = episode_metrics(info)
+    if metrics is None:
+        raise ValueError(f"{agent}'s info at the episode's last step holds no mapf metrics "
+                         "(episode_over is False): only episodes that mapf_env itself ended "
+                         "carry them")
+    return {f"mapf/{name}": float(metrics[name]) for name in LOGGED_METRICS}
+
+
+class MapfMetricsCallback(RLlibCallback):
+    """Logs the mapf episode metrics once per finished episode (RLlib's new API stack).
+
+    Each metric of `LOGGED_METRICS` goes to the EnvRunner's metrics logger as
+    ``"mapf/<name>"`` with a windowed mean, the window RLlib uses for ``episode_return_mean``
+    (``metrics_num_episodes_for_smoothing`` split over the EnvRunners), so that it shows in
+    ``result["env_runners"]`` next to RLlib's episode statistics.
+    """
+
+    def on_episode_end(self, *, episode: Any, metrics_logger: Any = None,
+                       env_runner: Any = None, **kwargs: Any) -> None:
+        """Read the last step's infos of `episode` and log their team metrics.
+
+        Raises:
+            ValueError: Without a metrics logger (the old API stack passes none) or when the
+                infos hold no metrics (see `mapf_metric_values`).
+        """
+        if metrics_logger is None:
+            raise ValueError("MapfMetricsCallback needs RLlib's new API stack (a metrics_logger "
+                             "in on_episode_end)")
+        values = mapf_metric_values(episode.get_infos(-1))
+        episodes = 100
+        runners = 1
+        if env_runner is not None:
+            episodes = env_runner.config.metrics_num_episodes_for_smoothing
+            runners = env_runner.config.num_env_runners or 1
+        metrics_logger.log_dict(values, reduce="mean", window=max(1, math.ceil(episodes / runners)))
+
+
+def register(name: str = ENV_NAME) -> None:
+    """Register ``ParallelPettingZooEnv(mapf_env.parallel_env(**env_config))`` as `name`."""
+    register_env(name, lambda env_config: ParallelPettingZooEnv(
+        mapf_env.parallel_env(**env_config)))
+
+
+def ppo_config(*, n_agents: int = 4, max_cycles: int = 128, seed: int = 0,
+               num_env_runners: int = 0, train_batch_size: int = 4000,
+               minibatch_size: int = 128, num_epochs: int = 10, lr: float = 3e-4) -> PPOConfig:
+    """PPO with one RLModule shared by all agents, on the registered env, with the callback.
+
+    Call `register` first. `train_batch_size` counts env steps per learner; every step gives
+    `n_agents` samples to the shared module.
+    """
+    return (
+        PPOConfig()
+        .environment(ENV_NAME, env_config={"n_agents": n_agents, "max_cycles": max_cycles})
+        .multi_agent(policies={MODULE_ID},
+                     policy_mapping_fn=lambda agent_id, episode, **kwargs: MODULE_ID)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: RLModuleSpec()}))
+        .env_runners(num_env_runners=num_env_runners)
+        .training(train_batch_size_per_learner=train_batch_size, minibatch_size=minibatch_size,
+                  num_epochs=num_epochs, lr=lr)
+        .callbacks(MapfMetricsCallback)
+        .debugging(seed=seed)
+    )
+
+
+def iteration_line(result: Mapping[str, Any]) -> str:
+    """One line of a training result: iteration, env steps so far, time, mapf metrics."""
+    runners = result["env_runners"]
+    metrics = "  ".join(f"{name} {runners.get(f'mapf/{name}', math.nan):.3f}"
+                        for name in ("agent_success", "episode_success", "collisions_per_agent"))
+    return (f"iter {int(result['training_iteration']):3d}  "
+            f"env steps {int(runners['num_env_steps_sampled_lifetime']):7d}  "
+            f"time {result['time_total_s']:6.1f} s  {metrics}")
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Train for ``--iterations`` iterations, printing one line per iteration."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, default=4)
+    parser.add_argument("--iterations", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-cycles", type=int, default=128)
+    parser.add_argument("--num-env-runners", type=int, default=0,
+                        help="0: sample in the driver process (fastest on few cores)")
+    args = parser.parse_args(argv)
+
+    ray.init(num_cpus=args.num_env_runners + 1, include_dashboard=False)
+    try:
+        register()
+        algo = ppo_config(n_agents=args.agents, max_cycles=args.max_cycles, seed=args.seed,
+                          num_env_runners=args.num_env_runners).build_algo()
+        start = time.perf_counter()
+        for _ in range(args.iterations):
+            print(iteration_line(algo.train()), flush=True)
+        print(f"{args.iterations} iterations in {(time.perf_counter() - start) / 60:.1f} min")
+        algo.stop()
+    finally:
+        ray.shutdown()
+
+
+if __name__ == "__main__":
+    main()
