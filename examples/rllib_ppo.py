@@ -1,18 +1,24 @@
 """Parameter-shared PPO on mapf_env with RLlib, reporting the mapf episode metrics.
 
-    python examples/rllib_ppo.py --agents 4 --iterations 40
+    python examples/rllib_ppo.py --agents 4 --iterations 60
 
 One RLModule ("shared") drives every robot of ``ParallelPettingZooEnv(mapf_env.parallel_env())``
 (RLlib's new API stack, RLlib 2.61). RLlib by itself reports only returns and lengths;
 `MapfMetricsCallback` adds the team metrics of `mapf_env.metrics` (`METRICS` and
-`DIAGNOSTIC_METRICS`) to every result as ``result["env_runners"]["mapf/<name>"]``, a mean over
-the last ``metrics_num_episodes_for_smoothing`` (100) episodes like RLlib's own
-``episode_return_mean``. Each iteration prints the env steps so far, the time, and agent
-success, episode success and collisions per agent.
+`DIAGNOSTIC_METRICS`) to every result as ``result["env_runners"]["mapf/<name>"]``: the mean
+over the episodes that ended in the iteration (at most the last
+``metrics_num_episodes_for_smoothing``, 100), as RLlib's own ``episode_return_mean``. Each
+iteration prints the env steps so far, the training time, and agent success, episode success
+and collisions per agent of its training episodes (stochastic actions).
 
-What to expect (2 shared CPU cores, ``--num-env-runners 0``, 4 agents, 128-step episodes,
-4000 env steps per iteration): see the timings in the module's report; the callback, not the
-hyperparameters, is the point here.
+What to expect with the defaults (4 agents, 128-step episodes, 2048 env steps = 8192
+agent-steps per iteration, sampling in the driver: ``--num-env-runners 0``), measured on 2
+busy CPU cores: 5-8 s per iteration plus about 10 s for Ray to start. Agent success stays
+near 0.1 for 15-25 iterations, then climbs within a few. Of three runs, two passed 0.9 at
+iteration 25 (2.6 min of training) and 27 (2.5 min) and reached agent and episode success
+1.00 by iteration 30-32; the third was still at 0.2-0.3 when it stopped after 30 iterations
+(4.1 min). Runs with the same ``--seed`` differ (two of these were seed 1), hence the
+default of 60 iterations (about 6 min).
 
 The callback lives in this file so that the example stays one file to copy; the tests import
 it from here (``tests/test_examples_rllib.py``).
@@ -31,7 +37,10 @@ from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.env.env_runner import EnvRunner
+from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+from ray.rllib.utils.metrics.metrics_logger import MetricsLogger
 from ray.tune.registry import register_env
 
 import mapf_env
@@ -71,13 +80,16 @@ class MapfMetricsCallback(RLlibCallback):
     """Logs the mapf episode metrics once per finished episode (RLlib's new API stack).
 
     Each metric of `LOGGED_METRICS` goes to the EnvRunner's metrics logger as
-    ``"mapf/<name>"`` with a windowed mean, the window RLlib uses for ``episode_return_mean``
+    ``"mapf/<name>"`` with a mean reduce and the window RLlib uses for ``episode_return_mean``
     (``metrics_num_episodes_for_smoothing`` split over the EnvRunners), so that it shows in
-    ``result["env_runners"]`` next to RLlib's episode statistics.
+    ``result["env_runners"]`` next to RLlib's episode statistics and is reduced alike: the
+    mean over the iteration's finished episodes (RLlib 2.61 clears a mean at each reduce;
+    with several EnvRunners it is the mean of their means).
     """
 
-    def on_episode_end(self, *, episode: Any, metrics_logger: Any = None,
-                       env_runner: Any = None, **kwargs: Any) -> None:
+    def on_episode_end(self, *, episode: MultiAgentEpisode,
+                       metrics_logger: MetricsLogger | None = None,
+                       env_runner: EnvRunner | None = None, **kwargs: Any) -> None:
         """Read the last step's infos of `episode` and log their team metrics.
 
         Raises:
@@ -103,12 +115,17 @@ def register(name: str = ENV_NAME) -> None:
 
 
 def ppo_config(*, n_agents: int = 4, max_cycles: int = 128, seed: int = 0,
-               num_env_runners: int = 0, train_batch_size: int = 4000,
-               minibatch_size: int = 128, num_epochs: int = 10, lr: float = 3e-4) -> PPOConfig:
+               num_env_runners: int = 0, train_batch_size: int = 2048,
+               minibatch_size: int = 2048, num_epochs: int = 5, lr: float = 1e-3,
+               gamma: float = 0.9, lambda_: float = 0.9) -> PPOConfig:
     """PPO with one RLModule shared by all agents, on the registered env, with the callback.
 
-    Call `register` first. `train_batch_size` counts env steps per learner; every step gives
-    `n_agents` samples to the shared module.
+    Call `register` first. `train_batch_size` counts env steps per learner, each of which
+    gives `n_agents` samples to the shared module; `minibatch_size` counts those samples
+    but RLlib requires it to be at most `train_batch_size` (the defaults: 2048 env steps,
+    8192 samples in 4 minibatches). The defaults follow ``sb3_ext``'s learning check (thesis
+    Table 5.1's gamma, lambda and epochs, lr 1e-3) rather than RLlib's (gamma 0.99, lr 5e-5,
+    4000-step batches), which learn this task far slower.
     """
     return (
         PPOConfig()
@@ -118,7 +135,7 @@ def ppo_config(*, n_agents: int = 4, max_cycles: int = 128, seed: int = 0,
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: RLModuleSpec()}))
         .env_runners(num_env_runners=num_env_runners)
         .training(train_batch_size_per_learner=train_batch_size, minibatch_size=minibatch_size,
-                  num_epochs=num_epochs, lr=lr)
+                  num_epochs=num_epochs, lr=lr, gamma=gamma, lambda_=lambda_)
         .callbacks(MapfMetricsCallback)
         .debugging(seed=seed)
     )
@@ -138,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Train for ``--iterations`` iterations, printing one line per iteration."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=4)
-    parser.add_argument("--iterations", type=int, default=40)
+    parser.add_argument("--iterations", type=int, default=60)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-cycles", type=int, default=128)
     parser.add_argument("--num-env-runners", type=int, default=0,
