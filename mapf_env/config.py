@@ -85,6 +85,21 @@ class NavigationConfig:
         None, "Minimum distance between any two spawn points (agents and goals together). "
         "None means 2 * agent_radius + 0.05.", "VMAS", low=0.0, low_open=True)
 
+    # --- scenario family (mapf_env.scenarios) -----------------------------------------
+    scenario: str = _option(
+        "open", "Scenario family, the map of every episode: 'open' (the thesis map), 'dense' "
+        "(open, n_agents defaults to its spawn capacity), 'obstacles' (random discs and boxes "
+        "per episode), 'bottleneck' (a wall with doors between starts and goals), 'rooms' "
+        "(3 x 3 rooms joined by doors). Generated layouts keep every goal reachable; see "
+        "mapf_env.scenarios (max_agents gives each family's capacity).", "ours")
+    obstacle_fraction: float = _option(
+        0.2, "Scenario 'obstacles': fraction of the world's area covered by the random discs "
+        "and boxes redrawn every episode.", "ours", low=0.0, high=0.5)
+    n_doors: int = _option(1, "Scenario 'bottleneck': doors in the wall.", "ours", low=1)
+    door_width: float = _option(
+        0.2, "Scenarios 'bottleneck' and 'rooms': width of each door (at least 3 robot "
+        "diameters).", "ours", low=0.0, low_open=True)
+
     # --- sensing -----------------------------------------------------------------------
     n_lidar_rays: int = _option(12, "LIDAR rays, evenly spaced, ray 0 along +x.",
                                 "thesis §3.1", low=1)
@@ -153,15 +168,24 @@ class NavigationConfig:
         object.__setattr__(self, "box_obstacles", _as_shapes(self.box_obstacles, 4,
                                                              "box_obstacles"))
         self._check_geometry()
+        from mapf_env.scenarios import check_scenario  # scenarios reads configs: import here
+
+        check_scenario(self)
 
     @classmethod
     def from_options(cls, **options: Any) -> NavigationConfig:
-        """Build a config from keyword options; unknown keys raise `ValueError`."""
+        """Build a config from keyword options; unknown keys raise `ValueError`.
+
+        The scenario family's defaults fill options that are not given: with
+        ``scenario="dense"`` and no ``n_agents``, n_agents is the family's spawn capacity.
+        """
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(options) - known)
         if unknown:
             raise ValueError(f"unknown option(s) {unknown}; valid options are {sorted(known)}")
-        return cls(**options)
+        from mapf_env.scenarios import with_defaults
+
+        return with_defaults(cls(**options), set(options))  # 'dense' fills n_agents
 
     @property
     def min_spawn_separation(self) -> float:
@@ -221,6 +245,9 @@ def _check_type(f: dataclasses.Field, value: Any) -> None:
     elif annotation == "bool":
         ok = isinstance(value, bool)
         expected = "a bool"
+    elif annotation == "str":
+        ok = isinstance(value, str)
+        expected = "a str"
     else:  # obstacle tuples, checked by _as_shapes
         return
     if not ok:

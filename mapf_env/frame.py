@@ -141,8 +141,10 @@ def _draw_obstacles(img: np.ndarray, half_size: float, scale: float,
     boxes = np.asarray(box_obstacles, np.float64).reshape(-1, 4)
     if len(boxes):
         corners = boxes[:, [[0, 1], [2, 1], [2, 3], [0, 3]]]  # (K, 4, 2) x, y per corner
-        cv2.fillPoly(img, list(_to_cv(corners, half_size, scale)), _OBSTACLE, cv2.LINE_AA,
-                     _SHIFT)
+        # One fillPoly per box: given several, fillPoly leaves holes where they overlap
+        # (scenario walls cross); contiguous, as fancy indexing leaves the corners strided.
+        for polygon in np.ascontiguousarray(_to_cv(corners, half_size, scale)):
+            cv2.fillPoly(img, [polygon], _OBSTACLE, cv2.LINE_AA, _SHIFT)
 
 
 def _draw_lidar(img: np.ndarray, positions: np.ndarray, lidar: np.ndarray,

@@ -1,7 +1,8 @@
 """The global map: an S×S×3 uint8 image of the whole world, the world model's input.
 
 It is drawn at every step, so it is built for speed: everything static (goals, walls,
-obstacles) is drawn once per episode into a cached layer, and each step only rasterizes the
+obstacles; a scenario's obstacles change per episode, `GlobalMapRenderer.set_obstacles`) is
+drawn once per episode into a cached layer, and each step only rasterizes the
 robots with one vectorized numpy pass and copies the cached layer underneath.
 
 Channel encoding
@@ -40,7 +41,7 @@ that the pixel nearest to each centre, at most √2/2 px away, reaches at least 
 Why numpy and not OpenCV: cv2.circle costs about 2 µs per anti-aliased disc, too slow for
 100-1000 robots every step, so robots and goals use a vectorized stencil rasterizer (a K×K
 pixel stencil per disc, merged with ``np.maximum.at``, no Python loop over discs). Obstacles
-and walls are static and drawn once per renderer; they use the same coverage rule in numpy
+and walls are static and drawn once per layout; they use the same coverage rule in numpy
 rather than cv2.circle / cv2.rectangle with LINE_AA, because those were measured to draw
 shapes about 0.5-0.75 px too large on every side (a radius-3 px disc covered the area of a
 radius-3.57 px one), an error as large as a robot at S=64.
@@ -124,14 +125,8 @@ class GlobalMapRenderer:
                                     max(agent_radius * self._scale, min_radius_px))
         self._goals = _DiscStencil(self.resolution,
                                    max(goal_radius * self._scale, min_radius_px))
-        self._obstacles = self._draw_obstacles(
-            walls,
-            np.asarray(disc_obstacles, np.float64).reshape(-1, 3),
-            np.asarray(box_obstacles, np.float64).reshape(-1, 4),
-        )
-        self._static = np.zeros((self.resolution, self.resolution, 3), np.uint8)
-        self._static[..., _OBSTACLES] = self._obstacles
-        self._static.flags.writeable = False
+        self._walls = walls
+        self.set_obstacles(disc_obstacles, box_obstacles)
 
     @property
     def static_layer(self) -> np.ndarray:
@@ -141,6 +136,20 @@ class GlobalMapRenderer:
     def to_pixels(self, points: np.ndarray) -> np.ndarray:
         """Continuous pixel coordinates (..., 2) as (col, row) of world points (..., 2)."""
         return np.asarray(points, np.float64) * self._to_px_scale + self._to_px_shift
+
+    def set_obstacles(self, disc_obstacles: np.ndarray, box_obstacles: np.ndarray) -> None:
+        """Redraw channel 2 for new obstacles (a scenario's per-episode layout); clears goals.
+
+        Arguments as in the constructor; call `set_goals` afterwards.
+        """
+        self._obstacles = self._draw_obstacles(
+            self._walls,
+            np.asarray(disc_obstacles, np.float64).reshape(-1, 3),
+            np.asarray(box_obstacles, np.float64).reshape(-1, 4),
+        )
+        self._static = np.zeros((self.resolution, self.resolution, 3), np.uint8)
+        self._static[..., _OBSTACLES] = self._obstacles
+        self._static.flags.writeable = False
 
     def set_goals(self, goals: np.ndarray) -> None:
         """Draw the static layer once per episode: goals (N,2) + walls + obstacles, cached."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium
@@ -15,7 +16,8 @@ from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
-from mapf_env.spawn import check_spawnable, clear_of_obstacles, spawn_points
+from mapf_env.scenarios import Episode, check_capacity, draw_episode, scenario_of
+from mapf_env.spawn import check_spawnable, clear_of_obstacles
 from mapf_env.world import PhysicsWorld
 
 AgentID = str
@@ -150,6 +152,8 @@ class NavigationEnv(ParallelEnv):
         self._neighbour_cutoff = max(cfg.lidar_range + cfg.agent_radius,
                                      2 * cfg.agent_radius + cfg.collision_margin)
         check_spawnable(cfg)  # ValueError above the densest-packing bound
+        check_capacity(cfg)  # and above a generated scenario family's capacity
+        self._scenario = scenario_of(cfg)
         self._observation_space = _observation_space(cfg)
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.state_space = gymnasium.spaces.Box(
@@ -189,20 +193,27 @@ class NavigationEnv(ParallelEnv):
         left as it was.
         """
         scripted = self._scripted_layout(options)
+        rng = self.np_random
         if seed is not None or self._world is None:
-            self.np_random, _ = seeding.np_random(seed)
+            rng, _ = seeding.np_random(seed)
+        saved = rng.bit_generator.state
+        try:
+            episode = self._episode(rng, scripted)
+        except ValueError:  # leave the env as it was, its random stream included
+            rng.bit_generator.state = saved
+            raise
+        self.np_random = rng
         cfg = self.config
         n = cfg.n_agents
-        if scripted is None:
-            points = spawn_points(
-                self.np_random, 2 * n, cfg.spawn_half_size, cfg.min_spawn_separation,
-                clearance=cfg.agent_radius + cfg.collision_margin,
-                disc_obstacles=self._discs, box_obstacles=self._boxes)
-            points = points[self.np_random.permutation(2 * n)]
-            starts, self.goals = points[:n], points[n:].copy()
-        else:
-            starts, self.goals = scripted
-        self._world = PhysicsWorld(cfg, starts)
+        world_config = cfg
+        if self._scenario.generated:  # this episode's obstacles: physics, LIDAR, maps
+            self._discs, self._boxes = episode.discs, episode.boxes
+            world_config = dataclasses.replace(
+                cfg, disc_obstacles=tuple(map(tuple, self._discs.tolist())),
+                box_obstacles=tuple(map(tuple, self._boxes.tolist())))
+            self._map_renderer.set_obstacles(self._discs, self._boxes)
+        self.goals = episode.goals
+        self._world = PhysicsWorld(world_config, episode.starts)
         self._map_renderer.set_goals(self.goals)
         self._tracker = EpisodeTracker(n)
         self.agents = self.possible_agents[:]
@@ -444,14 +455,31 @@ class NavigationEnv(ParallelEnv):
             raise ValueError(f"reset option {key}: row {row} (agent_{row}) is "
                              f"{array[row].tolist()}, outside [-{bound:g}, {bound:g}]^2 "
                              f"({where})")
-        clearance = cfg.agent_radius + cfg.collision_margin
-        clear = clear_of_obstacles(array, clearance, self._discs, self._boxes)
-        if not clear.all():
-            row = int(np.argmin(clear))
-            raise ValueError(f"reset option {key}: row {row} (agent_{row}) at "
-                             f"{array[row].tolist()} is inside an obstacle or closer than "
-                             f"agent_radius + collision_margin = {clearance:g} to one")
         return array
+
+    def _episode(self, rng: np.random.Generator,
+                 scripted: tuple[np.ndarray, np.ndarray] | None) -> Episode:
+        """The episode's obstacles, starts and goals: drawn by the scenario, or scripted.
+
+        A scripted layout in a generated scenario gets the obstacles the same seed would draw
+        without it, and is checked against them.
+        """
+        if scripted is not None and not self._scenario.generated:
+            episode = Episode(self._discs, self._boxes, *scripted)
+        else:
+            episode = draw_episode(self.config, rng)
+            if scripted is None:
+                return episode
+            episode = Episode(episode.discs, episode.boxes, *scripted)
+        clearance = self.config.agent_radius + self.config.collision_margin
+        for key, array in zip(("agent_positions", "goal_positions"), scripted, strict=True):
+            clear = clear_of_obstacles(array, clearance, episode.discs, episode.boxes)
+            if not clear.all():
+                row = int(np.argmin(clear))
+                raise ValueError(f"reset option {key}: row {row} (agent_{row}) at "
+                                 f"{array[row].tolist()} is inside an obstacle or closer than "
+                                 f"agent_radius + collision_margin = {clearance:g} to one")
+        return episode
 
     def _check_agent(self, agent: AgentID) -> None:
         if agent not in self._index:

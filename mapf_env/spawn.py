@@ -27,6 +27,7 @@ placed, so the random stream up to there is the same).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -78,14 +79,47 @@ def spawn_points(rng: np.random.Generator, n_points: int, half_extent: float,
             f"cannot place {n_points} spawn points (robots and goals) at least "
             f"{min_separation:g} apart in [-{half_extent:g}, {half_extent:g}]^2: at most "
             f"{capacity} fit even in the densest packing")
+    return _adsorb(rng, n_points, -half_extent, half_extent, min_separation, clearance,
+                   disc_obstacles, box_obstacles, max_rounds, oversample)
+
+
+def spawn_in_region(rng: np.random.Generator, n_points: int, region: np.ndarray,
+                    min_separation: float, clearance: float,
+                    disc_obstacles: np.ndarray, box_obstacles: np.ndarray, *,
+                    allowed: Callable[[np.ndarray], np.ndarray] | None = None,
+                    avoid: np.ndarray | None = None, max_rounds: int = 2000,
+                    oversample: int = 4) -> np.ndarray:
+    """`spawn_points` in the box `region` (x_min, y_min, x_max, y_max), for scenario layouts.
+
+    Besides the separation and the obstacle clearance, a point must be `allowed` (a vectorized
+    predicate, (n, 2) points to (n,) bools: `mapf_env.scenarios` passes "in the reachable part
+    of the free space") and at least `min_separation` from every point of `avoid` (goals drawn
+    after their starts keep off them).
+    """
+    region = np.asarray(region, np.float64)
+    return _adsorb(rng, n_points, region[:2], region[2:], min_separation, clearance,
+                   disc_obstacles, box_obstacles, max_rounds, oversample, allowed=allowed,
+                   avoid=np.empty((0, 2)) if avoid is None else np.asarray(avoid, np.float64))
+
+
+def _adsorb(rng: np.random.Generator, n_points: int, low: float | np.ndarray,
+            high: float | np.ndarray, min_separation: float, clearance: float,
+            disc_obstacles: np.ndarray, box_obstacles: np.ndarray, max_rounds: int,
+            oversample: int, allowed: Callable[[np.ndarray], np.ndarray] | None = None,
+            avoid: np.ndarray | None = None) -> np.ndarray:
+    """Random sequential adsorption in rounds in the box [low, high] (module docstring)."""
     accepted = np.empty((0, 2))
     for _ in range(max_rounds):
         missing = n_points - len(accepted)
         if missing == 0:
             break
-        candidates = rng.uniform(-half_extent, half_extent, size=(missing * oversample, 2))
+        candidates = rng.uniform(low, high, size=(missing * oversample, 2))
         keep = clear_of_obstacles(candidates, clearance, disc_obstacles, box_obstacles)
-        near_accepted, _ = radius_pairs(candidates, accepted, min_separation)
+        if allowed is not None:
+            keep &= allowed(candidates)
+        near_accepted, _ = radius_pairs(
+            candidates, accepted if avoid is None else np.concatenate([avoid, accepted]),
+            min_separation)
         keep[near_accepted] = False
         candidates = candidates[keep]
         i, j = self_pairs(candidates, min_separation)
