@@ -19,7 +19,8 @@ from mapf_env.config import NavigationConfig
 from mapf_env.heuristic import HeuristicController
 from mapf_env.navigation import NavigationEnv
 from mapf_env.navigation_v0 import env, parallel_env
-from mapf_env.registration import GYMNASIUM_ID, PETTINGZOO_ID, register_all
+from mapf_env.registration import FAMILY_IDS, GYMNASIUM_ID, PETTINGZOO_ID, register_all
+from mapf_env.scenarios import SCENARIOS, max_agents
 
 register_all()
 
@@ -39,13 +40,16 @@ def __getattr__(name: str) -> ModuleType:
 
 
 __all__ = [
+    "FAMILY_IDS",
     "GYMNASIUM_ID",
     "PETTINGZOO_ID",
+    "SCENARIOS",
     "HeuristicController",
     "NavigationConfig",
     "NavigationEnv",
     "__version__",
     "env",
+    "max_agents",
     "parallel_env",
     "rollout",
     "video",

@@ -94,7 +94,10 @@ class NavigationConfig:
         "mapf_env.scenarios (max_agents gives each family's capacity).", "ours")
     obstacle_fraction: float = _option(
         0.2, "Scenario 'obstacles': fraction of the world's area covered by the random discs "
-        "and boxes redrawn every episode.", "ours", low=0.0, high=0.5)
+        "and boxes redrawn every episode. Above 0.3 the obstacles start to cut the free "
+        "space into pieces (the reachable area falls from 67 % of the open map's at 0.2 to "
+        "29 % at 0.4, measured), so max_agents falls fast.", "ours", low=0.0,
+        high=0.4)
     n_doors: int = _option(1, "Scenario 'bottleneck': doors in the wall.", "ours", low=1)
     door_width: float = _option(
         0.2, "Scenarios 'bottleneck' and 'rooms': width of each door (at least 3 robot "

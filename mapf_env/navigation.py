@@ -107,6 +107,18 @@ class NavigationEnv(ParallelEnv):
       SuperSuit only at the step limit).
     After the last step ``agents`` is empty.
 
+    ## Scenario families
+    Option ``scenario`` (`mapf_env.scenarios`): ``open`` (default, the thesis map), ``dense``
+    (open, n_agents defaults to its spawn capacity), ``obstacles`` (random discs and boxes
+    covering ``obstacle_fraction``), ``bottleneck`` (a wall with ``n_doors`` doors; starts on
+    one side, goals on the other), ``rooms`` (3 x 3 rooms joined by doors). Generated layouts
+    are drawn at every ``reset`` from ``np_random`` (static ``disc_obstacles`` /
+    ``box_obstacles`` are added to them) and reach the physics, the LIDAR, ``state()`` and
+    ``render()``; robots and goals spawn only where every goal is reachable, and a layout
+    without room for that is redrawn (100 times at most, then ``ValueError``).
+    ``mapf_env.max_agents(config)`` is a family's spawn capacity; each family has its PettingZoo
+    id ``mapf_env/navigation-<family>-v0`` (`mapf_env.registration`).
+
     ## Arguments
     ``render_mode``: None or ``"rgb_array"`` (``render()`` returns a ``render_resolution``
     square RGB frame with robots, goals, LIDAR rays, walls and obstacles). Every other keyword
@@ -114,7 +126,8 @@ class NavigationEnv(ParallelEnv):
     unknown keys and out-of-range values raise ``ValueError``.
 
     ## Seeding
-    All randomness (spawns, LIDAR noise) comes from ``np_random``, seeded by ``reset(seed)``;
+    All randomness (layouts, spawns, LIDAR noise) comes from ``np_random``, seeded by
+    ``reset(seed)``;
     the pymunk space is rebuilt on every reset, so the same seed and actions give bit-identical
     trajectories.
 
@@ -126,6 +139,7 @@ class NavigationEnv(ParallelEnv):
     v0: first release. 2026-12: the info keys are constant from ``reset`` on; the episode
     metrics moved from the end-of-episode dicts ``"metrics"`` / ``"agent_metrics"`` to the
     flat ``metric_<name>`` / ``agent_<name>`` entries (dynamics and rewards unchanged).
+    2026-12: scenario families (option ``scenario``); the default ``open`` is unchanged.
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
@@ -184,7 +198,9 @@ class NavigationEnv(ParallelEnv):
 
         ``options`` may give a scripted layout: ``{"agent_positions": (N, 2), "goal_positions":
         (N, 2)}`` in world units; otherwise starts and goals are sampled from ``np_random``.
-        Other option keys are ignored. Scripted positions must be finite real numbers inside
+        Other option keys are ignored. In a generated scenario a scripted layout gets the
+        obstacles that the same seed draws without it. Scripted positions must be finite real
+        numbers inside
         the square ``[-b, b]^2``, with ``b = half_size - agent_radius - collision_margin``
         with walls (where random spawns go) and ``b = half_size`` without; at least
         ``agent_radius + collision_margin`` from every obstacle's surface, as random spawns;

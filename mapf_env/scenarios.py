@@ -31,7 +31,12 @@ spawn fails) is redrawn, up to `MAX_LAYOUT_DRAWS` times; then ``reset`` raises V
 
 Capacity. `max_agents(config)` is each family's largest robot count that spawns reliably:
 ``SPAWN_DENSITY * area / (pi d^2 / 4)`` spawn points, ``d`` the spawn separation and ``area``
-the free area a spawn region is promised. `SPAWN_DENSITY` = 0.5 is measured on the open map
+the free area of a spawn region (on the grid of `mapf_env.free_space`): the whole square for
+``open`` / ``dense``; each side of the wall for ``bottleneck``; the square less the walls, doors
+closed, for ``rooms``; for ``obstacles``, whose reachable area varies from layout to layout,
+the 2nd smallest of 20 layouts drawn from a fixed seed (so about 1 reset in 10 at that count
+redraws its layout, and the layouts played there are a little roomier than the family's
+average). `SPAWN_DENSITY` = 0.5 is measured on the open map
 (random sequential adsorption jams near 0.57 there, 169 robots; 150 and 155 robots spawned
 for 40 of 40 seeds, 160 for 8 of 12). A generated family refuses ``n_agents`` above it when
 the env is built; ``open`` and ``dense`` keep their old rule (only the densest-packing bound,
@@ -42,6 +47,7 @@ or fail with the spawner's error.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -58,10 +64,10 @@ SPAWN_DENSITY = 0.5
 """Spawn points per free area, as a fraction covered by discs of diameter spawn separation."""
 MAX_LAYOUT_DRAWS = 100
 """Layouts drawn per reset before giving up with ValueError (module docstring)."""
-OBSTACLE_AREA_MARGIN = 0.25
-"""``obstacles`` promises a spawn area of the open map's times 1 - (1 + this) * fraction: the
-obstacles' clearance band takes about a quarter of their area again (measured: 4 % of layouts
-at fraction 0.2 fell below the promise, and were redrawn only when the spawn needed it)."""
+CAPACITY_SEED, CAPACITY_LAYOUTS = 0, 20
+"""``obstacles``: `max_agents` is the capacity of the 2nd smallest reachable area among this
+many layouts drawn from this seed (its reachable area varies much: at obstacle_fraction 0.3
+from 28 % to 60 % of the open map's, 100 layouts)."""
 WALL_THICKNESS = 0.05
 """Thickness of the ``bottleneck`` and ``rooms`` walls, in units of half_size (1.6 px on the
 64 px map at half_size 1, so the global map shows them)."""
@@ -190,10 +196,12 @@ class RandomObstacles(Scenario):
         return Layout(discs, boxes, _spawn_square(config))
 
     def max_agents(self, config: NavigationConfig) -> int:
-        """The open map's capacity times 1 - (1 + OBSTACLE_AREA_MARGIN) * obstacle_fraction."""
-        free = _free_space(config, _static_discs(config), _static_boxes(config))
-        share = max(0.0, 1.0 - (1.0 + OBSTACLE_AREA_MARGIN) * config.obstacle_fraction)
-        return _robots(config, share * free.area(_spawn_square(config), main_only=False), 2)
+        """Capacity of a roomy-enough layout: the 2nd smallest reachable area of 20 layouts.
+
+        The layouts come from a fixed seed (`CAPACITY_SEED`), so the count depends on the
+        options only. At this count about 1 reset in 10 redraws its layout.
+        """
+        return _sampled_capacity(dataclasses.replace(config, n_agents=1))
 
 
 @dataclass(frozen=True)
@@ -407,6 +415,19 @@ def _robots(config: NavigationConfig, area: float, points_per_robot: int) -> int
     """Robots whose spawn points fit `area` at `SPAWN_DENSITY`."""
     d = config.min_spawn_separation
     return int(SPAWN_DENSITY * area / (math.pi * d * d / 4.0)) // points_per_robot
+
+
+@functools.lru_cache(maxsize=64)
+def _sampled_capacity(config: NavigationConfig) -> int:
+    """`RandomObstacles.max_agents` for a config (n_agents normalised away: it is a cache key)."""
+    scenario, rng = scenario_of(config), np.random.default_rng(CAPACITY_SEED)
+    areas = []
+    for _ in range(CAPACITY_LAYOUTS):
+        layout = scenario.draw(config, rng)
+        free = _free_space(config, np.concatenate([_static_discs(config), layout.discs]),
+                           np.concatenate([_static_boxes(config), layout.boxes]))
+        areas.append(free.area(layout.start_region))
+    return _robots(config, sorted(areas)[1], 2)
 
 
 def _free_space(config: NavigationConfig, discs: np.ndarray, boxes: np.ndarray) -> FreeSpace:
