@@ -54,7 +54,7 @@ class FreeSpace:
         centres = -half_size + (np.arange(self.cells) + 0.5) * self.cell
         xs, ys = centres[None, :], centres[::-1, None]  # (1, G) columns, (G, 1) rows
         inflation = agent_radius + 0.5 * self.cell
-        free = obstacle_distance(xs, ys, disc_obstacles, box_obstacles) >= inflation
+        free = ~near_obstacles(xs, ys, disc_obstacles, box_obstacles, inflation)
         if walls:
             edge = half_size - np.maximum(np.abs(xs), np.abs(ys))
             free &= edge >= inflation
@@ -99,6 +99,27 @@ class FreeSpace:
         rows = (centres[::-1] >= y0) & (centres[::-1] <= y1)
         cells = (self.labels == self.main) & (self.main > 0) if main_only else self.free
         return float(np.count_nonzero(cells[np.ix_(rows, cols)])) * self.cell * self.cell
+
+
+def near_obstacles(xs: np.ndarray, ys: np.ndarray, disc_obstacles: np.ndarray,
+                   box_obstacles: np.ndarray, reach: float) -> np.ndarray:
+    """True where a point (xs, ys broadcast) is closer than `reach` to an obstacle (or inside).
+
+    `obstacle_distance` < reach, with squared distances (no square roots: a reset's check).
+    """
+    shape = np.broadcast_shapes(np.shape(xs), np.shape(ys))
+    near = np.zeros(shape, bool)
+    discs = np.asarray(disc_obstacles, np.float64).reshape(-1, 3)
+    if len(discs):  # (M, 1, ..., 1) columns against the points' shape
+        cx, cy, r = (discs[:, k].reshape(-1, *([1] * len(shape))) for k in range(3))
+        near |= ((xs - cx) ** 2 + (ys - cy) ** 2 < (r + reach) ** 2).any(axis=0)
+    boxes = np.asarray(box_obstacles, np.float64).reshape(-1, 4)
+    if len(boxes):
+        x0, y0, x1, y1 = (boxes[:, k].reshape(-1, *([1] * len(shape))) for k in range(4))
+        dx = np.maximum(np.maximum(x0 - xs, xs - x1), 0.0)
+        dy = np.maximum(np.maximum(y0 - ys, ys - y1), 0.0)
+        near |= (dx * dx + dy * dy < reach * reach).any(axis=0)
+    return near
 
 
 def obstacle_distance(xs: np.ndarray, ys: np.ndarray, disc_obstacles: np.ndarray,

@@ -175,12 +175,12 @@ class RandomObstacles(Scenario):
                 centre = rng.uniform(-h, h, (count, 2))
                 radius = rng.uniform(*self.disc_radius, count) * h
                 half = rng.uniform(*self.box_side, (count, 2)) * (h / 2)
-                inside = np.where(
-                    is_disc[:, None, None],
-                    np.hypot(xs - centre[:, None, None, 0], ys - centre[:, None, None, 1])
-                    <= radius[:, None, None],
-                    (np.abs(xs - centre[:, None, None, 0]) <= half[:, None, None, 0])
-                    & (np.abs(ys - centre[:, None, None, 1]) <= half[:, None, None, 1]))
+                inside = np.empty((count, *covered.shape), bool)  # each shape's cells
+                cx, cy = centre[:, 0, None, None], centre[:, 1, None, None]
+                d, b = is_disc, ~is_disc
+                inside[d] = (xs - cx[d]) ** 2 + (ys - cy[d]) ** 2 <= radius[d, None, None] ** 2
+                inside[b] = ((np.abs(xs - cx[b]) <= half[b, 0, None, None])
+                             & (np.abs(ys - cy[b]) <= half[b, 1, None, None]))
                 union = np.logical_or.accumulate(inside | covered, axis=0)
                 reached = union.mean(axis=(1, 2)) >= fraction
                 used = int(np.argmax(reached)) + 1 if reached.any() else count
