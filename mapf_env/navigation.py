@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium
@@ -15,7 +16,8 @@ from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
-from mapf_env.spawn import check_spawnable, clear_of_obstacles, spawn_points
+from mapf_env.scenarios import Episode, check_capacity, draw_episode, scenario_of
+from mapf_env.spawn import check_spawnable, clear_of_obstacles
 from mapf_env.world import PhysicsWorld
 
 AgentID = str
@@ -116,6 +118,18 @@ class NavigationEnv(ParallelEnv):
       SuperSuit only at the step limit).
     After the last step ``agents`` is empty.
 
+    ## Scenario families
+    Option ``scenario`` (`mapf_env.scenarios`): ``open`` (default, the thesis map), ``dense``
+    (open, n_agents defaults to its spawn capacity), ``obstacles`` (random discs and boxes
+    covering ``obstacle_fraction``), ``bottleneck`` (a wall with ``n_doors`` doors; starts on
+    one side, goals on the other), ``rooms`` (3 x 3 rooms joined by doors). Generated layouts
+    are drawn at every ``reset`` from ``np_random`` (static ``disc_obstacles`` /
+    ``box_obstacles`` are added to them) and reach the physics, the LIDAR, ``state()`` and
+    ``render()``; robots and goals spawn only where every goal is reachable, and a layout
+    without room for that is redrawn (100 times at most, then ``ValueError``).
+    ``mapf_env.max_agents(config)`` is a family's spawn capacity; each family has its PettingZoo
+    id ``mapf_env/navigation-<family>-v0`` (`mapf_env.registration`).
+
     ## Arguments
     ``render_mode``: None or ``"rgb_array"`` (``render()`` returns a ``render_resolution``
     square RGB frame with robots, goals, LIDAR rays, walls and obstacles; it also accepts
@@ -124,7 +138,8 @@ class NavigationEnv(ParallelEnv):
     unknown keys and out-of-range values raise ``ValueError``.
 
     ## Seeding
-    All randomness (spawns, LIDAR noise) comes from ``np_random``, seeded by ``reset(seed)``;
+    All randomness (layouts, spawns, LIDAR noise) comes from ``np_random``, seeded by
+    ``reset(seed)``;
     the pymunk space is rebuilt on every reset, so the same seed and actions give bit-identical
     trajectories.
 
@@ -136,10 +151,11 @@ class NavigationEnv(ParallelEnv):
     v0: first release. 2026-12: the info keys are constant from ``reset`` on; the episode
     metrics moved from the end-of-episode dicts ``"metrics"`` / ``"agent_metrics"`` to the
     flat ``metric_<name>`` / ``agent_<name>`` entries (dynamics and rewards unchanged).
-    Issue 13: the collision-aware metrics (``metric_agent_success_collision_free``,
+    2026-12: the collision-aware metrics (``metric_agent_success_collision_free``,
     ``metric_episode_success_collision_free``, ``metric_collision_rate``,
     ``agent_reached_goal_collision_free``) and the option ``on_collision`` (default "none":
-    trajectories unchanged).
+    trajectories unchanged); scenario families (option ``scenario``; the default ``open`` is
+    unchanged).
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
@@ -166,6 +182,8 @@ class NavigationEnv(ParallelEnv):
         self._neighbour_cutoff = max(cfg.lidar_range + cfg.agent_radius,
                                      2 * cfg.agent_radius + cfg.collision_margin)
         check_spawnable(cfg)  # ValueError above the densest-packing bound
+        check_capacity(cfg)  # and above a generated scenario family's capacity
+        self._scenario = scenario_of(cfg)
         self._observation_space = _observation_space(cfg)
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.state_space = gymnasium.spaces.Box(
@@ -196,7 +214,9 @@ class NavigationEnv(ParallelEnv):
 
         ``options`` may give a scripted layout: ``{"agent_positions": (N, 2), "goal_positions":
         (N, 2)}`` in world units; otherwise starts and goals are sampled from ``np_random``.
-        Other option keys are ignored. Scripted positions must be finite real numbers inside
+        Other option keys are ignored. In a generated scenario a scripted layout gets the
+        obstacles that the same seed draws without it. Scripted positions must be finite real
+        numbers inside
         the square ``[-b, b]^2``, with ``b = half_size - agent_radius - collision_margin``
         with walls (where random spawns go) and ``b = half_size`` without; at least
         ``agent_radius + collision_margin`` from every obstacle's surface, as random spawns;
@@ -205,20 +225,27 @@ class NavigationEnv(ParallelEnv):
         left as it was.
         """
         scripted = self._scripted_layout(options)
+        rng = self.np_random
         if seed is not None or self._world is None:
-            self.np_random, _ = seeding.np_random(seed)
+            rng, _ = seeding.np_random(seed)
+        saved = rng.bit_generator.state
+        try:
+            episode = self._episode(rng, scripted)
+        except ValueError:  # leave the env as it was, its random stream included
+            rng.bit_generator.state = saved
+            raise
+        self.np_random = rng
         cfg = self.config
         n = cfg.n_agents
-        if scripted is None:
-            points = spawn_points(
-                self.np_random, 2 * n, cfg.spawn_half_size, cfg.min_spawn_separation,
-                clearance=cfg.agent_radius + cfg.collision_margin,
-                disc_obstacles=self._discs, box_obstacles=self._boxes)
-            points = points[self.np_random.permutation(2 * n)]
-            starts, self.goals = points[:n], points[n:].copy()
-        else:
-            starts, self.goals = scripted
-        self._world = PhysicsWorld(cfg, starts)
+        world_config = cfg
+        if self._scenario.generated:  # this episode's obstacles: physics, LIDAR, maps
+            self._discs, self._boxes = episode.discs, episode.boxes
+            world_config = dataclasses.replace(
+                cfg, disc_obstacles=tuple(map(tuple, self._discs.tolist())),
+                box_obstacles=tuple(map(tuple, self._boxes.tolist())))
+            self._map_renderer.set_obstacles(self._discs, self._boxes)
+        self.goals = episode.goals
+        self._world = PhysicsWorld(world_config, episode.starts)
         self._map_renderer.set_goals(self.goals)
         self._tracker = EpisodeTracker(n)
         self.agents = self.possible_agents[:]
@@ -535,14 +562,31 @@ class NavigationEnv(ParallelEnv):
             raise ValueError(f"reset option {key}: row {row} (agent_{row}) is "
                              f"{array[row].tolist()}, outside [-{bound:g}, {bound:g}]^2 "
                              f"({where})")
-        clearance = cfg.agent_radius + cfg.collision_margin
-        clear = clear_of_obstacles(array, clearance, self._discs, self._boxes)
-        if not clear.all():
-            row = int(np.argmin(clear))
-            raise ValueError(f"reset option {key}: row {row} (agent_{row}) at "
-                             f"{array[row].tolist()} is inside an obstacle or closer than "
-                             f"agent_radius + collision_margin = {clearance:g} to one")
         return array
+
+    def _episode(self, rng: np.random.Generator,
+                 scripted: tuple[np.ndarray, np.ndarray] | None) -> Episode:
+        """The episode's obstacles, starts and goals: drawn by the scenario, or scripted.
+
+        A scripted layout in a generated scenario gets the obstacles the same seed would draw
+        without it, and is checked against them.
+        """
+        if scripted is not None and not self._scenario.generated:
+            episode = Episode(self._discs, self._boxes, *scripted)
+        else:
+            episode = draw_episode(self.config, rng)
+            if scripted is None:
+                return episode
+            episode = Episode(episode.discs, episode.boxes, *scripted)
+        clearance = self.config.agent_radius + self.config.collision_margin
+        for key, array in zip(("agent_positions", "goal_positions"), scripted, strict=True):
+            clear = clear_of_obstacles(array, clearance, episode.discs, episode.boxes)
+            if not clear.all():
+                row = int(np.argmin(clear))
+                raise ValueError(f"reset option {key}: row {row} (agent_{row}) at "
+                                 f"{array[row].tolist()} is inside an obstacle or closer than "
+                                 f"agent_radius + collision_margin = {clearance:g} to one")
+        return episode
 
     def _check_agent(self, agent: AgentID) -> None:
         if agent not in self._index:
