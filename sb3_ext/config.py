@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mapf_env.config import NavigationConfig
+from mapf_env.scenarios import check_capacity
 from mapf_env.spawn import check_spawnable
 from sb3_ext.algos import check_algo
 
@@ -220,6 +221,7 @@ class PPOConfig:
                              f"got {self.env_options!r} ({error})") from error
         for count in self.agent_counts:  # ValueError: a bad option, or a count that won't fit
             check_spawnable(self.navigation_for(count))
+            check_capacity(self.navigation_for(count))  # a scenario family's own bound
 
     @property
     def agent_counts(self) -> tuple[int, ...]:

@@ -81,6 +81,13 @@ def test_bad_agent_mix_is_refused(n_agents, message: str) -> None:
     assert "n_agents" in str(error.value)
 
 
+def test_a_count_above_a_scenario_familys_capacity_is_refused_before_training() -> None:
+    with pytest.raises(ValueError, match="n_agents=130 does not fit scenario 'rooms'"):
+        PPOConfig(n_agents=[20, 130], env_options={"scenario": "rooms"})
+    assert PPOConfig(n_agents=[20, 120], env_options={"scenario": "rooms"}).agent_counts == \
+        (20, 120)
+
+
 # --- the vec env ----------------------------------------------------------------------
 
 
