@@ -93,10 +93,13 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
 
     The work is four waves of independent tasks (`plan_experiment`), each run by `executor`
     (`mapf_experiment.executors`; default `SerialExecutor`: here, one after another) and each
-    waiting for the one before: collect the world-model data; train the autoencoders; train
-    every policy; evaluate every (controller, N). Then this process assembles the per-controller
-    files and writes the results. `log` gets one progress line whenever a task starts or ends;
-    the tasks' own output goes to out/logs/<task>.log. Returns results.md.
+    waiting for the one before: collect the world-model data; train the autoencoders and,
+    beside them, the policies that need no encoder (IPPO, MAPPO); train the WM-MAPPO
+    policies; evaluate every (controller, N). The autoencoders come first in their wave, so
+    with two slots the IPPO/MAPPO runs fill the slot that the shorter autoencoder frees. Then
+    this process assembles the per-controller files and writes the results. `log` gets one
+    progress line whenever a task starts or ends; the tasks' own output goes to
+    out/logs/<task>.log. Returns results.md.
 
     ValueError (before any work) for an unknown budget name or a folder holding another
     budget's experiment.
@@ -169,13 +172,16 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
     data = out / "world_model" / "data"
     variants = WM_VARIANTS if budget.ablations else {"skip": True}
     encoders = {variant: encoder_path(out, variant) for variant in variants}
-    trainings = []
+    encoder_free: list[Task] = []  # IPPO and MAPPO: they can train beside the autoencoders
+    on_encoders: list[Task] = []
     runs: dict[tuple[str, int], Path] = {}
 
     def train(name: str, label: str, seed: int, root: Path, algo: str,
               n_agents: int | tuple[int, ...], steps: int, preset: str | None = None) -> Path:
-        trainings.append(task(name, train_policy, budget, root, algo, n_agents, seed, steps,
-                              encoders, progress, preset=preset))
+        needs_encoder = algo in ("wm-mappo", NO_SKIP)
+        (on_encoders if needs_encoder else encoder_free).append(task(
+            name, train_policy, budget, root, algo, n_agents, seed, steps, encoders, progress,
+            preset=preset))
         return policy_dir(budget, root, algo, n_agents, seed, preset)
 
     for seed in budget.seeds:
@@ -228,10 +234,10 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
     waves = [
         ("collect world-model data", [task("collect world-model data", collect_maps, budget,
                                            out, progress)]),
-        ("train autoencoders", [task(f"train autoencoder ({variant})", train_world_model,
-                                     budget, out, data, variant, progress)
-                                for variant in variants]),
-        ("train policies", trainings),
+        ("train autoencoders and encoder-free policies",
+         [*(task(f"train autoencoder ({variant})", train_world_model, budget, out, data,
+                 variant, progress) for variant in variants), *encoder_free]),
+        ("train world-model policies", on_encoders),
         ("evaluate", evaluations),
     ]
     return ExperimentPlan([wave for wave in waves if wave[1]], runs, return_runs, sweep_files,

@@ -87,8 +87,16 @@ def test_ray_run_reports_progress_timings_and_one_log_per_task(
         ray_smoke: tuple[Path, list[str]]) -> None:
     out, lines = ray_smoke
     fresh = plan_experiment(SMOKE, out.parent / "fresh", False).waves
-    assert [name for name, _ in fresh] == ["collect world-model data", "train autoencoders",
-                                           "train policies", "evaluate"]
+    assert [name for name, _ in fresh] == [
+        "collect world-model data", "train autoencoders and encoder-free policies",
+        "train world-model policies", "evaluate"]
+    second, third = dict(fresh)[fresh[1][0]], dict(fresh)[fresh[2][0]]
+    assert [t.name for t in second[:2]] == ["train autoencoder (skip)",
+                                            "train autoencoder (noskip)"]
+    assert all(("ippo" in t.name or "mappo" in t.name) and "wm-mappo" not in t.name
+               for t in second[2:])
+    assert all("wm-mappo" in t.name for t in third)
+    assert len(second) + len(third) == 2 + 3 + 1 + 3 + 3  # AEs, N=20 (+ no-skip), Fig 5.3
     progress = [PROGRESS_LINE.match(line) for line in lines if not line.endswith(" s")
                 and not line.endswith("...")]
     assert all(progress), lines
@@ -99,7 +107,7 @@ def test_ray_run_reports_progress_timings_and_one_log_per_task(
     timings = json.loads((out / "timings.json").read_text())[-1]
     assert {"wave 1: collect world-model data", "wave 4: evaluate", "whole run",
             "train ippo N=4 seed 0", "evaluate ippo seed 0 N=8"} <= set(timings)
-    assert timings["whole run"] >= timings["wave 3: train policies"] > 0
+    assert timings["whole run"] >= timings["wave 3: train world-model policies"] > 0
     logs = sorted(path.name for path in (out / "logs").iterdir())
     assert "train_ippo_N_4_seed_0.log" in logs and "evaluate_random_N_8.log" in logs
     assert "evaluate" not in dict(plan_experiment(SMOKE, out, False).waves)  # all in files
