@@ -101,6 +101,11 @@ class NavigationConfig:
         "ours", low=0.0)
     observe_velocity: bool = _option(
         False, "Append the robot's own velocity (vx, vy) to its observation.", "ours")
+    observe_position: bool = _option(
+        False, "Append the robot's own position (x, y) / half_size (in [-1, 1] with walls) "
+        "as the last two values of its observation, after the velocity, so a policy knows "
+        "where it is on the global map (sb3_ext's 'wm-local' reads its map features there).",
+        "ours")
 
     # --- task --------------------------------------------------------------------------
     goal_radius: float = _option(
@@ -194,7 +199,8 @@ class NavigationConfig:
     @property
     def obs_dim(self) -> int:
         """Length of one robot's observation vector."""
-        return 2 + self.n_lidar_rays + (2 if self.observe_velocity else 0)
+        return (2 + self.n_lidar_rays + (2 if self.observe_velocity else 0)
+                + (2 if self.observe_position else 0))
 
     @property
     def substep_dt(self) -> float:

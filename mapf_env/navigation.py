@@ -51,13 +51,14 @@ class NavigationEnv(ParallelEnv):
     it is given, so a rejected action leaves the same agent to act.
 
     ## Observation space (per agent)
-    ``Box(float32, (2 + n_lidar_rays [+ 2],))``:
+    ``Box(float32, (2 + n_lidar_rays [+ 2] [+ 2],))``:
 
     | index | meaning | range |
     |---|---|---|
     | 0, 1 | goal displacement (goal - position), world units | ±2 half_size (walls), else ±inf |
     | 2 .. 1+R | LIDAR distance of ray k (angle 2 pi k / R), from the centre | [0, lidar_range] |
     | 2+R, 3+R | own velocity, only with ``observe_velocity=True`` | unbounded |
+    | last two | own position (x, y) / half_size, with ``observe_position=True`` | ±1 (walls) |
 
     The LIDAR sees other robots, walls and obstacles, never goals; ``lidar_range`` means
     nothing was hit. Optional Gaussian noise (``lidar_noise_std``) is clipped to the range.
@@ -362,6 +363,8 @@ class NavigationEnv(ParallelEnv):
         parts = [self._displacement, self._lidar]
         if self.config.observe_velocity:
             parts.append(self._world.velocities)
+        if self.config.observe_position:
+            parts.append(self._world.positions / self.config.half_size)
         return np.concatenate(parts, axis=1, dtype=np.float32)
 
     def _observation_dict(self) -> dict[AgentID, np.ndarray]:
@@ -577,5 +580,9 @@ def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:
     if cfg.observe_velocity:
         low += [-np.inf, -np.inf]
         high += [np.inf, np.inf]
+    if cfg.observe_position:  # the containment guarantee keeps every centre inside the walls
+        edge = 1.0 if cfg.walls else np.inf
+        low += [-edge, -edge]
+        high += [edge, edge]
     return gymnasium.spaces.Box(np.array(low, np.float32), np.array(high, np.float32),
                                 dtype=np.float32)

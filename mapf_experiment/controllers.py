@@ -202,8 +202,10 @@ class TrainedBatchController:
             the default h normalization, ``sb3_ext.latent_normalization``, 0 is the mean h of
             random-policy scenes: an h that carries no information about this scene);
             "shuffled": scene k gets the h of scene (k + 1) mod B's current map (a real scene
-            of the same distribution, just not its own; needs B >= 2). IPPO and MAPPO
-            actors have no h and accept only "real".
+            of the same distribution, just not its own; needs B >= 2). A "wm-local" actor's
+            f follows its h: 0 with "zeros", sampled at the robot's own position on scene
+            (k + 1) mod B's map with "shuffled". IPPO and MAPPO actors have no h and accept
+            only "real".
         run_config: the `sb3_ext.config.PPOConfig` the actor was trained with, if known:
             `mapf_experiment.sweep.evaluate_sweep` then checks that its evaluation seeds are
             disjoint from the run's training seeds (`mapf_experiment.sweep.check_disjoint`).
@@ -237,7 +239,8 @@ class TrainedBatchController:
             raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
         if h_mode != "real" and actor.map_to_h is None:
             raise ValueError(f"h_mode={h_mode!r} ablates the world model's h and needs a "
-                             f"'wm-mappo' actor; this one is {actor.algo!r} (use 'real')")
+                             f"'wm-mappo' or 'wm-local' actor; this one is {actor.algo!r} "
+                             "(use 'real')")
         self.actor = actor
         self.name = _checked_name(name)
         self.h_mode = h_mode
@@ -255,7 +258,7 @@ class TrainedBatchController:
 
     @property
     def algo(self) -> str:
-        """The actor's algo: "ippo", "mappo" or "wm-mappo"."""
+        """The actor's algo: one of `sb3_ext.algos.ALGOS`."""
         return self.actor.algo
 
     def check_env(self, env: NavigationEnv) -> None:
@@ -265,7 +268,7 @@ class TrainedBatchController:
             raise ValueError(f"controller {self.name!r} was trained on local observations of "
                              f"size obs_dim={self.actor.obs_dim}, the env's have size {size}: "
                              "use the env options it was trained with (n_lidar_rays, "
-                             "observe_velocity)")
+                             "observe_velocity, observe_position)")
         map_to_h = self.actor.map_to_h
         if map_to_h is not None and map_to_h.map_size != env.state_space.shape[0]:
             raise ValueError(f"controller {self.name!r}: encoder map_size={map_to_h.map_size}"
@@ -294,8 +297,8 @@ class TrainedBatchController:
         inputs = np.concatenate(local)
         with _torch_threads(self.torch_threads):
             if self.actor.map_to_h is not None:
-                h = np.repeat(self._latents(active, maps), counts, axis=0)
-                inputs = np.concatenate([inputs, h], axis=1)
+                inputs = np.concatenate([inputs, self._context(active, maps, inputs, counts)],
+                                        axis=1)
             actions = self.actor.act_inputs(inputs, float64=self.float64)
         return _scatter(len(observations), active, _split_rows(actions, counts))
 
@@ -306,18 +309,20 @@ class TrainedBatchController:
                              f"(N, {self.actor.obs_dim}), got {observations.shape}")
         return observations
 
-    def _latents(self, active: list[int], maps: np.ndarray | None) -> np.ndarray:
-        """The latent h (len(active), latent_dim) of the playing scenes, by `h_mode`."""
-        map_to_h = self.actor.map_to_h
+    def _context(self, active: list[int], maps: np.ndarray | None, local: np.ndarray,
+                 counts: list[int]) -> np.ndarray:
+        """What follows each playing robot's local observation (h, or f and h), by `h_mode`."""
+        width = self.actor.input_dim - self.actor.obs_dim
         if self.h_mode == "zeros":
-            return np.zeros((len(active), map_to_h.latent_dim), np.float32)
+            return np.zeros((len(local), width), np.float32)
         if maps is None or len(maps) != self._n_scenes:
             raise ValueError(f"controller {self.name!r} needs the (B={self._n_scenes}, S, S, 3)"
                              " maps of all scenes of the batch")
         sources = np.asarray(active)
         if self.h_mode == "shuffled":
             sources = (sources + 1) % self._n_scenes
-        return map_to_h.encode_maps(np.asarray(maps)[sources])
+        scene = np.repeat(np.arange(len(active)), counts)
+        return self.actor.context_rows(np.asarray(maps)[sources], local, scene)
 
 
 @contextlib.contextmanager
@@ -351,7 +356,8 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
     Args:
         spec: "random", "heuristic", or the path of a run folder / model zip of
             `sb3_ext.training` (loaded without unpickling by `sb3_ext.loading.load_actor`).
-        h_mode: "real", "zeros" or "shuffled" ("wm-mappo" runs only; see `TrainedBatchController`).
+        h_mode: "real", "zeros" or "shuffled" ("wm-mappo" and "wm-local" runs only; see
+            `TrainedBatchController`).
         name: the name in the results; default "random", "heuristic", or the run's algo
             (with "-<h_mode>" for an ablation, e.g. "wm-mappo-zeros").
         env_options: the evaluation's env options, which the heuristic reads its LIDAR from.
@@ -362,8 +368,8 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
         raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
     if spec in ("random", "heuristic"):
         if h_mode != "real":
-            raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' runs only, not to "
-                             f"{spec!r}")
+            raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' and 'wm-local' runs "
+                             f"only, not to {spec!r}")
         if spec == "random":
             return RandomBatchController(name or "random")
         return HeuristicBatchController(env_options or {}, name or "heuristic")

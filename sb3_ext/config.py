@@ -28,7 +28,7 @@ from typing import Any
 
 from mapf_env.config import NavigationConfig
 from mapf_env.spawn import check_spawnable
-from sb3_ext.algos import check_algo
+from sb3_ext.algos import check_algo, uses_world_model
 
 ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
 ADVANTAGE_NORMALIZATIONS = ("minibatch", "batch", "agent", "none")
@@ -51,9 +51,11 @@ class PPOConfig:
     # --- what is trained ---------------------------------------------------------------
     algo: str = _field(
         "ippo", "'ippo' (local observation only), 'mappo' (centralized critic over all agents' "
-        "observations) or 'wm-mappo' (actor and critic read local obs + the frozen encoder's "
-        "h); see sb3_ext.observations. Default 'ippo': the one that needs no extra file.",
-        "thesis §5.1")
+        "observations), 'wm-mappo' (actor and critic read local obs + the frozen encoder's "
+        "h) or 'wm-local' (local obs with the robot's position + f, the encoder's spatial "
+        "feature map at that position, + h, from the same one encoder call per step; it turns "
+        "on env option observe_position); see sb3_ext.observations. Default 'ippo': the one "
+        "that needs no extra file.", "thesis §5.1; 'wm-local' ours (issue 13)")
     n_agents: int | tuple[int, ...] = _field(
         20, "Robots per scene during training: an int, or a list of distinct counts (a mixed "
         "crowd) given round-robin to the scenes, scene k getting the (k mod len)-th count; "
@@ -61,8 +63,8 @@ class PPOConfig:
         "(mapf_env's packing bound). Stored as a tuple, a JSON list in config.json.",
         "thesis §5.3 (policies trained on 20 agents); mixed crowds ours")
     encoder_path: str | None = _field(
-        None, "Frozen-encoder file (wm_encoder.export) for 'wm-mappo'; required there and "
-        "ignored by the others.", "thesis §4 (pretrained world model)")
+        None, "Frozen-encoder file (wm_encoder.export) for 'wm-mappo' and 'wm-local'; required "
+        "there and ignored by the others.", "thesis §4 (pretrained world model)")
     encoder_precision: str = _field(
         "auto", "Inference precision of the frozen encoder: 'auto' (bfloat16 where the CPU "
         "runs it natively, AVX512-BF16/AMX; float32 elsewhere), 'float32' or 'bfloat16'. "
@@ -73,7 +75,8 @@ class PPOConfig:
         "on a few random-policy episodes of the training env so that h and the local "
         "observation carry the same total variance (sb3_ext.latent_normalization; stored in "
         "config.json). Raw h is about 50x larger than the observation and WM-MAPPO does not "
-        "learn on it.", "ours (the thesis concatenates h as it is)")
+        "learn on it. 'wm-local' normalizes its local vector f the same way (fitted on the "
+        "same episodes, stored beside h's).", "ours (the thesis concatenates h as it is)")
     preset: str = _field(
         "thesis", "The named training recipe the values come from (sb3_ext.presets: 'thesis' "
         "or 'recommended'); set by sb3_ext.presets.preset_config and mapf-train --preset, "
@@ -172,9 +175,9 @@ class PPOConfig:
         if self.encoder_precision not in ENCODER_PRECISIONS:
             raise ValueError(f"encoder_precision must be one of {list(ENCODER_PRECISIONS)}, "
                              f"got {self.encoder_precision!r}")
-        if self.algo == "wm-mappo" and not self.encoder_path:
-            raise ValueError("algo 'wm-mappo' needs encoder_path: a frozen-encoder file written "
-                             "by wm_encoder.export.export_encoder (CLI: --encoder)")
+        if uses_world_model(self.algo) and not self.encoder_path:
+            raise ValueError(f"algo {self.algo!r} needs encoder_path: a frozen-encoder file "
+                             "written by wm_encoder.export.export_encoder (CLI: --encoder)")
         if self.encoder_path is not None and not isinstance(self.encoder_path, str):
             try:  # a pathlib.Path is welcome; it is stored as str (JSON)
                 object.__setattr__(self, "encoder_path", os.fspath(self.encoder_path))
@@ -213,6 +216,14 @@ class PPOConfig:
             raise ValueError(f"env_options must be a dict, got {self.env_options!r}")
         if "n_agents" in self.env_options:
             raise ValueError("env_options must not set n_agents: use PPOConfig.n_agents")
+        if self.algo == "wm-local":  # f is sampled where the observation says the robot is
+            if self.env_options.get("observe_position", True) is not True:
+                raise ValueError("algo 'wm-local' samples the map features at the robot's "
+                                 "position and needs env_options['observe_position'] = True "
+                                 f"(set for it when absent), got "
+                                 f"{self.env_options['observe_position']!r}")
+            object.__setattr__(self, "env_options",
+                               {**self.env_options, "observe_position": True})
         try:
             json.dumps(self.env_options)
         except (TypeError, ValueError) as error:

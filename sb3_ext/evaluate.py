@@ -2,12 +2,14 @@
 
 The critic only exists in training. MAPPO's critic input holds all N agents' observations, so
 building the full training observation would tie evaluation to the training N; the actor reads
-only the local observation (IPPO, MAPPO) or ``[local | h]`` (WM-MAPPO), which exist for any N.
+only the local observation (IPPO, MAPPO), ``[local | h]`` (WM-MAPPO) or ``[local | f | h]``
+(WM-local, f sampled at the position the local observation carries), which exist for any N.
 `ActorPolicy` therefore builds just the actor's input and runs just the actor part of a
 `sb3_ext.policies.ThesisPolicy` (``mlp_extractor.forward_actor`` then ``action_net``), giving
 the deterministic action ``tanh(mean)`` — what ``model.predict(obs, deterministic=True)``
 returns on the full observation. For WM-MAPPO, h comes from the scene's global map through the
-same `sb3_ext.map_to_latent.MapToLatent` as in training: one encoder call per step for the scene.
+same `sb3_ext.map_to_latent.MapToLatent` as in training: one encoder call per step for the scene
+(for WM-local `MapToLatent.encode_local`, which gives f from the same call).
 
 `evaluate` plays whole ``mapf_env`` episodes with it through ``mapf_env.rollout.run_episode``
 and returns each episode's team metrics.
@@ -26,9 +28,9 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 import mapf_env
 from mapf_env.rollout import run_episode
-from sb3_ext.algos import check_algo
+from sb3_ext.algos import check_algo, uses_world_model
 from sb3_ext.extractors import FrozenEncoderExtractor
-from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent
+from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent, check_spatial_encoder
 from sb3_ext.policies import ThesisPolicy
 
 
@@ -37,8 +39,9 @@ class ActorPolicy:
 
     Args:
         model: a trained SB3 algorithm (e.g. ``PPO``) with a `ThesisPolicy`, or the policy.
-        algo: the algo it was trained with ("ippo", "mappo" or "wm-mappo").
-        encoder: for "wm-mappo", the `MapEncoderLike` / `MapToLatent` it was trained with;
+        algo: the algo it was trained with (one of `sb3_ext.algos.ALGOS`).
+        encoder: for "wm-mappo" and "wm-local", the `MapEncoderLike` / `MapToLatent` it was
+            trained with (for "wm-local" with a spatial feature map);
             None takes the policy's `FrozenEncoderExtractor`'s. Ignored otherwise. For a run
             of `sb3_ext.training` this is the run's `MapToLatent` with its precision and h
             normalization (`sb3_ext.runs.run_map_to_latent`); `sb3_ext.loading.load_actor`
@@ -46,7 +49,8 @@ class ActorPolicy:
 
     Calling it with the (N, D) local observations of one scene (D = the env's local size; a
     wider array is cut to its first D columns, so the full training observation works too) and,
-    for "wm-mappo", the scene's global map ``env.state()`` (S, S, 3) returns (N, action_dim)
+    for "wm-mappo" and "wm-local", the scene's global map ``env.state()`` (S, S, 3) returns
+    (N, action_dim)
     float32 actions ``tanh(mean)``. Raises ValueError when the policy cannot be read this way.
     """
 
@@ -65,12 +69,16 @@ class ActorPolicy:
                              f"FrozenEncoderExtractor); got actor_slice {(start, stop)} and "
                              f"{type(extractor).__name__}")
         self.context_dim = policy.context_dim
-        self.obs_dim = stop - self.context_dim
         self.map_to_h = self._encoder(encoder, extractor)
+        self.spatial_dim = self.map_to_h.spatial_dim if self.algo == "wm-local" else 0
+        self.obs_dim = stop - self.context_dim - self.spatial_dim
+        if self.obs_dim < 1:
+            raise ValueError(f"the actor reads {stop} features, fewer than h ({self.context_dim})"
+                             f" and f ({self.spatial_dim}) of this encoder need")
 
     def _encoder(self, encoder: MapEncoderLike | MapToLatent | None,
                  extractor: Any) -> MapToLatent | None:
-        if self.algo != "wm-mappo":
+        if not uses_world_model(self.algo):
             if self.context_dim:
                 raise ValueError(f"algo {self.algo!r} has no h but the policy has "
                                  f"context_dim={self.context_dim}: was it trained on wm-mappo?")
@@ -78,9 +86,11 @@ class ActorPolicy:
         if encoder is None:
             encoder = getattr(extractor, "map_to_h", None)
         if encoder is None:
-            raise ValueError("algo 'wm-mappo' needs the encoder: pass encoder= or build the "
+            raise ValueError(f"algo {self.algo!r} needs the encoder: pass encoder= or build the "
                              "policy with a FrozenEncoderExtractor that holds it")
         map_to_h = MapToLatent.of(encoder)
+        if self.algo == "wm-local":
+            check_spatial_encoder(map_to_h, "algo 'wm-local'")
         if map_to_h.latent_dim != self.context_dim:
             raise ValueError(f"encoder latent_dim={map_to_h.latent_dim} differs from the "
                              f"policy's context_dim={self.context_dim}")
@@ -88,7 +98,7 @@ class ActorPolicy:
 
     def actor_input(self, observations: np.ndarray, state_map: np.ndarray | None = None
                     ) -> np.ndarray:
-        """(N, obs_dim [+ latent_dim]) float32: local observations [, h of `state_map`]."""
+        """(N, `input_dim`) float32: local observations [, f] [, h of `state_map`]."""
         observations = np.asarray(observations, dtype=np.float32)
         if observations.ndim != 2 or observations.shape[1] < self.obs_dim:
             raise ValueError(f"observations must be (N, >= {self.obs_dim}), got "
@@ -97,14 +107,31 @@ class ActorPolicy:
         if self.map_to_h is None:
             return np.ascontiguousarray(local)
         if state_map is None:
-            raise ValueError("algo 'wm-mappo' needs the scene's global map (env.state())")
-        h = self.map_to_h.encode_maps(np.asarray(state_map)[None])
-        return np.concatenate([local, np.broadcast_to(h, (len(local), h.shape[1]))], axis=1)
+            raise ValueError(f"algo {self.algo!r} needs the scene's global map (env.state())")
+        context = self.context_rows(np.asarray(state_map)[None], local,
+                                    np.zeros(len(local), np.intp))
+        return np.concatenate([local, context], axis=1)
+
+    def context_rows(self, maps: np.ndarray, local: np.ndarray, scene: np.ndarray
+                     ) -> np.ndarray:
+        """(M, input_dim − obs_dim) float32: what follows each robot's local observation.
+
+        For M robots of B scenes, `maps` (B, S, S, 3), `local` their (M, obs_dim) local
+        observations and `scene` (M,) the index of each one's map: h of its map ("wm-mappo"),
+        or ``[f | h]`` with f sampled at the position in its local observation's last two
+        values ("wm-local"). One encoder call for all B maps.
+        """
+        if self.map_to_h is None:
+            raise ValueError(f"algo {self.algo!r} has no world-model context")
+        if self.algo == "wm-local":
+            h, f = self.map_to_h.encode_local(maps, np.asarray(local)[:, -2:], scene)
+            return np.concatenate([f, h[scene]], axis=1)
+        return self.map_to_h.encode_maps(maps)[scene]
 
     @property
     def input_dim(self) -> int:
-        """Width of the actor's input: obs_dim + context_dim (the ``[local | h]`` row)."""
-        return self.obs_dim + self.context_dim
+        """Width of the actor's input: obs_dim + spatial_dim + context_dim (``[local | f | h]``)."""
+        return self.obs_dim + self.spatial_dim + self.context_dim
 
     def __call__(self, observations: np.ndarray, state_map: np.ndarray | None = None
                  ) -> np.ndarray:

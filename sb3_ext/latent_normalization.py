@@ -17,6 +17,12 @@ and returns the `LatentNormalization` ``h ↦ (h − mean h) · scale`` with
 concatenated blocks then carry the same total variance, and h's relative structure (which
 dimension varies how much) is kept. It is stored in the run's config.json, reused on resume
 and by `sb3_ext.loading.load_actor`, so training and evaluation see the same h.
+
+"wm-local"'s local vector f (the encoder's spatial feature map at each robot's position) is
+raw conv activations, as large next to the observation as h, so `fit_spatial_normalization`
+fits the same kind of map for it on the same episodes: ``f ↦ (f − mean f) · scale`` with f
+pooled over every robot of every map, and the scale that gives f the observation's total
+variance. It is stored beside h's (config.json's "encoder" block, "spatial_normalization").
 """
 
 from __future__ import annotations
@@ -97,6 +103,39 @@ def fit_latent_normalization(map_to_h: Any, n_agents: int | Sequence[int],
     if h_variance <= 0:
         raise ValueError("h does not vary over the fitting episodes; cannot normalize it")
     scale = math.sqrt(float(local.var(axis=0).sum()) / h_variance)
+    return LatentNormalization(tuple(mean.astype(np.float32).tolist()), scale)
+
+
+def fit_spatial_normalization(map_to_h: Any, n_agents: int | Sequence[int],
+                              env_options: dict | None = None, seed: int = 0,
+                              episodes: int = 4, steps: int = 64) -> LatentNormalization:
+    """Fit the normalization of "wm-local"'s f, as `fit_latent_normalization` fits h's.
+
+    The same episodes (same arguments, same seeds); f is sampled with
+    ``map_to_h.encode_local`` (un-normalized) at every robot of every step, which needs the
+    env option ``observe_position=True`` (the positions are the observations' last two
+    values). Every robot-step counts once, as in PPO's batch.
+    """
+    if episodes < 1 or steps < 1:
+        raise ValueError(f"episodes and steps must be >= 1, got {episodes}, {steps}")
+    if not dict(env_options or {}).get("observe_position"):
+        raise ValueError("fit_spatial_normalization needs env_options['observe_position'] = "
+                         "True: f is sampled at the positions the observations carry")
+    counts = [n_agents] if isinstance(n_agents, int) else list(n_agents)
+    local_parts, f_parts = [], []
+    for count in counts:
+        local, maps = _random_episodes(count, env_options, seed, episodes, steps)
+        scene = np.repeat(np.arange(len(maps)), count)  # rows are (step, agent) in order
+        _, f = map_to_h.encode_local(maps, local[:, -2:], scene)
+        local_parts.append(local)
+        f_parts.append(f)
+    local = np.concatenate(local_parts).astype(np.float64)
+    f = np.concatenate(f_parts).astype(np.float64)
+    mean = f.mean(axis=0)
+    f_variance = float(((f - mean) ** 2).mean(axis=0).sum())
+    if f_variance <= 0:
+        raise ValueError("f does not vary over the fitting episodes; cannot normalize it")
+    scale = math.sqrt(float(local.var(axis=0).sum()) / f_variance)
     return LatentNormalization(tuple(mean.astype(np.float32).tolist()), scale)
 
 

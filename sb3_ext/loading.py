@@ -20,7 +20,7 @@ never reads "data" at all; it rebuilds the policy from our own plain files:
   observation ``Box`` of the stored size (the bounds play no part in the actor's forward);
 - the zip's "policy.pth" entry: SB3 writes ``policy.state_dict()`` there with ``torch.save``;
   it is read with ``torch.load(weights_only=True)`` and loaded with ``strict=True``;
-- for "wm-mappo", the frozen-encoder file (`wm_encoder.export.load_encoder`, also
+- for "wm-mappo" and "wm-local", the frozen-encoder file (`wm_encoder.export.load_encoder`, also
   ``weights_only``), whose sha256 must equal the one config.json recorded at training time.
 
 What a run folder looks like is described in `sb3_ext.runs`.
@@ -38,6 +38,7 @@ import torch as th
 from gymnasium import spaces
 
 from mapf_env.files import file_sha256
+from sb3_ext.algos import uses_world_model
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.map_to_latent import MapToLatent
@@ -62,10 +63,10 @@ class LoadedActor:
     """A trained actor and where it came from.
 
     ``actor``: the deterministic `ActorPolicy` (its ``policy`` is the rebuilt `ThesisPolicy`,
-    in eval mode on the requested device); ``algo``: "ippo", "mappo" or "wm-mappo";
+    in eval mode on the requested device); ``algo``: one of `sb3_ext.algos.ALGOS`;
     ``config``: the run's `PPOConfig`; ``run``: the whole parsed config.json; ``model_path``:
     the zip the weights came from; ``run_dir``: its run folder; ``encoder_path``: the encoder
-    file used ("wm-mappo" only, else None).
+    file used ("wm-mappo" and "wm-local" only, else None).
     """
 
     actor: ActorPolicy
@@ -82,14 +83,16 @@ class StoredLayout:
     """The observation layout of a run as config.json's "layout" block records it.
 
     It has the attributes `sb3_ext.runs.policy_kwargs` reads from a `MapfVecEnv`
-    (``obs_dim``, ``context_dim``, ``slices``), so the policy is rebuilt with exactly the
-    kwargs it was trained with.
+    (``obs_dim``, ``context_dim``, ``spatial_dim``, ``slices``), so the policy is rebuilt with
+    exactly the kwargs it was trained with. ``spatial_dim`` is recorded by "wm-local" runs
+    only (0 when absent).
     """
 
     observation_size: int
     obs_dim: int
     context_dim: int
     slices: dict[str, slice]
+    spatial_dim: int = 0
 
     @classmethod
     def from_run(cls, run: dict[str, Any], config_path: Path) -> StoredLayout:
@@ -97,19 +100,22 @@ class StoredLayout:
         block = run.get("layout")
         try:
             sizes = [block[key] for key in ("observation_size", "obs_dim", "context_dim")]
+            spatial_dim = block.get("spatial_dim", 0)
             slices = {name: slice(int(pair[0]), int(pair[1]))
                       for name, pair in block["slices"].items()}
         except (KeyError, TypeError, ValueError, IndexError) as error:
             raise ValueError(f"{config_path}: missing or malformed 'layout' block "
                              f"({error!r})") from error
-        if not all(isinstance(v, int) and not isinstance(v, bool) for v in sizes) or not (
-                sizes[0] >= sizes[1] + sizes[2] and sizes[1] >= 1 and sizes[2] >= 0):
+        if not all(isinstance(v, int) and not isinstance(v, bool)
+                   for v in (*sizes, spatial_dim)) or not (
+                sizes[0] >= sizes[1] + sizes[2] + spatial_dim and sizes[1] >= 1
+                and sizes[2] >= 0 and spatial_dim >= 0):
             raise ValueError(f"{config_path}: bad layout sizes observation_size, obs_dim, "
-                             f"context_dim = {sizes}")
+                             f"context_dim, spatial_dim = {[*sizes, spatial_dim]}")
         if block.get("algo") != run["config"].algo:
             raise ValueError(f"{config_path}: layout algo {block.get('algo')!r} differs from "
                              f"the config's algo {run['config'].algo!r}")
-        return cls(*sizes, slices=slices)
+        return cls(*sizes, slices=slices, spatial_dim=spatial_dim)
 
 
 def run_dir_of(model_path: Path) -> Path:
@@ -125,8 +131,9 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
     Args:
         path: a run folder (its ``model.zip`` is loaded) or a model zip inside one
             (``model.zip`` or ``checkpoints/ppo_<n>_steps.zip``).
-        encoder_path: "wm-mappo" only: the encoder file to use instead of the path stored in
-            config.json (e.g. after moving the files); its sha256 must still match.
+        encoder_path: "wm-mappo" and "wm-local" only: the encoder file to use instead of
+            the path stored in config.json (e.g. after moving the files); its sha256 must
+            still match.
         device: torch device of the policy and the encoder.
 
     Raises:
@@ -143,7 +150,7 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
     config: PPOConfig = run["config"]
     layout = StoredLayout.from_run(run, run_dir / CONFIG_FILE)
     encoder_file, map_to_h = None, None
-    if config.algo == "wm-mappo":
+    if uses_world_model(config.algo):
         encoder_file, sha256 = _encoder_file(run, run_dir, encoder_path)
         encoder = _checked_encoder(encoder_file, sha256, config, layout, device)
         # the precision and h normalization training used, as config.json records them
@@ -162,8 +169,9 @@ def build_policy(config: PPOConfig, layout: StoredLayout,
                  map_to_h: MapToLatent | None = None) -> ThesisPolicy:
     """An untrained `ThesisPolicy` of the run's architecture (``sb3_ext.runs.policy_kwargs``).
 
-    For "wm-mappo" its extractor is a `FrozenEncoderExtractor` holding `map_to_h`; it has no
-    parameters, like the ``FlattenExtractor`` training uses, so the state dicts agree.
+    For "wm-mappo" and "wm-local" its extractor is a `FrozenEncoderExtractor` holding
+    `map_to_h`; it has no parameters, like the ``FlattenExtractor`` training uses, so the
+    state dicts agree.
     """
     kwargs = policy_kwargs(config, layout, map_to_h)  # type: ignore[arg-type]  # a stored layout
     space = spaces.Box(-np.inf, np.inf, (layout.observation_size,), np.float32)
@@ -218,8 +226,8 @@ def _encoder_file(run: dict[str, Any], run_dir: Path,
     """
     stored = run.get("encoder")
     if not isinstance(stored, dict) or not isinstance(stored.get("sha256"), str):
-        raise ValueError(f"{run_dir / CONFIG_FILE}: a 'wm-mappo' run must record its encoder "
-                         "file and sha256 under 'encoder'")
+        raise ValueError(f"{run_dir / CONFIG_FILE}: a {run['config'].algo!r} run must record "
+                         "its encoder file and sha256 under 'encoder'")
     path = Path(encoder_path if encoder_path is not None else stored.get("path") or "")
     if not path.is_file():
         raise ValueError(f"encoder file {path} of run {run_dir} not found; pass "
@@ -241,6 +249,9 @@ def _checked_encoder(path: Path, sha256: str, config: PPOConfig, layout: StoredL
     if encoder.latent_dim != layout.context_dim:
         raise ValueError(f"encoder file {path} has latent_dim={encoder.latent_dim}, the run's "
                          f"context_dim is {layout.context_dim}")
+    if config.algo == "wm-local" and encoder.spatial_dim != layout.spatial_dim:
+        raise ValueError(f"encoder file {path} has spatial_dim={encoder.spatial_dim}, the "
+                         f"run's spatial_dim is {layout.spatial_dim}")
     if encoder.map_size != config.navigation.map_resolution:
         raise ValueError(f"encoder file {path} has map_size={encoder.map_size}, the run's "
                          f"map_resolution is {config.navigation.map_resolution}")

@@ -16,6 +16,23 @@ through a `MapToLatent` once per env step and writes h into the observation; the
 (`sb3_ext.extractors.FrozenEncoderExtractor`) holds the same object outside the policy's module
 tree. The module needs neither Stable-Baselines3 nor torch: torch is used only when it is
 already loaded, which it is whenever the encoder is a torch module.
+
+**Agent-specific context ("wm-local").** A representation may also offer a spatial feature
+map (`SpatialMapEncoderLike`: ``spatial_dim`` C, ``spatial_size`` s, ``spatial_origin_px``,
+``encode_spatial``), computed in the same pass as h. `MapToLatent.encode_local` then gives,
+from ONE encoder call on B maps, h (B, L) and for M robots the local vector f (M, C): the
+feature map of each robot's scene bilinearly sampled at the robot's own position.
+
+The geometry (`feature_coordinates`): a robot at normalized position (p_x, p_y) = (x, y) /
+half_size is at the continuous pixel coordinates of ``mapf_env.global_map.GlobalMap.to_pixels``,
+column ``(p_x + 1) · S / 2`` and row ``(1 − p_y) · S / 2`` (row 0 the top, pixel k covering
+[k, k + 1)), the centre of its own blob on the map. Feature cell (i, j) of an s × s map is
+centred at pixel coordinates ``origin + (i, j) · S / s`` (``spatial_origin_px`` = origin:
+0.5 for stride-2 / padding-1 convolutions, whose cell j reads input pixels centred on
+``2^k · j``; half a cell for average pooling). `sample_bilinear` interpolates between the four
+nearest cell centres, in cell-index units (grid_sample's ``align_corners=True`` reading of
+cell centres) and clamps to the outermost centres (``padding_mode="border"``), so a robot
+between the last centre and the wall reads the border cells.
 """
 
 from __future__ import annotations
@@ -32,6 +49,9 @@ if TYPE_CHECKING:
 
 MAP_ENCODER_FIELDS = ("latent_dim", "map_size", "encode")
 """What a `MapEncoderLike` must have (`check_map_encoder`)."""
+
+SPATIAL_FIELDS = ("spatial_dim", "spatial_size", "spatial_origin_px", "encode_spatial")
+"""What a `SpatialMapEncoderLike` has beyond `MAP_ENCODER_FIELDS` (`check_spatial_encoder`)."""
 
 
 @runtime_checkable
@@ -52,6 +72,27 @@ class MapEncoderLike(Protocol):
         ...
 
 
+@runtime_checkable
+class SpatialMapEncoderLike(MapEncoderLike, Protocol):
+    """A `MapEncoderLike` that also offers its spatial feature map, from the same pass.
+
+    ``spatial_dim``: channels C of the feature map; ``spatial_size``: its side s;
+    ``spatial_origin_px``: the continuous pixel coordinate (along rows and columns alike) of
+    cell 0's centre, the cells being ``map_size / spatial_size`` pixels apart (see the module
+    docstring). ``encode_spatial(maps)``: uint8 maps (B, S, S, 3) → (h (B, latent_dim),
+    features (B, s, s, C)), float32, channels last, h equal to ``encode(maps)`` and both from
+    ONE pass of the representation.
+    """
+
+    spatial_dim: int
+    spatial_size: int
+    spatial_origin_px: float
+
+    def encode_spatial(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h (B, latent_dim), features (B, s, s, C)) float32 for uint8 maps (B, S, S, 3)."""
+        ...
+
+
 def check_map_encoder(encoder: object) -> MapEncoderLike:
     """Return `encoder` if it has every field of `MapEncoderLike`.
 
@@ -62,6 +103,74 @@ def check_map_encoder(encoder: object) -> MapEncoderLike:
         raise ValueError(f"encoder {type(encoder).__name__} lacks {missing} of "
                          "MapEncoderLike (latent_dim, map_size, encode)")
     return encoder  # type: ignore[return-value]
+
+
+def check_spatial_encoder(encoder: object, option: str) -> SpatialMapEncoderLike:
+    """`encoder` if it (or the encoder a `MapToLatent` wraps) has a spatial feature map.
+
+    Raises ValueError naming `option` (what asked for it, e.g. "algo 'wm-local'") and the
+    missing fields of `SpatialMapEncoderLike` otherwise.
+    """
+    inner = _held_map_to_latent(encoder) or encoder
+    inner = inner.encoder if isinstance(inner, MapToLatent) else inner
+    missing = [name for name in (*MAP_ENCODER_FIELDS, *SPATIAL_FIELDS)
+               if not hasattr(inner, name)]
+    if missing:
+        raise ValueError(f"{option} needs an encoder with a spatial feature map "
+                         f"(SpatialMapEncoderLike: {', '.join(SPATIAL_FIELDS)}), such as "
+                         "wm_encoder.export.FrozenEncoder or "
+                         f"sb3_ext.representations.DownsampledMap; {type(inner).__name__} "
+                         f"lacks {missing}")
+    size, channels = inner.spatial_size, inner.spatial_dim
+    if not (_is_count(size) and _is_count(channels)) or not np.isfinite(inner.spatial_origin_px):
+        raise ValueError(f"{option}: {type(inner).__name__} has spatial_size={size!r}, "
+                         f"spatial_dim={channels!r}, spatial_origin_px="
+                         f"{inner.spatial_origin_px!r}; need ints >= 1 and a finite origin")
+    return inner  # type: ignore[return-value]
+
+
+def _is_count(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1
+
+
+def feature_coordinates(positions: np.ndarray, map_size: int, spatial_size: int,
+                        origin_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) float64 (M,) on an s × s feature grid of robots at `positions` (M, 2).
+
+    `positions` are normalized, (x, y) / half_size. Cell (i, j)'s centre is at (i, j); the
+    pixel convention is ``mapf_env.global_map``'s (module docstring).
+    """
+    points = np.asarray(positions, np.float64)
+    half = 0.5 * map_size
+    col_px = (points[:, 0] + 1.0) * half
+    row_px = (1.0 - points[:, 1]) * half
+    cell_px = map_size / spatial_size
+    return (row_px - origin_px) / cell_px, (col_px - origin_px) / cell_px
+
+
+def sample_bilinear(features: np.ndarray, scene: np.ndarray, rows: np.ndarray,
+                    cols: np.ndarray) -> np.ndarray:
+    """(M, C) float32: `features` (B, s, s, C) of map ``scene[m]`` at (rows[m], cols[m]).
+
+    Bilinear between the four nearest cell centres (cell (i, j) at (i, j)), coordinates
+    clamped to [0, s − 1] (the border cells beyond the outermost centres). One vectorized
+    gather of the four corners for all M points.
+    """
+    count, side, _, channels = features.shape
+    rows = np.clip(rows, 0.0, side - 1.0)
+    cols = np.clip(cols, 0.0, side - 1.0)
+    r0 = np.floor(rows).astype(np.intp)
+    c0 = np.floor(cols).astype(np.intp)
+    r1 = np.minimum(r0 + 1, side - 1)
+    c1 = np.minimum(c0 + 1, side - 1)
+    wr = (rows - r0).astype(np.float32)[:, None]
+    wc = (cols - c0).astype(np.float32)[:, None]
+    flat = features.reshape(count * side * side, channels)
+    base = np.asarray(scene, np.intp) * side
+    top, bottom = (base + r0) * side, (base + r1) * side
+    upper = flat[top + c0] * (1 - wc) + flat[top + c1] * wc
+    lower = flat[bottom + c0] * (1 - wc) + flat[bottom + c1] * wc
+    return (upper * (1 - wr) + lower * wr).astype(np.float32, copy=False)
 
 
 class MapToLatent:
@@ -80,6 +189,11 @@ class MapToLatent:
             are accepted for them. ``precision`` then holds what is used.
         normalization: a `sb3_ext.latent_normalization.LatentNormalization` applied to every
             h (``(h - shift) · scale``), or None for the encoder's raw h.
+        spatial_normalization: the same for every local vector f of `encode_local` (C
+            dimensions); needs an encoder with a spatial feature map.
+
+    ``spatial_dim`` is C for an encoder with a spatial feature map (`SpatialMapEncoderLike`),
+    else None; only then does `encode_local` work.
 
     ``n_calls`` and ``n_maps`` count `encode_maps` calls and maps encoded by this object (a
     copy made by pickling, e.g. SuperSuit's one copy per scene, counts on its own).
@@ -89,7 +203,8 @@ class MapToLatent:
 
     def __init__(self, encoder: MapEncoderLike, *, flush_denormal: bool = True,
                  precision: str = "auto",
-                 normalization: LatentNormalization | None = None) -> None:
+                 normalization: LatentNormalization | None = None,
+                 spatial_normalization: LatentNormalization | None = None) -> None:
         if isinstance(encoder, MapToLatent) or _held_map_to_latent(encoder) is not None:
             raise TypeError("use MapToLatent.of(...) to reuse an existing MapToLatent")
         check_map_encoder(encoder)
@@ -106,6 +221,13 @@ class MapToLatent:
             raise ValueError(f"normalization has {len(normalization.shift)} dimensions, the "
                              f"encoder's latent_dim is {self.latent_dim}")
         self.normalization = normalization
+        spatial = all(hasattr(encoder, name) for name in SPATIAL_FIELDS)
+        self.spatial_dim: int | None = int(encoder.spatial_dim) if spatial else None
+        if spatial_normalization is not None and (
+                self.spatial_dim is None or len(spatial_normalization.shift) != self.spatial_dim):
+            raise ValueError(f"spatial_normalization has {len(spatial_normalization.shift)} "
+                             f"dimensions, the encoder's spatial_dim is {self.spatial_dim}")
+        self.spatial_normalization = spatial_normalization
         self.n_calls = 0
         self.n_maps = 0
 
@@ -123,11 +245,7 @@ class MapToLatent:
 
     def encode_maps(self, maps: np.ndarray) -> np.ndarray:
         """The latent h (B, latent_dim) float32 for uint8 maps (B, S, S, 3), S = ``map_size``."""
-        maps = np.asarray(maps)
-        size = self.map_size
-        if maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[1:] != (size, size, 3):
-            raise ValueError(f"maps must be uint8 of shape (B, {size}, {size}, 3), got "
-                             f"{maps.dtype} {maps.shape}")
+        maps = self._checked_maps(maps)
         with self._fast_inference():
             h = np.asarray(self.encoder.encode(maps), dtype=np.float32)
         if h.shape != (len(maps), self.latent_dim):
@@ -140,6 +258,62 @@ class MapToLatent:
         return h
 
     encode = encode_maps  # MapEncoderLike
+
+    def encode_local(self, maps: np.ndarray, positions: np.ndarray, scene: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """(h (B, latent_dim), f (M, spatial_dim)) float32 from ONE encoder call on `maps`.
+
+        Args:
+            maps: uint8 (B, S, S, 3), as for `encode_maps`.
+            positions: (M, 2) normalized robot positions (x, y) / half_size (the env's
+                ``observe_position`` values).
+            scene: (M,) index into `maps` of each robot's scene.
+
+        f[m] is the encoder's spatial feature map of map ``scene[m]`` sampled bilinearly at
+        robot m's position (module docstring); h and f are normalized when this object has
+        normalizations. Counts as one call of ``n_calls``.
+        """
+        if self.spatial_dim is None:
+            raise ValueError(f"encode_local needs an encoder with a spatial feature map; "
+                             f"{type(self.encoder).__name__} has none")
+        maps = self._checked_maps(maps)
+        positions = np.asarray(positions)
+        scene = np.asarray(scene)
+        if positions.ndim != 2 or positions.shape[1] != 2 or not np.isfinite(positions).all():
+            raise ValueError(f"positions must be finite (M, 2) normalized positions, got "
+                             f"shape {positions.shape}")
+        if scene.shape != (len(positions),) or not np.issubdtype(scene.dtype, np.integer) or (
+                scene.size and (scene.min() < 0 or scene.max() >= len(maps))):
+            raise ValueError(f"scene must be ({len(positions)},) ints in [0, {len(maps)}), "
+                             f"got {scene.dtype} {scene.shape}")
+        with self._fast_inference():
+            h, features = self.encoder.encode_spatial(maps)
+        h = np.asarray(h, dtype=np.float32)
+        features = np.asarray(features, dtype=np.float32)
+        side = int(self.encoder.spatial_size)
+        expected = (len(maps), side, side, self.spatial_dim)
+        if h.shape != (len(maps), self.latent_dim) or features.shape != expected:
+            raise ValueError(f"{type(self.encoder).__name__}.encode_spatial returned shapes "
+                             f"{h.shape}, {features.shape}; expected "
+                             f"({len(maps)}, {self.latent_dim}), {expected}")
+        rows, cols = feature_coordinates(positions, self.map_size, side,
+                                         float(self.encoder.spatial_origin_px))
+        f = sample_bilinear(features, scene, rows, cols)
+        if self.normalization is not None:
+            h = self.normalization.apply(h)
+        if self.spatial_normalization is not None:
+            f = self.spatial_normalization.apply(f)
+        self.n_calls += 1
+        self.n_maps += len(maps)
+        return h, f
+
+    def _checked_maps(self, maps: np.ndarray) -> np.ndarray:
+        maps = np.asarray(maps)
+        size = self.map_size
+        if maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[1:] != (size, size, 3):
+            raise ValueError(f"maps must be uint8 of shape (B, {size}, {size}, 3), got "
+                             f"{maps.dtype} {maps.shape}")
+        return maps
 
     @contextlib.contextmanager
     def _fast_inference(self) -> Iterator[None]:

@@ -1,10 +1,11 @@
-"""Per-agent observation layouts of IPPO, MAPPO and WM-MAPPO, as a PettingZoo wrapper.
+"""Per-agent observation layouts of IPPO, MAPPO, WM-MAPPO and WM-local, as a PettingZoo wrapper.
 
 SuperSuit's ``pettingzoo_env_to_vec_env_v1`` turns every agent into one sub-environment of an
 SB3 VecEnv, so SB3 only ever sees one agent's flat observation. Whatever the actor or the
 critic needs must therefore be packed into that vector *before* SuperSuit, which is what
 `LayoutWrapper` does. With D = the env's local observation size (14 by default), N = the
-number of agents, C = ``critic_agents`` (N unless given) and L = ``encoder.latent_dim``:
+number of agents, C = ``critic_agents`` (N unless given), L = ``encoder.latent_dim`` and
+F = ``encoder.spatial_dim``:
 
 | algo       | per-agent observation                                        | size       |
 |------------|--------------------------------------------------------------|------------|
@@ -12,6 +13,17 @@ number of agents, C = ``critic_agents`` (N unless given) and L = ``encoder.laten
 | "mappo"    | local, then all agents' local observations, own first, then  | D + C·D    |
 |            | zeros for the C - N missing agents                           |            |
 | "wm-mappo" | local, then h = encoder(global map), same for everyone       | D + L      |
+| "wm-local" | local (its last two values the robot's position), then f =   | D + F + L  |
+|            | the encoder's spatial feature map at the robot's position,   |            |
+|            | then h                                                       |            |
+
+"wm-local" needs the env option ``observe_position=True`` (the position is the last two values
+of the local observation, (x, y) / half_size) and an encoder with a spatial feature map
+(`sb3_ext.map_to_latent.SpatialMapEncoderLike`); f comes from the same single encoder call as
+h (`sb3_ext.map_to_latent.MapToLatent.encode_local`). f sits right after the local
+observation because it is agent-specific: the policy's trunk (`sb3_ext.networks`) embeds
+``[local | f]`` with its first layer and concatenates h, the scene-wide context, after it, so
+the trunk keeps WM-MAPPO's width 2·L whatever F is.
 
 In "mappo" the critic block of agent i is the rotation ``obs[i], obs[i+1], …, obs[i-1]``
 (indices mod N), so the critic always knows whose value it predicts and the other agents keep a
@@ -19,11 +31,12 @@ fixed relative order. ``critic_agents = C > N`` pads that block with ``(C - N)·
 that scenes of different N (a mixed crowd, `sb3_ext.vec_env`) share one observation size and
 one critic; the slot of an absent robot holds zeros.
 
-In "wm-mappo" h is computed **once per environment step** (and on reset) from ``env.state()``
-for the whole scene and broadcast to all agents: never once per agent. With ``defer_h = True``
-(set by `sb3_ext.vec_env.MapfVecEnv` on its in-process scenes) the wrapper leaves h as NaN and
-queues ``(map, observation rows)`` for `take_pending`, so that the vec env encodes the maps of
-all scenes in one batched call and writes h in afterwards.
+In "wm-mappo" and "wm-local" h (and f) is computed **once per environment step** (and on
+reset) from ``env.state()`` for the whole scene and broadcast to all agents: never once per
+agent. With ``defer_h = True`` (set by `sb3_ext.vec_env.MapfVecEnv` on its in-process scenes)
+the wrapper leaves h (and f) as NaN and queues ``(map, observation rows)`` for `take_pending`,
+so that the vec env encodes the maps of all scenes in one batched call and writes them in
+afterwards.
 
 `layout_slices` tells a policy which slice of the flat vector its actor and its critic read;
 the actor never reads the MAPPO critic block, so a trained actor runs with any N.
@@ -44,13 +57,19 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from sb3_ext.algos import check_algo
-from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent, check_map_encoder
+from sb3_ext.algos import check_algo, uses_world_model
+from sb3_ext.map_to_latent import (
+    MapEncoderLike,
+    MapToLatent,
+    check_map_encoder,
+    check_spatial_encoder,
+)
 
 AgentID = str
 
 
-def layout_dim(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> int:
+def layout_dim(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0,
+               spatial_dim: int = 0) -> int:
     """Length of the flat per-agent observation of `algo`.
 
     `n_agents` is the number of agents in MAPPO's critic block (``critic_agents`` when padded).
@@ -60,11 +79,13 @@ def layout_dim(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0) -> 
         return obs_dim + obs_dim * n_agents
     if algo == "wm-mappo":
         return obs_dim + context_dim
+    if algo == "wm-local":
+        return obs_dim + spatial_dim + context_dim
     return obs_dim
 
 
-def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0
-                  ) -> dict[str, slice]:
+def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0,
+                  spatial_dim: int = 0) -> dict[str, slice]:
     """Which features of the flat observation each part of a policy reads.
 
     Returns ``{"actor": slice, "critic": slice, "local": slice, "context": slice}``:
@@ -74,24 +95,34 @@ def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0
       agents' observations, own first, ``[obs_dim, obs_dim + n_agents·obs_dim)``, where
       `n_agents` counts the block's agents (``critic_agents`` when it is padded).
     - "wm-mappo": actor and critic read local + h, ``[0, obs_dim + context_dim)``.
+    - "wm-local": actor and critic read local + f + h, ``[0, obs_dim + spatial_dim +
+      context_dim)``; it has two more keys, "spatial" (f) and "h".
 
     "local" is always ``[0, obs_dim)``; "context" is what follows it (the MAPPO critic block,
-    or h; empty for IPPO), so a network can split local and h inside the actor's slice.
-    `context_dim` is ``latent_dim`` for "wm-mappo" (must be ≥ 1) and ignored otherwise.
+    h, or f and h; empty for IPPO), so a network can split local and h inside the actor's
+    slice. `context_dim` is ``latent_dim`` for "wm-mappo" and "wm-local" (must be ≥ 1),
+    `spatial_dim` the encoder's ``spatial_dim`` for "wm-local" (≥ 1); both are ignored
+    otherwise.
     """
     check_algo(algo)
     if obs_dim < 1 or n_agents < 1:
         raise ValueError(f"obs_dim and n_agents must be >= 1, got {obs_dim}, {n_agents}")
-    if algo == "wm-mappo" and context_dim < 1:
-        raise ValueError(f"algo 'wm-mappo' needs context_dim = latent_dim >= 1, "
+    if uses_world_model(algo) and context_dim < 1:
+        raise ValueError(f"algo {algo!r} needs context_dim = latent_dim >= 1, "
                          f"got {context_dim}")
-    end = layout_dim(algo, obs_dim, n_agents, context_dim)
+    if algo == "wm-local" and spatial_dim < 1:
+        raise ValueError(f"algo 'wm-local' needs spatial_dim >= 1, got {spatial_dim}")
+    end = layout_dim(algo, obs_dim, n_agents, context_dim, spatial_dim)
     local = slice(0, obs_dim)
     context = slice(obs_dim, end)
     if algo == "mappo":
         return {"actor": local, "critic": context, "local": local, "context": context}
     everything = slice(0, end)
-    return {"actor": everything, "critic": everything, "local": local, "context": context}
+    slices = {"actor": everything, "critic": everything, "local": local, "context": context}
+    if algo == "wm-local":
+        slices["spatial"] = slice(obs_dim, obs_dim + spatial_dim)
+        slices["h"] = slice(obs_dim + spatial_dim, end)
+    return slices
 
 
 def rotation_indices(n_agents: int) -> np.ndarray:
@@ -107,9 +138,11 @@ class LayoutWrapper(BaseParallelWrapper):
         par_env: a PettingZoo ParallelEnv whose agents share one 1-D Box observation space,
             and that returns an observation for every possible agent at every step (as
             ``mapf_env.NavigationEnv`` does: agents stay until the episode ends). For
-            "wm-mappo" it must have ``state()`` and a ``state_space`` of shape (S, S, 3).
+            "wm-mappo" and "wm-local" it must have ``state()`` and a ``state_space`` of shape
+            (S, S, 3); for "wm-local" also ``observe_position=True`` in its ``config``.
         algo: one of `sb3_ext.algos.ALGOS` (see the module docstring).
-        encoder: a `MapEncoderLike`, required for "wm-mappo" and ignored otherwise.
+        encoder: a `MapEncoderLike`, required for "wm-mappo" and "wm-local" (there with a
+            spatial feature map, `SpatialMapEncoderLike`) and ignored otherwise.
         critic_agents: "mappo": agents in the critic block, >= the env's N (default N); the
             block holds the N agents' observations, then zeros up to ``critic_agents·D``.
             Ignored otherwise.
@@ -117,7 +150,8 @@ class LayoutWrapper(BaseParallelWrapper):
     Rewards, terminations, truncations and infos are passed through untouched (the same
     dict objects). Observation spaces are one cached float32 Box; h is unbounded (±inf).
     Raises ValueError for an unknown algo, a missing encoder, an encoder whose ``map_size``
-    differs from the env's map size, or ``critic_agents`` below N.
+    differs from the env's map size, ``critic_agents`` below N, and for "wm-local" an encoder
+    without a spatial feature map or an env without ``observe_position``.
     """
 
     def __init__(self, par_env: ParallelEnv, algo: str, encoder: MapEncoderLike | None = None,
@@ -133,11 +167,16 @@ class LayoutWrapper(BaseParallelWrapper):
         self.n_agents = len(agents)
         self.critic_agents = self._check_critic_agents(critic_agents)
         self.obs_dim = int(base.shape[0])
-        self.encoder = encoder if algo == "wm-mappo" else None
-        self.context_dim = self._check_encoder(par_env, encoder) if algo == "wm-mappo" else 0
+        world_model = uses_world_model(algo)
+        self.encoder = encoder if world_model else None
+        self.context_dim = self._check_encoder(par_env, encoder) if world_model else 0
+        self.spatial_dim = self._check_local(par_env, encoder) if algo == "wm-local" else 0
         # the one home of "map -> h" (sb3_ext.map_to_latent): every encoding goes through it
-        self.map_to_h = MapToLatent.of(encoder) if algo == "wm-mappo" else None
-        self.slices = layout_slices(algo, self.obs_dim, self.critic_agents, self.context_dim)
+        self.map_to_h = MapToLatent.of(encoder) if world_model else None
+        self.slices = layout_slices(algo, self.obs_dim, self.critic_agents, self.context_dim,
+                                    self.spatial_dim)
+        self.width = layout_dim(algo, self.obs_dim, self.critic_agents, self.context_dim,
+                                self.spatial_dim)
         self._agents = agents
         # "mappo": the agents whose observations make up each row, own first, then the critic
         # block (row i: i, then i, i+1, ..., i-1), then index N (an all-zero row) as padding
@@ -161,14 +200,14 @@ class LayoutWrapper(BaseParallelWrapper):
 
     def _check_encoder(self, par_env: ParallelEnv, encoder: MapEncoderLike | None) -> int:
         if encoder is None:
-            raise ValueError("algo 'wm-mappo' needs an encoder (a MapEncoderLike such as "
+            raise ValueError(f"algo {self.algo!r} needs an encoder (a MapEncoderLike such as "
                              "wm_encoder.export.FrozenEncoder or "
                              "sb3_ext.representations.DownsampledMap)")
         check_map_encoder(encoder)
         state_space = getattr(par_env, "state_space", None)
         shape = getattr(state_space, "shape", None)
         if shape is None or len(shape) != 3 or shape[0] != shape[1] or shape[2] != 3:
-            raise ValueError(f"algo 'wm-mappo' needs an env with a square RGB state_space "
+            raise ValueError(f"algo {self.algo!r} needs an env with a square RGB state_space "
                              f"(S, S, 3), got {state_space}")
         if int(encoder.map_size) != int(shape[0]):
             raise ValueError(f"encoder map_size={encoder.map_size} does not match the env's "
@@ -176,12 +215,22 @@ class LayoutWrapper(BaseParallelWrapper):
                              "encoder for this map size")
         return int(encoder.latent_dim)
 
+    def _check_local(self, par_env: ParallelEnv, encoder: MapEncoderLike) -> int:
+        """F = the encoder's spatial_dim; ValueError without one or without observe_position."""
+        spatial = check_spatial_encoder(encoder, "algo 'wm-local'")
+        config = getattr(par_env.unwrapped, "config", None)
+        if getattr(config, "observe_position", None) is not True:
+            raise ValueError("algo 'wm-local' needs the env option observe_position=True: f is "
+                             "sampled at the robot's position, the last two values of its "
+                             "observation")
+        return int(spatial.spatial_dim)
+
     def _build_space(self, base: gymnasium.spaces.Box) -> gymnasium.spaces.Box:
         low, high = base.low.astype(np.float32), base.high.astype(np.float32)
         if self.algo == "mappo":
             low, high = np.tile(low, self.critic_agents + 1), np.tile(high, self.critic_agents + 1)
-        elif self.algo == "wm-mappo":
-            unbounded = np.full(self.context_dim, np.inf, np.float32)
+        elif uses_world_model(self.algo):
+            unbounded = np.full(self.width - self.obs_dim, np.inf, np.float32)
             low, high = np.concatenate([low, -unbounded]), np.concatenate([high, unbounded])
         return gymnasium.spaces.Box(low, high, dtype=np.float32)
 
@@ -212,7 +261,9 @@ class LayoutWrapper(BaseParallelWrapper):
         """Take the ``(map, rows)`` pairs queued since the last call, oldest first.
 
         Only with ``defer_h``; the call empties the queue. Each map is (S, S, 3) and its rows
-        (N, D + L): each observation this wrapper emitted still needs ``rows[:, D:] = h(map)``. The
+        (N, D + L), for "wm-local" (N, D + F + L): each observation this wrapper emitted still
+        needs ``rows[:, D:] = h(map)`` (for "wm-local" ``[f | h]``, f sampled at the positions
+        ``rows[:, D-2:D]``). The
         rows are the arrays whose rows are the agents' observations, so writing into them also fixes
         references to them (e.g. a ``terminal_observation`` in infos).
         """
@@ -237,9 +288,14 @@ class LayoutWrapper(BaseParallelWrapper):
             # row i: own observation, the rotation i, i+1, …, i-1, then padding: one gather
             flat = np.take(local, self._mappo_rows, axis=0).reshape(self.n_agents, -1)
         elif self.defer_h:
-            flat = np.full((self.n_agents, self.obs_dim + self.context_dim), np.nan, np.float32)
+            flat = np.full((self.n_agents, self.width), np.nan, np.float32)
             flat[:, :self.obs_dim] = local
             self._pending.append((self.env.state(), flat))  # state() is already a fresh copy
+        elif self.algo == "wm-local":
+            h, f = self.map_to_h.encode_local(self.env.state()[None], local[:, -2:],
+                                              np.zeros(self.n_agents, np.intp))
+            flat = np.concatenate(
+                [local, f, np.broadcast_to(h, (self.n_agents, self.context_dim))], axis=1)
         else:
             h = self.encode_state()
             flat = np.concatenate(

@@ -40,10 +40,15 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sb3_ext.algos import uses_world_model
 from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.config import PPOConfig
 from sb3_ext.extractors import extractor_kwargs
-from sb3_ext.latent_normalization import LatentNormalization, fit_latent_normalization
+from sb3_ext.latent_normalization import (
+    LatentNormalization,
+    fit_latent_normalization,
+    fit_spatial_normalization,
+)
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import data_count, read_data_json
 from wm_encoder.export import FrozenEncoder, load_encoder
@@ -82,14 +87,14 @@ def versions() -> dict[str, str]:
 
 
 def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
-    """The frozen encoder of a "wm-mappo" config (None otherwise), its map size checked.
+    """The frozen encoder of a "wm-mappo" / "wm-local" config (None otherwise), map size checked.
 
     It computes in the config's ``encoder_precision`` ("auto" resolved on this machine).
 
     Raises ValueError when the file is not a valid encoder (`wm_encoder.export.load_encoder`)
     or when its ``map_size`` differs from the env's ``map_resolution``.
     """
-    if config.algo != "wm-mappo":
+    if not uses_world_model(config.algo):
         return None
     encoder = load_encoder(config.encoder_path)
     resolution = config.navigation.map_resolution
@@ -109,21 +114,33 @@ def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
     (resumed or evaluated): its normalization is used as stored (none in it: raw h, as in runs
     from before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
     (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``; on
-    every count of a mixed crowd).
+    every count of a mixed crowd). A "wm-local" run gets the normalization of its local vector f
+    beside it the same way (``spatial_normalization``;
+    `sb3_ext.latent_normalization.fit_spatial_normalization`).
     """
     if encoder is None:
         return None
     raw = MapToLatent(encoder, precision=encoder.precision)
+    local = config.algo == "wm-local"
     if stored is not None:
-        if not stored.get("h_normalization"):
-            return raw
-        normalization = LatentNormalization.from_dict(stored["h_normalization"])
+        normalization = _stored_normalization(stored, "h_normalization")
+        spatial = _stored_normalization(stored, "spatial_normalization") if local else None
     elif config.normalize_h:
         normalization = fit_latent_normalization(raw, config.agent_counts, config.env_options,
                                                  seed=config.seed)
+        spatial = fit_spatial_normalization(raw, config.agent_counts, config.env_options,
+                                            seed=config.seed) if local else None
     else:
         return raw
-    return MapToLatent(encoder, precision=encoder.precision, normalization=normalization)
+    if normalization is None and spatial is None:
+        return raw
+    return MapToLatent(encoder, precision=encoder.precision, normalization=normalization,
+                       spatial_normalization=spatial)
+
+
+def _stored_normalization(stored: dict[str, Any], key: str) -> LatentNormalization | None:
+    """The normalization config.json's "encoder" block holds under `key` (None: none)."""
+    return LatentNormalization.from_dict(stored[key]) if stored.get(key) else None
 
 
 def model_timesteps(path: str | Path) -> int:
@@ -172,18 +189,24 @@ def training_snapshot(run: dict[str, Any]) -> dict[str, Any]:
     every model zip (`sb3_ext.model_files`) and compared with config.json when the model is
     resumed or loaded: "config" holds every `PPOConfig` field but `UNRECORDED_FIELDS`,
     "layout" the observation layout, "encoder" the encoder's sha256 and h normalization
-    (None without an encoder). Not in it: what may change without changing the weights'
-    meaning (`RESUMABLE_FIELDS`, the encoder's path, its inference precision, versions).
+    (None without an encoder; a "wm-local" run's also f's "spatial_normalization"). Not in
+    it: what may change without changing the weights' meaning (`RESUMABLE_FIELDS`, the
+    encoder's path, its inference precision, versions).
     """
     config = run["config"]
     if not isinstance(config, PPOConfig):
         config = PPOConfig.from_dict(config)
     encoder = run.get("encoder")
+    recorded = None
+    if isinstance(encoder, dict):
+        recorded = {"sha256": encoder.get("sha256"),
+                    "h_normalization": encoder.get("h_normalization")}
+        if "spatial_normalization" in encoder:  # "wm-local" only: older snapshots stay equal
+            recorded["spatial_normalization"] = encoder["spatial_normalization"]
     snapshot = {
         "config": {k: v for k, v in config.to_dict().items() if k not in UNRECORDED_FIELDS},
         "layout": run.get("layout"),
-        "encoder": None if not isinstance(encoder, dict) else {
-            "sha256": encoder.get("sha256"), "h_normalization": encoder.get("h_normalization")},
+        "encoder": recorded,
     }
     return json.loads(json.dumps(snapshot))
 
@@ -213,12 +236,15 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
     is decided.
 
     `venv` is the `sb3_ext.vec_env.MapfVecEnv` (or anything with its ``obs_dim``,
-    ``context_dim`` and ``slices``, as a stored layout). With `map_to_h` the features
+    ``context_dim``, ``spatial_dim`` and ``slices``, as a stored layout). For "wm-local" the
+    trunk's "obs" part is ``[local | f]`` (``obs_dim + spatial_dim``; `sb3_ext.observations`)
+    and its context h. With `map_to_h` the features
     extractor is a `sb3_ext.extractors.FrozenEncoderExtractor` holding it (the actor-only
     evaluation path); training leaves SB3's parameter-free flatten extractor, because its env
     already wrote h into the observations, and both give the same state dict.
     """
-    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim, "context_dim": venv.context_dim,
+    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim + getattr(venv, "spatial_dim", 0),
+                              "context_dim": venv.context_dim,
                               "width": config.width, "log_std_init": config.log_std_init,
                               "value_norm": config.value_norm}
     if config.algo == "mappo":

@@ -1,4 +1,4 @@
-"""`train`: one IPPO / MAPPO / WM-MAPPO run with SB3's PPO, resumable, into one folder.
+"""`train`: one IPPO / MAPPO / WM-MAPPO / WM-local run with SB3's PPO, resumable, into one folder.
 
 The run folder's format (config.json, model zips, value statistics) is `sb3_ext.runs`. The PPO
 object is always `sb3_ext.normalizing_ppo.NormalizingPPO`: SB3's PPO, plus the rollout-buffer
@@ -223,6 +223,10 @@ def _write_config(out_dir: Path, config: PPOConfig, venv: MapfVecEnv,
             else map_to_h.normalization.to_dict()},
         "resumes": resumes,
     }
+    if config.algo == "wm-local":  # only there, so other runs' records stay as they were
+        data["layout"]["spatial_dim"] = venv.spatial_dim
+        spatial = map_to_h.spatial_normalization
+        data["encoder"]["spatial_normalization"] = None if spatial is None else spatial.to_dict()
     text = json.dumps(data, indent=2) + "\n"
     write_atomic(out_dir / CONFIG_FILE, text.encode("utf-8"))
     return data

@@ -56,7 +56,10 @@ plus one terminal map per scene whose episode ended in that step, since its
 ``terminal_observation`` carries the terminal scene's h), then writes h into the returned
 observation rows (each scene's h into its own rows, by ``scene_of_env``, a mix included) and,
 in place, into the ``terminal_observation`` arrays. It uses scene 0's copy of the encoder. With
-worker processes each scene keeps encoding its own map (batch 1).
+worker processes each scene keeps encoding its own map (batch 1). "wm-local" is batched the
+same way: the same one call (`sb3_ext.map_to_latent.MapToLatent.encode_local`) also gives f
+for every robot of every queued map, sampled in one vectorized gather at the positions its
+rows carry, written before h (``[local | f | h]``).
 
 Reset options (e.g. a scripted layout, ``set_options``) reach only the next explicit
 ``reset``: SuperSuit's auto-reset at an episode's end passes none.
@@ -81,7 +84,7 @@ from supersuit.vector.constructors import call_wrap
 from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
 import mapf_env
-from sb3_ext.algos import check_algo
+from sb3_ext.algos import check_algo, uses_world_model
 from sb3_ext.config import check_agent_mix, scene_sizes
 from sb3_ext.map_to_latent import MapEncoderLike
 from sb3_ext.observations import LayoutWrapper
@@ -109,7 +112,8 @@ class MapfVecEnv(VecEnvWrapper):
     ``agent_counts`` (the distinct scene sizes, in order of first appearance), ``n_agents``
     (the int N when all scenes have N agents; for a mixed crowd the tuple ``agent_counts``),
     ``n_scenes``, ``obs_dim`` (the env's local observation), ``context_dim`` (latent_dim for
-    "wm-mappo", else 0), ``slices`` (`sb3_ext.observations.layout_slices`).
+    "wm-mappo" and "wm-local", else 0), ``spatial_dim`` (F of "wm-local", else 0), ``slices``
+    (`sb3_ext.observations.layout_slices`).
     """
 
     def __init__(self, venv: VecEnv, layout_env: LayoutWrapper, batch_maps: bool = True,
@@ -131,12 +135,13 @@ class MapfVecEnv(VecEnvWrapper):
             self.agent_counts[0] if len(self.agent_counts) == 1 else self.agent_counts)
         self.obs_dim = layout_env.obs_dim
         self.context_dim = layout_env.context_dim
+        self.spatial_dim = layout_env.spatial_dim
         self.slices = dict(layout_env.slices)
         self._next_seed: int | None = None
         self._next_options: dict[str, Any] | None = None
-        # in-process "wm-mappo": the scenes' LayoutWrappers, whose maps are encoded together
+        # in-process world model: the scenes' LayoutWrappers, whose maps are encoded together
         self._scenes: list[LayoutWrapper] = []
-        if self.algo == "wm-mappo" and batch_maps and isinstance(venv.venv, ConcatVecEnv):
+        if uses_world_model(self.algo) and batch_maps and isinstance(venv.venv, ConcatVecEnv):
             self._scenes = [markov.par_env for markov in venv.venv.vec_envs]
             for scene in self._scenes:
                 scene.defer_h = True
@@ -194,13 +199,34 @@ class MapfVecEnv(VecEnvWrapper):
         if any(len(queued) not in (1, 2) for queued in pending):
             raise RuntimeError(f"expected 1 or 2 queued maps per scene, got "
                                f"{[len(queued) for queued in pending]}")
-        h = self._scenes[0].map_to_h.encode_maps(
-            np.stack([map_ for queued in pending for map_, _ in queued]))
+        maps = np.stack([map_ for queued in pending for map_, _ in queued])
+        if self.algo == "wm-local":
+            return self._fill_local(observations, pending, maps)
+        h = self._scenes[0].map_to_h.encode_maps(maps)
         current = np.cumsum([len(queued) for queued in pending]) - 1  # each scene's last map
         for k, queued in enumerate(pending):
             if len(queued) == 2:  # oldest first: the terminal rows, then the current ones
                 queued[0][1][:, self.obs_dim:] = h[current[k] - 1]
         observations[:, self.obs_dim:] = h[current][self.scene_of_env]
+        return observations
+
+    def _fill_local(self, observations: np.ndarray,
+                    pending: list[list[tuple[np.ndarray, np.ndarray]]], maps: np.ndarray
+                    ) -> np.ndarray:
+        """"wm-local": ``[f | h]`` into every queued row block and `observations`, one call."""
+        blocks = [rows for queued in pending for _, rows in queued]
+        rows = np.concatenate(blocks)
+        scene = np.repeat(np.arange(len(blocks)), [len(block) for block in blocks])
+        start = self.obs_dim
+        h, f = self._scenes[0].map_to_h.encode_local(maps, rows[:, start - 2:start], scene)
+        rows[:, start:start + self.spatial_dim] = f
+        rows[:, start + self.spatial_dim:] = h[scene]
+        # back into the queued arrays (terminal observations are referenced from infos)
+        for block, filled in zip(blocks, np.split(rows, np.cumsum([len(b) for b in blocks])[:-1]),
+                                 strict=True):
+            block[:, start:] = filled[:, start:]
+        # each scene's last block is its current observation; scenes are in sub-env order
+        observations[:, start:] = np.concatenate([queued[-1][1][:, start:] for queued in pending])
         return observations
 
 

@@ -25,6 +25,16 @@ An encoder file (`export_encoder`) is ``torch.save`` of a plain dict::
 `load_encoder` reads it with ``weights_only=True`` (never unpickling arbitrary objects) and
 checks every part against the architecture, raising `ValueError` naming the file otherwise.
 
+**Spatial feature map** (for sb3_ext's "wm-local"). ``encode_spatial(maps)`` returns h and,
+from the same pass, the activation of conv stage `SPATIAL_STAGE` (enc3: 128 × 8 × 8 for the
+default 64 × 64 maps), channels last (B, 8, 8, 128). Why enc3: its cells are 8 px = 0.25
+world units apart (4 × 4 cells of enc4 would be 0.5) and each reads a 15-px (≈ 0.47 world
+units) window, several LIDAR ranges (0.1) wide, so it can show a robot what lies beyond its
+LIDAR around it; enc2 (16 × 16) would read only 7 px. Cell (i, j) is centred on input pixel
+(8i, 8j), i.e. at continuous pixel coordinates 8 · (i, j) + 0.5 (``spatial_origin_px``; a
+stride-2, padding-1 convolution's cell j reads the pixels centred on 2j). Nothing more is
+stored in the encoder file: the conv weights it holds are what computes it.
+
 **Inference precision.** `encode` runs in float32 by default. ``with_precision("bfloat16")``
 gives an encoder whose `encode` computes in bfloat16 from the same weights (the float32 weights
 stay untouched) and returns float32 h, within about 0.5% of max |h| of the float32 h
@@ -61,6 +71,8 @@ ENCODER_VERSION = 1
 _PREFIX = "encoder."
 PRECISIONS = ("float32", "bfloat16")
 """Inference precisions of `FrozenEncoder.encode` ("auto" resolves to one of them)."""
+SPATIAL_STAGE = 3
+"""The conv stage (1..4, enc1..enc4) whose activation `FrozenEncoder.encode_spatial` returns."""
 
 
 def native_bfloat16() -> bool:
@@ -132,6 +144,10 @@ class FrozenEncoder(nn.Module):
         self.train_summary: dict[str, Any] = dict(train_summary or {})
         self.precision: str = "float32"
         self.packed: bool = True
+        # the spatial feature map of encode_spatial (module docstring): enc<SPATIAL_STAGE>
+        self.spatial_dim: int = encoder.config.channels[SPATIAL_STAGE - 1]
+        self.spatial_size: int = encoder.config.map_size >> SPATIAL_STAGE
+        self.spatial_origin_px: float = 0.5
         for parameter in self.parameters():
             parameter.requires_grad_(False)
         super().train(False)
@@ -177,18 +193,42 @@ class FrozenEncoder(nn.Module):
         h agrees across batch sizes up to float rounding (about 1e-7), not bit for bit: the
         CPU kernels differ with the batch size.
         """
+        return self._run(maps, spatial=False)[0]
+
+    def encode_spatial(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(h (B, latent_dim), enc3 (B, s, s, spatial_dim)) float32 from ONE encoder pass.
+
+        The maps are as for `encode`; h equals `encode`'s, the feature map is the activation of
+        conv stage `SPATIAL_STAGE` channels last, in this encoder's precision (module
+        docstring).
+        """
+        return self._run(maps, spatial=True)  # type: ignore[return-value]
+
+    def _run(self, maps: np.ndarray, spatial: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """(h, the spatial feature map or None) of one pass in ``precision``."""
         maps = check_maps(maps, self.map_size, allow_single=True)
+        stage = SPATIAL_STAGE if spatial else None
         with torch.inference_mode():
             program = self._packed(len(maps)) if self.precision == "bfloat16" else None
             if program is not None:
-                h = program(torch.from_numpy(np.ascontiguousarray(maps)))
-            elif self.precision == "bfloat16":
-                # converted in channels-last layout, which the bfloat16 copy computes in
-                x = maps_to_tensor(maps, self.device, channels_last=True).to(torch.bfloat16)
-                h = self._bfloat16_copy()(x)
+                h, features = program.features(torch.from_numpy(np.ascontiguousarray(maps)),
+                                               stage)
             else:
-                h = self.encoder(maps_to_tensor(maps, self.device))
-        return h.to("cpu", torch.float32).numpy()
+                if self.precision == "bfloat16":
+                    # converted in channels-last layout, which the bfloat16 copy computes in
+                    x = maps_to_tensor(maps, self.device, channels_last=True).to(torch.bfloat16)
+                    module = self._bfloat16_copy()
+                else:
+                    x, module = maps_to_tensor(maps, self.device), self.encoder
+                if spatial:
+                    h, activations = module.features(x)
+                    features = activations[SPATIAL_STAGE - 1].permute(0, 2, 3, 1)
+                else:
+                    h, features = module(x), None
+        h = h.to("cpu", torch.float32).numpy()
+        if features is None:
+            return h, None
+        return h, np.ascontiguousarray(features.to("cpu", torch.float32).numpy())
 
     def _packed(self, batch_hint: int) -> PackedBFloat16Encoder | None:
         """The prepacked oneDNN bfloat16 program (`wm_encoder.packed`).

@@ -118,16 +118,27 @@ class PackedBFloat16Encoder:
 
     def __call__(self, maps: Tensor) -> Tensor:
         """The latent h (B, latent_dim) float32 for a uint8 tensor of maps (B, S, S, 3)."""
+        return self.features(maps)[0]
+
+    def features(self, maps: Tensor, stage: int | None = None) -> tuple[Tensor, Tensor | None]:
+        """(h (B, latent_dim) float32, conv activation enc<stage> or None), in one pass.
+
+        The activation of conv stage `stage` (1..4) comes channels last, (B, s, s, C) float32
+        (the bfloat16 values the next layer reads); `stage` None gives None.
+        """
         mkldnn = torch.ops.mkldnn
         slope = [self.negative_slope]
         x = maps.permute(0, 3, 1, 2).to(torch.bfloat16)  # channels-last, values exact
-        for weight, bias, padding, stride, dilation, groups in self._convs:
+        spatial = None
+        for index, (weight, bias, padding, stride, dilation, groups) in enumerate(self._convs):
             x = mkldnn._convolution_pointwise(x, weight, bias, padding, stride, dilation,
                                               groups, "leaky_relu", slope, "")
+            if index + 1 == stage:
+                spatial = x.permute(0, 2, 3, 1).float()  # channels-last memory: (B, s, s, C)
         (w1, b1), (w2, b2) = self._fc1, self._fc2
         x = x.permute(0, 2, 3, 1).reshape(len(x), -1)  # (h, w, c) order: a view, no copy
         x = mkldnn._linear_pointwise(x, w1, b1, "leaky_relu", slope, "")
-        return torch.nn.functional.linear(x.float(), w2, b2)
+        return torch.nn.functional.linear(x.float(), w2, b2), spatial
 
 
 def _probe_maps(map_size: int, count: int) -> np.ndarray:
