@@ -40,7 +40,9 @@ def _env(**options) -> mapf_env.NavigationEnv:
 
 
 def _wrapped(layout: str, encoder=None) -> LayoutWrapper:
-    return LayoutWrapper(_env(), layout, encoder if encoder is not None else CountingMap())
+    options = {"observe_position": True} if layout == "wm-local" else {}
+    return LayoutWrapper(_env(**options), layout,
+                         encoder if encoder is not None else CountingMap())
 
 
 def _actions(env, rng: np.random.Generator) -> dict[str, np.ndarray]:

@@ -93,8 +93,9 @@ def test_termination_by_reaching_goals_is_not_truncation() -> None:
 @pytest.mark.parametrize("layout", ALGOS)
 def test_same_seed_same_trajectories(layout: str) -> None:
     def build(seed: int):
-        return make_vec_env(layout, 3, 2, env_options={"max_cycles": 20}, seed=seed,
-                            encoder=DownsampledMap())
+        position = {"observe_position": True} if layout == "wm-local" else {}
+        return make_vec_env(layout, 3, 2, env_options={"max_cycles": 20, **position},
+                            seed=seed, encoder=DownsampledMap())
 
     actions = random_actions(60, 6)
     first, second = rollout(build(7), actions), rollout(build(7), actions)
