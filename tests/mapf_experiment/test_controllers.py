@@ -71,14 +71,19 @@ def test_heuristic_acts_on_all_scenes_in_one_call() -> None:
         HeuristicBatchController("heuristic")  # type: ignore[arg-type]
 
 
+WORLD_MODEL = ("wm-mappo", "wm-local")
+LOCAL_OPTIONS = {**MAP_OPTIONS, "observe_position": True}
+
+
 @pytest.mark.parametrize(("layout", "encoder"), [("ippo", ""), ("mappo", ""),
-                                                 ("wm-mappo", "pooled"), ("wm-mappo", "conv")])
+                                                 ("wm-mappo", "pooled"), ("wm-mappo", "conv"),
+                                                 ("wm-local", "pooled"), ("wm-local", "conv")])
 def test_trained_real_equals_the_actor_per_scene(layout: str, encoder: str) -> None:
     actor = make_actor(layout, encoder)
-    options = MAP_OPTIONS if layout == "wm-mappo" else {}
+    options = {"wm-mappo": MAP_OPTIONS, "wm-local": LOCAL_OPTIONS}.get(layout, {})
     observations, maps = scenes(3, [4, 5, 6], **options)
     controller = TrainedBatchController(actor, layout)
-    assert controller.needs_maps == (layout == "wm-mappo")
+    assert controller.needs_maps == (layout in WORLD_MODEL)
     controller.check_env(mapf_env.parallel_env(n_agents=9, **options))
     controller.start([0, 1, 2])
     forwards = []
@@ -87,7 +92,7 @@ def test_trained_real_equals_the_actor_per_scene(layout: str, encoder: str) -> N
     actions = controller.act(observations, maps if controller.needs_maps else None)
     assert forwards == [9]  # one actor forward for the 3 scenes' 9 agents
     for k in range(3):
-        state_map = maps[k] if layout == "wm-mappo" else None
+        state_map = maps[k] if layout in WORLD_MODEL else None
         assert actions[k].shape == (3, 2) and actions[k].dtype == np.float32
         np.testing.assert_allclose(actions[k], actor(observations[k], state_map), atol=1e-6)
     alone = TrainedBatchController(actor, layout)  # a scene's actions do not depend on the batch
@@ -136,6 +141,28 @@ def test_ablations_of_h() -> None:
     assert shuffled_actions[1] is None and zero_actions[1] is None
 
 
+def test_ablations_of_wm_local_take_f_with_h() -> None:
+    actor = make_actor("wm-local")
+    observations, maps = scenes(3, [4, 5, 6], **LOCAL_OPTIONS)
+    zeros, shuffled = (TrainedBatchController(actor, "wl", mode) for mode in ("zeros", "shuffled"))
+    for controller in (zeros, shuffled):
+        controller.start([0, 1, 2])
+    calls = actor.map_to_h.n_calls
+    zero_actions = zeros.act(observations, None)
+    shuffled_actions = shuffled.act(observations, maps)
+    assert actor.map_to_h.n_calls - calls == 1  # one call for the 3 scenes, none for zeros
+    width = actor.input_dim - actor.obs_dim
+    for k in range(3):
+        inputs = np.concatenate([observations[k], np.zeros((3, width))], axis=1)
+        np.testing.assert_array_equal(zero_actions[k], actor.act_inputs(inputs, float64=True))
+        source = (k + 1) % 3  # the other scene's map, sampled at this scene's own positions
+        context = actor.context_rows(maps[source:source + 1], observations[k], np.zeros(3, int))
+        inputs = np.concatenate([observations[k], context], axis=1)
+        np.testing.assert_allclose(shuffled_actions[k], actor.act_inputs(inputs, float64=True),
+                                   atol=1e-6)
+        assert not np.allclose(shuffled_actions[k], actor(observations[k], maps[k]), atol=1e-4)
+
+
 def test_bad_controllers_are_refused() -> None:
     wm, ippo = make_actor("wm-mappo"), make_actor("ippo")
     with pytest.raises(ValueError, match=r"actor must be an sb3_ext\.evaluate\.ActorPolicy"):
@@ -144,7 +171,8 @@ def test_bad_controllers_are_refused() -> None:
         TrainedBatchController(ippo, "")
     with pytest.raises(ValueError, match=r"h_mode must be one of \['real', 'zeros', 'shuffled'\]"):
         TrainedBatchController(wm, "wm", "noise")
-    with pytest.raises(ValueError, match=r"needs a 'wm-mappo' actor; this one is 'ippo'"):
+    with pytest.raises(ValueError, match=r"needs a 'wm-mappo' or 'wm-local' actor; this one "
+                                         r"is 'ippo'"):
         TrainedBatchController(ippo, "ippo", "zeros")
     with pytest.raises(ValueError, match=r"batches of >= 2 scenes"):
         TrainedBatchController(wm, "wm", "shuffled").start([0])
@@ -189,7 +217,7 @@ def test_controller_from_spec(ippo_run: Path) -> None:
                                trained.actor(observations[0]), atol=1e-6)
     with pytest.raises(ValueError, match="h_mode"):
         controller_from_spec("random", h_mode="zeros")
-    with pytest.raises(ValueError, match="'wm-mappo' actor"):
+    with pytest.raises(ValueError, match="'wm-mappo' or 'wm-local' actor"):
         controller_from_spec(ippo_run / "model.zip", h_mode="shuffled")
     with pytest.raises(ValueError, match=r"neither 'random', 'heuristic' nor an existing run"):
         controller_from_spec("heuristics")

@@ -48,8 +48,12 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(threads)
 
 
+WORLD_MODEL = ("wm-mappo", "wm-local")
+
+
 def _options(layout: str) -> dict:
-    return {"max_cycles": 16, **({"map_resolution": SMALL_MAP} if layout == "wm-mappo" else {})}
+    return {"max_cycles": 16, **({"map_resolution": SMALL_MAP} if layout in WORLD_MODEL else {}),
+            **({"observe_position": True} if layout == "wm-local" else {})}
 
 
 @pytest.fixture(scope="module")
@@ -57,10 +61,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory, encoder_file: Path) -> dict[s
     """One run folder per layout: one 48-agent-step PPO update, a checkpoint at 48 steps."""
     root = tmp_path_factory.mktemp("runs")
     out = {}
-    for layout in ("ippo", "mappo", "wm-mappo"):
+    for layout in ("ippo", "mappo", *WORLD_MODEL):
         config = PPOConfig(algo=layout, n_agents=N, n_envs=1, n_steps=16, total_steps=ROLLOUT,
                            checkpoint_every=ROLLOUT, env_options=_options(layout),
-                           encoder_path=str(encoder_file) if layout == "wm-mappo" else None)
+                           encoder_path=str(encoder_file) if layout in WORLD_MODEL else None)
         out[layout] = train(config, root / layout, progress_bar=False).parent
     return out
 
@@ -78,15 +82,16 @@ def _reference(zip_path: Path, layout: str, encoder_file: Path) -> ActorPolicy:
     normalization).
     """
     map_to_h = None
-    if layout == "wm-mappo":
+    if layout in WORLD_MODEL:
         run = read_run(run_dir_of(zip_path))
         encoder = load_encoder(encoder_file).with_precision(run["encoder"]["precision"])
         map_to_h = run_map_to_latent(run["config"], encoder, run["encoder"])
         assert map_to_h.normalization is not None  # normalize_h is on by default
+        assert (map_to_h.spatial_normalization is not None) == (layout == "wm-local")
     return ActorPolicy(PPO.load(zip_path, device="cpu"), layout, map_to_h)
 
 
-@pytest.mark.parametrize("layout", ["ippo", "mappo", "wm-mappo"])
+@pytest.mark.parametrize("layout", ["ippo", "mappo", *WORLD_MODEL])
 def test_loaded_actor_acts_like_ppo_load(layout: str, runs: dict[str, Path],
                                          encoder_file: Path) -> None:
     run_dir = runs[layout]
@@ -98,12 +103,12 @@ def test_loaded_actor_acts_like_ppo_load(layout: str, runs: dict[str, Path],
         assert isinstance(loaded, LoadedActor) and loaded.algo == layout
         assert loaded.model_path == zip_path and loaded.run_dir == run_dir
         assert loaded.config == read_run(run_dir)["config"]
-        assert loaded.encoder_path == (encoder_file if layout == "wm-mappo" else None)
+        assert loaded.encoder_path == (encoder_file if layout in WORLD_MODEL else None)
         assert not loaded.actor.policy.training
         reference = _reference(zip_path, layout, encoder_file)
         for n_agents, seed in ((N, 5), (7, 6)):  # the training N and another one
             observations, state_map = _scene(layout, n_agents, seed)
-            state_map = state_map if layout == "wm-mappo" else None
+            state_map = state_map if layout in WORLD_MODEL else None
             actions = loaded.actor(observations, state_map)
             assert actions.shape == (n_agents, 2)
             np.testing.assert_array_equal(actions, reference(observations, state_map))
@@ -273,6 +278,8 @@ def _set_algo(data: dict) -> None:  # the edit keeps config.json self-consistent
     ("ippo", lambda d: d["config"].update(gamma=0.99), "config.gamma: trained with 0.9"),
     ("wm-mappo", lambda d: d["encoder"]["h_normalization"].update(scale=0.125),
      "encoder.h_normalization: trained with"),
+    ("wm-local", lambda d: d["encoder"]["spatial_normalization"].update(scale=0.125),
+     "encoder.spatial_normalization: trained with"),
 ])
 def test_a_config_json_edited_after_training_is_refused(tmp_path: Path, runs: dict[str, Path],
                                                        layout: str, edit, changed: str) -> None:
