@@ -1,4 +1,4 @@
-"""Training throughput of IPPO, MAPPO and WM-MAPPO side by side (agent-steps/s of PPO).
+"""Training throughput of IPPO, MAPPO, WM-MAPPO and WM-local side by side (agent-steps/s).
 
     python benchmarks/bench_train.py [--agents 20] [--envs 8] [--threads 0] [--rollouts 2]
                                      [--rounds 3] [--encoder encoder.pt]
@@ -14,7 +14,9 @@ updates. Variants: "ippo", "mappo", "wm-mappo" with the world-model encoder (the
 ``--encoder``, else an untrained ``FrozenEncoder`` of the default ``ModelConfig``: same cost,
 meaningless h) at the precision training uses by default (``encoder_precision="auto"``:
 bfloat16 where the CPU runs it natively) and, for comparison, in float32, and "wm-mappo" with
-`DownsampledMap`.
+`DownsampledMap`; "wm-local" (env option ``observe_position``; f = the encoder's enc3 map,
+128 channels, sampled at each robot, from the same one encoder call per step) with the frozen
+encoder at "auto" precision and with `DownsampledMap` (4 × 4 h, 8 × 8 spatial cells).
 ``--threads 0`` keeps torch's default thread count. The variants run one after another in
 ``--rounds`` interleaved rounds, and the table gives the median and range over the rounds of
 agent-steps/s, of the ratio to IPPO *of the same round* (so a slow spell of a shared machine
@@ -33,6 +35,7 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_ext.algos import uses_world_model
 from sb3_ext.config import PPOConfig
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.normalizing_ppo import NormalizingPPO
@@ -80,10 +83,11 @@ def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) 
     of `n_envs` scenes.
     """
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
-    venv = make_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0)
     # Table 5.1 and our defaults; the encoder here is in memory, not a file
     config = PPOConfig(algo=algo, n_agents=n_agents, n_envs=n_envs,
-                       encoder_path="(in memory)" if algo == "wm-mappo" else None)
+                       encoder_path="(in memory)" if uses_world_model(algo) else None)
+    venv = make_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0,
+                        env_options=config.env_options)  # wm-local: observe_position
     model = NormalizingPPO(ThesisPolicy, venv, seed=0,
                            policy_kwargs=policy_kwargs(config, venv), device="cpu",
                            **ppo_kwargs(config))
@@ -116,7 +120,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rollouts", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=3,
                         help="interleaved rounds of all variants (figures are medians)")
-    parser.add_argument("--encoder", default=None, help="frozen-encoder file (wm-mappo)")
+    parser.add_argument("--encoder", default=None,
+                        help="frozen-encoder file (wm-mappo, wm-local)")
+    parser.add_argument("--only", nargs="+", default=None, metavar="ALGO",
+                        help="measure only these algos (IPPO always runs: the ratios need it)")
     args = parser.parse_args(argv)
     default_threads = th.get_num_threads()
     encoder = world_model_encoder(args.encoder)
@@ -128,6 +135,11 @@ def main(argv: list[str] | None = None) -> None:
         variants.append(("wm-mappo (FrozenEncoder, float32)",
                          MapToLatent(encoder, precision="float32")))
     variants.append(("wm-mappo (DownsampledMap)", DownsampledMap(cells=4)))
+    variants.append((f"wm-local (FrozenEncoder, {precision} = auto)",
+                     MapToLatent(encoder, precision=precision)))
+    variants.append(("wm-local (DownsampledMap)", DownsampledMap(cells=4, spatial_cells=8)))
+    if args.only:
+        variants = [v for v in variants if v[0].split()[0] in ("ippo", *args.only)]
     print(f"N={args.agents}, n_steps={N_STEPS}, {args.rollouts} timed rollouts+updates per "
           f"measurement, {args.rounds} interleaved rounds, Table 5.1 PPO settings, torch "
           f"default threads={default_threads}. Figures: median over rounds [min, max]; the "

@@ -66,7 +66,8 @@ def eval_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=EVAL_SEED,
                         help="base evaluation seed (keep the default: disjoint from training)")
     parser.add_argument("--h-mode", choices=H_MODES, default="real",
-                        help="wm-mappo ablations: h of the scene, zeros, or another scene's")
+                        help="wm-mappo / wm-local ablations: h (and f) of the scene, zeros, "
+                             "or another scene's")
     parser.add_argument("--batch-scenes", type=int, default=8,
                         help="episodes played in lockstep (speed only)")
     parser.add_argument("--videos", type=int, nargs="*", default=[],
@@ -74,7 +75,8 @@ def eval_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE",
                         help="mapf_env option, e.g. max_cycles=200 (repeatable)")
     parser.add_argument("--encoder", default=None,
-                        help="encoder file instead of the one stored with a wm-mappo run")
+                        help="encoder file instead of the one stored with a wm-mappo or "
+                             "wm-local run")
     parser.add_argument("--name", default=None, help="controller name in the results")
     parser.add_argument("--out", required=True, help="output folder")
     return parser

@@ -1,4 +1,4 @@
-"""sb3_ext: the thesis' PPO agents on Stable-Baselines3 (IPPO, MAPPO, WM-MAPPO).
+"""sb3_ext: the thesis' PPO agents on Stable-Baselines3 (IPPO, MAPPO, WM-MAPPO; WM-local).
 
 Extends SB3 through its documented hooks only: a Tanh-Normal action distribution
 (:mod:`sb3_ext.distributions`), the Fig 5.2 actor/critic trunks as an ``mlp_extractor``
@@ -33,6 +33,7 @@ _HOMES = {
     "MapfVecEnv": "sb3_ext.vec_env",
     "LayoutWrapper": "sb3_ext.observations",
     "MapEncoderLike": "sb3_ext.map_to_latent",
+    "SpatialMapEncoderLike": "sb3_ext.map_to_latent",
     "MapToLatent": "sb3_ext.map_to_latent",
     "DownsampledMap": "sb3_ext.representations",
     "ThesisPolicy": "sb3_ext.policies",

@@ -49,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=_DEFAULTS.total_steps,
                         help="agent-steps to train for")
     parser.add_argument("--encoder", default=None,
-                        help="frozen-encoder file (wm_encoder export); required for wm-mappo")
+                        help="frozen-encoder file (wm_encoder export); required for wm-mappo "
+                             "and wm-local")
     parser.add_argument("--encoder-precision", choices=ENCODER_PRECISIONS,
                         default=_DEFAULTS.encoder_precision,
                         help="frozen-encoder inference precision (auto: bfloat16 where native)")

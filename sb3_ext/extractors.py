@@ -14,7 +14,9 @@ never recomputed. This module is the policy side:
   SB3's orthogonal init (``module.apply``), ``set_training_mode(True)``, ``policy.to(device)``,
   the optimizer (``policy.parameters()``) and ``policy.state_dict()`` never see it.
   `FrozenEncoderExtractor.encode_maps` gives the actor-only evaluation path (`sb3_ext.evaluate`)
-  the same "map → h" as training.
+  the same "map → h" as training. A "wm-local" policy's observation is ``[local | f | h]``;
+  the extractor is the identity on it just the same (f too is written by the env, from the
+  same single encoder call).
 
 Usage (`sb3_ext.runs.policy_kwargs` builds these kwargs for training and loading)::
 
