@@ -416,7 +416,7 @@ def test_a_model_of_an_older_version_resumes_with_a_warning(tmp_path: Path) -> N
 
 
 @pytest.mark.parametrize(("changes", "message"), [
-    ({"algo": "sac"}, r"algo must be one of \['ippo', 'mappo', 'wm-mappo'\]"),
+    ({"algo": "sac"}, r"algo must be one of \['ippo', 'mappo', 'wm-mappo', 'wm-local'\]"),
     ({"algo": "wm-mappo"}, "needs encoder_path"),
     ({"n_minibatches": 3}, "n_minibatches=3"),
     ({"gamma": 1.5}, "gamma"),
