@@ -26,9 +26,11 @@ world model is the ``cpu`` budget's (same data and autoencoder settings).
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_ext.algos import ALGOS, THESIS_ALGOS
 from sb3_ext.presets import check_preset
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
 
@@ -70,6 +72,8 @@ class Budget:
                "policies (empty: none)."})
     return_eval_episodes: int = field(default=0, metadata={
         "doc": "Episodes per Fig 5.3 policy at its N (0: eval_episodes)."})
+    algos: tuple[str, ...] = field(default=THESIS_ALGOS, metadata={
+        "doc": "The trained variants (sb3_ext.algos.ALGOS; default the thesis' three)."})
 
     def __post_init__(self) -> None:
         positive = ("autoencoder_steps", "autoencoder_batch", "train_agents", "ppo_steps",
@@ -99,6 +103,12 @@ class Budget:
             raise ValueError(f"mixed_agents must hold >= 2 robot counts >= 1 (or none), got "
                              f"{self.mixed_agents!r}")
         check_preset(self.preset)
+        if not self.algos or len(set(self.algos)) != len(self.algos) or \
+                not set(self.algos) <= set(ALGOS):
+            raise ValueError(f"algos must be distinct names of {list(ALGOS)}, got "
+                             f"{self.algos!r}")
+        if self.ablations and "wm-mappo" not in self.algos:
+            raise ValueError("ablations need 'wm-mappo' in algos (its h is ablated)")
         if not isinstance(self.collect, CollectConfig):
             raise ValueError(f"collect must be a CollectConfig, got {type(self.collect)}")
 
@@ -112,6 +122,17 @@ class Budget:
         data = dataclasses.asdict(self)
         data["collect"] = self.collect.to_dict()
         return data
+
+
+def budget_field_defaults() -> dict[str, Any]:
+    """The JSON form of every `Budget` field that has a default (as in budget.json)."""
+    defaults = {}
+    for f in dataclasses.fields(Budget):
+        if f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return json.loads(json.dumps(defaults))
 
 
 CPU_WORLD_MODEL: dict[str, Any] = {

@@ -70,14 +70,14 @@ from typing import Any
 
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import describe, provenance
-from mapf_experiment.budgets import Budget, get_budget
+from mapf_experiment.budgets import Budget, budget_field_defaults, get_budget
 from mapf_experiment.executors import Executor, SerialExecutor, Task
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.progress import Progress
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
 from mapf_experiment.stats import summarize
 from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
-from sb3_ext.algos import ALGOS
+from sb3_ext.algos import uses_world_model
 
 WM_VARIANTS = {"skip": True, "noskip": False}  # autoencoder name -> skip connections
 ZEROS, SHUFFLED, NO_SKIP = "wm-mappo (h = 0)", "wm-mappo (shuffled h)", \
@@ -178,18 +178,18 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
 
     def train(name: str, label: str, seed: int, root: Path, algo: str,
               n_agents: int | tuple[int, ...], steps: int, preset: str | None = None) -> Path:
-        needs_encoder = algo in ("wm-mappo", NO_SKIP)
+        needs_encoder = algo == NO_SKIP or uses_world_model(algo)
         (on_encoders if needs_encoder else encoder_free).append(task(
             name, train_policy, budget, root, algo, n_agents, seed, steps, encoders, progress,
             preset=preset))
         return policy_dir(budget, root, algo, n_agents, seed, preset)
 
     for seed in budget.seeds:
-        for algo in (*ALGOS, NO_SKIP) if budget.ablations else ALGOS:
+        for algo in (*budget.algos, NO_SKIP) if budget.ablations else budget.algos:
             runs[algo, seed] = train(f"train {algo} N={budget.train_agents} seed {seed}", algo,
                                      seed, out / "runs", algo, budget.train_agents,
                                      budget.ppo_steps)
-        for algo in ALGOS if budget.mixed_agents else ():
+        for algo in budget.algos if budget.mixed_agents else ():
             label = mixed_label(algo, budget.mixed_agents)
             runs[label, seed] = train(f"train {label} seed {seed}", label, seed, out / "runs",
                                       algo, budget.mixed_agents, budget.ppo_steps)
@@ -197,7 +197,7 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
     for preset, agent_counts in return_plan(budget):
         for n_agents in agent_counts:
             for seed in budget.return_seeds:
-                for algo in ALGOS:
+                for algo in budget.algos:
                     label = return_label(algo, preset, budget)
                     reuse = runs.get((algo, seed)) if preset == budget.preset else None
                     if n_agents == budget.train_agents and reuse is not None \
@@ -217,7 +217,7 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
         sweep_files.append((out / "eval" / "sweep" / f"{name}.json", parts))
         if sweep_files[-1][0].exists():
             continue
-        videos = out / "videos" if label in ALGOS and seed == budget.seeds[0] else None
+        videos = out / "videos" if label in budget.algos and seed == budget.seeds[0] else None
         evaluations += [
             task(f"evaluate {label}" + ("" if seed is None else f" seed {seed}") + f" N={n}",
                  evaluate_cached, part, spec, label, h_mode, seed, budget, (n,), videos=videos)
@@ -283,12 +283,17 @@ def return_plan(budget: Budget) -> list[tuple[str, tuple[int, ...]]]:
 
 
 def _claim_folder(out: Path, budget: Budget) -> None:
-    """Write out/budget.json, or check that the one there is this budget."""
+    """Write out/budget.json, or check that the one there is this budget.
+
+    A field the stored budget lacks (it was written before the field existed) counts as its
+    default, so an older experiment of an unchanged budget still resumes.
+    """
     out.mkdir(parents=True, exist_ok=True)
     path = out / "budget.json"
     wanted = json.loads(json.dumps(budget.to_dict()))
     if path.exists():
-        stored = json.loads(path.read_text(encoding="utf-8"))
+        stored = {**budget_field_defaults(),
+                  **json.loads(path.read_text(encoding="utf-8"))}
         if stored != wanted:
             changed = sorted(k for k in wanted if stored.get(k) != wanted[k])
             raise ValueError(f"{out} holds an experiment of another budget "
@@ -388,7 +393,7 @@ def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[in
         return run_dir
     config = preset_config(
         preset, algo=ppo_algo, n_agents=n_agents, total_steps=steps, seed=seed,
-        encoder_path=str(encoder.resolve()) if ppo_algo == "wm-mappo" else None,
+        encoder_path=str(encoder.resolve()) if uses_world_model(ppo_algo) else None,
         n_envs=scenes_for(budget, n_agents), env_options=dict(budget.env_options),
         checkpoint_every=max(steps // 4, 1))
     train(config, run_dir, progress_bar=progress)
@@ -400,10 +405,10 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
     """(label, controller spec, h_mode, training seed) of every swept controller."""
     controllers: list[tuple[str, str, str, int | None]] = []
     for seed in budget.seeds:
-        controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in ALGOS]
+        controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in budget.algos]
         if budget.mixed_agents:
             controllers += [(label, str(runs[label, seed]), "real", seed) for label in
-                            (mixed_label(algo, budget.mixed_agents) for algo in ALGOS)]
+                            (mixed_label(algo, budget.mixed_agents) for algo in budget.algos)]
         if budget.ablations:
             wm = str(runs["wm-mappo", seed])
             controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
@@ -564,7 +569,7 @@ def learning_figures(budget: Budget, results: Path, curves: dict[tuple[str, int,
 
     seed = budget.return_seeds[0] if budget.return_seeds else None
     figures: dict[str, Path] = {}
-    for algo in ALGOS:
+    for algo in budget.algos:
         thesis_label = return_label(algo, "thesis", budget)
         runs = {(label, n): run / DIAGNOSTICS_FILE for (label, n, s), run in curves.items()
                 if s == seed and (run / DIAGNOSTICS_FILE).exists()}

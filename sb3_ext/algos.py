@@ -21,6 +21,9 @@ from __future__ import annotations
 
 ALGOS = ("ippo", "mappo", "wm-mappo", "wm-local")
 
+THESIS_ALGOS = ("ippo", "mappo", "wm-mappo")
+"""The thesis' three variants (wm-local is ours): what the existing experiment budgets train."""
+
 WORLD_MODEL_ALGOS = ("wm-mappo", "wm-local")
 """The variants that read the frozen encoder's output (they need an encoder file)."""
 

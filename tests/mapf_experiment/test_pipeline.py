@@ -93,6 +93,18 @@ def test_another_budget_in_the_same_folder_is_refused(smoke: Path) -> None:
         run_experiment(other, smoke, progress=False, log=lambda _: None)
 
 
+def test_a_budget_json_written_before_a_field_existed_still_resumes(tmp_path: Path) -> None:
+    from mapf_experiment.pipeline import _claim_folder
+
+    stored = SMOKE.to_dict()
+    del stored["algos"], stored["preset"]  # fields added later, at their defaults
+    (tmp_path / "budget.json").write_text(json.dumps(stored))
+    _claim_folder(tmp_path, SMOKE)  # accepted
+    with pytest.raises(ValueError, match=r"differs in \['algos'\]"):
+        _claim_folder(tmp_path, dataclasses.replace(SMOKE, algos=("ippo", "mappo", "wm-mappo",
+                                                                   "wm-local")))
+
+
 def test_budgets_are_validated() -> None:
     assert get_budget("cpu").train_agents == 20 and get_budget("full").eval_episodes == 128
     assert get_budget("full").eval_agents == (20, 40, 60, 80, 100)
@@ -104,6 +116,11 @@ def test_budgets_are_validated() -> None:
         dataclasses.replace(SMOKE, seeds=(0, 0))
     with pytest.raises(ValueError, match="eval_agents must be a tuple"):
         dataclasses.replace(SMOKE, eval_agents=[4, 8])
+    with pytest.raises(ValueError, match="algos must be distinct names of"):
+        dataclasses.replace(SMOKE, algos=("ippo", "sac"))
+    with pytest.raises(ValueError, match="ablations need 'wm-mappo'"):
+        dataclasses.replace(SMOKE, algos=("ippo", "wm-local"))
+    assert SMOKE.algos == ("ippo", "mappo", "wm-mappo")  # the thesis' three by default
     assert isinstance(SMOKE, Budget)
 
 
