@@ -622,7 +622,7 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
         f"seeds {list(budget.seeds)}, preset `{budget.preset}`"
         + (f" (and on mixed crowds of {'/'.join(map(str, budget.mixed_agents))} robots, "
            "one scene of each count in turn, in one batch)" if budget.mixed_agents else "")
-        + "; evaluated on N={list(budget.eval_agents)}, "
+        + f"; evaluated on N={list(budget.eval_agents)}, "
         f"{budget.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
         "[95% interval, clipped to the metric's range]; trained controllers: across training "
         "seeds (one mean per seed), heuristic and random: across episodes (Wilson interval "

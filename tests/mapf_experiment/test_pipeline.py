@@ -23,6 +23,7 @@ def smoke(smoke_experiment: Path) -> Path:
 
 def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path) -> None:
     results = (smoke / "results.md").read_text(encoding="utf-8")
+    assert "; evaluated on N=[4, 8], 4 episodes per N" in results
     for name in ("success_vs_agents.png", "agent_success_vs_agents.png", "return_vs_agents.png"):
         png = smoke / "results" / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"results/{name}" in results
