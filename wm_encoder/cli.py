@@ -1,6 +1,7 @@
 """The ``wm-encoder`` command: collect maps, train the autoencoder, export the encoder, probe h.
 
     wm-encoder collect --preset small --out data/small
+    wm-encoder collect --preset families-cpu --out data/families
     wm-encoder train --data data/small --out runs/ae-skip --steps 2000
     wm-encoder train --data data/small --out runs/ae-noskip --steps 2000 --no-skip
     wm-encoder export --checkpoint runs/ae-skip/checkpoint.pt --out encoder.pt
@@ -41,6 +42,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     collect.add_argument("--episodes", type=int, help="override episodes per N")
     collect.add_argument("--steps", type=int, help="override steps per episode")
     collect.add_argument("--seed", type=int, help="override the root seed")
+    collect.add_argument("--scenarios", nargs="+", metavar="FAMILY",
+                         help="override the scenario families (open dense obstacles "
+                              "bottleneck rooms); dense is collected at its capacity")
     collect.add_argument("--no-progress", action="store_true")
 
     train = commands.add_parser("train", help="train the autoencoder on a collected dataset")
@@ -91,7 +95,8 @@ def _collect(args: argparse.Namespace) -> None:
     config = COLLECT_PRESETS[args.preset]
     overrides = {"agent_counts": tuple(args.agent_counts) if args.agent_counts else None,
                  "episodes_per_count": args.episodes, "steps_per_episode": args.steps,
-                 "seed": args.seed}
+                 "seed": args.seed,
+                 "scenarios": tuple(args.scenarios) if args.scenarios else None}
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
     manifest = collect(config, args.out, progress=not args.no_progress, log=_log)
     frames = sum(shard["n_frames"] for shard in manifest["shards"])

@@ -52,8 +52,15 @@ class CollectConfig:
     occupancy_cells: int = _field(
         8, "Side of the coarse occupancy grid recorded as probe ground truth.", "ours", 1)
     env_options: dict = field(default_factory=dict, metadata={
-        "doc": "Options passed to mapf_env.parallel_env (besides n_agents, max_cycles).",
+        "doc": "Options passed to mapf_env.parallel_env (besides n_agents, max_cycles, "
+               "scenario).",
         "source": "ours"})
+    scenarios: tuple[str, ...] = _field(
+        ("open",), "Scenario families (mapf_env.scenarios.SCENARIOS) to collect, one after "
+        "another, each with its own groups of episodes: every N of agent_counts, except "
+        "'dense', which is collected at its capacity mapf_env.max_agents only (below it, it is "
+        "the open map). An N above a generated family's capacity is refused before any work. "
+        "The default keeps the collection of before families, bit for bit.", "ours")
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -67,15 +74,28 @@ class CollectConfig:
         object.__setattr__(self, "agent_counts", counts)
         if not isinstance(self.env_options, dict):
             raise ValueError(f"env_options must be a dict, got {self.env_options!r}")
-        forbidden = {"n_agents", "max_cycles"} & set(self.env_options)
+        forbidden = {"n_agents", "max_cycles", "scenario"} & set(self.env_options)
         if forbidden:
-            raise ValueError(f"env_options must not set {sorted(forbidden)}: use agent_counts "
-                             "and steps_per_episode")
+            raise ValueError(f"env_options must not set {sorted(forbidden)}: use agent_counts, "
+                             "steps_per_episode and scenarios")
+        from mapf_env.scenarios import SCENARIOS  # numpy only; names to validate against
+
+        families = self.scenarios
+        if isinstance(families, str) or not isinstance(families, tuple | list) or not families \
+                or any(name not in SCENARIOS for name in families) \
+                or len(set(families)) != len(families):
+            raise ValueError(f"scenarios must be a non-empty sequence of distinct scenario "
+                             f"families from {sorted(SCENARIOS)}, got {families!r}")
+        object.__setattr__(self, "scenarios", tuple(families))
+
+    def counts_of(self, scenario: str) -> int:
+        """How many N groups `scenario` gets: 1 for 'dense' (its capacity), else agent_counts."""
+        return 1 if scenario == "dense" else len(self.agent_counts)
 
     @property
     def n_episodes(self) -> int:
-        """Episodes in the whole collection."""
-        return len(self.agent_counts) * self.episodes_per_count
+        """Episodes in the whole collection (every family)."""
+        return sum(self.counts_of(name) for name in self.scenarios) * self.episodes_per_count
 
     @property
     def n_frames(self) -> int:
@@ -90,13 +110,18 @@ class CollectConfig:
         """JSON-ready form, as stored in the manifest."""
         data = dataclasses.asdict(self)
         data["agent_counts"] = list(self.agent_counts)
+        data["scenarios"] = list(self.scenarios)
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CollectConfig:
-        """Inverse of `to_dict`."""
+        """Inverse of `to_dict`.
+
+        A dict without ``scenarios`` (a manifest written before families) is the open map's.
+        """
         data = dict(data)
         data["agent_counts"] = tuple(data["agent_counts"])
+        data["scenarios"] = tuple(data.get("scenarios", ("open",)))
         return cls(**data)
 
 
@@ -105,6 +130,12 @@ COLLECT_PRESETS: dict[str, CollectConfig] = {
     # a few thousand maps: the demo and the tests
     "small": CollectConfig(agent_counts=(2, 4, 8, 16, 32, 64), episodes_per_count=8,
                            steps_per_episode=64, episodes_per_shard=4),
+    # every family at a CPU-sized scale: 5 families x N in (2, ..., 64) (dense: its capacity,
+    # 150 robots) x 4 episodes x 32 steps = 3,200 maps
+    "families-cpu": CollectConfig(agent_counts=(2, 4, 8, 16, 32, 64), episodes_per_count=4,
+                                  steps_per_episode=32, episodes_per_shard=4,
+                                  scenarios=("open", "dense", "obstacles", "bottleneck",
+                                             "rooms")),
 }
 
 

@@ -41,7 +41,14 @@ from typing import Any
 import numpy as np
 
 from wm_encoder.config import CollectConfig
-from wm_encoder.shards import FIELDS, GROUND_TRUTH_FIELDS, check_shards, read_manifest, read_shard
+from wm_encoder.shards import (
+    FIELDS,
+    GROUND_TRUTH_FIELDS,
+    check_shards,
+    read_manifest,
+    read_shard,
+    shard_scenario,
+)
 
 __all__ = ["SHARDS_PER_BLOCK", "MapDataset", "MapSubset", "split_episodes"]
 
@@ -269,3 +276,13 @@ class MapSubset:
         empty = {"occupancy": (0, cells, cells)}
         return {k: np.concatenate(v) if v else np.empty(empty.get(k, (0,)), FIELDS[k])
                 for k, v in parts.items()}
+
+    def frame_scenarios(self) -> np.ndarray:
+        """(F,) str: the scenario family of every frame, in `iterate` order.
+
+        From the manifest alone (each shard holds one family; ``open`` for entries written
+        before families), so nothing is read from the shards.
+        """
+        names = [np.full(rows.size, shard_scenario(self.dataset.shards[int(shard)]))
+                 for shard, rows in zip(self._shards, self._rows, strict=True)]
+        return np.concatenate(names) if names else np.empty(0, str)

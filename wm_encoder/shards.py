@@ -15,7 +15,9 @@ allow_pickle=False)`` reads it), holding the F frames of a few whole episodes:
 
 ``manifest.json`` (JSON, never pickle) records the format name and version, the
 `CollectConfig`, the map size S, the grid size c, whether the collection is complete, and per
-shard its file name, N, episode ids, frames per episode, frames, byte size and sha256.
+shard its file name, scenario family, N, episode ids, frames per episode, frames, byte size and
+sha256. A shard holds the maps of one family and one N; a shard entry without ``scenario``
+(written before families existed) holds the open map's, so older collections read unchanged.
 
 Why our own zip writer rather than ``np.savez_compressed``: it lets us choose the zlib level
 (the collection's cost is split between the simulator and compression) and fixes the zip
@@ -56,6 +58,7 @@ __all__ = [
     "read_shard",
     "shard_fault",
     "shard_problem",
+    "shard_scenario",
     "shard_shapes",
     "verify_collection",
     "write_manifest",
@@ -241,7 +244,7 @@ def _validate_manifest(manifest: Any, path: Path) -> None:
         raise bad(f"version is {manifest.get('version')!r}; this code reads version "
                   f"{FORMAT_VERSION}")
     try:
-        CollectConfig.from_dict(manifest["config"])
+        config = CollectConfig.from_dict(manifest["config"])
     except (KeyError, TypeError, ValueError) as error:
         raise bad(f"invalid config: {error!r}") from error
     for key in ("map_size", "occupancy_cells"):
@@ -260,6 +263,9 @@ def _validate_manifest(manifest: Any, path: Path) -> None:
             raise bad(f"shard entry {position} must have {sorted(_SHARD_KEYS)} of types "
                       f"{[t.__name__ for t in _SHARD_KEYS.values()]}")
         name = shard["file"]
+        if shard_scenario(shard) not in config.scenarios:
+            raise bad(f"shard entry {position}: scenario {shard.get('scenario')!r} is not one "
+                      f"of the config's scenarios {list(config.scenarios)}")
         if Path(name).name != name or name in ("", ".", "..") or name == MANIFEST_NAME:
             raise bad(f"shard entry {position}: file {name!r} must be a plain file name")
         if name in files:
@@ -273,6 +279,11 @@ def _validate_manifest(manifest: Any, path: Path) -> None:
         if episodes & set(ids) or len(set(ids)) != len(ids):
             raise bad(f"shard {name}: an episode id appears twice in the collection")
         episodes.update(ids)
+
+
+def shard_scenario(entry: dict[str, Any]) -> str:
+    """The scenario family of a manifest's shard entry: ``open`` when it records none."""
+    return entry.get("scenario", "open")
 
 
 def shard_fault(root: str | Path, entry: dict[str, Any], verify: bool = False) -> str | None:

@@ -169,3 +169,16 @@ def test_without_the_world_model_extra(data: Path, tmp_path: Path) -> None:
             "of torch first: pip install torch --index-url "
             "https://download.pytorch.org/whl/cpu)\n")
     assert not (tmp_path / "run").exists() and not (tmp_path / "data").exists()
+
+
+def test_collect_scenarios_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = tmp_path / "families"
+    assert cli(["collect", "--out", str(root), "--agent-counts", "2", "--episodes", "1",
+                "--steps", "1", "--scenarios", "rooms", "bottleneck", "--no-progress"]) == 0
+    manifest = read_manifest(root)
+    assert manifest["config"]["scenarios"] == ["rooms", "bottleneck"]
+    assert [s["scenario"] for s in manifest["shards"]] == ["rooms", "bottleneck"]
+    capsys.readouterr()
+    assert cli(["collect", "--out", str(tmp_path / "bad"), *COLLECT,
+                "--scenarios", "mazes"]) == 2
+    assert "scenarios must be" in _one_error_line(capsys.readouterr().err)

@@ -235,3 +235,112 @@ def test_presets() -> None:
 
 def test_no_temp_files_and_atomic_names(reference: Path) -> None:
     assert not [name for name in os.listdir(reference) if name.endswith(".tmp")]
+
+
+# --- scenario families ----------------------------------------------------------------------
+# sha256 of each shard's arrays (name, then bytes, in sorted name order) for TINY, computed with
+# the code before families existed (main 0198a35): the default scenarios=("open",) must keep
+# every map and ground-truth value. Array bytes rather than file bytes: zlib's output may
+# differ between zlib builds, the arrays may not.
+_TINY_ARRAY_SHA256 = {
+    "shard-00000-n002.npz": "ecc6e8dd513d83cfe5b87418682b44c9d7e1a9b9da535f0a5648c6498bf37e1a",
+    "shard-00001-n002.npz": "844d9e2c02d829ac9a16a76f93e03b7f07eecc7684b034ce9586eceea82aa0a1",
+    "shard-00002-n005.npz": "6ffb37045c103697ade2c55e642064ade5ad12801c0983611a295ab28dcb4b22",
+    "shard-00003-n005.npz": "f95671c668e4322846611c82ca3e296d0c1498972f9f100a2f28235b182bc5cf",
+}
+
+
+def test_default_family_keeps_the_collection_before_families(reference: Path) -> None:
+    import hashlib
+
+    manifest = read_manifest(reference)
+    assert TINY.scenarios == ("open",)
+    digests = {}
+    for entry in manifest["shards"]:
+        assert entry["scenario"] == "open"
+        arrays = read_shard(reference / entry["file"])
+        digest = hashlib.sha256()
+        for name in sorted(arrays):
+            digest.update(name.encode())
+            digest.update(arrays[name].tobytes())
+        digests[entry["file"]] = digest.hexdigest()
+    assert digests == _TINY_ARRAY_SHA256
+
+
+def test_manifest_without_families_resumes_as_open(reference: Path, tmp_path: Path) -> None:
+    for path in reference.iterdir():
+        (tmp_path / path.name).write_bytes(path.read_bytes())
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    del manifest["config"]["scenarios"]  # as written before families
+    for entry in manifest["shards"]:
+        del entry["scenario"]
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    from wm_encoder.dataset import MapDataset
+
+    dataset = MapDataset(tmp_path)
+    assert dataset.config == TINY
+    assert set(dataset.subset(dataset.episode_ids).frame_scenarios()) == {"open"}
+    logged: list[str] = []
+    resumed = collect(TINY, tmp_path, progress=False, log=logged.append)
+    assert not logged  # every shard kept: nothing recollected
+    assert [s["sha256"] for s in resumed["shards"]] == \
+        [s["sha256"] for s in read_manifest(reference)["shards"]]
+
+
+FAMILIES = CollectConfig(agent_counts=(2, 3), episodes_per_count=1, steps_per_episode=2,
+                         episodes_per_shard=1, scenarios=("open", "dense", "rooms"))
+
+
+def test_families_each_get_their_groups(tmp_path: Path) -> None:
+    from wm_encoder.dataset import MapDataset
+
+    capacity = mapf_env.max_agents(mapf_env.NavigationConfig.from_options(scenario="dense"))
+    manifest = collect(FAMILIES, tmp_path, progress=False)
+    assert [(s["scenario"], s["n_agents"]) for s in manifest["shards"]] == [
+        ("open", 2), ("open", 3), ("dense", capacity), ("rooms", 2), ("rooms", 3)]
+    assert [s["file"] for s in manifest["shards"]][2:4] == [
+        f"shard-00002-dense-n{capacity:03d}.npz", "shard-00003-rooms-n002.npz"]
+    assert FAMILIES.n_frames == sum(s["n_frames"] for s in manifest["shards"]) == 10
+    arrays = {(s["scenario"], s["n_agents"]): read_shard(tmp_path / s["file"])
+              for s in manifest["shards"]}
+    inside = (slice(None), slice(2, -2), slice(2, -2), 2)  # obstacle channel, border walls off
+    assert not arrays["open", 2]["maps"][inside].any()  # the open map has no obstacles
+    assert arrays["rooms", 2]["maps"][inside].any()  # the rooms' walls are drawn
+    assert arrays["dense", capacity]["occupancy"].sum(axis=(1, 2)).tolist() == [capacity] * 2
+    # same N and episode index, other family: other seed, other start
+    assert not np.array_equal(arrays["open", 2]["maps"][..., 0], arrays["rooms", 2]["maps"][..., 0])
+    dataset = MapDataset(tmp_path)
+    assert dataset.config == FAMILIES
+    names = dataset.subset(dataset.episode_ids).frame_scenarios()
+    assert names.tolist() == ["open"] * 4 + ["dense"] * 2 + ["rooms"] * 4
+    again = tmp_path / "again"
+    collect(FAMILIES, again, progress=False)
+    _assert_same(_arrays(again), _arrays(tmp_path))
+
+
+def test_scenarios_are_validated() -> None:
+    with pytest.raises(ValueError, match=r"scenarios must be .*'bottleneck'.*got \('mazes',\)"):
+        CollectConfig(scenarios=("mazes",))
+    with pytest.raises(ValueError, match="scenarios must be"):
+        CollectConfig(scenarios=("open", "open"))
+    with pytest.raises(ValueError, match="scenarios must be"):
+        CollectConfig(scenarios="rooms")
+    with pytest.raises(ValueError, match=r"env_options must not set \['scenario'\]"):
+        CollectConfig(env_options={"scenario": "rooms"})
+
+
+def test_count_over_a_familys_capacity_is_refused_before_any_work(tmp_path: Path) -> None:
+    limit = mapf_env.max_agents(mapf_env.NavigationConfig.from_options(scenario="obstacles"))
+    config = CollectConfig(agent_counts=(2, limit + 1), episodes_per_count=1,
+                           steps_per_episode=1, scenarios=("open", "obstacles"))
+    with pytest.raises(ValueError, match=rf"\[{limit + 1}\] exceed scenario 'obstacles'"):
+        collect(config, tmp_path / "data", progress=False)
+    assert not (tmp_path / "data").exists()
+
+
+def test_families_preset() -> None:
+    config = COLLECT_PRESETS["families-cpu"]
+    assert set(config.scenarios) == set(mapf_env.SCENARIOS)
+    assert config.n_frames == (4 * 6 + 1) * 4 * 32
+    assert [n for family, n in collect_module.family_counts(config) if family == "dense"] == \
+        [mapf_env.max_agents(mapf_env.NavigationConfig.from_options(scenario="dense"))]
