@@ -23,16 +23,18 @@ map (`SpatialMapEncoderLike`: ``spatial_dim`` C, ``spatial_size`` s, ``spatial_o
 from ONE encoder call on B maps, h (B, L) and for M robots the local vector f (M, C): the
 feature map of each robot's scene bilinearly sampled at the robot's own position.
 
-The geometry (`feature_coordinates`): a robot at normalized position (p_x, p_y) = (x, y) /
-half_size is at the continuous pixel coordinates of ``mapf_env.global_map.GlobalMap.to_pixels``,
-column ``(p_x + 1) · S / 2`` and row ``(1 − p_y) · S / 2`` (row 0 the top, pixel k covering
-[k, k + 1)), the centre of its own blob on the map. Feature cell (i, j) of an s × s map is
-centred at pixel coordinates ``origin + (i, j) · S / s`` (``spatial_origin_px`` = origin:
-0.5 for stride-2 / padding-1 convolutions, whose cell j reads input pixels centred on
-``2^k · j``; half a cell for average pooling). `sample_bilinear` interpolates between the four
-nearest cell centres, in cell-index units (grid_sample's ``align_corners=True`` reading of
-cell centres) and clamps to the outermost centres (``padding_mode="border"``), so a robot
-between the last centre and the wall reads the border cells.
+The geometry (`feature_coordinates`, `sample_bilinear`: imported from `wm_encoder.spatial`,
+which the spatial probe of `wm_encoder.probe` shares, so the probe scores what the policy
+sees): a robot at normalized position (p_x, p_y) = (x, y) / half_size is at the continuous
+pixel coordinates of ``mapf_env.global_map.GlobalMap.to_pixels``, column ``(p_x + 1) · S / 2``
+and row ``(1 − p_y) · S / 2`` (row 0 the top, pixel k covering [k, k + 1)), the centre of its
+own blob on the map. Feature cell (i, j) of an s × s map is centred at pixel coordinates
+``origin + (i, j) · S / s`` (``spatial_origin_px`` = origin: 0.5 for stride-2 / padding-1
+convolutions, whose cell j reads input pixels centred on ``2^k · j``; half a cell for average
+pooling). `sample_bilinear` interpolates between the four nearest cell centres, in cell-index
+units (grid_sample's ``align_corners=True`` reading of cell centres) and clamps to the
+outermost centres (``padding_mode="border"``), so a robot between the last centre and the wall
+reads the border cells.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
+
+from wm_encoder.spatial import feature_coordinates, sample_bilinear
 
 if TYPE_CHECKING:
     from sb3_ext.latent_normalization import LatentNormalization
@@ -131,46 +135,6 @@ def check_spatial_encoder(encoder: object, option: str) -> SpatialMapEncoderLike
 
 def _is_count(value: object) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1
-
-
-def feature_coordinates(positions: np.ndarray, map_size: int, spatial_size: int,
-                        origin_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) float64 (M,) on an s × s feature grid of robots at `positions` (M, 2).
-
-    `positions` are normalized, (x, y) / half_size. Cell (i, j)'s centre is at (i, j); the
-    pixel convention is ``mapf_env.global_map``'s (module docstring).
-    """
-    points = np.asarray(positions, np.float64)
-    half = 0.5 * map_size
-    col_px = (points[:, 0] + 1.0) * half
-    row_px = (1.0 - points[:, 1]) * half
-    cell_px = map_size / spatial_size
-    return (row_px - origin_px) / cell_px, (col_px - origin_px) / cell_px
-
-
-def sample_bilinear(features: np.ndarray, scene: np.ndarray, rows: np.ndarray,
-                    cols: np.ndarray) -> np.ndarray:
-    """(M, C) float32: `features` (B, s, s, C) of map ``scene[m]`` at (rows[m], cols[m]).
-
-    Bilinear between the four nearest cell centres (cell (i, j) at (i, j)), coordinates
-    clamped to [0, s − 1] (the border cells beyond the outermost centres). One vectorized
-    gather of the four corners for all M points.
-    """
-    count, side, _, channels = features.shape
-    rows = np.clip(rows, 0.0, side - 1.0)
-    cols = np.clip(cols, 0.0, side - 1.0)
-    r0 = np.floor(rows).astype(np.intp)
-    c0 = np.floor(cols).astype(np.intp)
-    r1 = np.minimum(r0 + 1, side - 1)
-    c1 = np.minimum(c0 + 1, side - 1)
-    wr = (rows - r0).astype(np.float32)[:, None]
-    wc = (cols - c0).astype(np.float32)[:, None]
-    flat = features.reshape(count * side * side, channels)
-    base = np.asarray(scene, np.intp) * side
-    top, bottom = (base + r0) * side, (base + r1) * side
-    upper = flat[top + c0] * (1 - wc) + flat[top + c1] * wc
-    lower = flat[bottom + c0] * (1 - wc) + flat[bottom + c1] * wc
-    return (upper * (1 - wr) + lower * wr).astype(np.float32, copy=False)
 
 
 class MapToLatent:

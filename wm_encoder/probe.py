@@ -14,6 +14,21 @@ autoencoder this module measures, on validation episodes the autoencoder never t
    scored on validation frames) to ground truth recorded during collection: the number of
    robots, the coarse occupancy grid (robots per cell) and the mean distance to goal, as R².
 
+4. the spatial probe: the same held-out ridge probes from the spatial feature map that
+   "wm-local" gives the policy (enc3, ``FrozenEncoder.encode_spatial``, 128 x 8 x 8),
+   bilinearly sampled (`wm_encoder.spatial.sample_bilinear`, the sampler sb3_ext uses) at
+   `POINTS_PER_FRAME` points drawn uniformly over each map, to what the map shows within
+   `LOCAL_RADIUS_PX` pixels (one enc3 cell, 8 px = 0.25 world units at the default 64 px and
+   half_size 1) of the point: ``local_robots``, the mean of the robot channel (local
+   occupancy), and ``local_obstacles``, the mean of the wall/obstacle channel. The targets are
+   computed from the map image (`wm_encoder.spatial.disc_means`): the shards record no robot
+   positions, and the image is exactly what the encoder saw.
+
+For a collection of several scenario families (`wm_encoder.collect`), every R² is also given
+per family (``probe_r2_by_scenario``, ``spatial_r2_by_scenario``): the probe is fitted on all
+families' training frames and scored on each family's validation frames (NaN where a target
+does not vary within the family, e.g. obstacles on the open map away from its border).
+
 A randomly initialised encoder of the same architecture is reported as a reference: a probe
 score is only evidence where it beats what random features of the same size already give.
 """
@@ -34,8 +49,19 @@ from wm_encoder.checkpoints import load_checkpoint
 from wm_encoder.config import ModelConfig
 from wm_encoder.dataset import MapDataset, MapSubset
 from wm_encoder.model import MapAutoencoder, MapDecoder, maps_to_tensor
+from wm_encoder.spatial import disc_means, feature_coordinates, pixel_coordinates, sample_bilinear
 
 TARGETS = ("n_agents", "occupancy", "mean_goal_distance")
+SPATIAL_TARGETS = ("local_robots", "local_obstacles")
+"""Targets of the spatial probe: map channels 0 (robots) and 2 (walls, obstacles) near a point."""
+SPATIAL_STAGE = 3
+"""The conv stage probed: enc3, the one ``FrozenEncoder.encode_spatial`` gives "wm-local"."""
+SPATIAL_ORIGIN_PX = 0.5
+"""Pixel coordinate of enc3 cell 0's centre (``FrozenEncoder.spatial_origin_px``)."""
+POINTS_PER_FRAME = 4
+"""Uniform random points per frame at which the spatial probe reads the feature map."""
+LOCAL_RADIUS_PX = 8.0
+"""Radius (pixels) of the disc whose map content the spatial probe predicts: one enc3 cell."""
 _RIDGE_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
 
@@ -84,12 +110,37 @@ def probe_report(data_root: str | Path, checkpoints: dict[str, str | Path], *,
             entry["h_only_mse"] = held_out["h_only_mse"]
             entry["h_decoder_mse"] = _fresh_decoder_mse(model, fit, held_out, decoder_steps,
                                                         batch_size, seed)
-        entry["probe_r2"] = {target: _ridge_r2(fit["h"], fit[target], held_out["h"],
-                                               held_out[target]) for target in TARGETS}
+        groups = held_out["scenario"]
+        families = sorted(set(groups.tolist()))
+        by_family: dict[str, dict[str, float]] = {name: {} for name in families}
+        entry["probe_r2"] = {}
+        for target in TARGETS:
+            entry["probe_r2"][target], per = _ridge_r2_groups(
+                fit["h"], fit[target], held_out["h"], held_out[target], groups)
+            for name in families:
+                by_family[name][target] = per[name]
+        point_groups = np.repeat(groups, POINTS_PER_FRAME)
+        spatial_by_family: dict[str, dict[str, float]] = {name: {} for name in families}
+        entry["spatial_r2"] = {}
+        entry["spatial_dim"] = int(fit["f"].shape[1])
+        for k, target in enumerate(SPATIAL_TARGETS):
+            entry["spatial_r2"][target], per = _ridge_r2_groups(
+                fit["f"], fit["local"][:, k], held_out["f"], held_out["local"][:, k],
+                point_groups)
+            for name in families:
+                spatial_by_family[name][target] = per[name]
+        if len(families) > 1:
+            entry["probe_r2_by_scenario"] = by_family
+            entry["spatial_r2_by_scenario"] = spatial_by_family
         results[label] = entry
     return {"data_root": str(data_root), "frames": dataset.n_frames, "models": results,
+            "spatial": {"stage": SPATIAL_STAGE, "points_per_frame": POINTS_PER_FRAME,
+                        "radius_px": LOCAL_RADIUS_PX},
             "notes": "MSE on [0,1] pixel values over validation frames; R² of held-out "
-                     "ridge probes from h (1 = perfect, 0 = predicting the mean)."}
+                     "ridge probes from h (1 = perfect, 0 = predicting the mean); spatial R²: "
+                     f"from enc3 sampled bilinearly at {POINTS_PER_FRAME} uniform points per "
+                     f"frame, to the mean robot / obstacle channel within {LOCAL_RADIUS_PX:g} px "
+                     "of the point."}
 
 
 def write_report(report: dict[str, Any], out_dir: str | Path) -> tuple[Path, Path]:
@@ -107,8 +158,9 @@ def report_markdown(report: dict[str, Any]) -> str:
         f"Latent-quality report on `{report['data_root']}` ({report['frames']} frames).",
         "",
         "| model | skips | recon MSE | from h alone (skips zeroed) | fresh decoder on h | "
-        "R² n_agents | R² occupancy | R² mean goal distance |",
-        "|---|---|---|---|---|---|---|---|",
+        "R² n_agents | R² occupancy | R² mean goal distance | spatial R² local robots | "
+        "spatial R² local obstacles |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, entry in report["models"].items():
         r2 = entry["probe_r2"]
@@ -119,9 +171,29 @@ def report_markdown(report: dict[str, Any]) -> str:
         lines.append(
             f"| {label} | {'yes' if entry['skip_connections'] else 'no'} | {cell('recon_mse')}"
             f" | {cell('h_only_mse')} | {cell('h_decoder_mse')} | {r2['n_agents']:.3f} | "
-            f"{r2['occupancy']:.3f} | {r2['mean_goal_distance']:.3f} |")
+            f"{r2['occupancy']:.3f} | {r2['mean_goal_distance']:.3f} | "
+            f"{_spatial_cell(entry, 'local_robots')} | {_spatial_cell(entry, 'local_obstacles')} |")
+    families = sorted({name for entry in report["models"].values()
+                       for name in entry.get("probe_r2_by_scenario", {})})
+    if families:
+        lines += ["", "R² per scenario family (fitted on all families, scored on each):", "",
+                  "| model | family | R² n_agents | R² occupancy | R² mean goal distance | "
+                  "spatial R² local robots | spatial R² local obstacles |",
+                  "|---|---|---|---|---|---|---|"]
+        for label, entry in report["models"].items():
+            for name in families:
+                h_r2 = entry["probe_r2_by_scenario"][name]
+                f_r2 = entry["spatial_r2_by_scenario"][name]
+                lines.append(f"| {label} | {name} | " + " | ".join(
+                    f"{value:.3f}" for value in (*h_r2.values(), *f_r2.values())) + " |")
     lines += ["", report["notes"], ""]
     return "\n".join(lines)
+
+
+def _spatial_cell(entry: dict[str, Any], target: str) -> str:
+    """A spatial R² (reports written before the spatial probe have none: a dash)."""
+    value = entry.get("spatial_r2", {}).get(target)
+    return "–" if value is None else f"{value:.3f}"
 
 
 def _features(model: MapAutoencoder, subset: MapSubset, max_frames: int, batch_size: int,
@@ -131,6 +203,8 @@ def _features(model: MapAutoencoder, subset: MapSubset, max_frames: int, batch_s
     chosen = np.zeros(total, dtype=bool)
     chosen[rng.choice(total, size=min(max_frames, total), replace=False)] = True
     hs, maps, truth = [], [], {t: [] for t in TARGETS}
+    local_features, local_truth = [], []
+    scenarios = subset.frame_scenarios()[chosen]
     squared, squared_h_only, pixels, offset = 0.0, 0.0, 0, 0
     with torch.inference_mode():
         for chunk in subset.iterate(batch_size, fields=("maps", *TARGETS)):
@@ -140,6 +214,10 @@ def _features(model: MapAutoencoder, subset: MapSubset, max_frames: int, batch_s
                 continue
             x = maps_to_tensor(chunk["maps"][take])
             h, skips = model.encode(x)
+            f, local = spatial_samples(skips[SPATIAL_STAGE - 1].permute(0, 2, 3, 1).numpy(),
+                                       chunk["maps"][take], rng)
+            local_features.append(f)
+            local_truth.append(local)
             squared += float(((model.decode(h, skips) - x) ** 2).sum())
             squared_h_only += float(((model.decode(h, None) - x) ** 2).sum())
             pixels += x.numel()
@@ -148,9 +226,46 @@ def _features(model: MapAutoencoder, subset: MapSubset, max_frames: int, batch_s
             for target in TARGETS:
                 truth[target].append(chunk[target][take].reshape(int(take.sum()), -1))
     result: dict[str, Any] = {"h": np.concatenate(hs), "maps": np.concatenate(maps),
-                              "recon_mse": squared / pixels, "h_only_mse": squared_h_only / pixels}
+                              "recon_mse": squared / pixels, "h_only_mse": squared_h_only / pixels,
+                              "f": np.concatenate(local_features).astype(np.float64),
+                              "local": np.concatenate(local_truth), "scenario": scenarios}
     result.update({t: np.concatenate(v).astype(np.float64) for t, v in truth.items()})
     return result
+
+
+def spatial_samples(features: np.ndarray, maps: np.ndarray, rng: np.random.Generator,
+                    points_per_frame: int = POINTS_PER_FRAME,
+                    radius_px: float = LOCAL_RADIUS_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Features and local ground truth at uniform random points of each map.
+
+    Args:
+        features: (B, s, s, C) spatial feature maps of `maps`, channels last.
+        maps: (B, S, S, 3) uint8, the maps the features were computed from.
+        rng: draws `points_per_frame` normalized positions per map, uniform in [-1, 1]^2.
+        points_per_frame: points per map.
+        radius_px: radius of the disc of `wm_encoder.spatial.disc_means`.
+
+    Returns:
+        (B * points_per_frame, C) float32 features bilinearly sampled at the points (map b's
+        points at rows b * points_per_frame ...), and (B * points_per_frame, 2) float64: the
+        mean robot channel and the mean obstacle channel within `radius_px` of each point.
+    """
+    count, size = len(maps), maps.shape[1]
+    positions = rng.uniform(-1.0, 1.0, size=(count * points_per_frame, 2))
+    scene = np.repeat(np.arange(count), points_per_frame)
+    rows, cols = feature_coordinates(positions, size, features.shape[1], SPATIAL_ORIGIN_PX)
+    f = sample_bilinear(np.ascontiguousarray(features, np.float32), scene, rows, cols)
+    return f, disc_means(maps, scene, *pixel_coordinates(positions, size), radius_px)
+
+
+def _ridge_r2_groups(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
+                     test_y: np.ndarray, groups: np.ndarray
+                     ) -> tuple[float, dict[str, float]]:
+    """`_ridge_r2` over all test rows, and per group of rows (one fit, scored on each group)."""
+    fitted = _ridge_fit(train_x, train_y)
+    per = {str(name): _r2(fitted, test_x[groups == name], test_y[groups == name])
+           for name in np.unique(groups)}
+    return _r2(fitted, test_x, test_y), per
 
 
 def _ridge_r2(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
@@ -160,16 +275,31 @@ def _ridge_r2(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
     Multi-output targets (the occupancy grid) are scored by the pooled R²:
     1 - sum of squared errors / total sum of squares over all outputs.
     """
+    return _r2(_ridge_fit(train_x, train_y), test_x, test_y)
+
+
+def _ridge_fit(train_x: np.ndarray, train_y: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(weights, bias, feature mean, feature std) of ridge regression on standardized x.
+
+    Alpha is chosen on the last 20 % of the training rows.
+    """
     mean, std = train_x.mean(0), train_x.std(0) + 1e-8
-    train_x, test_x = (train_x - mean) / std, (test_x - mean) / std
+    train_x = (train_x - mean) / std
     cut = max(1, int(0.8 * len(train_x)))
     alpha = min(_RIDGE_ALPHAS, key=lambda a: _sse(*_fit(train_x[:cut], train_y[:cut], a),
                                                  train_x[cut:], train_y[cut:]))
-    weights, bias = _fit(train_x, train_y, alpha)
-    total = float(((test_y - test_y.mean(0)) ** 2).sum())
-    if total == 0.0:
+    return (*_fit(train_x, train_y, alpha), mean, std)
+
+
+def _r2(fitted: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], test_x: np.ndarray,
+        test_y: np.ndarray) -> float:
+    """Pooled R² of a `_ridge_fit` on test rows; NaN when the target does not vary there."""
+    weights, bias, mean, std = fitted
+    total = float(((test_y - test_y.mean(0)) ** 2).sum()) if len(test_y) else 0.0
+    if total <= 1e-12 * max(1, test_y.size):
         return float("nan")
-    return 1.0 - _sse(weights, bias, test_x, test_y) / total
+    return 1.0 - _sse(weights, bias, (test_x - mean) / std, test_y) / total
 
 
 def _fit(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:

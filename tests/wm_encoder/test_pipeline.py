@@ -75,4 +75,29 @@ def test_probe_report_for_skip_and_no_skip(runs: dict[str, Path], tmp_path: Path
     assert skip["h_only_mse"] > skip["recon_mse"]
     # the two agent counts (4 and 24) are linearly separable from h of a trained encoder
     assert skip["probe_r2"]["n_agents"] > 0.5
+    for entry in models.values():  # the spatial probe of enc3, for every model
+        assert set(entry["spatial_r2"]) == {"local_robots", "local_obstacles"}
+        assert entry["spatial_dim"] == 128
+        assert "probe_r2_by_scenario" not in entry  # one family: no per-family table
+    # local robot occupancy around a point is linearly readable from enc3 of a trained
+    # encoder (its cells see 15 px around them), better than from a random encoder's
+    random = models["random encoder (reference)"]["spatial_r2"]["local_robots"]
+    assert skip["spatial_r2"]["local_robots"] > max(0.3, random)
     assert "| skip | yes |" in (out / "latent_report.md").read_text()
+    assert "spatial R² local robots" in (out / "latent_report.md").read_text()
+
+
+def test_probe_of_a_families_collection_reports_each_family(runs: dict[str, Path],
+                                                            tmp_path: Path) -> None:
+    from wm_encoder.probe import probe_report, report_markdown
+
+    data = tmp_path / "families"
+    assert cli(["collect", "--out", str(data), "--agent-counts", "4", "--episodes", "20",
+                "--steps", "2", "--scenarios", "open", "rooms", "--no-progress"]) == 0
+    report = probe_report(data, {"skip": runs["skip"] / "checkpoint.pt"},
+                          max_train_frames=60, max_val_frames=40, decoder_steps=2)
+    for entry in report["models"].values():
+        assert set(entry["probe_r2_by_scenario"]) == {"open", "rooms"}
+        assert set(entry["spatial_r2_by_scenario"]["rooms"]) == {"local_robots",
+                                                                 "local_obstacles"}
+    assert "| skip | rooms |" in report_markdown(report)
