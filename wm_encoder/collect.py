@@ -84,8 +84,15 @@ def family_counts(config: CollectConfig) -> list[tuple[str, int]]:
     """The (family, N) groups of the plan, in order; ``ValueError`` for an N over capacity.
 
     ``dense`` gets its capacity only; the other families every N of ``agent_counts``. A
-    generated family (not ``open`` / ``dense``) refuses an N above `mapf_env.max_agents`.
+    generated family (not ``open`` / ``dense``) refuses an N above `mapf_env.max_agents`. An
+    unknown family name is refused here too (`CollectConfig` checks only the names' form, so
+    that wm_encoder imports mapf_env only to collect).
     """
+    unknown = [name for name in config.scenarios if name not in mapf_env.SCENARIOS]
+    if unknown:
+        raise ValueError(f"scenarios must be scenario families from "
+                         f"{sorted(mapf_env.SCENARIOS)}, got {unknown} in "
+                         f"{config.scenarios!r}")
     groups = []
     for name in config.scenarios:
         env_config = mapf_env.NavigationConfig.from_options(

@@ -78,14 +78,12 @@ class CollectConfig:
         if forbidden:
             raise ValueError(f"env_options must not set {sorted(forbidden)}: use agent_counts, "
                              "steps_per_episode and scenarios")
-        from mapf_env.scenarios import SCENARIOS  # numpy only; names to validate against
-
-        families = self.scenarios
+        families = self.scenarios  # the names are checked against mapf_env's by collect
         if isinstance(families, str) or not isinstance(families, tuple | list) or not families \
-                or any(name not in SCENARIOS for name in families) \
+                or not all(isinstance(name, str) for name in families) \
                 or len(set(families)) != len(families):
             raise ValueError(f"scenarios must be a non-empty sequence of distinct scenario "
-                             f"families from {sorted(SCENARIOS)}, got {families!r}")
+                             f"family names, got {families!r}")
         object.__setattr__(self, "scenarios", tuple(families))
 
     def counts_of(self, scenario: str) -> int:

@@ -318,9 +318,10 @@ def test_families_each_get_their_groups(tmp_path: Path) -> None:
     _assert_same(_arrays(again), _arrays(tmp_path))
 
 
-def test_scenarios_are_validated() -> None:
-    with pytest.raises(ValueError, match=r"scenarios must be .*'bottleneck'.*got \('mazes',\)"):
-        CollectConfig(scenarios=("mazes",))
+def test_scenarios_are_validated(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"scenarios must be .*'bottleneck'.*got \['mazes'\]"):
+        collect(CollectConfig(scenarios=("open", "mazes")), tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists() or not any((tmp_path / "bad").iterdir())
     with pytest.raises(ValueError, match="scenarios must be"):
         CollectConfig(scenarios=("open", "open"))
     with pytest.raises(ValueError, match="scenarios must be"):
