@@ -62,9 +62,12 @@ class NavigationGymEnv(gymnasium.Env):
         return self.parallel.render()
 
     def _team_info(self, infos: dict[str, dict]) -> dict:
-        """The joint agent's info: the team metric entries and the truncation flag."""
+        """The joint agent's info: the team metric entries and the truncation flag.
+
+        Empty at a reset with ``reset_infos=False`` (its infos are empty).
+        """
         first = infos[self.parallel.possible_agents[0]]
-        return {key: first[key] for key in _TEAM_KEYS}
+        return {key: first[key] for key in _TEAM_KEYS if key in first}
 
     def _joint(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([observations[a] for a in self.parallel.possible_agents])

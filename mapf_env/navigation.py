@@ -282,7 +282,7 @@ class NavigationEnv(ParallelEnv):
             `step`'s observation rows, the (N,) float64 rewards, and the episode's
             termination and truncation flags (shared by all agents). The transition is
             exactly that of ``step(dict(zip(possible_agents, actions)))``; only the infos are
-            not built (`episode_metrics` gives the team metrics after the last step).
+            not built (`episode_summary` gives the team metrics after the last step).
             ``mapf_experiment.sweep`` plays its episodes through it: at N = 100 the dicts
             cost about a third of a step.
         """
@@ -416,7 +416,7 @@ class NavigationEnv(ParallelEnv):
         """Every agent's info: the same keys at every step, reset included (class docstring).
 
         `terms` None (at reset) gives zero reward terms. Each info is a copy of `_INFO_TEMPLATE`
-        with the step's values set (a C-level dict copy: cheaper than building 25 keys).
+        with the step's values set (a C-level dict copy: cheaper than building every key).
         """
         n = self.config.n_agents
         columns = [np.zeros(n)] * 4 if terms is None else \

@@ -295,7 +295,7 @@ class TrainedBatchController:
         local = [self._local(observations[k]) for k in active]
         counts = [len(block) for block in local]
         inputs = np.concatenate(local)
-        with _torch_threads(self.torch_threads):
+        with torch_threads(self.torch_threads):
             if self.actor.map_to_h is not None:
                 inputs = np.concatenate([inputs, self._context(active, maps, inputs, counts)],
                                         axis=1)
@@ -326,9 +326,12 @@ class TrainedBatchController:
 
 
 @contextlib.contextmanager
-def _torch_threads(threads: int | None) -> Iterator[None]:
-    """Run the block on `threads` torch intra-op threads (None: as set), then restore them."""
-    import torch  # only trained actors get here
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """Run the block on `threads` torch intra-op threads (None: as set), then restore them.
+
+    Used by trained actors and by `mapf_experiment.executors` for each task.
+    """
+    import torch  # only trained actors and threaded tasks get here
 
     before = torch.get_num_threads()
     if threads is None or threads == before:

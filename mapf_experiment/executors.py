@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from mapf_env.command_line import UserFacingError
+from mapf_experiment.controllers import torch_threads
 from mapf_experiment.progress import Progress
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -141,16 +142,12 @@ def _threads(threads: int | None) -> Iterator[None]:
     if threads is None:
         yield
         return
-    import torch
-
-    before_torch = torch.get_num_threads()
     before_env = {name: os.environ.get(name) for name in THREAD_VARIABLES}
     os.environ.update({name: str(threads) for name in THREAD_VARIABLES})
-    torch.set_num_threads(threads)
     try:
-        yield
+        with torch_threads(threads):
+            yield
     finally:
-        torch.set_num_threads(before_torch)
         for name, value in before_env.items():
             if value is None:
                 os.environ.pop(name, None)

@@ -288,19 +288,10 @@ class _Scene:
         if self.frames is not None:
             self.frames.append(self.env.render())
         if terminated or truncated:
-            self.metrics = _episode_metrics(self.env)
+            self.metrics = self.env.episode_summary()  # the metric_<name> of the last infos
             self.observations = None
         else:
             self.observations = observations
-
-
-def _episode_metrics(env: NavigationEnv) -> dict[str, float]:
-    """The team metrics of `env`'s episode that just ended: the row's metric columns.
-
-    The values ``step`` puts in every agent's info at the end (``metric_<name>``); the only
-    place the sweep reads them.
-    """
-    return dict(env.episode_summary())
 
 
 def _play_batch(controller: Controller, envs: list[NavigationEnv], n_agents: int,

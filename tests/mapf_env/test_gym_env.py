@@ -36,3 +36,11 @@ def test_joint_view_matches_parallel_env() -> None:
     with pytest.raises(ValueError, match="shape"):
         joint.reset(seed=0)
         joint.step(np.zeros(5))
+
+
+def test_joint_view_with_empty_reset_infos() -> None:
+    joint = gymnasium.make(mapf_env.GYMNASIUM_ID, n_agents=2, max_cycles=2,
+                           reset_infos=False).unwrapped
+    assert joint.reset(seed=0)[1] == {}
+    info = joint.step(np.zeros(4, np.float32))[4]
+    assert "metric_episode_success" in info and info["episode_over"] is False
