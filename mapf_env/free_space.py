@@ -105,7 +105,7 @@ def near_obstacles(xs: np.ndarray, ys: np.ndarray, disc_obstacles: np.ndarray,
                    box_obstacles: np.ndarray, reach: float) -> np.ndarray:
     """True where a point (xs, ys broadcast) is closer than `reach` to an obstacle (or inside).
 
-    `obstacle_distance` < reach, with squared distances (no square roots: a reset's check).
+    Squared distances (no square roots: a reset's check).
     """
     shape = np.broadcast_shapes(np.shape(xs), np.shape(ys))
     near = np.zeros(shape, bool)
@@ -120,25 +120,3 @@ def near_obstacles(xs: np.ndarray, ys: np.ndarray, disc_obstacles: np.ndarray,
         dy = np.maximum(np.maximum(y0 - ys, ys - y1), 0.0)
         near |= (dx * dx + dy * dy < reach * reach).any(axis=0)
     return near
-
-
-def obstacle_distance(xs: np.ndarray, ys: np.ndarray, disc_obstacles: np.ndarray,
-                      box_obstacles: np.ndarray) -> np.ndarray:
-    """Distance from each point (xs, ys broadcast) to the nearest obstacle surface (0 inside).
-
-    inf where there is no obstacle. One broadcast per obstacle kind, no loop over obstacles.
-    """
-    shape = np.broadcast_shapes(np.shape(xs), np.shape(ys))
-    nearest = np.full(shape, np.inf)
-    discs = np.asarray(disc_obstacles, np.float64).reshape(-1, 3)
-    if len(discs):
-        cx, cy, r = (discs[:, k].reshape(-1, *([1] * len(shape))) for k in range(3))
-        surface = np.hypot(xs - cx, ys - cy) - r
-        nearest = np.minimum(nearest, np.maximum(surface, 0.0).min(axis=0))
-    boxes = np.asarray(box_obstacles, np.float64).reshape(-1, 4)
-    if len(boxes):
-        x0, y0, x1, y1 = (boxes[:, k].reshape(-1, *([1] * len(shape))) for k in range(4))
-        dx = np.maximum(np.maximum(x0 - xs, xs - x1), 0.0)
-        dy = np.maximum(np.maximum(y0 - ys, ys - y1), 0.0)
-        nearest = np.minimum(nearest, np.hypot(dx, dy).min(axis=0))
-    return nearest

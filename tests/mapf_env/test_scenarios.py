@@ -10,8 +10,31 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import mapf_env
 from mapf_env.config import NavigationConfig
-from mapf_env.free_space import FreeSpace, obstacle_distance
+from mapf_env.free_space import FreeSpace
 from mapf_env.scenarios import SCENARIOS, max_agents
+
+
+def obstacle_distance(xs: np.ndarray, ys: np.ndarray, disc_obstacles: np.ndarray,
+                      box_obstacles: np.ndarray) -> np.ndarray:
+    """Reference distance from each point (xs, ys broadcast) to the nearest obstacle surface.
+
+    0 inside an obstacle, inf where there is none; independent of `mapf_env.free_space`.
+    """
+    shape = np.broadcast_shapes(np.shape(xs), np.shape(ys))
+    nearest = np.full(shape, np.inf)
+    discs = np.asarray(disc_obstacles, np.float64).reshape(-1, 3)
+    if len(discs):
+        cx, cy, r = (discs[:, k].reshape(-1, *([1] * len(shape))) for k in range(3))
+        surface = np.hypot(xs - cx, ys - cy) - r
+        nearest = np.minimum(nearest, np.maximum(surface, 0.0).min(axis=0))
+    boxes = np.asarray(box_obstacles, np.float64).reshape(-1, 4)
+    if len(boxes):
+        x0, y0, x1, y1 = (boxes[:, k].reshape(-1, *([1] * len(shape))) for k in range(4))
+        dx = np.maximum(np.maximum(x0 - xs, xs - x1), 0.0)
+        dy = np.maximum(np.maximum(y0 - ys, ys - y1), 0.0)
+        nearest = np.minimum(nearest, np.hypot(dx, dy).min(axis=0))
+    return nearest
+
 
 FAMILIES = sorted(SCENARIOS)
 GENERATED = [name for name in FAMILIES if SCENARIOS[name].generated]
