@@ -30,6 +30,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+import mapf_env
 from sb3_ext.algos import ALGOS, THESIS_ALGOS
 from sb3_ext.presets import check_preset
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
@@ -74,6 +75,13 @@ class Budget:
         "doc": "Episodes per Fig 5.3 policy at its N (0: eval_episodes)."})
     algos: tuple[str, ...] = field(default=THESIS_ALGOS, metadata={
         "doc": "The trained variants (sb3_ext.algos.ALGOS; default the thesis' three)."})
+    mixed_algos: tuple[str, ...] = field(default=(), metadata={
+        "doc": "The variants also trained on mixed_agents (empty: every one of algos)."})
+    families: tuple[str, ...] = field(default=(), metadata={
+        "doc": "Scenario families (mapf_env.SCENARIOS), each trained and swept in "
+               "out/<family>/ on one world model shared by all (`family_budget`); each "
+               "family's sweep is eval_agents below its capacity, then the capacity "
+               "(empty: one experiment on env_options)."})
 
     def __post_init__(self) -> None:
         positive = ("autoencoder_steps", "autoencoder_batch", "train_agents", "ppo_steps",
@@ -109,8 +117,34 @@ class Budget:
                              f"{self.algos!r}")
         if self.ablations and "wm-mappo" not in self.algos:
             raise ValueError("ablations need 'wm-mappo' in algos (its h is ablated)")
+        if self.mixed_algos and (not self.mixed_agents or not set(self.mixed_algos)
+                                 <= set(self.algos)
+                                 or len(set(self.mixed_algos)) != len(self.mixed_algos)):
+            raise ValueError(f"mixed_algos must be distinct names of algos {list(self.algos)} "
+                             f"and needs mixed_agents, got {self.mixed_algos!r}")
+        self._check_families()
         if not isinstance(self.collect, CollectConfig):
             raise ValueError(f"collect must be a CollectConfig, got {type(self.collect)}")
+
+    def _check_families(self) -> None:
+        unknown = [name for name in self.families if name not in mapf_env.SCENARIOS]
+        if unknown or len(set(self.families)) != len(self.families):
+            raise ValueError(f"families must be distinct scenario families from "
+                             f"{sorted(mapf_env.SCENARIOS)}, got {self.families!r}")
+        if "scenario" in self.env_options and self.families:
+            raise ValueError("env_options must not set 'scenario' when families are given "
+                             "(each family sets its own)")
+        largest = max((self.train_agents, *self.mixed_agents))
+        for family in self.families:
+            if family_capacity(self, family) < largest:
+                raise ValueError(f"family {family!r} holds {family_capacity(self, family)} "
+                                 f"robots, fewer than the {largest} trained on "
+                                 "(train_agents, mixed_agents)")
+
+    @property
+    def trained_mixed(self) -> tuple[str, ...]:
+        """The variants trained on mixed_agents: mixed_algos, or all of algos (none without)."""
+        return (self.mixed_algos or self.algos) if self.mixed_agents else ()
 
     @property
     def return_episodes(self) -> int:
@@ -122,6 +156,26 @@ class Budget:
         data = dataclasses.asdict(self)
         data["collect"] = self.collect.to_dict()
         return data
+
+
+def family_capacity(budget: Budget, family: str) -> int:
+    """The most robots scenario `family` spawns with the budget's env_options (max_agents)."""
+    options = {**budget.env_options, "scenario": family}
+    return mapf_env.max_agents(mapf_env.NavigationConfig.from_options(**options))
+
+
+def family_budget(budget: Budget, family: str) -> Budget:
+    """The budget of one scenario family of `budget`: its policies, sweep and results.
+
+    The same numbers on env_options + ``scenario=family``, named "<budget>/<family>", with no
+    families of its own; its sweep is the budget's eval_agents below the family's capacity
+    (`family_capacity`), then the capacity itself, so every family is swept to its maximum N.
+    """
+    capacity = family_capacity(budget, family)
+    sweep = (*(n for n in budget.eval_agents if n < capacity), capacity)
+    return dataclasses.replace(budget, name=f"{budget.name}/{family}", families=(),
+                               env_options={**budget.env_options, "scenario": family},
+                               eval_agents=sweep)
 
 
 def budget_field_defaults() -> dict[str, Any]:
@@ -164,6 +218,26 @@ BUDGETS: dict[str, Budget] = {
         return_agents=(20, 40, 60, 80, 100), return_ppo_steps=1_000_000, return_seeds=(0,),
         ablations=False, preset="recommended", thesis_return_agents=(20, 40),
         mixed_agents=(10, 20, 40), return_eval_episodes=128),
+    "families-smoke": Budget(
+        name="families-smoke",
+        collect=CollectConfig(agent_counts=(2, 4), episodes_per_count=2, steps_per_episode=8,
+                              episodes_per_shard=2, scenarios=("open", "bottleneck")),
+        autoencoder_steps=8, autoencoder_batch=16,
+        train_agents=4, ppo_steps=2 * 128 * 2 * 4, seeds=(0, 1),
+        eval_agents=(4,), eval_episodes=2, return_agents=(), return_ppo_steps=1,
+        return_seeds=(), n_envs=2, ablations=False, algos=("ippo", "wm-local"),
+        mixed_agents=(2, 4), mixed_algos=("wm-local",), families=("open", "bottleneck")),
+    "families": Budget(
+        name="families",
+        collect=CollectConfig(agent_counts=(2, 4, 8, 16, 32, 64), episodes_per_count=8,
+                              steps_per_episode=64, episodes_per_shard=8,
+                              scenarios=("open", "dense", "obstacles", "bottleneck", "rooms")),
+        autoencoder_steps=1500, autoencoder_batch=64,
+        train_agents=20, ppo_steps=1_000_000, seeds=(0, 1, 2),
+        eval_agents=(20, 60), eval_episodes=128, return_agents=(), return_ppo_steps=1,
+        return_seeds=(), ablations=False, preset="recommended",
+        algos=("ippo", "mappo", "wm-mappo", "wm-local"),
+        families=("open", "obstacles", "bottleneck", "rooms")),
     "full": Budget(
         name="full",
         collect=COLLECT_PRESETS["thesis"],

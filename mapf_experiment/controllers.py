@@ -349,6 +349,24 @@ def default_trained_name(algo: str, h_mode: str = "real") -> str:
     return algo if h_mode == "real" else f"{algo}-{h_mode}"
 
 
+OBSERVATION_OPTIONS = ("n_lidar_rays", "observe_velocity", "observe_position")
+"""The env options that shape a robot's local observation (`NavigationConfig.obs_dim`)."""
+
+
+def observation_options(controller: Controller) -> dict[str, Any]:
+    """The `OBSERVATION_OPTIONS` a trained controller's run set (others: none).
+
+    An evaluation merges them over its own env options, so that e.g. a ``wm-local`` policy
+    (trained with ``observe_position=True``, `sb3_ext.config.PPOConfig`) sees the observations
+    it was trained on while the budget's env options stay the same for every controller.
+    """
+    run_config = getattr(controller, "run_config", None)
+    if run_config is None:
+        return {}
+    return {key: value for key, value in run_config.env_options.items()
+            if key in OBSERVATION_OPTIONS}
+
+
 def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
                          name: str | None = None,
                          env_options: dict[str, Any] | None = None,

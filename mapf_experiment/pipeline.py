@@ -70,7 +70,7 @@ from typing import Any
 
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import describe, provenance
-from mapf_experiment.budgets import Budget, budget_field_defaults, get_budget
+from mapf_experiment.budgets import Budget, budget_field_defaults, family_budget, get_budget
 from mapf_experiment.executors import Executor, SerialExecutor, Task
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.progress import Progress
@@ -121,11 +121,18 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
             timings[f"wave {number}: {wave}"] = round(time.perf_counter() - wave_start, 1)
     log(f"[{budget.name}] write results ...")
     start = time.perf_counter()
-    sweep_rows = [row for path, parts in plan.sweep_files for row in _assemble(path, parts)]
-    return_rows = [row for path in plan.return_files for row in _read_rows(path)]
-    results = write_results(budget, out, sweep_rows, return_rows,
-                            runs=[*plan.runs.values(), *plan.return_runs.values()],
-                            curves=plan.return_runs)
+    rows_by_family = {}
+    for family, part in zip(budget.families or ("",), plan.parts, strict=True):
+        sweep_rows = [row for path, parts in part.sweep_files for row in _assemble(path, parts)]
+        return_rows = [row for path in part.return_files for row in _read_rows(path)]
+        results = write_results(part.budget, part.root, sweep_rows, return_rows,
+                                runs=[*part.runs.values(), *part.return_runs.values()],
+                                curves=part.return_runs)
+        rows_by_family[family] = sweep_rows
+    if budget.families:
+        from mapf_experiment.family_report import write_family_results
+
+        results = write_family_results(budget, out, rows_by_family)
     timings["write results"] = round(time.perf_counter() - start, 1)
     log(f"[{budget.name}] write results done in {timings['write results']:.1f} s")
     if executor.parallel:
@@ -135,11 +142,15 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
 
 
 @dataclass
-class ExperimentPlan:
-    """The tasks of an experiment and where their results land (`plan_experiment`).
+class ExperimentPart:
+    """The policies of one experiment and where their results land (`plan_experiment`).
+
+    A budget without families has one part, the whole experiment in ``out``; a budget with
+    families has one per family, in ``out/<family>`` (`mapf_experiment.budgets.family_budget`).
 
     Attributes:
-        waves: (name, tasks) in order; a wave's tasks only need the waves before it.
+        budget: the part's budget (the family's, for a family).
+        root: the part's folder: runs/, return_runs/, eval/, videos/, results/, results.md.
         runs: the swept policies' run folders by (label, training seed).
         return_runs: the Fig 5.3 run folders by (label, N, training seed).
         sweep_files: each swept controller's rows file (eval/sweep/<controller>.json) with its
@@ -147,11 +158,34 @@ class ExperimentPlan:
         return_files: each Fig 5.3 policy's rows file.
     """
 
-    waves: list[tuple[str, list[Task]]]
+    budget: Budget
+    root: Path
     runs: dict[tuple[str, int], Path]
     return_runs: dict[tuple[str, int, int], Path]
     sweep_files: list[tuple[Path, list[Path]]]
     return_files: list[Path]
+
+
+@dataclass
+class ExperimentPlan:
+    """The tasks of an experiment, in waves, and its parts (`plan_experiment`).
+
+    Attributes:
+        waves: (name, tasks) in order; a wave's tasks only need the waves before it.
+        parts: one `ExperimentPart` per results folder (one, or one per family).
+    """
+
+    waves: list[tuple[str, list[Task]]]
+    parts: list[ExperimentPart]
+
+
+@dataclass
+class _PartTasks:
+    """The tasks of one part, by the wave they belong to."""
+
+    encoder_free: list[Task]
+    on_encoders: list[Task]
+    evaluations: list[Task]
 
 
 def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan:
@@ -162,7 +196,8 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
     per-controller file exists gets no tasks at all: that file is read as it is. The sweep of
     one controller is one task per N (the rows of one N do not depend on the other N:
     `mapf_experiment.sweep.episode_seed` seeds per N and episode), each cached in its part
-    file until the controller's file is assembled.
+    file until the controller's file is assembled. A budget with families gets the world
+    model once, in out/world_model, and each family's policies and sweep in out/<family>.
     """
     logs = out / "logs"
 
@@ -172,14 +207,37 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
     data = out / "world_model" / "data"
     variants = WM_VARIANTS if budget.ablations else {"skip": True}
     encoders = {variant: encoder_path(out, variant) for variant in variants}
-    encoder_free: list[Task] = []  # IPPO and MAPPO: they can train beside the autoencoders
-    on_encoders: list[Task] = []
+    sections = [(family_budget(budget, family), out / family, f"{family}: ")
+                for family in budget.families] or [(budget, out, "")]
+    parts, tasks = [], _PartTasks([], [], [])
+    for part_budget, root, prefix in sections:
+        part, part_tasks = _plan_part(part_budget, root, encoders, progress,
+                                      lambda name, *a, p=prefix, **k: task(p + name, *a, **k))
+        parts.append(part)
+        for wave in ("encoder_free", "on_encoders", "evaluations"):
+            getattr(tasks, wave).extend(getattr(part_tasks, wave))
+    waves = [
+        ("collect world-model data", [task("collect world-model data", collect_maps, budget,
+                                           out, progress)]),
+        ("train autoencoders and encoder-free policies",
+         [*(task(f"train autoencoder ({variant})", train_world_model, budget, out, data,
+                 variant, progress) for variant in variants), *tasks.encoder_free]),
+        ("train world-model policies", tasks.on_encoders),
+        ("evaluate", tasks.evaluations),
+    ]
+    return ExperimentPlan([wave for wave in waves if wave[1]], parts)
+
+
+def _plan_part(budget: Budget, out: Path, encoders: dict[str, Path], progress: bool,
+               task: Callable[..., Task]) -> tuple[ExperimentPart, _PartTasks]:
+    """The trainings and evaluations of one part (`plan_experiment`), rooted at `out`."""
+    tasks = _PartTasks([], [], [])
     runs: dict[tuple[str, int], Path] = {}
 
     def train(name: str, label: str, seed: int, root: Path, algo: str,
               n_agents: int | tuple[int, ...], steps: int, preset: str | None = None) -> Path:
         needs_encoder = algo == NO_SKIP or uses_world_model(algo)
-        (on_encoders if needs_encoder else encoder_free).append(task(
+        (tasks.on_encoders if needs_encoder else tasks.encoder_free).append(task(
             name, train_policy, budget, root, algo, n_agents, seed, steps, encoders, progress,
             preset=preset))
         return policy_dir(budget, root, algo, n_agents, seed, preset)
@@ -189,7 +247,7 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
             runs[algo, seed] = train(f"train {algo} N={budget.train_agents} seed {seed}", algo,
                                      seed, out / "runs", algo, budget.train_agents,
                                      budget.ppo_steps)
-        for algo in budget.algos if budget.mixed_agents else ():
+        for algo in budget.trained_mixed:
             label = mixed_label(algo, budget.mixed_agents)
             runs[label, seed] = train(f"train {label} seed {seed}", label, seed, out / "runs",
                                       algo, budget.mixed_agents, budget.ppo_steps)
@@ -208,7 +266,6 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
                         f"train {label} N={n_agents} seed {seed} (Fig 5.3)", label, seed,
                         out / "return_runs", algo, n_agents, budget.return_ppo_steps, preset)
 
-    evaluations = []
     sweep_files = []
     for label, spec, h_mode, seed in sweep_controllers(budget, runs):
         name = f"{_slug(label)}{_seed_suffix(seed)}"
@@ -218,7 +275,7 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
         if sweep_files[-1][0].exists():
             continue
         videos = out / "videos" if label in budget.algos and seed == budget.seeds[0] else None
-        evaluations += [
+        tasks.evaluations += [
             task(f"evaluate {label}" + ("" if seed is None else f" seed {seed}") + f" N={n}",
                  evaluate_cached, part, spec, label, h_mode, seed, budget, (n,), videos=videos)
             for n, part in zip(budget.eval_agents, parts, strict=True)]
@@ -227,21 +284,11 @@ def plan_experiment(budget: Budget, out: Path, progress: bool) -> ExperimentPlan
         path = out / "eval" / "return" / f"{_slug(label)}_n{n_agents}_seed{seed}.json"
         return_files.append(path)
         if not path.exists():
-            evaluations.append(task(
+            tasks.evaluations.append(task(
                 f"evaluate {label} N={n_agents} seed {seed} (Fig 5.3)", evaluate_cached,
                 path, run_dir, label, "real", seed, budget, (n_agents,),
                 episodes=budget.return_episodes))
-    waves = [
-        ("collect world-model data", [task("collect world-model data", collect_maps, budget,
-                                           out, progress)]),
-        ("train autoencoders and encoder-free policies",
-         [*(task(f"train autoencoder ({variant})", train_world_model, budget, out, data,
-                 variant, progress) for variant in variants), *encoder_free]),
-        ("train world-model policies", on_encoders),
-        ("evaluate", evaluations),
-    ]
-    return ExperimentPlan([wave for wave in waves if wave[1]], runs, return_runs, sweep_files,
-                          return_files)
+    return ExperimentPart(budget, out, runs, return_runs, sweep_files, return_files), tasks
 
 
 def _read_rows(path: Path) -> list[dict[str, Any]]:
@@ -406,9 +453,8 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
     controllers: list[tuple[str, str, str, int | None]] = []
     for seed in budget.seeds:
         controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in budget.algos]
-        if budget.mixed_agents:
-            controllers += [(label, str(runs[label, seed]), "real", seed) for label in
-                            (mixed_label(algo, budget.mixed_agents) for algo in budget.algos)]
+        controllers += [(label, str(runs[label, seed]), "real", seed) for label in
+                        (mixed_label(algo, budget.mixed_agents) for algo in budget.trained_mixed)]
         if budget.ablations:
             wm = str(runs["wm-mappo", seed])
             controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
@@ -429,13 +475,13 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
     """
     if path.exists():
         return json.loads(path.read_text(encoding="utf-8"))
-    from mapf_experiment.controllers import controller_from_spec
+    from mapf_experiment.controllers import controller_from_spec, observation_options
     from mapf_experiment.sweep import evaluate_sweep
 
     controller = controller_from_spec(str(spec), h_mode=h_mode, name=label,
                                       env_options=budget.env_options)
     rows = evaluate_sweep(controller, agent_counts, episodes or budget.eval_episodes,
-                          env_options=dict(budget.env_options),
+                          env_options={**budget.env_options, **observation_options(controller)},
                           video_dir=videos, video_episodes=(0,) if videos else (),
                           extra={"train_seed": seed, "h_mode": h_mode})
     write_json(path, rows)

@@ -112,7 +112,8 @@ _SERIES_MAX_DF = 2000
 class Interval:
     """A mean with a two-sided confidence interval [low, high].
 
-    `method` is ``"t"`` (Student-t interval of a mean), ``"wilson"`` (Wilson score interval of
+    `method` is ``"t"`` (Student-t interval of a mean), ``"welch"`` (Welch's interval of a
+    difference of two means), ``"wilson"`` (Wilson score interval of
     a proportion) or ``"none"`` (no interval could be formed, e.g. from one sample; low and
     high are nan).
     """
@@ -312,6 +313,33 @@ def mean_interval(values: Iterable[float], confidence: float = 0.95) -> Interval
     mean = float(array.mean())
     half = t_quantile((1 + confidence) / 2, n - 1) * float(array.std(ddof=1)) / math.sqrt(n)
     return Interval(mean, mean - half, mean + half, n, confidence, "t")
+
+
+def difference_interval(first: Iterable[float], second: Iterable[float],
+                        confidence: float = 0.95) -> Interval:
+    """Welch's t interval of mean(first) - mean(second), two independent samples.
+
+    The half width is t_{(1+confidence)/2, df} · √(s₁²/n₁ + s₂²/n₂) with the
+    Welch-Satterthwaite df rounded down (never narrower than the fractional df's). Used for
+    the effect of one trained variant over another across training seeds; `n` is the
+    smaller sample. Two constant samples give a zero-width interval; a sample of one value
+    gives no interval (method ``"none"``, low and high nan). ValueError as `mean_interval`.
+    """
+    confidence = _check_confidence(confidence)
+    samples = [np.asarray(list(values), dtype=float) for values in (first, second)]
+    a, b = (mean_interval(x, confidence) for x in samples)
+    mean = a.mean - b.mean
+    n = min(a.n, b.n)
+    if n < 2:
+        return Interval(mean, math.nan, math.nan, n, confidence, "none")
+    variances = [float(x.var(ddof=1)) / x.size for x in samples]
+    total = sum(variances)
+    if total == 0:
+        return Interval(mean, mean, mean, n, confidence, "welch")
+    df = total ** 2 / sum(v ** 2 / (x.size - 1) for v, x in zip(variances, samples,
+                                                                 strict=True))
+    half = t_quantile((1 + confidence) / 2, max(1, math.floor(df))) * math.sqrt(total)
+    return Interval(mean, mean - half, mean + half, n, confidence, "welch")
 
 
 def wilson_interval(successes: float, n: int, confidence: float = 0.95) -> Interval:
