@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mapf_env
-from sb3_ext.algos import ALGOS, THESIS_ALGOS
+from sb3_ext.algos import ALGOS, THESIS_ALGOS, WORLD_MODEL_ALGOS
 from sb3_ext.presets import check_preset
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
 
@@ -77,6 +77,11 @@ class Budget:
         "doc": "The trained variants (sb3_ext.algos.ALGOS; default the thesis' three)."})
     mixed_algos: tuple[str, ...] = field(default=(), metadata={
         "doc": "The variants also trained on mixed_agents (empty: every one of algos)."})
+    context_ablations: tuple[str, ...] = field(default=(), metadata={
+        "doc": "World-model variants of algos also evaluated with their context zeroed "
+               "(h_mode 'zeros': h and wm-local's f) and taken from another scene "
+               "('shuffled'); evaluation only (ablations adds wm-mappo's and trains the "
+               "no-skip encoder)."})
     families: tuple[str, ...] = field(default=(), metadata={
         "doc": "Scenario families (mapf_env.SCENARIOS), each trained and swept in "
                "out/<family>/ on one world model shared by all (`family_budget`); each "
@@ -122,6 +127,11 @@ class Budget:
                                  or len(set(self.mixed_algos)) != len(self.mixed_algos)):
             raise ValueError(f"mixed_algos must be distinct names of algos {list(self.algos)} "
                              f"and needs mixed_agents, got {self.mixed_algos!r}")
+        if not set(self.context_ablations) <= set(self.algos) & set(WORLD_MODEL_ALGOS) or \
+                len(set(self.context_ablations)) != len(self.context_ablations):
+            raise ValueError(f"context_ablations must be distinct world-model variants of algos "
+                             f"{[a for a in self.algos if a in WORLD_MODEL_ALGOS]}, got "
+                             f"{self.context_ablations!r}")
         self._check_families()
         if not isinstance(self.collect, CollectConfig):
             raise ValueError(f"collect must be a CollectConfig, got {type(self.collect)}")
@@ -226,7 +236,8 @@ BUDGETS: dict[str, Budget] = {
         train_agents=4, ppo_steps=2 * 128 * 2 * 4, seeds=(0, 1),
         eval_agents=(4,), eval_episodes=2, return_agents=(), return_ppo_steps=1,
         return_seeds=(), n_envs=2, ablations=False, algos=("ippo", "wm-local"),
-        mixed_agents=(2, 4), mixed_algos=("wm-local",), families=("open", "bottleneck")),
+        mixed_agents=(2, 4), mixed_algos=("wm-local",), context_ablations=("wm-local",),
+        families=("open", "bottleneck")),
     "families": Budget(
         name="families",
         collect=CollectConfig(agent_counts=(2, 4, 8, 16, 32, 64), episodes_per_count=8,
@@ -236,7 +247,8 @@ BUDGETS: dict[str, Budget] = {
         train_agents=20, ppo_steps=1_000_000, seeds=(0, 1, 2),
         eval_agents=(20, 60), eval_episodes=128, return_agents=(), return_ppo_steps=1,
         return_seeds=(), ablations=False, preset="recommended",
-        algos=("ippo", "mappo", "wm-mappo", "wm-local"),
+        algos=("ippo", "mappo", "wm-mappo", "wm-local"), mixed_agents=(10, 20, 40),
+        mixed_algos=("ippo", "wm-local"), context_ablations=("wm-local",),
         families=("open", "obstacles", "bottleneck", "rooms")),
     "full": Budget(
         name="full",

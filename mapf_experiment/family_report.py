@@ -30,9 +30,14 @@ EFFECT_METRICS = ("agent_success_collision_free", "agent_success", "collision_ra
 """The metrics whose context effect is reported, the first one in the figures."""
 
 COMPARISONS = (("wm-mappo", "ippo"), ("wm-local", "ippo"), ("wm-local", "wm-mappo"),
-               ("wm-mappo", "mappo"))
+               ("wm-mappo", "mappo"), ("wm-local", "wm-local (context = 0)"),
+               ("wm-local", "wm-local (shuffled context)"),
+               ("wm-local (mixed 10/20/40)", "ippo (mixed 10/20/40)"))
 """(with context, without): WM-MAPPO's scene vector h over IPPO's local view; wm-local's own
-context over IPPO and over WM-MAPPO's scene vector; h over MAPPO's all-agents critic."""
+context over IPPO and over WM-MAPPO's scene vector; h over MAPPO's all-agents critic; the
+same wm-local policies with their context zeroed or taken from another scene (which also
+separates context from the robot's own position, which wm-local observes and IPPO does
+not); the mixed-crowd policies. Comparisons whose controllers a budget lacks are skipped."""
 
 EFFECTS_FILE = "context_effects.json"
 

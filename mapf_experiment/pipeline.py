@@ -316,6 +316,11 @@ def mixed_label(algo: str, agent_counts: tuple[int, ...]) -> str:
     return f"{algo} (mixed {'/'.join(str(n) for n in agent_counts)})"
 
 
+def context_label(algo: str, h_mode: str) -> str:
+    """The label of `algo` evaluated with its context ablated: "wm-local (context = 0)"."""
+    return f"{algo} ({'context = 0' if h_mode == 'zeros' else 'shuffled context'})"
+
+
 def return_label(algo: str, preset: str, budget: Budget) -> str:
     """A Fig 5.3 policy's label: the algo for the budget's preset, else "ippo (thesis preset)"."""
     return algo if preset == budget.preset else f"{algo} ({preset} preset)"
@@ -455,6 +460,9 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
         controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in budget.algos]
         controllers += [(label, str(runs[label, seed]), "real", seed) for label in
                         (mixed_label(algo, budget.mixed_agents) for algo in budget.trained_mixed)]
+        for algo in budget.context_ablations:
+            controllers += [(context_label(algo, h_mode), str(runs[algo, seed]), h_mode, seed)
+                            for h_mode in ("zeros", "shuffled")]
         if budget.ablations:
             wm = str(runs["wm-mappo", seed])
             controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
