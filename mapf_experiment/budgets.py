@@ -8,6 +8,8 @@ differ in numbers only and a results file can record exactly what was run:
 | ``smoke`` | the CI test, ~30 s | 128 maps, 8 steps | N = 4, 2 rollouts | N = 4, 8 × 4 |
 | ``cpu`` | ~1 h on 2 cores | 24,576 maps, 1,500 steps | N = 20, 1.5 M, 2 seeds | 20…100 × 32 |
 | ``large-n`` | Fig 5.3, ~1 h | as ``cpu`` | N = 20 and 10/20/40, 1 M, recommended | 20…140 × 64 |
+| ``families-smoke`` | CI, ~50 s | 2 families, 64 maps | N = 4, 2 seeds | 4, capacity × 2 |
+| ``families`` | issue 13 | 5 families, 12,800 maps | 4 × N = 20 and mix, 1 M, 3 seeds | 20…cap. × 128 |
 | ``full`` | thesis scale | 1,032,192 maps, 100 k steps | N = 20, 20 M, 5 seeds | 20…100 × 128 |
 
 Thesis references: policies are trained on 20 agents and tested on 20…100 agents over 128
@@ -21,6 +23,15 @@ that the whole pipeline fits an hour here (measured stage times are in the READM
 100 (and with the ``thesis`` preset at 20 and 40), each evaluated at its N over 128 episodes;
 the N = 20 and the mixed-crowd (10/20/40 robots in one batch) policies are swept to 140. Its
 world model is the ``cpu`` budget's (same data and autoencoder settings).
+
+``families`` asks where global context helps (issue 13): one world model trained on the maps
+of every scenario family (`mapf_env.SCENARIOS`: N = 2…64 as in §3.2, and ``dense`` at its
+capacity), then per family ``open``, ``obstacles``, ``bottleneck`` and ``rooms`` (``dense`` is
+``open`` at its capacity, 150 robots: the top of ``open``'s sweep) IPPO, MAPPO, WM-MAPPO and
+``wm-local`` trained on 20 robots with the ``recommended`` preset, IPPO and ``wm-local`` also
+on the mixed crowd 10/20/40, each with 3 seeds, swept at N = 20, 60 and the family's capacity
+over 128 episodes, with ``wm-local``'s context zeroed and taken from another scene as
+evaluation-only ablations (`family_budget`, `mapf_experiment.family_report`).
 """
 
 from __future__ import annotations

@@ -27,6 +27,12 @@ simply redone or, for the resumable trainers, continued)::
     out/logs/<task>.log                      each task's output (progress bars, SB3 logs,
                                              a traceback), appended by every attempt
 
+A budget with scenario families (``Budget.families``) has one world model, in
+out/world_model/, and for each family the folders above from runs/ to results.md in
+out/<family>/ (`mapf_experiment.budgets.family_budget`: the family's env option and sweep);
+out/results.md and out/results/ then hold the cross-family summary and the effect of context
+(`mapf_experiment.family_report`).
+
 **Executors.** The stages are waves of independent tasks (`plan_experiment`) run by an
 executor (`mapf_experiment.executors`): `SerialExecutor` runs them here one after another;
 `RayExecutor` runs every training and every (controller, N) evaluation as a Ray task, on this

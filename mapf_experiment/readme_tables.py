@@ -20,7 +20,9 @@ timings.json and the files of ``results/`` side by side) or an experiment's own 
 (``results/`` inside it). ``--from EXPERIMENT`` first makes the docs copy from an experiment
 folder (`publish`): results.md with its figure links pointed at the copies, budget.json,
 timings.json and every file of ``results/``; the prose around the tables is not generated and
-should be reread after a rerun.
+should be reread after a rerun. A budget with scenario families (``families`` in its
+budget.json) is copied with one sub-folder per family, and its block shows each family's
+tables and context effects (`families_section`).
 """
 
 from __future__ import annotations
@@ -68,10 +70,20 @@ def _read_json(folder: Path, name: str) -> Any:
 
 
 def controller_order(controllers: Iterable[str]) -> list[str]:
-    """`controllers` in `CONTROLLER_ORDER`, the others after them, sorted."""
-    present = set(controllers)
-    return [c for c in CONTROLLER_ORDER if c in present] + sorted(
-        present - set(CONTROLLER_ORDER))
+    """`controllers` in `CONTROLLER_ORDER`; one not listed follows its variant, sorted.
+
+    "wm-local (mixed 10/20/40)" and "wm-local (context = 0)" come after "wm-local" and before
+    the next variant; a label of no listed variant goes last.
+    """
+    def rank(label: str) -> tuple[int, int, str]:
+        if label in CONTROLLER_ORDER:
+            return CONTROLLER_ORDER.index(label), 0, ""
+        base = label.split(" (")[0]
+        position = CONTROLLER_ORDER.index(base) if base in CONTROLLER_ORDER else \
+            len(CONTROLLER_ORDER)
+        return position, 1, label
+
+    return sorted(set(controllers), key=rank)
 
 
 def pivot_table(summaries: Sequence[Mapping[str, Any]], metric: str) -> str:
@@ -121,6 +133,8 @@ def readme_section(folder: str | Path) -> str:
     """
     folder = Path(folder)
     plan = _read_json(folder, "budget.json")
+    if plan.get("families"):
+        return families_section(folder, plan)
     sweep = _read_json(folder, SWEEP_SUMMARY)
     source = _read_json(folder, PROVENANCE_FILE) if _find(folder, PROVENANCE_FILE) else None
     name = plan["name"]
@@ -143,6 +157,37 @@ def readme_section(folder: str | Path) -> str:
         textwrap.fill(_source_text(source), 95, break_on_hyphens=False),
         END.format(name=name),
     ]
+    return "\n".join(lines) + "\n"
+
+
+def families_section(folder: Path, plan: Mapping[str, Any]) -> str:
+    """The README block of a budget with scenario families (`mapf_experiment.family_report`).
+
+    Per family (its files in ``<folder>/<family>/``): the collision-free agent success and
+    agent success of every controller at every N, and the context effects of
+    ``context_effects.json``.
+    """
+    from mapf_experiment.family_report import EFFECTS_FILE, effect_table
+
+    effects = _read_json(folder, EFFECTS_FILE)
+    name = plan["name"]
+    lines = [BEGIN.format(name=name),
+             f"Trained controllers: mean over {len(plan['seeds'])} training seeds [95% "
+             "interval across the seeds]; heuristic and random: across episodes; "
+             f"{plan['eval_episodes']} unseen episodes per N. Context effects: difference of "
+             "the seeds' means [Welch 95% interval]; the verdict is on collision-free agent "
+             "success.", ""]
+    for family in plan["families"]:
+        sweep = _read_json(folder / family, SWEEP_SUMMARY)
+        lines += [f"**{family}**: collision-free agent success (reached the goal, never in "
+                  "contact before):", "", pivot_table(sweep, "agent_success_collision_free"),
+                  "", f"**{family}**: agent success:", "", pivot_table(sweep, "agent_success"),
+                  "", f"**{family}**: effect of context:", "",
+                  effect_table([e for e in effects if e["family"] == family]), ""]
+    source = folder / plan["families"][0] / PROVENANCE_FILE
+    record = json.loads(source.read_text(encoding="utf-8")) if source.is_file() else None
+    lines += [textwrap.fill(_source_text(record), 95, break_on_hyphens=False),
+              END.format(name=name)]
     return "\n".join(lines) + "\n"
 
 
@@ -204,8 +249,13 @@ def publish(experiment: str | Path, docs: str | Path) -> list[Path]:
         raise ValueError(f"{experiment}: not an experiment folder with results.md and "
                          "results/ (mapf-experiment --out)")
     docs.mkdir(parents=True, exist_ok=True)
+    budget = experiment / "budget.json"
+    families = json.loads(budget.read_text(encoding="utf-8")).get("families") \
+        if budget.is_file() else None
+    written = [path for family in families or () for path in
+               publish(experiment / family, docs / family)]
     text = (experiment / "results.md").read_text(encoding="utf-8")
-    written = [write_text(docs / "results.md", text.replace("](results/", "]("))]
+    written.append(write_text(docs / "results.md", text.replace("](results/", "](")))
     for path in [experiment / "budget.json", experiment / "timings.json",
                  *sorted(p for p in results.iterdir() if p.is_file())]:
         if path.is_file():

@@ -423,3 +423,27 @@ def test_collision_free_episode_success_is_a_proportion_with_a_wilson_interval()
     rows[0]["collision_rate"] = 1.5
     with pytest.raises(ValueError, match=r"'collision_rate' must lie in its declared range"):
         summarize(rows, metrics=("collision_rate",))
+
+
+def test_difference_interval_is_welchs():
+    # s1² = 0.01, s2² = 0.0025, n = 3: se² = 0.01/3 + 0.0025/3, Welch df = 2.94 → 2
+    interval = stats.difference_interval([0.5, 0.6, 0.7], [0.3, 0.35, 0.4])
+    se = math.sqrt(0.01 / 3 + 0.0025 / 3)
+    assert interval.mean == pytest.approx(0.25) and interval.method == "welch"
+    assert interval.high - interval.mean == pytest.approx(stats.t_quantile(0.975, 2) * se)
+    assert interval.n == 3
+    swapped = stats.difference_interval([0.3, 0.35, 0.4], [0.5, 0.6, 0.7])
+    assert (swapped.low, swapped.high) == pytest.approx((-interval.high, -interval.low))
+    # equal variances and sizes: Welch df = 2(n - 1), the pooled t interval
+    equal = stats.difference_interval([1.0, 2.0, 3.0], [0.0, 1.0, 2.0])
+    assert equal.high - equal.mean == pytest.approx(stats.t_quantile(0.975, 4)
+                                                    * math.sqrt(2 / 3))
+
+
+def test_difference_interval_of_constant_or_single_samples():
+    constant = stats.difference_interval([0.5, 0.5], [0.25, 0.25])
+    assert (constant.low, constant.mean, constant.high) == (0.25, 0.25, 0.25)
+    single = stats.difference_interval([0.5], [0.25, 0.5])
+    assert single.method == "none" and math.isnan(single.low) and single.mean == 0.25
+    with pytest.raises(ValueError, match="non-empty"):
+        stats.difference_interval([], [1.0])
