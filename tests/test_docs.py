@@ -103,7 +103,24 @@ def test_readme_result_tables_are_the_committed_experiment_files(
     assert block == readme_section(experiment)
 
 
-@pytest.mark.parametrize("experiment", EXPERIMENTS, ids=lambda path: path.name)
+def _family_names(experiment: pathlib.Path) -> list[str]:
+    """The scenario families of a committed experiment (none for a single experiment)."""
+    import json
+
+    return json.loads((experiment / "budget.json").read_text()).get("families") or []
+
+
+RESULT_FOLDERS = [folder for experiment in EXPERIMENTS
+                  for folder in ([experiment / family for family in _family_names(experiment)]
+                                 or [experiment])]
+"""Each folder of sweep (and Fig 5.3) results: an experiment's, or each of its families'."""
+
+
+def _folder_id(path: pathlib.Path) -> str:
+    return path.relative_to(README.parent / "docs" / "experiment").as_posix()
+
+
+@pytest.mark.parametrize("experiment", RESULT_FOLDERS, ids=_folder_id)
 def test_committed_results_md_holds_the_tables_of_its_summaries(
         experiment: pathlib.Path) -> None:
     """docs/experiment/<budget>/results.md shows exactly the tables of the summaries beside it."""
@@ -113,8 +130,30 @@ def test_committed_results_md_holds_the_tables_of_its_summaries(
 
     results = (experiment / "results.md").read_text()
     for name in ("sweep_summary.json", "return_summary.json"):
+        if name == "return_summary.json" and not (experiment / name).is_file():
+            continue  # a budget without Fig 5.3 runs (families)
         summaries = json.loads((experiment / name).read_text())
         assert markdown_table(summaries) in results, name
+
+
+@pytest.mark.parametrize("experiment", [e for e in EXPERIMENTS if _family_names(e)],
+                         ids=lambda path: path.name)
+def test_committed_context_effects_are_what_the_current_code_computes(
+        experiment: pathlib.Path) -> None:
+    """context_effects.json is `family_report.context_effects` of each family's rows."""
+    import json
+
+    from mapf_experiment.family_report import context_effects
+
+    computed = [effect for family in _family_names(experiment)
+                for effect in context_effects(_csv_rows(experiment / family / "sweep_rows.csv"),
+                                              family)]
+    committed = json.loads((experiment / "context_effects.json").read_text())
+    assert len(computed) == len(committed)
+    for got, want in zip(computed, committed, strict=True):
+        assert got.keys() == want.keys()
+        for key, value in want.items():
+            assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
 
 
 def _csv_rows(path: pathlib.Path) -> list[dict]:
@@ -134,7 +173,7 @@ def _csv_rows(path: pathlib.Path) -> list[dict]:
                 for row in csv.DictReader(handle)]
 
 
-@pytest.mark.parametrize("experiment", EXPERIMENTS, ids=lambda path: path.name)
+@pytest.mark.parametrize("experiment", RESULT_FOLDERS, ids=_folder_id)
 def test_committed_summaries_are_what_the_current_code_computes_from_the_rows(
         experiment: pathlib.Path) -> None:
     """The committed summaries are what the current `summarize` makes of the committed rows.
@@ -147,6 +186,8 @@ def test_committed_summaries_are_what_the_current_code_computes_from_the_rows(
     from mapf_experiment.stats import summarize
 
     for kind in ("sweep", "return"):
+        if kind == "return" and not (experiment / "return_rows.csv").is_file():
+            continue  # a budget without Fig 5.3 runs
         rows = _csv_rows(experiment / f"{kind}_rows.csv")
         expected = json.loads((experiment / f"{kind}_summary.json").read_text())
         computed = summarize(rows, unit="train_seed")
