@@ -6,8 +6,9 @@ by `mapf_experiment.pipeline.write_results`). This module writes the summary abo
 
 - per family, the collision-free agent success and the collision rate of every controller
   at every N (mean [95% interval]: across training seeds for trained controllers);
-- the **effect of global context**: for each comparison of `COMPARISONS` (a world-model
-  variant minus the variant it extends), family and N, the difference of the seeds' means
+- the **effect of global context**: for each comparison (`comparisons`: a world-model
+  variant minus the variant it extends, or minus itself with its context ablated), family
+  and N, the difference of the seeds' means
   with Welch's 95% interval (`mapf_experiment.stats.difference_interval`), in a table and one
   figure per family (``results/context_<family>.png``); an interval that excludes 0 is the
   only thing this file calls an effect.
@@ -29,15 +30,19 @@ from mapf_experiment.stats import clip_interval, difference_interval
 EFFECT_METRICS = ("agent_success_collision_free", "agent_success", "collision_rate")
 """The metrics whose context effect is reported, the first one in the figures."""
 
-COMPARISONS = (("wm-mappo", "ippo"), ("wm-local", "ippo"), ("wm-local", "wm-mappo"),
-               ("wm-mappo", "mappo"), ("wm-local", "wm-local (context = 0)"),
-               ("wm-local", "wm-local (shuffled context)"),
-               ("wm-local (mixed 10/20/40)", "ippo (mixed 10/20/40)"))
-"""(with context, without): WM-MAPPO's scene vector h over IPPO's local view; wm-local's own
-context over IPPO and over WM-MAPPO's scene vector; h over MAPPO's all-agents critic; the
-same wm-local policies with their context zeroed or taken from another scene (which also
-separates context from the robot's own position, which wm-local observes and IPPO does
-not); the mixed-crowd policies. Comparisons whose controllers a budget lacks are skipped."""
+VARIANT_COMPARISONS = (("wm-mappo", "ippo"), ("wm-local", "ippo"), ("wm-local", "wm-mappo"),
+                       ("wm-mappo", "mappo"))
+"""(with context, without) between trained variants: WM-MAPPO's scene vector h over IPPO's
+local view; wm-local's own context over IPPO and over WM-MAPPO's scene vector; h over
+MAPPO's all-agents critic. Made for the N = train_agents policies and for each mixed crowd
+whose policies the rows hold ("wm-local (mixed 10/20/40)" − "ippo (mixed 10/20/40)")."""
+
+ABLATION_COMPARISONS = (("wm-local", "wm-local (context = 0)"),
+                        ("wm-local", "wm-local (shuffled context)"),
+                        ("wm-mappo", "wm-mappo (h = 0)"), ("wm-mappo", "wm-mappo (shuffled h)"))
+"""The same policies with their context zeroed or taken from another scene: what the context
+adds to a policy that was trained with it (for wm-local this also separates the map's
+context from the robot's own position, which wm-local observes and IPPO does not)."""
 
 EFFECTS_FILE = "context_effects.json"
 
@@ -56,6 +61,21 @@ def seed_means(rows: Sequence[Mapping[str, Any]], metric: str
             for key, by_seed in sums.items()}
 
 
+def comparisons(controllers: set[str]) -> list[tuple[str, str]]:
+    """The (with context, without) pairs whose both controllers are in `controllers`.
+
+    `VARIANT_COMPARISONS` (also per mixed crowd in `controllers`), then
+    `ABLATION_COMPARISONS`.
+    """
+    crowds = sorted({label.split(" (mixed ", 1)[1].removesuffix(")") for label in controllers
+                     if " (mixed " in label})
+    pairs = [*VARIANT_COMPARISONS,
+             *((f"{a} (mixed {crowd})", f"{b} (mixed {crowd})") for crowd in crowds
+               for a, b in VARIANT_COMPARISONS),
+             *ABLATION_COMPARISONS]
+    return [(a, b) for a, b in pairs if a in controllers and b in controllers]
+
+
 def context_effects(rows: Sequence[Mapping[str, Any]], family: str,
                     metrics: Sequence[str] = EFFECT_METRICS) -> list[dict[str, Any]]:
     """One summary per (comparison, N) present in `rows`: each metric's difference and interval.
@@ -67,7 +87,7 @@ def context_effects(rows: Sequence[Mapping[str, Any]], family: str,
     means = {metric: seed_means(rows, metric) for metric in metrics}
     agents = sorted({n for (_, n) in means[metrics[0]]})
     effects = []
-    for treated, baseline in COMPARISONS:
+    for treated, baseline in comparisons({label for label, _ in means[metrics[0]]}):
         for n in agents:
             if (treated, n) not in means[metrics[0]] or (baseline, n) not in means[metrics[0]]:
                 continue

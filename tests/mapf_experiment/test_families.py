@@ -144,3 +144,13 @@ def test_context_effects_are_welch_intervals_of_the_seeds_means() -> None:
     assert verdict({**effect, "agent_success_collision_free_low": -0.1}) == "no effect shown"
     assert verdict({**effect, "agent_success_collision_free_low": -0.3,
                     "agent_success_collision_free_high": -0.1}) == "worse"
+
+
+def test_comparisons_follow_the_controllers_present() -> None:
+    from mapf_experiment.family_report import comparisons
+
+    present = {"ippo", "mappo", "wm-local", "wm-local (context = 0)", "heuristic",
+               "ippo (mixed 10/20/40)", "wm-local (mixed 10/20/40)", "wm-mappo (mixed 2/4)"}
+    assert comparisons(present) == [
+        ("wm-local", "ippo"), ("wm-local (mixed 10/20/40)", "ippo (mixed 10/20/40)"),
+        ("wm-local", "wm-local (context = 0)")]
