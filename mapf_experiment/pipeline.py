@@ -281,9 +281,11 @@ def _plan_part(budget: Budget, out: Path, encoders: dict[str, Path], progress: b
         if sweep_files[-1][0].exists():
             continue
         videos = out / "videos" if label in budget.algos and seed == budget.seeds[0] else None
+        encoder = encoders.get("noskip" if label == NO_SKIP else "skip")
         tasks.evaluations += [
             task(f"evaluate {label}" + ("" if seed is None else f" seed {seed}") + f" N={n}",
-                 evaluate_cached, part, spec, label, h_mode, seed, budget, (n,), videos=videos)
+                 evaluate_cached, part, spec, label, h_mode, seed, budget, (n,), videos=videos,
+                 encoder=encoder)
             for n, part in zip(budget.eval_agents, parts, strict=True)]
     return_files = []
     for (label, n_agents, seed), run_dir in return_runs.items():
@@ -293,7 +295,7 @@ def _plan_part(budget: Budget, out: Path, encoders: dict[str, Path], progress: b
             tasks.evaluations.append(task(
                 f"evaluate {label} N={n_agents} seed {seed} (Fig 5.3)", evaluate_cached,
                 path, run_dir, label, "real", seed, budget, (n_agents,),
-                episodes=budget.return_episodes))
+                episodes=budget.return_episodes, encoder=encoders["skip"]))
     return ExperimentPart(budget, out, runs, return_runs, sweep_files, return_files), tasks
 
 
@@ -479,13 +481,15 @@ def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
 
 def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed: int | None,
                     budget: Budget, agent_counts: tuple[int, ...],
-                    videos: Path | None = None, episodes: int | None = None
-                    ) -> list[dict[str, Any]]:
+                    videos: Path | None = None, episodes: int | None = None,
+                    encoder: Path | None = None) -> list[dict[str, Any]]:
     """The sweep rows of one controller, cached at `path`.
 
     They are read from `path` if a previous run wrote them, else evaluated
     (`mapf_experiment.sweep.evaluate_sweep`, `episodes` per N, the budget's eval_episodes by
-    default) and written there.
+    default) and written there. A world-model run loads `encoder` (this experiment's own
+    encoder file; None: the path its config.json recorded), so that an experiment folder
+    copied elsewhere (`mapf_experiment.snapshot`) still evaluates.
     """
     if path.exists():
         return json.loads(path.read_text(encoding="utf-8"))
@@ -493,7 +497,7 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
     from mapf_experiment.sweep import evaluate_sweep
 
     controller = controller_from_spec(str(spec), h_mode=h_mode, name=label,
-                                      env_options=budget.env_options)
+                                      env_options=budget.env_options, encoder_path=encoder)
     rows = evaluate_sweep(controller, agent_counts, episodes or budget.eval_episodes,
                           env_options={**budget.env_options, **observation_options(controller)},
                           video_dir=videos, video_episodes=(0,) if videos else (),

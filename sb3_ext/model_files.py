@@ -205,6 +205,28 @@ def save_model_zip(model: BaseAlgorithm, path: str | os.PathLike,
     return write_atomic(path, buffer.getvalue())
 
 
+def write_policy_zip(source: str | os.PathLike, target: str | os.PathLike) -> Path:
+    """Copy the model zip `source` to `target` without its optimizer state, atomically.
+
+    Every entry but `OPTIMIZER_ENTRY` is kept as it is, so `sb3_ext.loading.load_actor`,
+    `sb3_ext.runs.model_timesteps` and the training-config check read it as the original,
+    at about a third of its size; its training cannot be resumed (the optimizer is gone).
+    ValueError naming `source` if it is not a model zip with a `POLICY_ENTRY`.
+    """
+    buffer = io.BytesIO()
+    try:
+        with zipfile.ZipFile(source) as original, \
+                zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as slim:
+            if POLICY_ENTRY not in original.namelist():
+                raise ValueError(f"{source}: not an SB3 model zip (no {POLICY_ENTRY!r} entry)")
+            for info in original.infolist():
+                if info.filename != OPTIMIZER_ENTRY:
+                    slim.writestr(info, original.read(info))
+    except (OSError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{source}: not a readable model zip ({error!r})") from error
+    return write_atomic(target, buffer.getvalue())
+
+
 def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
     """The `RECORD_ENTRY` of the model zip at `path`.
 

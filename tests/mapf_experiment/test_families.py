@@ -154,3 +154,52 @@ def test_comparisons_follow_the_controllers_present() -> None:
     assert comparisons(present) == [
         ("wm-local", "ippo"), ("wm-local (mixed 10/20/40)", "ippo (mixed 10/20/40)"),
         ("wm-local", "wm-local (context = 0)")]
+
+
+def test_a_snapshot_resumes_elsewhere_without_redoing_finished_work(
+        families: Path, tmp_path: Path) -> None:
+    """The snapshot's slim runs count as trained; a re-evaluation uses the copy's encoder."""
+    import zipfile
+
+    from mapf_experiment.snapshot import snapshot
+    from sb3_ext.loading import load_actor
+    from sb3_ext.model_files import OPTIMIZER_ENTRY
+
+    copy = tmp_path / "copy"
+    written = snapshot(families, copy)
+    run = Path("open") / "runs" / "wm-local_n4_seed0"
+    assert copy / run / "model.zip" in written and (copy / "world_model" /
+                                                    "encoder_skip.pt").is_file()
+    assert not (copy / "world_model" / "data").exists() and not (copy / run / "checkpoints"
+                                                                  ).exists()
+    with zipfile.ZipFile(copy / run / "model.zip") as slim, \
+            zipfile.ZipFile(families / run / "model.zip") as full:
+        assert set(slim.namelist()) == set(full.namelist()) - {OPTIMIZER_ENTRY}
+    assert snapshot(families, copy) == []  # nothing changed: nothing rewritten
+    load_actor(copy / run, encoder_path=copy / "world_model" / "encoder_skip.pt")
+
+    trained = {path: path.stat().st_mtime_ns for path in copy.glob("*/runs/*/model.zip")}
+    redo = copy / "open" / "eval" / "sweep" / "wm-local_seed0.json"
+    redo.unlink()  # one world-model controller evaluated again, in the copy
+    original_encoder = families / "world_model" / "encoder_skip.pt"
+    hidden = original_encoder.rename(original_encoder.with_suffix(".hidden"))
+    try:
+        run_experiment(SMOKE, copy, progress=False, log=lambda _: None)
+    finally:
+        hidden.rename(original_encoder)
+    assert {path: path.stat().st_mtime_ns for path in trained} == trained  # none retrained
+    assert json.loads(redo.read_text()) == json.loads(
+        (families / "open" / "eval" / "sweep" / "wm-local_seed0.json").read_text())
+    for family in SMOKE.families:
+        summary = families / family / "results" / "sweep_summary.json"
+        assert json.loads((copy / summary.relative_to(families)).read_text()) == json.loads(
+            summary.read_text())
+
+
+def test_snapshot_refuses_what_is_not_an_experiment(tmp_path: Path, families: Path) -> None:
+    from mapf_experiment.snapshot import snapshot
+
+    with pytest.raises(ValueError, match="not an experiment folder"):
+        snapshot(tmp_path, tmp_path / "copy")
+    with pytest.raises(ValueError, match="must lie outside the experiment folder"):
+        snapshot(families, families / "copy")
