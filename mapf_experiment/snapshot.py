@@ -12,7 +12,8 @@ work, and nothing that is large or can be remade cheaply:
   budget with families): its ``config.json`` and its ``model.zip`` without the optimizer
   state (`sb3_ext.model_files.write_policy_zip`), which evaluation and the pipeline's
   "already trained" check read as the original;
-- the evaluation rows ``eval/**/*.json`` (finished controllers and cached parts).
+- the evaluation rows ``eval/**/*.json`` (finished controllers and cached parts; a part
+  the experiment has since assembled into its controller's file is removed from the copy).
 
 Left out: the world-model data (collected again in seconds from its seed), the autoencoder
 checkpoints, training checkpoints, TensorBoard logs, videos, task logs and results (written
@@ -72,6 +73,10 @@ def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
     for source in files:
         if source.is_file():
             written.append(_copy(source, target / source.relative_to(experiment)))
+    for stale in [*target.glob("eval/sweep/parts/*.json"),
+                  *target.glob("*/eval/sweep/parts/*.json")]:
+        if not (experiment / stale.relative_to(target)).is_file():
+            stale.unlink()  # assembled into its controller's file since the last snapshot
     for run in _runs(experiment):
         relative = run.relative_to(experiment)
         written.append(_copy(run / CONFIG_FILE, target / relative / CONFIG_FILE))

@@ -176,6 +176,11 @@ def test_a_snapshot_resumes_elsewhere_without_redoing_finished_work(
             zipfile.ZipFile(families / run / "model.zip") as full:
         assert set(slim.namelist()) == set(full.namelist()) - {OPTIMIZER_ENTRY}
     assert snapshot(families, copy) == []  # nothing changed: nothing rewritten
+    stale = copy / "open" / "eval" / "sweep" / "parts" / "ippo_seed0_n4.json"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("[]")  # a part the experiment has assembled since
+    snapshot(families, copy)
+    assert not stale.exists()
     load_actor(copy / run, encoder_path=copy / "world_model" / "encoder_skip.pt")
 
     trained = {path: path.stat().st_mtime_ns for path in copy.glob("*/runs/*/model.zip")}
