@@ -201,8 +201,12 @@ def test_a_snapshot_resumes_elsewhere_without_redoing_finished_work(
             summary.read_text())
 
 
-def test_snapshot_refuses_what_is_not_an_experiment(tmp_path: Path, families: Path) -> None:
-    from mapf_experiment.snapshot import snapshot
+def test_snapshot_refuses_what_is_not_an_experiment(tmp_path: Path, families: Path,
+                                                   capsys: pytest.CaptureFixture) -> None:
+    from mapf_experiment.snapshot import main, snapshot
+
+    assert main([str(tmp_path), str(tmp_path / "copy")]) == 2
+    assert "snapshot: error:" in capsys.readouterr().err and not (tmp_path / "copy").exists()
 
     with pytest.raises(ValueError, match="not an experiment folder"):
         snapshot(tmp_path, tmp_path / "copy")
