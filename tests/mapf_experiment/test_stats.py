@@ -444,6 +444,6 @@ def test_difference_interval_of_constant_or_single_samples():
     constant = stats.difference_interval([0.5, 0.5], [0.25, 0.25])
     assert (constant.low, constant.mean, constant.high) == (0.25, 0.25, 0.25)
     single = stats.difference_interval([0.5], [0.25, 0.5])
-    assert single.method == "none" and math.isnan(single.low) and single.mean == 0.25
+    assert single.method == "none" and math.isnan(single.low) and single.mean == 0.125
     with pytest.raises(ValueError, match="non-empty"):
         stats.difference_interval([], [1.0])
