@@ -677,10 +677,13 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
     """
     from sb3_ext.runs import versions
 
+    top, _, family = budget.name.partition("/")  # a family's budget: "<budget>/<family>"
+    command = f"`mapf-experiment --budget {top} --out {out.parent if family else out}`" + (
+        f" (scenario family `{family}`, in {family}/)" if family else "")
     lines = [
         f"# Experiment results: budget `{budget.name}`", "",
-        f"Produced by `mapf-experiment --budget {budget.name} --out {out}` "
-        f"on {platform.platform()} ({platform.processor() or 'cpu'}).", "",
+        f"Produced by {command} on {platform.platform()} "
+        f"({platform.processor() or 'cpu'}).", "",
         "## Generalization sweep (Fig 5.4 analogue)", "",
         f"Policies trained on N={budget.train_agents} for {budget.ppo_steps:,} agent-steps, "
         f"seeds {list(budget.seeds)}, preset `{budget.preset}`"

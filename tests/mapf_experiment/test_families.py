@@ -96,6 +96,8 @@ def test_each_family_is_swept_to_its_capacity_with_mixes_and_context_ablations(
                                         "heuristic.json").read_text())
         text = (families / family / "results.md").read_text(encoding="utf-8")
         assert f"budget `families-smoke/{family}`" in text
+        assert (f"`mapf-experiment --budget families-smoke --out {families}` (scenario family "
+                f"`{family}`, in {family}/)") in text
     # the same episode seeds, another world: the wall in the way
     assert heuristic["open"][0]["agent_success"] == 1.0
     assert heuristic["bottleneck"][0]["agent_success"] < 1.0
