@@ -214,3 +214,23 @@ def test_snapshot_refuses_what_is_not_an_experiment(tmp_path: Path, families: Pa
         snapshot(tmp_path, tmp_path / "copy")
     with pytest.raises(ValueError, match="must lie outside the experiment folder"):
         snapshot(families, families / "copy")
+
+
+def test_the_wm_local_ablation_example_trains_each_variant(families: Path, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture
+                                                            ) -> None:
+    import importlib.util
+
+    path = Path(__file__).parents[2] / "examples" / "wm_local_ablation.py"
+    spec = importlib.util.spec_from_file_location("wm_local_ablation", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    rows = example.main(["--encoder", str(families / "world_model" / "encoder_skip.pt"),
+                         "--steps", "2048", "--agents", "4", "--out", str(tmp_path),
+                         "--variants", "ippo + position", "wm-local"])
+    assert [row["variant"] for row in rows] == ["ippo + position", "wm-local"]
+    assert "| ippo + position |" in capsys.readouterr().out
+    from sb3_ext.runs import read_run
+
+    config = read_run(tmp_path / "ippo_+_position")["config"]
+    assert config.env_options["observe_position"] is True and config.algo == "ippo"
