@@ -13,7 +13,8 @@ work, and nothing that is large or can be remade cheaply:
   state (`sb3_ext.model_files.write_policy_zip`), which evaluation and the pipeline's
   "already trained" check read as the original;
 - the evaluation rows ``eval/**/*.json`` (finished controllers and cached parts; a part
-  the experiment has since assembled into its controller's file is removed from the copy).
+  the experiment has since assembled into its controller's file is removed from the copy),
+  written as compact JSON (the same values, a third of the size).
 
 Left out: the world-model data (collected again in seconds from its seed), the autoencoder
 checkpoints, training checkpoints, TensorBoard logs, videos, task logs and results (written
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import json
 import shutil
 import sys
 from collections.abc import Sequence
@@ -40,14 +42,21 @@ def _runs(experiment: Path) -> list[Path]:
                                 *experiment.glob(f"*/{folder}/*/model.zip")])
 
 
-def _copy(source: Path, target: Path) -> Path | None:
-    """`source` copied atomically to `target`; None when `target` is already identical."""
+def _copy(source: Path, target: Path, compact: bool = False) -> Path | None:
+    """`source` copied atomically to `target`; None when `target` is already identical.
+
+    With `compact` the JSON of `source` is written without indentation (the same values, a
+    third of the size: the evaluation rows).
+    """
     from mapf_env.files import write_atomic
 
-    if target.is_file() and filecmp.cmp(source, target, shallow=False):
+    data = source.read_bytes()
+    if compact:
+        data = json.dumps(json.loads(data), separators=(",", ":")).encode("utf-8")
+    if target.is_file() and target.read_bytes() == data:
         return None
     target.parent.mkdir(parents=True, exist_ok=True)
-    return write_atomic(target, source.read_bytes())
+    return write_atomic(target, data)
 
 
 def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
@@ -67,12 +76,13 @@ def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
         raise ValueError(f"target {target} must lie outside the experiment folder {experiment}")
     written = []
     files = [experiment / "budget.json", experiment / "timings.json",
-             *sorted((experiment / "world_model").glob("encoder_*.pt")),
-             *sorted(experiment.glob("eval/**/*.json")),
-             *sorted(experiment.glob("*/eval/**/*.json"))]
-    for source in files:
+             *sorted((experiment / "world_model").glob("encoder_*.pt"))]
+    rows = [*sorted(experiment.glob("eval/**/*.json")),
+            *sorted(experiment.glob("*/eval/**/*.json"))]
+    for source in [*files, *rows]:
         if source.is_file():
-            written.append(_copy(source, target / source.relative_to(experiment)))
+            written.append(_copy(source, target / source.relative_to(experiment),
+                                 compact=source in rows))
     for stale in [*target.glob("eval/sweep/parts/*.json"),
                   *target.glob("*/eval/sweep/parts/*.json")]:
         if not (experiment / stale.relative_to(target)).is_file():
