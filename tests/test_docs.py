@@ -153,7 +153,10 @@ def test_committed_context_effects_are_what_the_current_code_computes(
     for got, want in zip(computed, committed, strict=True):
         assert got.keys() == want.keys()
         for key, value in want.items():
-            assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
+            if isinstance(value, str | int) or value is None:
+                assert got[key] == value or (value is None and got[key] != got[key]), key
+            else:
+                assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
 
 
 def _csv_rows(path: pathlib.Path) -> list[dict]:
