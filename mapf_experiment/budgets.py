@@ -157,10 +157,10 @@ class Budget:
                              "(each family sets its own)")
         largest = max((self.train_agents, *self.mixed_agents))
         for family in self.families:
-            if family_capacity(self, family) < largest:
-                raise ValueError(f"family {family!r} holds {family_capacity(self, family)} "
-                                 f"robots, fewer than the {largest} trained on "
-                                 "(train_agents, mixed_agents)")
+            capacity = family_capacity(self, family)
+            if capacity < largest:
+                raise ValueError(f"family {family!r} holds {capacity} robots, fewer than the "
+                                 f"{largest} trained on (train_agents, mixed_agents)")
 
     @property
     def trained_mixed(self) -> tuple[str, ...]:
