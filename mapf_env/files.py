@@ -12,10 +12,19 @@ target, and a failed write leaves the old file as it was.
 - nothing: the file is created (its folder too);
 - a regular file: it is replaced; the new file keeps the old one's permission bits;
 - a symlink: the link is followed and its final target is written (atomically, the temporary
-  file in the target's folder), so the link stays a link, as with a plain ``open(path, "w")``;
+  file in the target's folder), so the link stays a link, as with a plain ``open(path, "w")``,
+  **unless the path lies inside an output folder and the link leads out of it** (below);
 - anything else (a character or block device such as ``/dev/full``, a FIFO, a socket, a
   folder): the write is refused with `UnsafeTargetError` before anything is written. A rename
   over ``/dev/full`` would otherwise silently turn the device into a regular file.
+
+**The symlink rule for output folders.** A folder a writer works in (every folder held with
+`mapf_env.folder_lock.folder_lock`, which calls `confine_writes`) may have come from
+elsewhere: git, a snapshot, a colleague. Inside such a folder a symlink whose target leaves
+the folder is refused, with one line naming the link, before anything is written; a link
+that stays inside it is followed. A symlink the user names (``--video link.mp4`` outside any
+output folder) is written through as above. The folder's own path may be a symlink (it is
+resolved first). The lock file itself is never followed (`mapf_env.folder_lock`).
 
 Commands call `check_writable_target` on their output paths **before doing any work**, so that
 an unusable ``--out`` (a device, a file where a folder is expected, a folder that cannot be
@@ -32,19 +41,31 @@ import hashlib
 import os
 import secrets
 import stat
-from collections.abc import Callable, Iterator
+import threading
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO, Literal
 
 __all__ = [
+    "Root",
     "UnsafeTargetError",
+    "check_confined",
     "check_writable_target",
+    "confine_writes",
+    "confinement_roots",
     "file_sha256",
+    "open_append",
     "replace_atomically",
     "temporary_name",
     "write_atomic",
     "write_target",
 ]
+
+Root = tuple[str, str]
+"""An output folder as (absolute path as named, real path with symlinks resolved)."""
+
+_roots: dict[Root, int] = {}  # output folders of this process (any thread) -> nesting count
+_roots_lock = threading.Lock()
 
 
 class UnsafeTargetError(ValueError):
@@ -73,14 +94,80 @@ def _shown(path: Path, real: Path) -> str:
     return str(path) if os.path.abspath(path) == str(real) else f"{path} (-> {real})"
 
 
+def _within(path: str, folder: str) -> bool:
+    """Whether the absolute `path` is `folder` or lies below it (lexically)."""
+    return path == folder or path.startswith(folder.rstrip(os.sep) + os.sep)
+
+
+@contextlib.contextmanager
+def confine_writes(*folders: str | os.PathLike | Root) -> Iterator[None]:
+    """While the body runs, no write inside `folders` may leave them through a symlink.
+
+    Each folder is a path or a `Root` from `confinement_roots` (another process's, e.g. the
+    driver's, handed to a worker). Re-entering a folder nests. See the module docs.
+    """
+    roots = [folder if isinstance(folder, tuple) else
+             (os.path.abspath(folder), os.path.realpath(folder)) for folder in folders]
+    with _roots_lock:
+        for root in roots:
+            _roots[root] = _roots.get(root, 0) + 1
+    try:
+        yield
+    finally:
+        with _roots_lock:
+            for root in roots:
+                _roots[root] -= 1
+                if not _roots[root]:
+                    del _roots[root]
+
+
+def confinement_roots() -> tuple[Root, ...]:
+    """The output folders this process confines writes to now (`confine_writes`)."""
+    with _roots_lock:
+        return tuple(_roots)
+
+
+def _leaving_link(absolute: str, base: str, real_root: str) -> str:
+    """The first path component below `base` that is a symlink leading out of `real_root`."""
+    current = base
+    for part in Path(os.path.relpath(absolute, base)).parts:
+        current = os.path.join(current, part)
+        if os.path.islink(current) and not _within(os.path.realpath(current), real_root):
+            return current
+    return absolute
+
+
+def check_confined(path: str | os.PathLike, roots: Iterable[Root] | None = None) -> None:
+    """UnsafeTargetError naming the link if `path` lies in an output folder but leads out.
+
+    `roots` defaults to this process's output folders (`confinement_roots`).
+    """
+    absolute = os.path.abspath(path)
+    real = None
+    for lexical, real_root in confinement_roots() if roots is None else roots:
+        for base in dict.fromkeys((lexical, real_root)):
+            if not _within(absolute, base):
+                continue
+            real = os.path.realpath(absolute) if real is None else real
+            if not _within(real, real_root):
+                link = _leaving_link(absolute, base, real_root)
+                raise UnsafeTargetError(
+                    f"refusing to write {path}: {link} is a symlink to "
+                    f"{os.path.realpath(link)}, outside the output folder {lexical}; a "
+                    "link inside an output folder must stay inside it (remove the link or "
+                    "choose another output folder)")
+
+
 def write_target(path: str | os.PathLike) -> Path:
     """The regular file a write to `path` should replace or create (symlinks resolved).
 
     Raises:
         UnsafeTargetError: something other than a regular file is there (a device, FIFO,
-            socket or folder, possibly behind a symlink).
+            socket or folder, possibly behind a symlink), or `path` lies inside an output
+            folder and a symlink leads it out (`confine_writes`).
     """
     path = Path(path)
+    check_confined(path)
     real = Path(os.path.realpath(path))
     mode = _existing_mode(real)
     if mode is not None and not stat.S_ISREG(mode):
@@ -132,6 +219,7 @@ def check_writable_target(path: str | os.PathLike,
         folder = real.parent
         what = f"file {_shown(path, real)}"
     else:
+        check_confined(path)
         real = Path(os.path.realpath(path))
         mode = _existing_mode(real)
         if mode is not None and not stat.S_ISDIR(mode):
@@ -206,6 +294,26 @@ def write_atomic(path: str | os.PathLike, data: bytes | Callable[[BinaryIO], Non
         else:
             data(handle)
     return path
+
+
+def open_append(path: str | os.PathLike) -> BinaryIO:
+    """`path` opened to append bytes (created if missing), under the same target rule.
+
+    For log files, which grow rather than being replaced: the file (after symlinks, and
+    subject to `confine_writes`) must be absent or a regular file; the final open does not
+    follow a symlink swapped in after the check. The folder is created if needed.
+    """
+    target = write_target(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    flags = (os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NONBLOCK", 0))
+    descriptor = os.open(target, flags, 0o666)
+    mode = os.fstat(descriptor).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(descriptor)
+        raise UnsafeTargetError(f"refusing to append to {path}: it is a "
+                                f"{describe_mode(mode)}, not a regular file")
+    return os.fdopen(descriptor, "ab")
 
 
 def file_sha256(path: str | os.PathLike) -> str:

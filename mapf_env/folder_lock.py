@@ -12,6 +12,14 @@ killed process is just a file, taken over by the next writer. On a normal releas
 is removed again, and so are the folders `folder_lock` created if they are still empty (a
 refused or failed writer leaves nothing behind).
 
+**The lock file is never followed.** A folder from git or a snapshot may hold a planted
+``.lock``: a symlink to ``~/.bashrc`` (writing our pid would destroy it), a dangling link (it
+would create its target), a FIFO or a device, or a hard link to another file. Each is refused
+with `mapf_env.files.UnsafeTargetError` naming it, before anything is written: the lock file
+is opened with ``O_NOFOLLOW`` and used only if it is a regular file with one link. While the
+lock is held, writes inside the folder obey the symlink rule (`mapf_env.files.confine_writes`):
+a symlink leading out of the folder is refused.
+
 - Nested locks on different folders (an experiment folder, then a run folder inside it) are
   independent.
 - The same thread taking the lock of a folder it already holds re-enters it (a count); another
@@ -27,15 +35,17 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import functools
 import inspect
 import os
+import stat
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mapf_env.files import check_writable_target
+from mapf_env.files import UnsafeTargetError, check_writable_target, confine_writes, describe_mode
 
 try:
     import fcntl
@@ -106,10 +116,45 @@ def _holder_pid(descriptor: int) -> int | None:
 def _same_file(descriptor: int, path: Path) -> bool:
     """Whether `path` still names the open file (a releasing holder may have unlinked it)."""
     try:
-        here, there = os.fstat(descriptor), os.stat(path)
+        here, there = os.fstat(descriptor), os.lstat(path)
     except FileNotFoundError:
         return False
     return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
+
+
+def _refusal(path: Path, what: str) -> UnsafeTargetError:
+    """The one-line refusal of a lock file that is `what` (a symlink, a FIFO, ...)."""
+    return UnsafeTargetError(f"refusing to use {path} as the lock file: it is {what}, not a "
+                             "regular file of ours; remove it and run again")
+
+
+def _open_lock_file(path: Path) -> int:
+    """Open (or create) the regular file `path` read-write without following a symlink.
+
+    UnsafeTargetError for a symlink (dangling or not), a FIFO, device, socket or folder, or a
+    file with other hard links, before anything is written to it.
+    """
+    with contextlib.suppress(FileNotFoundError):
+        mode = os.lstat(path).st_mode
+        if stat.S_ISLNK(mode):
+            raise _refusal(path, f"a symlink to {os.readlink(path)}")
+        if not stat.S_ISREG(mode):
+            raise _refusal(path, f"a {describe_mode(mode)}")
+    flags = (os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    try:
+        descriptor = os.open(path, flags, 0o644)
+    except OSError as error:
+        if error.errno == errno.ELOOP:  # a symlink swapped in after the check
+            raise _refusal(path, "a symlink") from None
+        raise
+    status = os.fstat(descriptor)
+    problem = (f"a {describe_mode(status.st_mode)}" if not stat.S_ISREG(status.st_mode) else
+               f"a file with {status.st_nlink} hard links" if status.st_nlink > 1 else None)
+    if problem is not None:
+        os.close(descriptor)
+        raise _refusal(path, problem)
+    return descriptor
 
 
 def _acquire(folder: Path) -> int:
@@ -119,7 +164,7 @@ def _acquire(folder: Path) -> int:
     """
     path = folder / LOCK_NAME
     while True:
-        descriptor = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        descriptor = _open_lock_file(path)
         try:
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -153,11 +198,13 @@ def folder_lock(folder: str | os.PathLike) -> Iterator[Path]:
     """Hold the exclusive writer lock of `folder` (created if needed) while the body runs.
 
     Checks the folder first (`mapf_env.files.check_writable_target`), so an unusable path is
-    an error before anything is created. Yields `folder` as a Path.
+    an error before anything is created. Yields `folder` as a Path. While held, writes inside
+    `folder` must not leave it through a symlink (`mapf_env.files.confine_writes`).
 
     Raises:
         FolderInUseError: another writer holds it (its pid is in the message and ``.pid``).
-        UnsafeTargetError, PermissionError: `folder` cannot be a writable folder.
+        UnsafeTargetError, PermissionError: `folder` cannot be a writable folder, or its
+            ``.lock`` is not a regular file (a symlink, FIFO, device, hard link).
     """
     folder = Path(folder)
     check_writable_target(folder, kind="folder")
@@ -187,7 +234,8 @@ def folder_lock(folder: str | os.PathLike) -> Iterator[Path]:
     with _registry:
         _held[key] = _Hold(*me)
     try:
-        yield folder
+        with confine_writes(folder):
+            yield folder
     finally:
         with _registry:
             _held.pop(key, None)

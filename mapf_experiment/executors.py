@@ -28,6 +28,7 @@ its thread count.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import socket
 import sys
@@ -39,6 +40,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from mapf_env.command_line import UserFacingError
+from mapf_env.files import Root, confine_writes, confinement_roots, open_append
 from mapf_experiment.controllers import torch_threads
 from mapf_experiment.progress import Progress
 
@@ -92,14 +94,17 @@ class Executor(Protocol):
 
 
 def run_task(function: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any],
-             log_file: Path, threads: int | None) -> tuple[Any, float]:
+             log_file: Path, threads: int | None, roots: Sequence[Root] = ()
+             ) -> tuple[Any, float]:
     """Run ``function(*args, **kwargs)`` with its output in `log_file` on `threads` threads.
 
     Returns (its return value, wall seconds). The thread settings and the output streams are
     restored afterwards (this may be the driver process: `SerialExecutor`). An exception is
-    written to the log, then propagates.
+    written to the log, then propagates. `roots` are the driver's output folders
+    (`mapf_env.files.confinement_roots`): the task's writes there, its log included, obey
+    the same symlink rule as the driver's, also in a Ray worker.
     """
-    with _output_to(Path(log_file)) as stream, _threads(threads):
+    with confine_writes(*roots), _output_to(Path(log_file)) as stream, _threads(threads):
         print(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()} on "
               f"{socket.gethostname()}, {threads or 'default'} threads ===", file=stream,
               flush=True)
@@ -117,8 +122,7 @@ def run_task(function: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[s
 @contextlib.contextmanager
 def _output_to(log_file: Path) -> Iterator[Any]:
     """Send stdout and stderr, Python's and the file descriptors' (C code), to `log_file`."""
-    log_file.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_file, "a", encoding="utf-8") as stream:
+    with io.TextIOWrapper(open_append(log_file), encoding="utf-8") as stream:
         for handle in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 handle.flush()
@@ -247,10 +251,12 @@ class RayExecutor:
         import ray
 
         self.connect()
+        roots = confinement_roots()  # the driver's output folders, for the symlink rule
         refs = [self._remote.options(
             name=task.name, num_cpus=self.cpus_per_task, num_gpus=self.gpus_per_task,
             max_retries=self.retries, retry_exceptions=True,
-        ).remote(task.function, task.args, task.kwargs, task.log_file, self.cpus_per_task)
+        ).remote(task.function, task.args, task.kwargs, task.log_file, self.cpus_per_task,
+                 roots)
             for task in tasks]
         index = {ref: k for k, ref in enumerate(refs)}
         queued = list(range(len(tasks)))

@@ -74,6 +74,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mapf_env.files import check_confined
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import describe, provenance
 from mapf_experiment.budgets import Budget, budget_field_defaults, family_budget, get_budget
@@ -313,6 +314,7 @@ def _assemble(path: Path, parts: list[Path]) -> list[dict[str, Any]]:
     rows = [row for part in parts for row in _read_rows(part)]
     write_json(path, rows)
     for part in parts:
+        check_confined(part)  # never delete through a symlink leading out of the folder
         part.unlink()
     with contextlib.suppress(OSError):  # the last controller's parts leave it empty
         parts[0].parent.rmdir()

@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 import textwrap
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mapf_env.files import write_atomic
 from mapf_env.provenance import describe
 from mapf_experiment.pipeline import NO_SKIP, PROVENANCE_FILE, SHUFFLED, ZEROS
 from mapf_experiment.report import METRIC_DIGITS, format_interval, write_text
@@ -259,7 +259,7 @@ def publish(experiment: str | Path, docs: str | Path) -> list[Path]:
     for path in [experiment / "budget.json", experiment / "timings.json",
                  *sorted(p for p in results.iterdir() if p.is_file())]:
         if path.is_file():
-            written.append(Path(shutil.copyfile(path, docs / path.name)))
+            written.append(write_atomic(docs / path.name, path.read_bytes()))
     return written
 
 

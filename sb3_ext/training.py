@@ -40,7 +40,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
-from mapf_env.files import file_sha256, write_atomic
+from mapf_env.files import check_writable_target, file_sha256, write_atomic
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import provenance
 from sb3_ext.callbacks import MapfMetricsCallback
@@ -277,6 +277,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
             raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
                              f"{vecnormalize} are missing")
     map_to_h = run_map_to_latent(config, encoder, stored_encoder)
+    # TensorBoard writes its own files: its folder obeys the symlink rule (mapf_env.files)
+    check_writable_target(out_dir / "tensorboard", kind="folder")
     env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
         # as a fresh run builds it; a resumed run then gets the zip's state (no PPO.load)

@@ -57,7 +57,7 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from mapf_env.files import write_atomic
+from mapf_env.files import check_writable_target, write_atomic
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import provenance
 from wm_encoder.checkpoints import (
@@ -493,7 +493,8 @@ def _run(*, model_config: ModelConfig, train_config: TrainConfig, train_source: 
                              train_source=train_source, val_source=val_source,
                              out_dir=out_dir, device=device, data_summary=data_summary)
     _write_log(setup.log_path, state.history)  # drops rows written after the checkpoint
-    writer = SummaryWriter(str(out_dir / "tensorboard"),
+    # TensorBoard writes its own files: its folder obeys the symlink rule (mapf_env.files)
+    writer = SummaryWriter(str(check_writable_target(out_dir / "tensorboard", kind="folder")),
                            purge_step=state.step + 1 if state.step else 0)
     state.clock_start = time.perf_counter()
     bar = tqdm(total=cfg.steps, initial=state.step, disable=not progress, desc="train",

@@ -185,3 +185,82 @@ def test_file_sha256(tmp_path: Path) -> None:
     path.write_bytes(b"abc")
     assert file_sha256(path) == \
         "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+
+
+def _victim(tmp_path: Path) -> Path:
+    victim = tmp_path / "outside" / "victim.txt"
+    victim.parent.mkdir(exist_ok=True)
+    victim.write_bytes(b"precious")
+    return victim
+
+
+@pytest.mark.parametrize("where", ["file", "folder on the way", "dangling"])
+def test_a_symlink_leading_out_of_an_output_folder_is_refused(
+        tmp_path: Path, where: str, no_replace_outside: None) -> None:
+    out, victim = tmp_path / "out", _victim(tmp_path)
+    out.mkdir()
+    if where == "file":
+        link, path = out / "results.md", out / "results.md"
+        link.symlink_to(victim)
+    elif where == "folder on the way":
+        link, path = out / "runs", out / "runs" / "victim.txt"
+        link.symlink_to(victim.parent)
+    else:
+        link, path = out / "results.md", out / "results.md"
+        link.symlink_to(tmp_path / "outside" / "created.txt")
+    message = (rf"refusing to write {path}: {link} is a symlink to .*outside\S*, outside the "
+               rf"output folder {out}; a link inside an output folder must stay inside it")
+    with files.confine_writes(out):
+        with pytest.raises(UnsafeTargetError, match=message):
+            write_atomic(path, b"results")
+        with pytest.raises(UnsafeTargetError, match="is a symlink to"), replace_atomically(path):
+            raise AssertionError("the body must not run")
+        with pytest.raises(UnsafeTargetError, match="is a symlink to"):
+            check_writable_target(path)
+        with pytest.raises(UnsafeTargetError, match="is a symlink to"):
+            files.open_append(path)
+        with pytest.raises(UnsafeTargetError, match="is a symlink to"):
+            check_writable_target(path.parent / "deeper" if where == "folder on the way"
+                                  else path, kind="folder")
+    assert victim.read_bytes() == b"precious"
+    assert sorted(p.name for p in victim.parent.iterdir()) == ["victim.txt"]
+    assert files.confinement_roots() == ()
+    write_atomic(path, b"outside any output folder: written through")  # the user's own link
+    assert (victim if where != "dangling" else tmp_path / "outside" / "created.txt").exists()
+
+
+def test_links_staying_inside_and_a_linked_output_folder_are_followed(
+        tmp_path: Path, no_replace_outside: None) -> None:
+    real = tmp_path / "real"
+    (real / "v2").mkdir(parents=True)
+    (real / "latest").symlink_to(real / "v2")  # inside: fine
+    named = tmp_path / "named"
+    named.symlink_to(real)  # the folder itself may be a link
+    with files.confine_writes(named):
+        write_atomic(named / "latest" / "results.md", b"x")
+        with files.open_append(named / "logs" / "task.log") as log:
+            log.write(b"line\n")
+    assert (real / "v2" / "results.md").read_bytes() == b"x"
+    assert (real / "logs" / "task.log").read_bytes() == b"line\n"
+
+
+def test_another_processes_roots_confine_writes_here(tmp_path: Path) -> None:
+    out, victim = tmp_path / "out", _victim(tmp_path)
+    with files.confine_writes(out):
+        roots = files.confinement_roots()
+    (tmp_path / "out").mkdir()
+    (out / "logs").symlink_to(victim.parent)
+    assert files.confinement_roots() == ()
+    with files.confine_writes(*roots), pytest.raises(UnsafeTargetError, match="logs is a sym"):
+        files.open_append(out / "logs" / "victim.txt")
+    assert victim.read_bytes() == b"precious"
+
+
+def test_open_append_refuses_special_files_and_appends(tmp_path: Path) -> None:
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(UnsafeTargetError, match="FIFO"):
+        files.open_append(tmp_path / "fifo")
+    for text in (b"a\n", b"b\n"):
+        with files.open_append(tmp_path / "logs" / "x.log") as log:
+            log.write(text)
+    assert (tmp_path / "logs" / "x.log").read_bytes() == b"a\nb\n"

@@ -109,3 +109,65 @@ def test_decorator_locks_the_named_argument(tmp_path: Path) -> None:
     assert not (tmp_path / LOCK_NAME).exists()
     with pytest.raises(TypeError, match="no parameter 'folder'"):
         holds_folder_lock("folder")(write.__wrapped__)
+
+
+def _plant_lock(folder: Path, kind: str, victim: Path) -> None:
+    """A `kind` of planted ``.lock`` in `folder` (a symlink, a FIFO, a hard link, ...)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = folder / LOCK_NAME
+    if kind == "symlink":
+        lock.symlink_to(victim)
+    elif kind == "dangling symlink":
+        lock.symlink_to(victim.with_name("created-by-the-lock"))
+    elif kind == "fifo":
+        os.mkfifo(lock)
+    elif kind == "hard link":
+        os.link(victim, lock)
+    elif kind == "device":
+        lock.symlink_to("/dev/null")
+    else:
+        lock.mkdir()
+
+
+LOCK_KINDS = {"symlink": "a symlink to", "dangling symlink": "a symlink to",
+              "fifo": "a FIFO", "hard link": "a file with 2 hard links",
+              "device": "a symlink to /dev/null", "folder": "a folder"}
+
+
+@pytest.mark.parametrize("kind", list(LOCK_KINDS))
+def test_a_planted_lock_file_is_refused_and_left_as_it_is(tmp_path: Path, kind: str) -> None:
+    victim = tmp_path / "home" / ".bashrc"
+    victim.parent.mkdir()
+    victim.write_text("alias ll='ls -l'\n")
+    folder = tmp_path / "experiment"
+    _plant_lock(folder, kind, victim)
+    lock = folder / LOCK_NAME
+    before = os.lstat(lock)
+    message = (rf"refusing to use {lock} as the lock file: it is {LOCK_KINDS[kind]}.*, not a "
+               "regular file of ours; remove it and run again")
+    with pytest.raises(UnsafeTargetError, match=message), folder_lock(folder):
+        raise AssertionError("the body must not run")
+    assert victim.read_text() == "alias ll='ls -l'\n"
+    assert not victim.with_name("created-by-the-lock").exists()
+    after = os.lstat(lock)
+    assert (after.st_ino, after.st_mode) == (before.st_ino, before.st_mode)  # still there
+    assert sorted(p.name for p in victim.parent.iterdir()) == [".bashrc"]
+
+
+def test_a_symlink_leading_out_is_refused_while_the_lock_is_held(tmp_path: Path) -> None:
+    from mapf_env.files import write_atomic
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    folder = tmp_path / "copy"
+    folder.mkdir()
+    (folder / "results.md").symlink_to(victim)
+    with folder_lock(folder):
+        with pytest.raises(UnsafeTargetError, match=f"{folder / 'results.md'} is a symlink"):
+            write_atomic(folder / "results.md", b"results")
+        with pytest.raises(UnsafeTargetError, match="is a symlink"), folder_lock(
+                folder / "results.md" / "inner"):
+            raise AssertionError("the body must not run")
+    assert victim.read_text() == "precious"
+    write_atomic(folder / "results.md", b"the user's own link, lock released")
+    assert victim.read_text() == "the user's own link, lock released"

@@ -264,3 +264,36 @@ def test_address_forms() -> None:
     assert check_address("ray://head:10001") == ("head", 10001)
     with pytest.raises(ValueError, match="--ray-address must be"):
         check_address("ray://head")
+
+
+def test_a_planted_results_symlink_is_refused_on_resume(smoke_experiment: Path,
+                                                        tmp_path: Path) -> None:
+    """A copy of a finished experiment holding ``results.md -> <victim>`` (issue 22, item 2)."""
+    import shutil
+
+    from mapf_env.files import UnsafeTargetError
+
+    copy = tmp_path / "copy"
+    shutil.copytree(smoke_experiment, copy, symlinks=True)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    (copy / "results.md").unlink()
+    (copy / "results.md").symlink_to(victim)
+    with pytest.raises(UnsafeTargetError, match=f"{copy / 'results.md'} is a symlink to "
+                                                f"{victim}, outside the output folder {copy}"):
+        run_experiment("smoke", copy, progress=False, log=lambda _: None,
+                       executor=SerialExecutor(1))
+    assert victim.read_text() == "precious" and (copy / "results.md").is_symlink()
+
+
+def test_ray_workers_obey_the_drivers_symlink_rule(ray_session: object, tmp_path: Path) -> None:
+    """A task's log in a planted ``logs -> <elsewhere>`` is refused in the Ray worker too."""
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    (out).mkdir()
+    elsewhere.mkdir()
+    (out / "logs").symlink_to(elsewhere)
+    with pytest.raises(TaskFailedError, match=f"{out / 'logs'} is a symlink to {elsewhere}, "
+                                              "outside the output folder"):
+        run_experiment("smoke", out, progress=False, log=lambda _: None,
+                       executor=RayExecutor(cpus_per_task=1, retries=0))
+    assert list(elsewhere.iterdir()) == []
