@@ -19,18 +19,23 @@ work, and nothing that is large or can be remade cheaply:
 Left out: the world-model data (collected again in seconds from its seed), the autoencoder
 checkpoints, training checkpoints, TensorBoard logs, videos, task logs and results (written
 again from the rows). An unfinished run is left out too, so it trains again from scratch.
-Copies are atomic; files already identical in the copy are not rewritten.
+Copies are atomic; files already identical in the copy are not rewritten. The copy is
+written like any output folder (`mapf_env.files`, `mapf_env.folder_lock`): it is locked while
+written, a device, FIFO or folder where a file goes is refused, and so is a symlink inside
+it that leads out of it (a copy checked out from git may hold one).
 """
 
 from __future__ import annotations
 
 import argparse
-import filecmp
 import json
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+
+from mapf_env.command_line import command
+from mapf_env.files import check_confined, write_atomic
+from mapf_env.folder_lock import folder_lock
 
 RUN_FOLDERS = ("runs", "return_runs")
 
@@ -42,38 +47,51 @@ def _runs(experiment: Path) -> list[Path]:
                                 *experiment.glob(f"*/{folder}/*/model.zip")])
 
 
+def _write(target: Path, data: bytes) -> Path | None:
+    """`data` written atomically to `target` (`write_atomic`); None when already identical.
+
+    Only a regular file (not a symlink) is compared, so that a planted link is refused by
+    the writer rather than read.
+    """
+    if target.is_file() and not target.is_symlink() and target.read_bytes() == data:
+        return None
+    return write_atomic(target, data)
+
+
 def _copy(source: Path, target: Path, compact: bool = False) -> Path | None:
     """`source` copied atomically to `target`; None when `target` is already identical.
 
     With `compact` the JSON of `source` is written without indentation (the same values, a
     third of the size: the evaluation rows).
     """
-    from mapf_env.files import write_atomic
-
     data = source.read_bytes()
     if compact:
         data = json.dumps(json.loads(data), separators=(",", ":")).encode("utf-8")
-    if target.is_file() and target.read_bytes() == data:
-        return None
-    target.parent.mkdir(parents=True, exist_ok=True)
-    return write_atomic(target, data)
+    return _write(target, data)
 
 
 def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
     """Copy the resumable small outputs of `experiment` into `target` (module docstring).
 
     Returns the files written. ValueError when `experiment` has no budget.json (not an
-    experiment folder) or `target` is inside it.
+    experiment folder) or `target` is inside it; `mapf_env.files.UnsafeTargetError` when
+    `target` is not a folder or something in it must not be written (module docstring).
     """
-    from sb3_ext.model_files import write_policy_zip
-    from sb3_ext.runs import CONFIG_FILE, MODEL_FILE
-
     experiment, target = Path(experiment), Path(target)
     if not (experiment / "budget.json").is_file():
         raise ValueError(f"{experiment}: not an experiment folder (no budget.json; "
                          "mapf-experiment --out)")
     if target.resolve().is_relative_to(experiment.resolve()):
         raise ValueError(f"target {target} must lie outside the experiment folder {experiment}")
+    with folder_lock(target):
+        return _snapshot(experiment, target)
+
+
+def _snapshot(experiment: Path, target: Path) -> list[Path]:
+    """`snapshot`'s copying, with `target` locked."""
+    from sb3_ext.model_files import policy_zip_bytes
+    from sb3_ext.runs import CONFIG_FILE, MODEL_FILE
+
     written = []
     files = [experiment / "budget.json", experiment / "timings.json",
              *sorted((experiment / "world_model").glob("encoder_*.pt"))]
@@ -86,31 +104,25 @@ def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
     for stale in [*target.glob("eval/sweep/parts/*.json"),
                   *target.glob("*/eval/sweep/parts/*.json")]:
         if not (experiment / stale.relative_to(target)).is_file():
+            check_confined(stale)  # never delete through a symlink leading out of the copy
             stale.unlink()  # assembled into its controller's file since the last snapshot
     for run in _runs(experiment):
         relative = run.relative_to(experiment)
         written.append(_copy(run / CONFIG_FILE, target / relative / CONFIG_FILE))
-        model = target / relative / MODEL_FILE
-        slim = write_policy_zip(run / MODEL_FILE, model.with_suffix(".zip.new"))
-        if model.is_file() and filecmp.cmp(slim, model, shallow=False):
-            slim.unlink()
-            continue
-        written.append(Path(shutil.move(slim, model)))
+        written.append(_write(target / relative / MODEL_FILE,
+                              policy_zip_bytes(run / MODEL_FILE)))
     return [path for path in written if path is not None]
 
 
+@command("snapshot", extras=("world-model", "rl"))
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
+    """Entry point; returns the exit status (2 with one line on stderr for an error)."""
     parser = argparse.ArgumentParser(prog="python -m mapf_experiment.snapshot",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("experiment", help="the experiment folder (mapf-experiment --out)")
     parser.add_argument("target", help="the folder to copy into (created if needed)")
     args = parser.parse_args(argv)
-    try:
-        written = snapshot(args.experiment, args.target)
-    except (OSError, ValueError) as error:
-        print(f"snapshot: error: {error}", file=sys.stderr)
-        return 2
+    written = snapshot(args.experiment, args.target)
     print(f"snapshot: {len(written)} files written to {args.target}", file=sys.stderr)
     return 0
 

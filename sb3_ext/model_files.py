@@ -205,12 +205,9 @@ def save_model_zip(model: BaseAlgorithm, path: str | os.PathLike,
     return write_atomic(path, buffer.getvalue())
 
 
-def write_policy_zip(source: str | os.PathLike, target: str | os.PathLike) -> Path:
-    """Copy the model zip `source` to `target` without its optimizer state, atomically.
+def policy_zip_bytes(source: str | os.PathLike) -> bytes:
+    """The model zip `source` without its optimizer state, as bytes (`write_policy_zip`).
 
-    Every entry but `OPTIMIZER_ENTRY` is kept as it is, so `sb3_ext.loading.load_actor`,
-    `sb3_ext.runs.model_timesteps` and the training-config check read it as the original,
-    at about a third of its size; its training cannot be resumed (the optimizer is gone).
     ValueError naming `source` if it is not a model zip with a `POLICY_ENTRY`.
     """
     buffer = io.BytesIO()
@@ -224,7 +221,18 @@ def write_policy_zip(source: str | os.PathLike, target: str | os.PathLike) -> Pa
                     slim.writestr(info, original.read(info))
     except (OSError, zipfile.BadZipFile) as error:
         raise ValueError(f"{source}: not a readable model zip ({error!r})") from error
-    return write_atomic(target, buffer.getvalue())
+    return buffer.getvalue()
+
+
+def write_policy_zip(source: str | os.PathLike, target: str | os.PathLike) -> Path:
+    """Copy the model zip `source` to `target` without its optimizer state, atomically.
+
+    Every entry but `OPTIMIZER_ENTRY` is kept as it is, so `sb3_ext.loading.load_actor`,
+    `sb3_ext.runs.model_timesteps` and the training-config check read it as the original,
+    at about a third of its size; its training cannot be resumed (the optimizer is gone).
+    ValueError naming `source` if it is not a model zip with a `POLICY_ENTRY`.
+    """
+    return write_atomic(target, policy_zip_bytes(source))
 
 
 def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
