@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import re
 import secrets
 import stat
 import threading
@@ -55,6 +56,7 @@ __all__ = [
     "confinement_roots",
     "file_sha256",
     "open_append",
+    "remove_temporaries",
     "replace_atomically",
     "temporary_name",
     "write_atomic",
@@ -239,6 +241,31 @@ def check_writable_target(path: str | os.PathLike,
 def temporary_name(path: Path, suffix: str = "") -> Path:
     """A fresh temporary path beside `path`: hidden, ``.tmp`` then `suffix` at the end."""
     return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp{suffix}")
+
+
+_TEMPORARY = re.compile(r"^\..+\.\d+\.[0-9a-f]{8}\.tmp")
+"""What `temporary_name` makes: ``.<name>.<pid>.<8 hex>.tmp`` and perhaps a suffix."""
+
+
+def remove_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files an interrupted write left in `folder`; return them.
+
+    For a writer holding `folder`'s lock (`mapf_env.folder_lock`), before it resumes: no
+    other writer of ours can be writing there, so every temporary file is stale (a killed
+    ``wm-encoder train`` leaves a 48 MB ``.checkpoint.pt.<pid>.<hex>.tmp``). Sub-folders are
+    searched too, except those holding a ``.lock`` (another writer's folder, nested) and
+    symlinks (never followed); only regular files are removed.
+    """
+    removed = []
+    for here, folders, names in os.walk(folder):
+        folders[:] = [name for name in folders if not os.path.lexists(
+            os.path.join(here, name, ".lock"))]
+        for name in names:
+            path = Path(here, name)
+            if _TEMPORARY.match(name) and stat.S_ISREG(os.lstat(path).st_mode):
+                path.unlink()
+                removed.append(path)
+    return sorted(removed)
 
 
 def _fsync_folder(folder: Path) -> None:

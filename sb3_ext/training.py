@@ -40,7 +40,12 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
-from mapf_env.files import check_writable_target, file_sha256, write_atomic
+from mapf_env.files import (
+    check_writable_target,
+    file_sha256,
+    remove_temporaries,
+    write_atomic,
+)
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import provenance
 from sb3_ext.callbacks import MapfMetricsCallback
@@ -249,13 +254,14 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     The model is ``out_dir/model.zip``; `sb3_ext.loading.load_actor` loads its actor without
     unpickling (SB3's ``PPO.load`` also reads it, unpickling its "data": trusted files only).
     If the run already reached ``total_steps``, nothing is trained and the latest model is
-    saved as model.zip.
+    saved as model.zip. Temporary files a killed run left in `out_dir` are removed first.
     """
     if not isinstance(config, PPOConfig):
         raise ValueError(f"config must be a PPOConfig, got {type(config).__name__}")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"out_dir {out_dir} exists and is not a folder")
+    remove_temporaries(out_dir)  # a killed run's half-written model, checkpoint or config
     encoder = load_run_encoder(config)
     encoder_sha = None if encoder is None else file_sha256(config.encoder_path)
     start, resumes, stored_encoder, source = _resume_point(config, out_dir, resume,

@@ -57,7 +57,7 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from mapf_env.files import check_writable_target, write_atomic
+from mapf_env.files import check_writable_target, remove_temporaries, write_atomic
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import provenance
 from wm_encoder.checkpoints import (
@@ -178,9 +178,11 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
     a checkpoint of a different model config raises `ValueError` naming the file and keys.
     `data_summary` (plain data describing the training set) is stored in every checkpoint;
     None on resume keeps the checkpoint's. Holds `out_dir`'s writer lock throughout
-    (`mapf_env.folder_lock.FolderInUseError` if another writer has it).
+    (`mapf_env.folder_lock.FolderInUseError` if another writer has it); the temporary files of
+    a killed run there are removed first (`mapf_env.files.remove_temporaries`).
     """
     out_dir = Path(out_dir)
+    remove_temporaries(out_dir)  # a killed run's half-written checkpoint, figure or log
     latest = out_dir / "checkpoint.pt"
     device = resolve_device(train_config.device)
     summary = plain_data(data_summary) if data_summary is not None else None

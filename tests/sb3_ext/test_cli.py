@@ -109,3 +109,12 @@ def test_value_norm_and_advantage_normalization_options(tmp_path: Path,
         assert exit_info.value.code == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_rerun_removes_the_temporary_files_of_a_killed_run(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    stale = run / ".model.zip.4242.0123abcd.tmp"
+    stale.write_bytes(b"half a model")
+    assert cli.main([*ARGS, "--out", str(run)]) == 0
+    assert not stale.exists() and (run / "model.zip").is_file()

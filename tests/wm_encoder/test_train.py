@@ -200,3 +200,22 @@ def test_data_summary_must_be_plain_data(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="plain data"):
         train(SMALL, _config(steps=1), TRAIN, VAL, tmp_path, progress=False,
               data_summary={"path": Path("/x")})
+
+
+def test_a_resume_removes_the_temporary_files_of_a_killed_run(tmp_path: Path) -> None:
+    """A kill during a checkpoint write leaves ``.checkpoint.pt.<pid>.<hex>.tmp`` (item 7)."""
+    train(SMALL, _config(steps=10), TRAIN, VAL, tmp_path, progress=False)
+    stale = [tmp_path / ".checkpoint.pt.4242.0123abcd.tmp",
+             tmp_path / "checkpoints" / ".step_0000015.pt.4242.89abcdef.tmp",
+             tmp_path / "figures" / ".loss_curves.png.4242.00ff00ff.tmp"]
+    for path in stale:
+        path.write_bytes(b"half a checkpoint")
+    kept = [tmp_path / "notes.tmp", tmp_path / "nested" / ".x.pt.1.0123abcd.tmp"]
+    kept[0].write_text("not ours")
+    kept[1].parent.mkdir()
+    (kept[1].parent / ".lock").write_text("1\n")  # another writer's folder: left alone
+    kept[1].write_text("another writer's")
+    train(SMALL, _config(steps=20), TRAIN, VAL, tmp_path, progress=False)
+    assert not any(path.exists() for path in stale)
+    assert all(path.exists() for path in kept)
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 20
