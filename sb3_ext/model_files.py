@@ -285,21 +285,35 @@ def _differences(trained: Mapping[str, Any], current: Mapping[str, Any]) -> list
     return out
 
 
+TRUST_UNRECORDED_VARIABLE = "MAPF_TRUST_UNRECORDED_MODELS"
+"""Set to 1 to load or resume a model zip without `RECORD_ENTRY` (with a warning)."""
+
+
 def check_training_config(path: str | os.PathLike, current: Mapping[str, Any],
                           config_path: str | os.PathLike) -> None:
     """Refuse a model zip whose recorded training config differs from `current`.
 
     `current` is what the run's config.json says now (`sb3_ext.runs.training_snapshot`).
 
-    ValueError naming both files and every differing field. A zip without a record (written
-    before records existed) is accepted with a warning, as nothing can be checked.
+    ValueError naming both files and every differing field. A zip without a record is
+    refused too: deleting the entry must not turn the check off (an IPPO policy whose
+    config.json was edited to say "mappo" would then be evaluated as MAPPO). A zip written
+    before records existed, from a run the user trusts, loads with a warning when the
+    environment variable `TRUST_UNRECORDED_VARIABLE` is 1.
     """
     path = Path(path)
     record = read_record(path)
     if record is None:
+        if os.environ.get(TRUST_UNRECORDED_VARIABLE, "") in ("", "0"):
+            raise ValueError(f"{path} records no training config (no {RECORD_ENTRY}: a model "
+                             "written before records existed, or the entry was removed), so "
+                             f"nothing shows that {config_path} was not edited after "
+                             f"training; refusing it (if you trust this run folder, set "
+                             f"{TRUST_UNRECORDED_VARIABLE}=1)")
         warnings.warn(f"{path} records no training config (a model written before "
                       f"{RECORD_ENTRY} existed): cannot check that {config_path} was not "
-                      "edited after training; trusting it", stacklevel=3)
+                      f"edited after training; trusting it ({TRUST_UNRECORDED_VARIABLE}=1)",
+                      stacklevel=3)
         return
     current = json.loads(json.dumps(current))  # tuples → lists, as in the stored JSON
     changed = _differences(record["training_config"], current)

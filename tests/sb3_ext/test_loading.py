@@ -23,7 +23,7 @@ import mapf_env
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.loading import LoadedActor, load_actor, run_dir_of
-from sb3_ext.model_files import RECORD_ENTRY
+from sb3_ext.model_files import RECORD_ENTRY, TRUST_UNRECORDED_VARIABLE
 from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, read_run, run_map_to_latent
 from sb3_ext.training import train
 from wm_encoder.config import ModelConfig
@@ -201,7 +201,8 @@ def test_checkpoints_belong_to_the_folder_above(runs: dict[str, Path]) -> None:
     assert run_dir_of(run_dir / MODEL_FILE) == run_dir
 
 
-def test_errors_name_the_path(tmp_path: Path, runs: dict[str, Path], encoder_file: Path) -> None:
+def test_errors_name_the_path(tmp_path: Path, runs: dict[str, Path], encoder_file: Path,
+                              monkeypatch: pytest.MonkeyPatch) -> None:
     ippo = runs["ippo"]
     with pytest.raises(ValueError, match=r"nowhere.*no such run folder or model zip"):
         load_actor(tmp_path / "nowhere")
@@ -219,8 +220,7 @@ def test_errors_name_the_path(tmp_path: Path, runs: dict[str, Path], encoder_fil
     empty = io.BytesIO()
     with zipfile.ZipFile(empty, "w") as archive:
         archive.writestr("data", "{}")
-    with pytest.raises(ValueError, match=r"no_weights.*'policy\.pth'"), \
-            pytest.warns(UserWarning, match="records no training config"):
+    with pytest.raises(ValueError, match=r"no_weights.*records no training config"):
         load_actor(_copy_run(ippo, tmp_path / "no_weights", model=empty.getvalue()))
     mappo_weights = (runs["mappo"] / MODEL_FILE).read_bytes()
     swapped = _copy_run(ippo, tmp_path / "swapped", model=mappo_weights)
@@ -229,6 +229,7 @@ def test_errors_name_the_path(tmp_path: Path, runs: dict[str, Path], encoder_fil
                                          r"config\.algo: trained with 'mappo'"):
         load_actor(swapped)
     _rewrite_zip(runs["mappo"] / MODEL_FILE, swapped / MODEL_FILE, {}, drop=(RECORD_ENTRY,))
+    monkeypatch.setenv(TRUST_UNRECORDED_VARIABLE, "1")
     with pytest.warns(UserWarning, match="records no training config"), pytest.raises(
             ValueError, match=r"swapped.*do not fit.*mismatched \['mlp_extractor"):
         load_actor(swapped)  # a zip of an older version: the weights' shapes still checked
@@ -308,10 +309,33 @@ def test_an_untouched_or_harmlessly_edited_run_loads(tmp_path: Path, runs: dict[
     assert load_actor(wm, encoder_path=encoder_file).algo == "wm-mappo"
 
 
-def test_a_model_of_an_older_version_loads_with_a_warning(tmp_path: Path,
-                                                         runs: dict[str, Path]) -> None:
+def test_a_zip_without_its_record_is_refused_even_with_an_edited_config(
+        tmp_path: Path, runs: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Deleting mapf_run.json must not turn the edited-config check off (issue 22, item 8)."""
+    relabelled = _copy_run(runs["ippo"], tmp_path / "relabelled")
+    _rewrite_zip(runs["ippo"] / MODEL_FILE, relabelled / MODEL_FILE, {}, drop=(RECORD_ENTRY,))
+    data = json.loads((relabelled / CONFIG_FILE).read_text())
+    data["config"]["algo"] = "mappo"
+    (relabelled / CONFIG_FILE).write_text(json.dumps(data))
+    monkeypatch.delenv(TRUST_UNRECORDED_VARIABLE, raising=False)
+    with pytest.raises(ValueError, match=rf"relabelled.model\.zip records no training config "
+                                         rf"\(no mapf_run\.json.*refusing it \(if you trust "
+                                         rf"this run folder, set {TRUST_UNRECORDED_VARIABLE}=1"):
+        load_actor(relabelled)
+    from mapf_experiment.cli import eval_main
+
+    assert eval_main([str(relabelled), "--agents", "2", "--episodes", "1", "--out",
+                      str(tmp_path / "eval")]) == 2
+    assert not (tmp_path / "eval").exists()
+
+
+def test_a_model_of_an_older_version_loads_with_a_warning_if_trusted(
+        tmp_path: Path, runs: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
     old = _copy_run(runs["ippo"], tmp_path / "old")
     _rewrite_zip(runs["ippo"] / MODEL_FILE, old / MODEL_FILE, {}, drop=(RECORD_ENTRY,))
+    with pytest.raises(ValueError, match="records no training config"):
+        load_actor(old)
+    monkeypatch.setenv(TRUST_UNRECORDED_VARIABLE, "1")
     with pytest.warns(UserWarning, match=r"model\.zip records no training config .* cannot "
                                          r"check that .*config\.json was not edited"):
         loaded = load_actor(old)

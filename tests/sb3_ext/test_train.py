@@ -33,7 +33,13 @@ from sb3_ext import runs as runs_module
 from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.loading import load_actor
-from sb3_ext.model_files import RECORD_ENTRY, canonical_sha256, read_record, read_training_state
+from sb3_ext.model_files import (
+    RECORD_ENTRY,
+    TRUST_UNRECORDED_VARIABLE,
+    canonical_sha256,
+    read_record,
+    read_training_state,
+)
 from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run
 from sb3_ext.training import train
@@ -406,10 +412,15 @@ def test_resume_refuses_a_config_json_edited_after_training(tmp_path: Path, bloc
     assert model_timesteps(out / MODEL_FILE) == ROLLOUT
 
 
-def test_a_model_of_an_older_version_resumes_with_a_warning(tmp_path: Path) -> None:
+def test_a_model_of_an_older_version_resumes_with_a_warning_if_trusted(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "run"
     train(_config(total_steps=ROLLOUT, checkpoint_every=0), out, progress_bar=False)
     _rewrite_zip(out / MODEL_FILE, {}, drop=(RECORD_ENTRY,))  # as written before records
+    monkeypatch.delenv(TRUST_UNRECORDED_VARIABLE, raising=False)
+    with pytest.raises(ValueError, match="records no training config"):
+        train(_config(total_steps=2 * ROLLOUT, checkpoint_every=0), out, progress_bar=False)
+    monkeypatch.setenv(TRUST_UNRECORDED_VARIABLE, "1")
     with pytest.warns(UserWarning, match="records no training config"):
         train(_config(total_steps=2 * ROLLOUT, checkpoint_every=0), out, progress_bar=False)
     assert read_record(out / MODEL_FILE) is not None  # the new model.zip has one
