@@ -15,6 +15,11 @@ runs. Both commands follow the shared error contract (`mapf_env.command_line`): 
 ``prog: error: ...`` line on stderr and exit status 2, a missing extra included. Each holds
 its output folder's writer lock (`mapf_env.folder_lock`) while it writes there.
 
+Every row and summary row of ``mapf-eval`` also records the ``scenario`` family played and
+the code's ``commit``, and ``provenance.json`` the whole record (`mapf_experiment.eval_origin`:
+a trained run plays the family it was trained on unless ``--env-option scenario=...`` says
+otherwise, with a warning).
+
 ``mapf-experiment --executor ray`` runs each training and evaluation unit as a Ray task
 (`mapf_experiment.executors`) on a local Ray or, with ``--ray-address``, on a cluster whose
 nodes all see ``--out`` (shared storage: the tasks write their run folders there). Without Ray
@@ -96,7 +101,9 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
     The output folder is checked and locked first, so an unusable or busy ``--out`` is an
     error before the controller is loaded or any episode runs, not after the sweep.
     """
+    from mapf_env.provenance import provenance
     from mapf_experiment.controllers import controller_from_spec
+    from mapf_experiment.eval_origin import evaluation_options, origin_columns, origin_record
     from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
     from mapf_experiment.stats import summarize
     from mapf_experiment.sweep import evaluate_sweep
@@ -105,11 +112,16 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
     with folder_lock(args.out) as out:
         controller = controller_from_spec(args.controller, h_mode=args.h_mode, name=args.name,
                                           env_options=options, encoder_path=args.encoder)
+        options = evaluation_options(controller, options, args.controller)  # its family
+        record = provenance()
         rows = evaluate_sweep(controller, args.agents, args.episodes, seed=args.seed,
                               env_options=options, batch_scenes=args.batch_scenes,
                               video_dir=out / "videos" if args.videos else None,
-                              video_episodes=args.videos)
-        summary = summarize(rows)
+                              video_episodes=args.videos,
+                              extra=origin_columns(options, record))
+        summary = [{**row, **origin_columns(options, record)} for row in summarize(rows)]
+        write_json(out / "provenance.json",
+                   origin_record(controller, args.controller, options, record))
         write_csv(out / "rows.csv", rows)
         write_json(out / "rows.json", rows)
         write_csv(out / "summary.csv", summary)

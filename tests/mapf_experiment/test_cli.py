@@ -168,3 +168,37 @@ def test_eval_refuses_a_run_whose_config_json_was_edited(
     assert status == 2 and not out.exists()
     error = capsys.readouterr().err
     assert f"{run / CONFIG_FILE} was changed after training" in error and changed in error
+
+
+def test_eval_plays_the_trained_family_and_records_scenario_and_commit(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 22, item 9: no silent evaluation on the open map; rows say map and code."""
+    from mapf_env.provenance import provenance
+
+    config = PPOConfig(algo="ippo", n_agents=2, n_envs=1, n_steps=16, total_steps=16,
+                       checkpoint_every=0, env_options={"max_cycles": 8, "scenario": "rooms"})
+    run = train(config, tmp_path / "rooms", progress_bar=False).parent
+    commit = provenance()["commit"]
+    out = tmp_path / "own"
+    assert eval_main([str(run), "--agents", "2", "--episodes", "1", "--out", str(out),
+                      "--env-option", "max_cycles=8"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    for name in ("rows.json", "summary.json"):
+        rows = json.loads((out / name).read_text())
+        assert [(row["scenario"], row["commit"]) for row in rows] == [("rooms", commit)], name
+    record = json.loads((out / "provenance.json").read_text())
+    assert record["trained_scenario"] == record["scenario"] == "rooms"
+    assert record["commit"] == commit and record["controller"] == str(run)
+
+    other = tmp_path / "open"
+    assert eval_main([str(run), "--agents", "2", "--episodes", "1", "--out", str(other),
+                      "--env-option", "max_cycles=8", "--env-option", "scenario=open"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("warning") == 1 and (
+        f"mapf-eval: warning: {run} was trained on scenario 'rooms' and is evaluated on "
+        "'open'") in err
+    assert json.loads((other / "rows.json").read_text())[0]["scenario"] == "open"
+    heuristic = tmp_path / "heuristic"
+    assert eval_main(["heuristic", "--agents", "2", "--episodes", "1", "--out", str(heuristic),
+                      "--env-option", "max_cycles=8"]) == 0
+    assert json.loads((heuristic / "rows.json").read_text())[0]["scenario"] == "open"
