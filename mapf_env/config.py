@@ -161,8 +161,9 @@ class NavigationConfig:
         "then terminates).", "thesis Table 3.1")
 
     # --- rendering ---------------------------------------------------------------------
-    map_resolution: int = _option(64, "Side in pixels of the global map returned by state().",
-                                  "thesis §3.1", low=8)
+    map_resolution: int = _option(
+        64, "Side in pixels of the global map returned by state() (at most 4096: a larger map "
+        "would take GiBs of memory).", "thesis §3.1", low=8, high=4096)
     min_map_radius_px: float = _option(
         1.0, "Robots and goals are drawn at least this large on the global map so that each "
         "is visible even when smaller than a pixel (>= 0.75 keeps the pixel nearest each "

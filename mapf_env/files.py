@@ -208,6 +208,7 @@ def check_writable_target(path: str | os.PathLike,
     created. Call it before any expensive work.
 
     Raises:
+        ValueError: `path` is empty ("" would silently mean the current folder).
         UnsafeTargetError: a device, FIFO, socket or folder where a file is expected; a file
             or special file where a folder is expected or on the way to one.
         PermissionError: the folder (or the existing ancestor it would be created in) cannot
@@ -215,6 +216,9 @@ def check_writable_target(path: str | os.PathLike,
     """
     if kind not in ("file", "folder"):
         raise ValueError(f"kind must be 'file' or 'folder', got {kind!r}")
+    if os.fspath(path) == "":
+        raise ValueError(f"an empty path names no {kind} ('' would be the current folder); "
+                         "give a path")
     path = Path(path)
     if kind == "file":
         real = write_target(path)

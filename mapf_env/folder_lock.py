@@ -206,8 +206,8 @@ def folder_lock(folder: str | os.PathLike) -> Iterator[Path]:
         UnsafeTargetError, PermissionError: `folder` cannot be a writable folder, or its
             ``.lock`` is not a regular file (a symlink, FIFO, device, hard link).
     """
+    check_writable_target(folder, kind="folder")  # before Path(""), which is Path(".")
     folder = Path(folder)
-    check_writable_target(folder, kind="folder")
     key = os.path.realpath(folder)
     me = (os.getpid(), threading.get_ident())
     with _registry:

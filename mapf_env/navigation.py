@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any
 
 import gymnasium
@@ -195,6 +196,7 @@ class NavigationEnv(ParallelEnv):
             min_radius_px=cfg.min_map_radius_px, walls=cfg.walls,
             disc_obstacles=self._discs, box_obstacles=self._boxes)
         self.np_random, _ = seeding.np_random()
+        self._warned_reset_options: set[str] = set()
         self._world: PhysicsWorld | None = None
 
     # --- spaces ---------------------------------------------------------------------------
@@ -215,7 +217,8 @@ class NavigationEnv(ParallelEnv):
 
         ``options`` may give a scripted layout: ``{"agent_positions": (N, 2), "goal_positions":
         (N, 2)}`` in world units; otherwise starts and goals are sampled from ``np_random``.
-        Other option keys are ignored. In a generated scenario a scripted layout gets the
+        Other option keys are ignored, with one warning per env naming them (a typo would
+        otherwise go unnoticed). In a generated scenario a scripted layout gets the
         obstacles that the same seed draws without it. Scripted positions must be finite real
         numbers inside
         the square ``[-b, b]^2``, with ``b = half_size - agent_radius - collision_margin``
@@ -456,7 +459,7 @@ class NavigationEnv(ParallelEnv):
         values = [actions[a] for a in self.possible_agents]
         try:
             stacked = np.array(values)
-        except (TypeError, ValueError):  # ragged or otherwise not an array of numbers
+        except (TypeError, ValueError, RuntimeError):  # ragged, not numbers, a grad tensor
             stacked = None
         # One vectorized check on the (N, 2) array; only on failure is each action looked at,
         # to name the first offending agent.
@@ -515,7 +518,13 @@ class NavigationEnv(ParallelEnv):
         """Start and goal positions given in ``reset(options=...)``, validated, or None."""
         keys = ("agent_positions", "goal_positions")
         given = [key for key in keys if key in (options or {})]
-        if not given:  # other keys are ignored, as Gymnasium and PettingZoo expect
+        unknown = sorted(str(key) for key in (options or {}) if key not in keys)
+        if unknown and not self._warned_reset_options.issuperset(unknown):
+            # ignored, as Gymnasium and PettingZoo expect; but a typo must not go unnoticed
+            self._warned_reset_options.update(unknown)
+            warnings.warn(f"reset options {unknown} are ignored: navigation_v0 reads only "
+                          f"{list(keys)}", UserWarning, stacklevel=3)
+        if not given:
             return None
         if len(given) == 1:
             raise ValueError(f"reset options give {given[0]} without "
@@ -612,9 +621,12 @@ def _action_problem(action: Any) -> str | None:
     """What is wrong with one agent's action, as "got ..." text; None when it is valid."""
     if action is None:
         return "got None"
+    if getattr(action, "requires_grad", False) is True:  # numpy cannot read it (torch)
+        return ("got a tensor that requires grad; pass action.detach() (e.g. "
+                "policy(obs).detach().numpy())")
     try:
         array = np.asarray(action)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RuntimeError):
         return f"got {_short_repr(action)}, which is not an array of numbers"
     if array.dtype.kind not in _REAL_KINDS:
         return f"got dtype {array.dtype} ({_short_repr(action)})"

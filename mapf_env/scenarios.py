@@ -49,6 +49,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -116,6 +117,10 @@ class Scenario:
     """Whether layouts are drawn per episode (False: the open map's fixed geometry)."""
     fills_to_capacity = False
     """Whether n_agents defaults to `max_agents` (``dense``)."""
+    options = ()
+    """The family's own options, a tuple of names; other families ignore them."""
+    needs_walls = False
+    """Whether interior walls need the boundary walls (``walls=True``) to close the map."""
 
     def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
         """One layout, from `rng`."""
@@ -158,6 +163,7 @@ class RandomObstacles(Scenario):
     disc_radius: tuple[float, float] = (0.05, 0.15)
     box_side: tuple[float, float] = (0.05, 0.3)
     coverage_cells: int = 64
+    options = ("obstacle_fraction",)
 
     def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
         """Shapes until the union covers ``obstacle_fraction`` (the first prefix that does)."""
@@ -213,6 +219,9 @@ class Bottleneck(Scenario):
     equal stretches of the wall.
     """
 
+    options = ("n_doors", "door_width")
+    needs_walls = True
+
     def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
         """Wall boxes between the doors and the two side regions, turned by k * 90 degrees."""
         h, n, width = config.half_size, config.n_doors, config.door_width
@@ -259,6 +268,8 @@ class Rooms(Scenario):
     """
 
     per_side: int = 3
+    options = ("door_width",)
+    needs_walls = True
 
     def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
         """Two wall boxes around each door, for the vertical and the horizontal lines."""
@@ -325,8 +336,31 @@ def scenario_of(config: NavigationConfig) -> Scenario:
 
 
 def check_scenario(config: NavigationConfig) -> None:
-    """ValueError for an unknown family or family options that cannot make a layout."""
-    scenario_of(config).check(config)
+    """ValueError for an unknown family or family options that cannot make a layout.
+
+    ``bottleneck`` and ``rooms`` need ``walls=True``: their walls end at the square's edges,
+    and without the boundary a robot walks around a wall's end.
+    """
+    scenario = scenario_of(config)
+    if scenario.needs_walls and not config.walls:
+        raise ValueError(f"scenario {scenario.name!r} needs walls=True: its walls end at the "
+                         "square's edges, and without the boundary walls robots walk around "
+                         "them; use walls=True or scenario 'open' / 'obstacles'")
+    scenario.check(config)
+
+
+def _warn_foreign_options(scenario: Scenario, given: set[str]) -> None:
+    """One warning for options of other families given to `scenario` (they are ignored)."""
+    own = set(scenario.options)
+    foreign = sorted(name for family in SCENARIOS.values() for name in family.options
+                     if name in given and name not in own)
+    if foreign:
+        owners = {name: sorted(family.name for family in SCENARIOS.values()
+                               if name in family.options) for name in dict.fromkeys(foreign)}
+        where = ", ".join(f"{name} ({' and '.join(families)} only)"
+                          for name, families in owners.items())
+        warnings.warn(f"scenario {scenario.name!r} ignores the option(s) {where}",
+                      UserWarning, stacklevel=4)
 
 
 def max_agents(config: NavigationConfig) -> int:
@@ -353,9 +387,11 @@ def check_capacity(config: NavigationConfig) -> None:
 def with_defaults(config: NavigationConfig, given: set[str]) -> NavigationConfig:
     """`config` with the family's default robot count where ``n_agents`` was not `given`.
 
-    ``dense`` fills the map: its n_agents defaults to `max_agents`.
+    ``dense`` fills the map: its n_agents defaults to `max_agents`. Options of other
+    families among `given` are ignored, with one warning naming them.
     """
     scenario = scenario_of(config)
+    _warn_foreign_options(scenario, given)
     if "n_agents" in given or not scenario.fills_to_capacity:
         return config
     return dataclasses.replace(config, n_agents=scenario.max_agents(config))

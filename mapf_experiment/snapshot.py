@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mapf_env.command_line import command
-from mapf_env.files import check_confined, write_atomic
+from mapf_env.files import check_confined, check_writable_target, write_atomic
 from mapf_env.folder_lock import folder_lock
 
 RUN_FOLDERS = ("runs", "return_runs")
@@ -77,6 +77,7 @@ def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
     experiment folder) or `target` is inside it; `mapf_env.files.UnsafeTargetError` when
     `target` is not a folder or something in it must not be written (module docstring).
     """
+    check_writable_target(target, kind="folder")  # '' included: Path('') is the current folder
     experiment, target = Path(experiment), Path(target)
     if not (experiment / "budget.json").is_file():
         raise ValueError(f"{experiment}: not an experiment folder (no budget.json; "

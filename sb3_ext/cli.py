@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 from mapf_env.command_line import command
 from mapf_env.files import check_writable_target
-from sb3_ext.algos import ALGOS
+from sb3_ext.algos import ALGOS, uses_world_model
 from sb3_ext.config import ADVANTAGE_NORMALIZATIONS, ENCODER_PRECISIONS, PPOConfig
 from sb3_ext.presets import PRESETS, preset_config
 
@@ -51,9 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoder", default=None,
                         help="frozen-encoder file (wm_encoder export); required for wm-mappo "
                              "and wm-local")
-    parser.add_argument("--encoder-precision", choices=ENCODER_PRECISIONS,
-                        default=_DEFAULTS.encoder_precision,
-                        help="frozen-encoder inference precision (auto: bfloat16 where native)")
+    parser.add_argument("--encoder-precision", choices=ENCODER_PRECISIONS, default=None,
+                        help="frozen-encoder inference precision (wm-mappo and wm-local; "
+                             f"default {_DEFAULTS.encoder_precision}: bfloat16 where native)")
     parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
     parser.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
     parser.add_argument("--n-envs", type=int, default=_DEFAULTS.n_envs,
@@ -86,12 +86,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not args.out:
+        parser.error("--out must name a run folder, got '' (which would be the current folder)")
+    given = [option for option, value in (("--encoder", args.encoder),
+                                          ("--encoder-precision", args.encoder_precision))
+             if value is not None]
+    if given and not uses_world_model(args.algo):
+        parser.error(f"{' and '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to "
+                     f"wm-mappo and wm-local only, not to --algo {args.algo} (which uses no "
+                     "encoder)")
     try:
         recipe = {name: getattr(args, option) for option, name in _RECIPE_OPTIONS.items()
                   if hasattr(args, option)}  # given on the command line: over the preset
         config = preset_config(args.preset, algo=args.algo, n_agents=args.agents,
                                total_steps=args.steps, encoder_path=args.encoder,
-                               encoder_precision=args.encoder_precision, seed=args.seed,
+                               encoder_precision=args.encoder_precision
+                               or _DEFAULTS.encoder_precision, seed=args.seed,
                                n_envs=args.n_envs, num_cpus=args.num_cpus,
                                checkpoint_every=args.checkpoint_every, **recipe)
     except ValueError as error:

@@ -110,8 +110,10 @@ def read_torch_entry(path: str | os.PathLike, entry: str) -> Any:
     try:
         return th.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises pickle, zip and runtime errors here
+        from wm_encoder.checkpoints import load_failure
+
         raise ValueError(f"{path}: {entry} is not a plain tensor file "
-                         f"({type(error).__name__}: {error})") from error
+                         f"({load_failure(error)})") from error
 
 
 def read_policy_state(path: str | os.PathLike) -> dict[str, th.Tensor]:

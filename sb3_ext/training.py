@@ -29,6 +29,7 @@ encoder file and its map size, the run folder, the model's recorded config and i
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import importlib.util
 import json
@@ -254,7 +255,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     The model is ``out_dir/model.zip``; `sb3_ext.loading.load_actor` loads its actor without
     unpickling (SB3's ``PPO.load`` also reads it, unpickling its "data": trusted files only).
     If the run already reached ``total_steps``, nothing is trained and the latest model is
-    saved as model.zip. Temporary files a killed run left in `out_dir` are removed first.
+    saved as model.zip; a finished run asked for fewer steps keeps its own ``total_steps``.
+    Temporary files a killed run left in `out_dir` are removed first.
     """
     if not isinstance(config, PPOConfig):
         raise ValueError(f"config must be a PPOConfig, got {type(config).__name__}")
@@ -270,6 +272,10 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
 
     state = None if start is None else read_training_state(start)  # ValueError: unreadable
     start_steps = 0 if state is None else state.num_timesteps
+    if state is not None:
+        stored_total = read_run(out_dir)["config"].total_steps
+        if start_steps >= stored_total > config.total_steps:  # finished: nothing to train, and
+            config = dataclasses.replace(config, total_steps=stored_total)  # its target stays
     vecnormalize = None
     if start is not None and config.normalize_values:
         vecnormalize = vecnormalize_path(start)

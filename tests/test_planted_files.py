@@ -169,3 +169,22 @@ def test_snapshot_onto_a_regular_file_is_one_line(tmp_path: Path, experiment: Pa
     assert _one_error_line("snapshot", capsys.readouterr().err) == (
         f"cannot use {target} as a folder: it is a regular file")
     assert target.read_text() == "x"
+
+
+@pytest.mark.parametrize("writer", list(WRITERS))
+def test_every_writer_refuses_an_empty_out(writer: str, tmp_path: Path, data: Path,
+                                           experiment: Path, monkeypatch: pytest.MonkeyPatch,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """``--out ''`` used to mean the current folder (issue 22, item 10)."""
+    here = tmp_path / "cwd"
+    here.mkdir()
+    monkeypatch.chdir(here)
+    prog, run = WRITERS[writer]
+    try:
+        status = run("", data, experiment)  # type: ignore[arg-type]
+    except SystemExit as exit_info:  # argparse's own error exit (mapf-train, wm-encoder)
+        status = exit_info.code
+    assert status == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"{prog}") and "''" in err and "current folder" in err, err
+    assert os.listdir(here) == []

@@ -60,17 +60,35 @@ def torch_bytes(obj: Any) -> bytes:
     return buffer.getvalue()
 
 
+def load_failure(error: BaseException) -> str:
+    """Why ``torch.load(weights_only=True)`` failed, in a few words, never torch's advice.
+
+    torch's message for a file it will not unpickle suggests re-running with
+    ``weights_only=False``, which would run whatever code the file holds: that advice must
+    never reach a user of ours. What is left is its gist ("Unsupported operand 181", "failed
+    finding central directory") and what the file is not.
+    """
+    text = str(error)
+    if "Weights only load failed" in text:
+        detail = text.partition("WeightsUnpickler error:")[2].strip().split("\n")[0].strip()
+        return ("it is not plain tensor data (random bytes, or a pickle of other objects, "
+                "which is never unpickled here" + (f": {detail}" if detail else "") + ")")
+    lines = [line.strip() for line in text.splitlines()
+             if line.strip() and "weights_only" not in line]
+    return f"{type(error).__name__}: {lines[0] if lines else 'unreadable'}"
+
+
 def safe_torch_load(path: Path, what: str) -> Any:
     """``torch.load(path, map_location="cpu", weights_only=True)``, failures as `ValueError`.
 
     Any failure (missing, not a torch file, a pickled object that is not plain data) → `ValueError`
-    naming it.
+    naming it, in one line without torch's advice to load unsafely (`load_failure`).
     """
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises many types here: pickle, zip, OS errors
-        raise ValueError(f"{path}: not a readable {what} file ({type(error).__name__}: "
-                         f"{error})") from error
+        raise ValueError(f"{path}: not a readable {what} file ({load_failure(error)})"
+                         ) from error
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:

@@ -29,6 +29,14 @@ from mapf_env.files import check_writable_target
 from wm_encoder.config import COLLECT_PRESETS, ModelConfig, TrainConfig
 
 
+def _path(text: str) -> Path:
+    """A path option's value; '' is refused (``Path("")`` would be the current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("must name a file or folder, got '' (which would be "
+                                         "the current folder)")
+    return Path(text)
+
+
 @command("wm-encoder", extras=("world-model",))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wm-encoder``; returns the exit status."""
@@ -37,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     collect = commands.add_parser("collect", help="record global maps of random rollouts")
     collect.add_argument("--preset", choices=sorted(COLLECT_PRESETS), default="small")
-    collect.add_argument("--out", required=True, type=Path, help="dataset folder")
+    collect.add_argument("--out", required=True, type=_path, help="dataset folder")
     collect.add_argument("--agent-counts", type=int, nargs="+", help="override N values")
     collect.add_argument("--episodes", type=int, help="override episodes per N")
     collect.add_argument("--steps", type=int, help="override steps per episode")
@@ -48,8 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     collect.add_argument("--no-progress", action="store_true")
 
     train = commands.add_parser("train", help="train the autoencoder on a collected dataset")
-    train.add_argument("--data", required=True, type=Path)
-    train.add_argument("--out", required=True, type=Path, help="run folder (resumed if present)")
+    train.add_argument("--data", required=True, type=_path)
+    train.add_argument("--out", required=True, type=_path, help="run folder (resumed if present)")
     train.add_argument("--no-skip", action="store_true", help="ablation without skips")
     train.add_argument("--latent-dim", type=int, default=ModelConfig().latent_dim)
     for name in ("steps", "batch_size", "learning_rate", "eval_every", "checkpoint_every",
@@ -64,21 +72,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     train.add_argument("--no-progress", action="store_true")
 
     export = commands.add_parser("export", help="write the frozen encoder of a checkpoint")
-    export.add_argument("--checkpoint", required=True, type=Path)
-    export.add_argument("--out", required=True, type=Path)
+    export.add_argument("--checkpoint", required=True, type=_path)
+    export.add_argument("--out", required=True, type=_path)
 
     probe = commands.add_parser("probe", help="latent-quality report (h alone, linear probes)")
-    probe.add_argument("--data", required=True, type=Path)
+    probe.add_argument("--data", required=True, type=_path)
     probe.add_argument("--model", required=True, action="append", metavar="LABEL=CHECKPOINT",
                        help="a trained autoencoder; repeat for the skip / no-skip pair")
-    probe.add_argument("--out", required=True, type=Path)
+    probe.add_argument("--out", required=True, type=_path)
     probe.add_argument("--max-train-frames", type=int, default=20_000)
     probe.add_argument("--max-val-frames", type=int, default=5_000)
     probe.add_argument("--decoder-steps", type=int, default=1_000)
 
     verify = commands.add_parser(
         "verify", help="check every shard of a collection against its manifest's sha256")
-    verify.add_argument("--data", required=True, type=Path, help="dataset folder")
+    verify.add_argument("--data", required=True, type=_path, help="dataset folder")
 
     args = parser.parse_args(argv)
     return {"collect": _collect, "train": _train, "export": _export, "probe": _probe,

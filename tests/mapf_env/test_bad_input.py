@@ -21,6 +21,9 @@ import mapf_env
     ({"drag": 1.5}, "drag"),
     ({"elasticity": 2.0}, "elasticity"),
     ({"map_resolution": 4}, "map_resolution"),
+    ({"map_resolution": 10**5}, r"map_resolution=100000 is out of range; allowed \[8, 4096\]"),
+    ({"scenario": "bottleneck", "walls": False}, "scenario 'bottleneck' needs walls=True"),
+    ({"scenario": "rooms", "walls": False}, "scenario 'rooms' needs walls=True"),
     ({"dt": float("nan")}, "dt"),
     ({"lidar_range": "far"}, "lidar_range must be a number"),
     ({"walls": "yes"}, "walls must be a bool"),
@@ -294,3 +297,35 @@ def test_bad_reset_options(options) -> None:
     env = mapf_env.parallel_env(n_agents=2)
     with pytest.raises(ValueError, match="reset option"):
         env.reset(seed=0, options=options)
+
+
+def test_an_action_tensor_that_requires_grad_is_one_clear_error() -> None:
+    torch = pytest.importorskip("torch")
+    env = mapf_env.parallel_env(n_agents=2, max_cycles=5)
+    env.reset(seed=0)
+    grad = torch.zeros(2, requires_grad=True)
+    actions = {agent: np.zeros(2) for agent in env.agents} | {"agent_1": grad}
+    with pytest.raises(ValueError, match=r"action of agent_1 must be 2 finite real numbers.*"
+                                         r"got a tensor that requires grad; pass "
+                                         r"action\.detach\(\)"):
+        env.step(actions)
+    env.step({agent: np.zeros(2) for agent in env.agents})  # unchanged and usable
+    with pytest.raises(ValueError, match="requires grad"):
+        env.check_action("agent_0", grad)
+
+
+def test_unknown_reset_options_are_ignored_with_one_warning() -> None:
+    """Gymnasium ignores unknown reset options; a typo must still be noticed (once)."""
+    import warnings
+
+    env = mapf_env.parallel_env(n_agents=2, max_cycles=5)
+    with pytest.warns(UserWarning, match=r"reset options \['agent_postions'\] are ignored: "
+                                         r"navigation_v0 reads only \['agent_positions', "
+                                         r"'goal_positions'\]"):
+        first, _ = env.reset(seed=3, options={"agent_postions": [[0, 0], [0.5, 0.5]]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again, _ = env.reset(seed=3, options={"agent_postions": [[0, 0], [0.5, 0.5]]})
+        plain, _ = env.reset(seed=3)
+    assert all(np.array_equal(first[a], plain[a]) and np.array_equal(again[a], plain[a])
+               for a in plain)  # still ignored

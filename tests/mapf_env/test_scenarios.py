@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import gymnasium
 import numpy as np
 import pettingzoo
@@ -75,8 +77,9 @@ def test_family_is_deterministic_and_seeds_differ(family: str) -> None:
 def test_default_is_the_open_family_whatever_the_family_options() -> None:
     """Family options must not touch the open map (its spawn is the one before families)."""
     env_default = mapf_env.parallel_env(n_agents=8)
-    env_open = mapf_env.parallel_env(n_agents=8, scenario="open", obstacle_fraction=0.35,
-                                     n_doors=3, door_width=0.3)
+    with pytest.warns(UserWarning, match="scenario 'open' ignores the option"):
+        env_open = mapf_env.parallel_env(n_agents=8, scenario="open", obstacle_fraction=0.35,
+                                         n_doors=3, door_width=0.3)
     for env in (env_default, env_open):
         env.reset(seed=11)
     for _ in range(30):
@@ -255,3 +258,21 @@ def test_layout_without_reachable_room_fails_after_the_redraws() -> None:
     with pytest.raises(ValueError, match=r"none of 100 layouts had room for n_agents=10.*"
                                          r"roomiest had 0% of the reachable area"):
         env.reset(seed=0)
+
+
+@pytest.mark.parametrize(("options", "ignored"), [
+    ({"scenario": "rooms", "obstacle_fraction": 0.3}, "obstacle_fraction (obstacles only)"),
+    ({"scenario": "open", "door_width": 0.3}, "door_width (bottleneck and rooms only)"),
+    ({"scenario": "obstacles", "n_doors": 2}, "n_doors (bottleneck only)"),
+])
+def test_another_familys_options_are_ignored_with_one_warning(options: dict,
+                                                              ignored: str) -> None:
+    import warnings
+
+    with pytest.warns(UserWarning, match=rf"scenario '{options['scenario']}' ignores the "
+                                         rf"option\(s\) {re.escape(ignored)}"):
+        NavigationConfig.from_options(**options)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the family's own options: no warning
+        NavigationConfig.from_options(scenario="rooms", door_width=0.25)
+        NavigationConfig.from_options(scenario="obstacles", obstacle_fraction=0.1)

@@ -118,3 +118,25 @@ def test_a_rerun_removes_the_temporary_files_of_a_killed_run(tmp_path: Path) -> 
     stale.write_bytes(b"half a model")
     assert cli.main([*ARGS, "--out", str(run)]) == 0
     assert not stale.exists() and (run / "model.zip").is_file()
+
+
+@pytest.mark.parametrize("option", [["--encoder", "encoder.pt"],
+                                    ["--encoder-precision", "float32"]])
+def test_encoder_options_of_an_algo_without_encoder_are_refused(
+        option: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([*ARGS, *option, "--out", str(tmp_path / "run")])
+    assert exit_info.value.code == 2
+    assert (f"mapf-train: error: {option[0]} applies to wm-mappo and wm-local only, not to "
+            "--algo ippo") in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_finished_run_asked_for_fewer_steps_keeps_its_total_steps(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    long = [*ARGS[:ARGS.index("--steps")], "--steps", "16",
+            *ARGS[ARGS.index("--steps") + 2:]]
+    assert cli.main([*long, "--out", str(run)]) == 0
+    assert read_run(run)["config"].total_steps == 16
+    assert cli.main([*ARGS, "--out", str(run)]) == 0  # --steps 8: nothing to train
+    assert read_run(run)["config"].total_steps == 16  # was rewritten to 8

@@ -219,3 +219,31 @@ def test_a_resume_removes_the_temporary_files_of_a_killed_run(tmp_path: Path) ->
     assert not any(path.exists() for path in stale)
     assert all(path.exists() for path in kept)
     assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 20
+
+
+@pytest.mark.parametrize("content", ["random bytes", "a pickle"])
+def test_unreadable_files_never_get_torchs_advice_to_load_unsafely(
+        tmp_path: Path, content: str) -> None:
+    """The advice weights_only=False would run the file's code: never given (item 10)."""
+    import os
+    import pickle
+
+    from sb3_ext.model_files import read_torch_entry
+    from wm_encoder.export import load_encoder
+
+    path = tmp_path / "file.pt"
+    path.write_bytes(os.urandom(2000) if content == "random bytes"
+                     else pickle.dumps({"payload": os.system}))
+    archive = tmp_path / "model.zip"
+    import zipfile
+
+    with zipfile.ZipFile(archive, "w") as zipped:
+        zipped.write(path, "policy.pth")
+    for load in (lambda: load_checkpoint(path), lambda: load_encoder(path),
+                 lambda: read_torch_entry(archive, "policy.pth")):
+        with pytest.raises(ValueError) as error:
+            load()
+        message = str(error.value)
+        assert "weights_only" not in message and "will likely succeed" not in message, message
+        assert "\n" not in message and ("not plain tensor data" in message
+                                        or "Error" in message), message
