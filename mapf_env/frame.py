@@ -25,8 +25,11 @@ centres at +0.5. OpenCV puts pixel centres at integers, hence the -0.5 in ``_to_
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+
+from mapf_env.opencv import import_cv2
+
+cv2 = import_cv2()  # a one-line error, not a traceback, when OpenCV is broken
 
 __all__ = ["agent_colors", "draw_frame"]
 

@@ -46,7 +46,9 @@ class FreeSpace:
 
     def __init__(self, *, half_size: float, agent_radius: float, walls: bool,
                  disc_obstacles: np.ndarray, box_obstacles: np.ndarray) -> None:
-        import cv2  # lazy: OpenCV is only needed for generated layouts
+        from mapf_env.opencv import import_cv2  # lazy: only generated layouts need OpenCV
+
+        cv2 = import_cv2()
 
         self.half_size = float(half_size)
         self.cell = cell_size(half_size, agent_radius)

@@ -25,10 +25,10 @@ import pathlib
 import types
 from collections.abc import Iterable, Iterator
 
-import cv2
 import numpy as np
 
 from mapf_env.files import check_writable_target, replace_atomically, write_target
+from mapf_env.opencv import import_cv2
 
 __all__ = ["SUFFIXES", "check_video_path", "write_video"]
 
@@ -81,8 +81,9 @@ def check_video_path(path: str | os.PathLike) -> str:
 
     For commands to call before the episodes whose video they will write. Raises ValueError
     for a suffix other than .mp4/.gif, `mapf_env.files.UnsafeTargetError` for a device, FIFO,
-    socket or folder at `path`, PermissionError for a folder that cannot be written, and
-    ModuleNotFoundError for a .gif without imageio.
+    socket or folder at `path`, PermissionError for a folder that cannot be written,
+    ModuleNotFoundError for a .gif without imageio and `mapf_env.opencv.OpenCVUnavailableError`
+    for an .mp4 when OpenCV cannot be imported.
     """
     path = pathlib.Path(path)
     suffix = path.suffix.lower()
@@ -91,6 +92,8 @@ def check_video_path(path: str | os.PathLike) -> str:
                          f"allowed: {', '.join(SUFFIXES)}")
     if suffix == ".gif":
         _import_imageio()
+    else:
+        import_cv2()
     check_writable_target(path)
     return suffix
 
@@ -117,6 +120,7 @@ def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> i
 
     The writer is opened once the first frame's size is known.
     """
+    cv2 = import_cv2()
     writer, count = None, 0
     try:
         for frame in frames:
@@ -137,7 +141,7 @@ def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> i
 
 def _count_mp4(tmp: pathlib.Path) -> int:
     """Frames that decode from the video file (0 when OpenCV cannot open it)."""
-    capture = cv2.VideoCapture(str(tmp))
+    capture = import_cv2().VideoCapture(str(tmp))
     count = 0
     try:
         while capture.isOpened() and capture.grab():
@@ -151,7 +155,11 @@ def _write_gif(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> i
     """Collect the frames and write them as a looping gif with imageio; their number."""
     imageio = _import_imageio()
     stack = np.stack(list(frames))
-    imageio.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=0)
+    # encoded in memory, then written by us: an imageio writer failing on a full disk would
+    # print a second traceback from its __del__ after the error
+    data = imageio.imwrite("<bytes>", stack, extension=".gif", duration=1000.0 / fps, loop=0)
+    with open(tmp, "wb") as handle:
+        handle.write(data)
     return len(stack)
 
 

@@ -33,7 +33,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mapf_env.command_line import command
+from mapf_env.command_line import command, require_modules
 from mapf_env.files import check_confined, check_writable_target, write_atomic
 from mapf_env.folder_lock import folder_lock
 
@@ -123,6 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("experiment", help="the experiment folder (mapf-experiment --out)")
     parser.add_argument("target", help="the folder to copy into (created if needed)")
     args = parser.parse_args(argv)
+    require_modules("torch", "stable_baselines3")  # the slim model zips: one line if missing
     written = snapshot(args.experiment, args.target)
     print(f"snapshot: {len(written)} files written to {args.target}", file=sys.stderr)
     return 0

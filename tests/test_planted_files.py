@@ -188,3 +188,16 @@ def test_every_writer_refuses_an_empty_out(writer: str, tmp_path: Path, data: Pa
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith(f"{prog}") and "''" in err and "current folder" in err, err
     assert os.listdir(here) == []
+
+
+def test_snapshot_without_torch_is_one_line(tmp_path: Path, experiment: Path) -> None:
+    """It used to end with an import traceback (issue 22, item 11)."""
+    from tests.commands import NO_TORCH, run_command
+
+    copy = tmp_path / "copy"
+    result = run_command("mapf_experiment.snapshot:main", [experiment, copy], missing=NO_TORCH)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.count("\n") == 1 and result.stderr.startswith(
+        "snapshot: error: No module named 'torch': this command needs the \"world-model\" and "
+        "\"rl\" extras"), result.stderr
+    assert not copy.exists()

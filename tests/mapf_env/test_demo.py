@@ -69,3 +69,17 @@ def test_unusable_video_path_is_refused_before_any_episode(
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
     assert main([*ARGS, "--video", str(tmp_path / "demo.avi")]) == 2
     assert "allowed: .mp4, .gif" in capsys.readouterr().err
+
+
+def test_demo_without_opencv_is_one_line(tmp_path: Path) -> None:
+    """A broken OpenCV install used to end the demo with an import traceback (item 11)."""
+    from tests.commands import run_command
+
+    video = tmp_path / "demo.mp4"
+    result = run_command("mapf_env.demo:main", [*ARGS, "--video", str(video)],
+                         missing=("cv2",))
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert result.stderr.startswith("mapf-env-demo: error: OpenCV cannot be imported") and \
+        "pip install --force-reinstall opencv-python-headless" in result.stderr
+    assert result.stdout == "" and not video.exists()  # refused before any episode

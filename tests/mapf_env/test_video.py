@@ -193,10 +193,8 @@ def test_failed_gif_write_raises_and_keeps_the_old_video(
     before = path.read_bytes()
     real = iio.imwrite
 
-    def truncating(uri, image, **kwargs):
-        real(uri, image, **kwargs)
-        with open(uri, "r+b") as handle:
-            handle.truncate(20)
+    def truncating(uri, image, **kwargs):  # the gif is encoded in memory, then written
+        return real(uri, image, **kwargs)[:20]
 
     monkeypatch.setattr(iio, "imwrite", truncating)
     with pytest.raises(OSError, match=r"run\.gif failed: 5 frames were encoded but the file "
@@ -242,3 +240,36 @@ def test_symlinked_video_is_written_through(tmp_path: pathlib.Path) -> None:
     link.symlink_to(target)
     write_video(frames(3), link)
     assert link.is_symlink() and len(read_mp4(target)) == 3
+
+
+_FULL_DISK = """
+import resource, signal, sys
+import numpy as np
+from mapf_env.video import write_video
+frames = [np.random.default_rng(i).integers(0, 255, (64, 64, 3), dtype=np.uint8)
+          for i in range(20)]
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+try:
+    write_video(frames, sys.argv[1])
+except OSError as error:
+    print("OSError", error.errno)
+"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_a_full_disk_is_one_error_without_a_second_traceback(tmp_path: pathlib.Path,
+                                                             suffix: str) -> None:
+    """The gif writer (imageio) printed its __del__ traceback after the error (item 11)."""
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    path = tmp_path / f"video{suffix}"
+    result = subprocess.run([sys.executable, "-c", _FULL_DISK, str(path)], capture_output=True,
+                            text=True, timeout=120, cwd=root,
+                            env={**os.environ, "PYTHONPATH": str(root)})
+    assert result.returncode == 0 and result.stdout.startswith("OSError"), result
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, \
+        result.stderr
+    assert not path.exists() and list(tmp_path.iterdir()) == []
