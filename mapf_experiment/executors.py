@@ -12,6 +12,10 @@ a traceback) are appended to its own log file, torch and OpenMP/MKL get ``thread
 (so that concurrent tasks do not oversubscribe the cores; None leaves torch's default), and
 its wall time is measured.
 
+A local Ray (no ``address``) is watched by `mapf_experiment.ray_reaper`: if the driver is
+killed, the Ray processes it started (agents included, which would otherwise outlive it) are
+ended too.
+
 **Failures.** Ray retries a task whose worker died (``kill -9``, out of memory) or that raised,
 up to ``retries`` times. The pipeline's tasks are resumable (a trainer continues from its run
 folder's last checkpoint, finished files are never redone), so a retry continues where the
@@ -217,6 +221,7 @@ class RayExecutor:
         self.address, self.cpus_per_task = address, cpus_per_task
         self.gpus_per_task, self.retries = gpus_per_task, retries
         self._remote: Any = None
+        self._reaper: Any = None
         self.slots = 1
 
     def connect(self) -> None:
@@ -234,6 +239,9 @@ class RayExecutor:
             runtime_env = {"env_vars": {name: str(self.cpus_per_task)
                                         for name in THREAD_VARIABLES}}
             if self.address is None:
+                from mapf_experiment.ray_reaper import start_reaper
+
+                self._reaper = start_reaper()  # ends this Ray's processes if we are killed
                 ray.init(log_to_driver=False, include_dashboard=False, runtime_env=runtime_env)
             else:
                 probe_cluster(self.address)
