@@ -50,7 +50,7 @@ def main() -> None:
     rows = []
     try:
         for label, executor in (
-                ("serial, torch's default threads", SerialExecutor()),
+                ("serial, torch's default threads", SerialExecutor(None)),
                 ("serial, 1 thread per task", SerialExecutor(cpus_per_task=1)),
                 (f"ray, {args.workers} workers, 1 CPU per task",
                  RayExecutor(cpus_per_task=1))):

@@ -151,8 +151,9 @@ def experiment_parser() -> argparse.ArgumentParser:
                              "ray://host:port or auto); default: a local Ray on this "
                              "machine's cores")
     parser.add_argument("--cpus-per-task", type=int, default=None,
-                        help="CPUs (and torch threads) of each task; default: 1 with ray, "
-                             "torch's default with serial")
+                        help="CPUs (and torch threads) of each task; default 1 with either "
+                             "executor (results depend on it: torch rounds differently on "
+                             "another thread count)")
     parser.add_argument("--gpus-per-task", type=float, default=None,
                         help="with --executor ray: GPUs of each task (default 0)")
     parser.add_argument("--retries", type=int, default=None,
@@ -173,7 +174,7 @@ def make_executor(args: argparse.Namespace) -> Executor:
         for option in ("ray_address", "gpus_per_task", "retries"):
             if getattr(args, option) is not None:
                 raise ValueError(f"--{option.replace('_', '-')} needs --executor ray")
-        return SerialExecutor(args.cpus_per_task)
+        return SerialExecutor(1 if args.cpus_per_task is None else args.cpus_per_task)
     require_modules("ray")
     defaults = {"cpus_per_task": 1, "gpus_per_task": 0, "retries": 2}
     options = {name: default if getattr(args, name) is None else getattr(args, name)

@@ -24,9 +24,9 @@ the kernel releases a flock when the holder dies. A task that still fails raises
 `TaskFailedError` naming it and its log file, after the wave's other tasks are cancelled. The
 serial executor does not retry: an error propagates as it is, as before.
 
-**Results are identical across executors** when both give each task the same thread count
-(``cpus_per_task=1`` for both, say): every task seeds itself, and torch's results depend on
-its thread count.
+**Results are identical across executors** when both give each task the same thread count,
+as both do by default (``cpus_per_task=1``): every task seeds itself, and torch's results
+depend on its thread count.
 """
 
 from __future__ import annotations
@@ -172,12 +172,14 @@ class SerialExecutor:
     """Runs the tasks in this process, one after another (today's behaviour).
 
     Args:
-        cpus_per_task: torch threads of each task; None (default) leaves torch's default.
+        cpus_per_task: torch threads of each task; 1 by default, as `RayExecutor`'s, so that
+            both executors give the same results at their defaults (torch rounds differently
+            on another thread count); None leaves torch's threads as they are.
     """
 
     parallel = False
 
-    def __init__(self, cpus_per_task: int | None = None) -> None:
+    def __init__(self, cpus_per_task: int | None = 1) -> None:
         if cpus_per_task is not None:
             _check_positive("--cpus-per-task", cpus_per_task)
         self.cpus_per_task = cpus_per_task

@@ -166,12 +166,14 @@ def test_serial_tasks_write_their_logs_on_their_threads(tmp_path: Path,
                                                              Progress("t", 1, lines.append))
         assert counted == 1 and torch.get_num_threads() == 2  # set for the task only
         [(default, _)] = SerialExecutor().run([task], Progress("t", 1, lambda _: None))
-        assert default == 2  # no cpus_per_task: torch's threads as they are
+        assert default == 1  # by default one thread, as on Ray (issue 22, item 5)
+        [(as_is, _)] = SerialExecutor(None).run([task], Progress("t", 1, lambda _: None))
+        assert as_is == 2  # None: torch's threads as they are
     finally:
         torch.set_num_threads(threads)
     text = log.read_text()
     for where in ("python stdout", "python stderr", "fd 1", "fd 2"):
-        assert text.count(f"{where}: hello") == 2, text
+        assert text.count(f"{where}: hello") == 3, text
     assert "hello" not in "".join(capfd.readouterr())
     assert lines == ["[t] 0/1 done, 1 running, 0 left — running: talk",
                      "[t] 1/1 done, 0 running, 0 left"]
@@ -297,3 +299,21 @@ def test_ray_workers_obey_the_drivers_symlink_rule(ray_session: object, tmp_path
         run_experiment("smoke", out, progress=False, log=lambda _: None,
                        executor=RayExecutor(cpus_per_task=1, retries=0))
     assert list(elsewhere.iterdir()) == []
+
+
+def test_serial_and_ray_at_their_defaults_give_the_same_results(
+        ray_smoke: tuple[Path, list[str]], tmp_path: Path) -> None:
+    """Issue 22, item 5: serial used torch's default threads, Ray one per task."""
+    from mapf_experiment.reproducibility import differences
+
+    ray_out, _ = ray_smoke
+    out = tmp_path / "serial"
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # as a fresh driver has on a machine with 2 or more cores
+    try:
+        assert experiment_main(["--budget", "smoke", "--out", str(out), "--no-progress"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    path_dependent = re.compile(r"^differs: (world_model/encoder_\w+\.pt|\S*wm-mappo\S*/"
+                                r"config\.json|\S*wm-mappo\S*/model\.zip \(mapf_run\.json\))$")
+    assert [d for d in differences(ray_out, out) if not path_dependent.match(d)] == []
