@@ -5,11 +5,12 @@
 A budget between ``smoke`` and ``cpu`` (`mapf_experiment.budgets`): the smoke world model,
 IPPO/MAPPO/WM-MAPPO trained on 20 robots for ``--steps`` agent-steps with ``--seeds`` seeds
 (no Fig 5.3 runs, no ablations), swept at N = 20 and 40 over 8 episodes. It runs in fresh
-temporary folders three times: serially at torch's default threads (what ``mapf-experiment``
-does by default), serially at one thread per task, and with ``--executor ray`` at one CPU
-per task on a local Ray of ``--workers`` CPUs (Ray's start-up included). The printed ratios
-come from the same run, so the machine's load affects all three alike (run it on a quiet
-machine; every training is a separate task, so the policies dominate).
+temporary folders three times: serially at torch's default threads (``mapf-experiment``'s
+default before issue 22), serially at one thread per task (its default now), and with
+``--executor ray`` at one CPU per task on a local Ray of ``--workers`` CPUs (Ray's start-up
+included). The printed ratios come from the same run, so the machine's load affects all three
+alike (run it on a quiet machine; every training is a separate task, so the policies
+dominate).
 """
 
 from __future__ import annotations

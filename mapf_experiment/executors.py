@@ -17,9 +17,10 @@ killed, the Ray processes it started (agents included, which would otherwise out
 ended too.
 
 **Failures.** Ray retries a task whose worker died (``kill -9``, out of memory) or that raised,
-up to ``retries`` times. The pipeline's tasks are resumable (a trainer continues from its run
-folder's last checkpoint, finished files are never redone), so a retry continues where the
-attempt stopped. A killed attempt's folder locks (`mapf_env.folder_lock`) go with its process:
+up to ``retries`` times. The pipeline's tasks are resumable (finished files are never redone;
+an autoencoder continues from its last checkpoint, a policy trains again from its start so
+that its results do not depend on the interruption), so a retry loses at most one policy's
+training. A killed attempt's folder locks (`mapf_env.folder_lock`) go with its process:
 the kernel releases a flock when the holder dies. A task that still fails raises
 `TaskFailedError` naming it and its log file, after the wave's other tasks are cancelled. The
 serial executor does not retry: an error propagates as it is, as before.

@@ -37,7 +37,9 @@ out/results.md and out/results/ then hold the cross-family summary and the effec
 executor (`mapf_experiment.executors`): `SerialExecutor` runs them here one after another;
 `RayExecutor` runs every training and every (controller, N) evaluation as a Ray task, on this
 machine or a cluster whose nodes share ``out``. Both give the same files and numbers at the
-same threads per task.
+same threads per task (one by default), and so does an experiment killed and resumed: an
+unfinished policy trains again from its start (`train_policy`; `mapf_experiment.reproducibility`
+lists what is compared).
 
 **What is compared.** Swept controllers, each evaluated on ``eval_agents`` over
 ``eval_episodes`` episodes per N with deterministic actions and evaluation seeds disjoint
@@ -74,7 +76,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mapf_env.files import check_confined
+from mapf_env.files import check_confined, remove_temporaries
 from mapf_env.folder_lock import holds_folder_lock
 from mapf_env.provenance import describe, provenance
 from mapf_experiment.budgets import Budget, budget_field_defaults, family_budget, get_budget
@@ -116,6 +118,7 @@ def run_experiment(budget: Budget | str, out_dir: str | Path, *, progress: bool 
     executor = SerialExecutor() if executor is None else executor
     executor.connect()
     _claim_folder(out, budget)
+    remove_temporaries(out)  # a killed run's half-written videos, rows, results (no task runs)
     plan = plan_experiment(budget, out, progress)
     tracker = Progress(budget.name, sum(len(tasks) for _, tasks in plan.waves), log)
     timings: dict[str, float] = {}
@@ -440,11 +443,13 @@ def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[in
     `algo` is "ippo", "mappo", "wm-mappo" (skip encoder) or `NO_SKIP` (WM-MAPPO on the
     no-skip encoder); `n_agents` one robot count or a mixed crowd (a tuple); `preset` the
     recipe (`sb3_ext.presets`; None: the budget's). The run has `scenes_for` scenes. A run
-    whose model.zip already has `steps` is not touched.
+    whose model.zip already has `steps` is not touched; an unfinished one (the experiment or
+    its worker was killed) trains again from its start (`sb3_ext.training.restart_run`), so
+    that the results do not depend on where it was interrupted.
     """
     from sb3_ext.presets import preset_config
     from sb3_ext.runs import MODEL_FILE, model_timesteps
-    from sb3_ext.training import train
+    from sb3_ext.training import restart_run, train
 
     preset = budget.preset if preset is None else preset
     encoder = encoders["noskip"] if algo == NO_SKIP else encoders["skip"]
@@ -458,6 +463,8 @@ def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[in
         encoder_path=str(encoder.resolve()) if uses_world_model(ppo_algo) else None,
         n_envs=scenes_for(budget, n_agents), env_options=dict(budget.env_options),
         checkpoint_every=max(steps // 4, 1))
+    if run_dir.is_dir():  # interrupted: again from the start, as if never interrupted
+        restart_run(run_dir)
     train(config, run_dir, progress_bar=progress)
     return run_dir
 

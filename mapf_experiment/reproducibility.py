@@ -19,9 +19,11 @@ interrupted attempt), the autoencoders' own folders (their log holds throughput)
 
 Both folders must have been written at the same path (run one, move it away, run the other
 where it was) to compare byte for byte: paths are recorded in config.json, in the encoders
-and in results.md; `differences` replaces ``str(a)`` and ``str(b)`` by one placeholder in the
-text it compares, which makes folders at different paths comparable but for the encoders'
-bytes (their recorded data path) and the sha256 of them that config.json records.
+and in results.md; `differences` replaces ``str(a)`` and ``str(b)`` by one placeholder in
+both, which makes folders at different paths comparable but for the sha256 of the encoders
+(whose bytes record the data's path) that the WM-MAPPO runs' config.json and model record
+hold. A folder moved after it was written (the reference of
+``benchmarks/bench_interruptions.py``) keeps the path it was written at.
 """
 
 from __future__ import annotations
@@ -69,8 +71,10 @@ def _model_entries(path: Path) -> dict[str, bytes]:
                 if name in archive.namelist()}
 
 
-def _normalized(data: bytes, folder: Path) -> bytes:
-    return data.replace(str(folder).encode(), b"<experiment>")
+def _normalized(data: bytes, folders: tuple[Path, ...]) -> bytes:
+    for folder in sorted(folders, key=lambda f: -len(str(f))):  # a/b before a
+        data = data.replace(str(folder).encode(), b"<experiment>")
+    return data
 
 
 def differences(a: str | Path, b: str | Path) -> list[str]:
@@ -91,7 +95,7 @@ def differences(a: str | Path, b: str | Path) -> list[str]:
             if differing:
                 out.append(f"differs: {name} ({', '.join(differing)})")
             continue
-        data_a, data_b = _normalized(path_a.read_bytes(), a), _normalized(path_b.read_bytes(), b)
+        data_a, data_b = (_normalized(path.read_bytes(), (a, b)) for path in (path_a, path_b))
         if name.endswith("results.md"):
             data_a, data_b = data_a.split(b"## Source")[0], data_b.split(b"## Source")[0]
         if data_a != data_b:

@@ -324,3 +324,29 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     finally:
         env.close()
     return model_path
+
+
+@holds_folder_lock("out_dir")
+def restart_run(out_dir: str | Path) -> list[Path]:
+    """Empty the run folder `out_dir` (its lock file aside), so that it trains from its start.
+
+    For callers whose results must not depend on where a run was interrupted (the experiment
+    pipeline): resuming PPO from a checkpoint is not bit-identical to training straight
+    through, because the scenes' episodes in progress and their random streams are not in the
+    checkpoint (a resumed run continues on new env seeds). Returns the entries removed. Only
+    the folder's own entries are removed, a symlink as a link (never followed).
+    """
+    import shutil
+
+    from mapf_env.folder_lock import LOCK_NAME
+
+    removed = []
+    for entry in sorted(Path(out_dir).iterdir()):
+        if entry.name == LOCK_NAME:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+        removed.append(entry)
+    return removed

@@ -301,10 +301,30 @@ def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLi
         "train_summary": {"step": checkpoint["step"],
                           "val_loss": last.get("val_loss"),
                           "train_loss": last.get("train_loss"),
-                          "provenance": plain_data(checkpoint.get("provenance"), "provenance")},
+                          "provenance": code_segments(plain_data(checkpoint.get("provenance"),
+                                                                 "provenance"))},
     }
     write_atomic(out_path, torch_bytes(data))
     return out_path
+
+
+def code_segments(segments: Any) -> Any:
+    """The training segments with each run of consecutive same-code segments merged into one.
+
+    A training resumed by the same code is bit-identical to one run straight through, so the
+    encoder file (whose sha256 the policies trained on it record) must not say where it was
+    interrupted: only where the code changed.
+    """
+    if not isinstance(segments, list):
+        return segments
+    merged: list[Any] = []
+    for segment in segments:
+        same = (merged and isinstance(segment, dict) and isinstance(merged[-1], dict)
+                and {k: v for k, v in segment.items() if k != "from_step"}
+                == {k: v for k, v in merged[-1].items() if k != "from_step"})
+        if not same:
+            merged.append(segment)
+    return merged
 
 
 def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> FrozenEncoder:

@@ -247,3 +247,20 @@ def test_unreadable_files_never_get_torchs_advice_to_load_unsafely(
         assert "weights_only" not in message and "will likely succeed" not in message, message
         assert "\n" not in message and ("not plain tensor data" in message
                                         or "Error" in message), message
+
+
+def test_an_interrupted_training_exports_the_uninterrupted_encoder_byte_for_byte(
+        tmp_path: Path) -> None:
+    """The encoder's sha256 is recorded by every policy trained on it (issue 22, item 4)."""
+    from wm_encoder.export import export_encoder
+
+    straight, crashed = tmp_path / "straight", tmp_path / "crashed"
+    train(SMALL, _config(), TRAIN, VAL, straight, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        train(SMALL, _config(), CrashingSource(TRAIN.maps, crash_at=13), VAL, crashed,
+              progress=False)
+    train(SMALL, _config(), TRAIN, VAL, crashed, progress=False)
+    assert len(load_checkpoint(crashed / "checkpoint.pt")["provenance"]) == 2  # two segments
+    a = export_encoder(straight / "checkpoint.pt", tmp_path / "a.pt").read_bytes()
+    b = export_encoder(crashed / "checkpoint.pt", tmp_path / "b.pt").read_bytes()
+    assert a == b
