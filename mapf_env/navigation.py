@@ -374,6 +374,15 @@ class NavigationEnv(ParallelEnv):
         return self._world.velocities.copy()
 
     @property
+    def obstacles(self) -> tuple[np.ndarray, np.ndarray]:
+        """This episode's (M, 3) discs (x, y, r) and (K, 4) boxes (x0, y0, x1, y1) (copies).
+
+        The static ``disc_obstacles`` / ``box_obstacles`` of the config, or a generated
+        family's layout drawn at ``reset``; walls are not included (``config.walls``).
+        """
+        return self._discs.copy(), self._boxes.copy()
+
+    @property
     def lidar_directions(self) -> np.ndarray:
         """(R, 2) unit vector of each LIDAR ray, world frame."""
         return self._lidar_directions.copy()

@@ -1,0 +1,101 @@
+"""The parameters of ORCA and of the safety filter: defaults, ranges and why, in one place.
+
+The defaults were tuned on training seeds only (``benchmarks/bench_orca.py --tune``: episode
+seeds 0..31 at N = 20 and 60 on ``open``, the sweep's evaluation seeds start at 10⁹) and then
+frozen; each field says what the tuning found. A bad value raises ValueError naming the field
+and its allowed range; `check_against` refuses values that make no sense for an env (a
+neighbour distance below the robot's diameter).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from mapf_env.config import NavigationConfig
+
+
+def _parameter(default: Any, doc: str, *, low: float, low_open: bool = False,
+               integer: bool = False, optional: bool = False) -> Any:
+    return field(default=default, metadata={"doc": doc, "low": low, "low_open": low_open,
+                                            "integer": integer, "optional": optional})
+
+
+@dataclass(frozen=True)
+class OrcaConfig:
+    """ORCA's parameters (van den Berg et al. 2011; RVO2's names in brackets)."""
+
+    time_horizon: float = _parameter(
+        1.0, "τ [timeHorizon], seconds: velocities must stay collision-free with every "
+        "neighbour for this long. Tuned over 0.5 / 1 / 2 s: 0.5 s reacts too late for robots "
+        "that need several steps to turn at 0.19 units/s, 2 s makes crowds freeze.",
+        low=0.0, low_open=True)
+    obstacle_time_horizon: float = _parameter(
+        0.5, "τ_obstacle [timeHorizonObst], seconds, for walls and obstacles (static, so a "
+        "shorter horizon suffices and lets robots pass close to walls).", low=0.0,
+        low_open=True)
+    margin: float = _parameter(
+        0.01, "Added to the combined radius of two robots (and to a robot's radius against "
+        "obstacles), world units: the env counts a collision when surfaces are closer than "
+        "collision_margin (0.005), and a robot moves with its average, not its end-of-step, "
+        "velocity within a step.", low=0.0)
+    max_neighbors: int = _parameter(
+        8, "K [maxNeighbors]: the nearest robots (or LIDAR hits) that get a half-plane.",
+        low=1, integer=True)
+    neighbor_distance: float = _parameter(
+        0.4, "[neighborDist], world units: robots farther than this get no half-plane "
+        "(privileged ORCA; the sensor-only variant sees only its LIDAR range).", low=0.0,
+        low_open=True)
+    obstacle_slots: int = _parameter(
+        4, "The nearest walls / obstacles (within obstacle_distance) that get a half-plane.",
+        low=0, integer=True)
+    obstacle_distance: float = _parameter(
+        0.2, "Walls and obstacles farther than this (surface distance) get no half-plane.",
+        low=0.0, low_open=True)
+    max_speed: float | None = _parameter(
+        None, "[maxSpeed], world units per second, of the preferred velocity; None: the "
+        "terminal speed of a full action along an axis (0.187 at the default physics), the "
+        "speed every direction can hold.", low=0.0, low_open=True, optional=True)
+    goal_time: float = _parameter(
+        0.5, "Near the goal the preferred speed is distance / goal_time (seconds), so a "
+        "robot slows down instead of overshooting.", low=0.0, low_open=True)
+    responsibility: float = _parameter(
+        0.5, "The share of each avoidance a robot takes (ORCA: 0.5, both robots do half).",
+        low=0.0, low_open=True)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check(f, getattr(self, f.name))
+        if self.responsibility > 1.0:
+            raise ValueError(f"responsibility={self.responsibility!r} is out of range; "
+                             "allowed (0, 1]")
+
+    def check_against(self, config: NavigationConfig) -> None:
+        """ValueError if the parameters cannot work in an env of `config`."""
+        diameter = 2.0 * config.agent_radius
+        if self.neighbor_distance < diameter:
+            raise ValueError(f"neighbor_distance={self.neighbor_distance!r} is below the "
+                             f"robots' diameter {diameter:g}: no neighbour could ever be "
+                             f"seen before contact; allowed [{diameter:g}, inf)")
+
+    def describe(self) -> dict[str, dict[str, Any]]:
+        """Each parameter's value and description (for logs and the README)."""
+        return {f.name: {"value": getattr(self, f.name), "doc": f.metadata["doc"]}
+                for f in dataclasses.fields(self)}
+
+
+def _check(f: dataclasses.Field, value: Any) -> None:
+    meta = f.metadata
+    if value is None and meta["optional"]:
+        return
+    is_number = isinstance(value, int | float) and not isinstance(value, bool)
+    if meta["integer"] and not (isinstance(value, int) and not isinstance(value, bool)):
+        raise ValueError(f"{f.name} must be an int >= {meta['low']}, got {value!r}")
+    if not is_number or not math.isfinite(value):
+        raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+    low = meta["low"]
+    if value < low or (meta["low_open"] and value == low):
+        bracket = "(" if meta["low_open"] else "["
+        raise ValueError(f"{f.name}={value!r} is out of range; allowed {bracket}{low:g}, inf)")
