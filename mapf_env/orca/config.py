@@ -99,3 +99,15 @@ def _check(f: dataclasses.Field, value: Any) -> None:
     if value < low or (meta["low_open"] and value == low):
         bracket = "(" if meta["low_open"] else "["
         raise ValueError(f"{f.name}={value!r} is out of range; allowed {bracket}{low:g}, inf)")
+
+
+PRIVILEGED_ORCA = OrcaConfig()
+"""The privileged controller's parameters: the defaults."""
+
+SENSOR_ORCA = OrcaConfig(margin=0.05, responsibility=1.0)
+"""The sensor-only controller's and the safety filter's parameters. A LIDAR of 12 rays sees
+a neighbour as one or two surface points and its velocity only as the change of those points
+over one step, so the estimated disc is often off by up to a radius: a margin of 0.05 (one
+radius and a quarter more) covers that, and full responsibility (1.0 instead of ORCA's 0.5)
+because a robot cannot tell a robot that avoids it from one that does not (tuning on training
+seeds, benchmarks/bench_orca.py --tune)."""
