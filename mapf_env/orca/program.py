@@ -11,19 +11,18 @@ Each robot i has half-planes ``n · v <= b`` on its next velocity v (rows ``(nx,
 within every row. In two dimensions that optimum is the preferred velocity itself, its
 projection onto one row's line, or the intersection of two rows' lines (the KKT points with 0,
 1 or 2 active rows), so `closest_feasible` enumerates those ``1 + L + L (L - 1) / 2``
-candidates for every robot in one (N, C, L) array, keeps the feasible ones and picks the
-closest. This is exact (no iteration, no random order) and vectorized over robots, where
-RVO2's incremental algorithm is a loop per robot; with L ≈ 16 rows a robot it costs about 4 µs
-per robot (benchmarks/bench_orca.py).
+candidates as whole (N, C, L) arrays, keeps the feasible ones and picks the closest. This is
+exact (no iteration, no random order) and vectorized over robots, where RVO2's incremental
+algorithm is a loop per robot (timings: benchmarks/bench_orca.py).
 
 **Infeasible case** (RVO2's ``linearProgram3``): when no velocity satisfies all rows, the
 velocity that violates the soft rows least, i.e. minimizes ``t = max_k (n_k · v - b_k)`` over
 the hard rows. That is a linear program in (v, t); its optimum is a vertex where three rows are
-active, so the robots that need it enumerate the triples of rows (a (M, L^3 / 6, 3, 3) batch of
-3 x 3 solves). RVO2 keeps its obstacle rows hard there; ours are soft, because a robot with
-inertia cannot always stop in time and a program with no answer must still give one. Hard
-rows are never violated (the reachable box is never empty), so no answer is NaN and every
-force derived from it lies in [-1, 1].
+active, so the robots that need it enumerate the triples of rows (L^3 / 6 small solves by
+Cramer's rule, vectorized). RVO2 keeps its obstacle rows hard there; ours are soft, because
+a robot with inertia cannot always stop in time and a program with no answer must still
+give one. Hard rows are never violated (the reachable box is never empty), so no answer is
+NaN and every force derived from it lies in [-1, 1].
 """
 
 from __future__ import annotations
@@ -50,41 +49,64 @@ def closest_feasible(preferred: np.ndarray, soft: np.ndarray, hard: np.ndarray
         ``(velocities, infeasible)``: (N, 2) float64, and (N,) bool marking the robots whose
         rows had no common point, which got the least-violating velocity instead (module
         docstring).
+
+    The candidates are tried in three rounds, each only for the robots the last one left
+    open: the preferred velocity (most robots, most steps); the projections onto the rows it
+    violates, where any feasible one is the optimum (every point of a violated row's
+    half-plane is at least as far from the preferred velocity as that row's line); the
+    intersections of two rows.
     """
     preferred = np.asarray(preferred, np.float64)
-    rows = np.concatenate([np.asarray(soft, np.float64), np.asarray(hard, np.float64)], axis=1)
-    candidates = _candidates(preferred, rows)
-    violation = (np.einsum("ncd,nld->ncl", candidates, rows[:, :, :2])
-                 - rows[:, None, :, 2]).max(axis=2)
-    feasible = violation <= FEASIBILITY_TOLERANCE
-    distance = ((candidates - preferred[:, None, :]) ** 2).sum(axis=2)
-    distance = np.where(feasible, distance, np.inf)
-    best = np.argmin(distance, axis=1)
-    velocities = candidates[np.arange(len(preferred)), best]
-    infeasible = ~feasible.any(axis=1)
-    if infeasible.any():
-        velocities[infeasible] = least_violating(np.asarray(soft, np.float64)[infeasible],
-                                                 np.asarray(hard, np.float64)[infeasible])
+    soft = np.asarray(soft, np.float64)
+    hard = np.asarray(hard, np.float64)
+    rows = np.concatenate([soft, hard], axis=1)
+    velocities = preferred.copy()
+    excess = _violation(preferred[:, None, :], rows)[:, 0, :]  # (N, L)
+    open_ = np.flatnonzero(excess.max(axis=1) > FEASIBILITY_TOLERANCE)
+    if len(open_):
+        r, e = rows[open_], excess[open_]
+        projections = preferred[open_, None, :] - np.maximum(e, 0.0)[:, :, None] * r[:, :, :2]
+        ok = (_violation(projections, r).max(axis=2) <= FEASIBILITY_TOLERANCE) & (e > 0.0)
+        found = ok.any(axis=1)
+        pick = np.argmax(ok, axis=1)
+        velocities[open_[found]] = projections[found, pick[found]]
+        open_ = open_[~found]
+    infeasible = np.zeros(len(preferred), bool)
+    if len(open_):
+        r = rows[open_]
+        crossings = _crossings(r, preferred[open_])
+        distance = ((crossings - preferred[open_, None, :]) ** 2).sum(axis=2)
+        feasible = _violation(crossings, r).max(axis=2) <= FEASIBILITY_TOLERANCE
+        distance = np.where(feasible, distance, np.inf)
+        best = np.argmin(distance, axis=1)
+        found = feasible.any(axis=1)
+        velocities[open_[found]] = crossings[found, best[found]]
+        stuck = open_[~found]
+        infeasible[stuck] = True
+        if len(stuck):
+            velocities[stuck] = least_violating(soft[stuck], hard[stuck])
     return velocities, infeasible
 
 
-def _candidates(preferred: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(N, 1 + L + L (L - 1) / 2, 2): the preferred velocity, projections, intersections."""
+def _violation(points: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(N, C, L): ``n_l · points_c - b_l`` for (N, C, 2) points and (N, L, 3) rows."""
+    return (points[:, :, 0:1] * rows[:, None, :, 0] + points[:, :, 1:2] * rows[:, None, :, 1]
+            - rows[:, None, :, 2])
+
+
+def _crossings(rows: np.ndarray, preferred: np.ndarray) -> np.ndarray:
+    """(N, L (L - 1) / 2, 2): where each pair of rows' lines cross (parallel: `preferred`)."""
     normals, offsets = rows[:, :, :2], rows[:, :, 2]
-    excess = np.einsum("nld,nd->nl", normals, preferred) - offsets
-    projections = preferred[:, None, :] - excess[:, :, None] * normals  # zero rows: preferred
     i, j = np.triu_indices(rows.shape[1], k=1)
     a, b = normals[:, i], normals[:, j]  # (N, P, 2)
     det = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     parallel = np.abs(det) < 1e-12
     det = np.where(parallel, 1.0, det)
     oa, ob = offsets[:, i], offsets[:, j]
-    x = (oa * b[..., 1] - ob * a[..., 1]) / det
-    y = (a[..., 0] * ob - b[..., 0] * oa) / det
-    crossings = np.stack([x, y], axis=-1)
+    crossings = np.stack([(oa * b[..., 1] - ob * a[..., 1]) / det,
+                          (a[..., 0] * ob - b[..., 0] * oa) / det], axis=-1)
     # parallel (or unused) pairs have no single crossing: stand in the preferred velocity
-    crossings = np.where(parallel[..., None], preferred[:, None, :], crossings)
-    return np.concatenate([preferred[:, None, :], projections, crossings], axis=1)
+    return np.where(parallel[..., None], preferred[:, None, :], crossings)
 
 
 def least_violating(soft: np.ndarray, hard: np.ndarray) -> np.ndarray:
@@ -102,13 +124,16 @@ def least_violating(soft: np.ndarray, hard: np.ndarray) -> np.ndarray:
         np.concatenate([hard[:, :, :2], np.zeros((m, hard.shape[1], 1)), hard[:, :, 2:]],
                        axis=2)], axis=1)
     triples = np.array(list(itertools.combinations(range(rows.shape[1]), 3)))
-    matrices = rows[:, triples, :3]  # (M, T, 3, 3)
-    offsets = rows[:, triples, 3]  # (M, T, 3)
-    det = np.linalg.det(matrices)
+    r0, r1, r2 = (rows[:, triples[:, k], :3] for k in range(3))  # (M, T, 3) each
+    o0, o1, o2 = (rows[:, triples[:, k], 3:] for k in range(3))
+    # Cramer's rule: the inverse's columns are the rows' cross products over the determinant
+    c12, c20, c01 = np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)
+    det = (r0 * c12).sum(-1)
     singular = np.abs(det) < 1e-12
-    matrices = np.where(singular[..., None, None], np.eye(3), matrices)
-    points = np.linalg.solve(matrices, offsets[..., None])[..., 0]  # (M, T, 3)
-    slack = np.einsum("mtd,mld->mtl", points, rows[:, :, :3]) - rows[:, None, :, 3]
+    points = (o0 * c12 + o1 * c20 + o2 * c01) / np.where(singular, 1.0, det)[..., None]
+    slack = (points[:, :, None, 0] * rows[:, None, :, 0] + points[:, :, None, 1]
+             * rows[:, None, :, 1] + points[:, :, None, 2] * rows[:, None, :, 2]
+             - rows[:, None, :, 3])
     scale = 1.0 + np.abs(rows[:, None, :, 3])
     valid = ~singular & (slack <= FEASIBILITY_TOLERANCE * scale).all(axis=2)
     objective = np.where(valid, points[..., 2], np.inf)
