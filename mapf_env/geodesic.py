@@ -129,3 +129,24 @@ def _grid_graph(free: np.ndarray):
     return coo_matrix((np.concatenate(lengths),
                        (np.concatenate(sources), np.concatenate(targets))),
                       shape=(g * g, g * g)).tocsr()
+
+
+def path_lengths(starts: np.ndarray, goals: np.ndarray, *, half_size: float,
+                 agent_radius: float, walls: bool, discs: np.ndarray, boxes: np.ndarray
+                 ) -> np.ndarray:
+    """(N,) distance each robot must drive from ``starts[i]`` to ``goals[i]``, world units.
+
+    The straight distance in a layout without obstacles; otherwise the free-space shortest
+    path (`GoalDistances`), the straight distance where the grid finds none.
+    """
+    starts = np.asarray(starts, np.float64).reshape(-1, 2)
+    goals = np.asarray(goals, np.float64).reshape(-1, 2)
+    straight = np.linalg.norm(goals - starts, axis=1)
+    discs = np.asarray(discs, np.float64).reshape(-1, 3)
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    if not (len(discs) or len(boxes)):
+        return straight
+    free = FreeSpace(half_size=half_size, agent_radius=agent_radius, walls=walls,
+                     disc_obstacles=discs, box_obstacles=boxes)
+    along = GoalDistances(free, goals).distance(starts)
+    return np.where(np.isfinite(along), np.maximum(along, straight), straight)

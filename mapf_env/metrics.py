@@ -9,6 +9,9 @@ where "on goal" means within `goal_radius` and a robot may leave its goal again:
 | episode_success_collision_free | 1 if so with no robot in collision up to that step (below) |
 | agent_success | fraction of robots that reached their goal at least once (ISR) |
 | agent_success_collision_free | fraction that reached it, never in collision until then (below) |
+| safe_rate | fraction of robots never in collision in the whole episode (GCBF+'s safe rate) |
+| finish_rate | fraction of robots on their goal when the episode ends (GCBF+'s finish rate) |
+| extra_time | mean over robots of the seconds to first arrival beyond the shortest time (below) |
 | collisions_per_agent | mean over robots of the number of steps spent in collision |
 | collision_rate | steps in collision summed over robots / (N x episode length), in [0, 1] |
 | makespan | max over robots of its cost |
@@ -41,6 +44,16 @@ that begins and ends within one step's substeps is not seen, by any of them).
 - ``collision_rate`` = collisions_per_agent / episode_length: the probability that a
   robot-step is spent in collision, comparable across episode lengths and crowd sizes.
 
+**Extra time** (CrowdNav's "extra time to goal", per robot): the time of its first arrival,
+``step * dt``, less the shortest time it could have taken: the distance it must drive (the
+straight distance less ``goal_radius``, or in a layout with obstacles the free-space
+shortest path, `mapf_env.geodesic`) at the top speed of a robot, the terminal speed of a full
+force on both axes (``sqrt(2) * b / (1 - a)`` of `mapf_env.orca.dynamics`: 0.264 units/s at
+the default physics, no robot is ever faster). A robot that never arrived counts the
+episode's duration instead (as its cost counts the episode length). The free-space path is
+measured on the grid (8-connected moves: up to 1/cos(22.5°), 8.2 %, longer than the true
+path), so each robot's value is clipped at 0. In seconds; 0 means "as fast as physics allows".
+
 A robot's cost is the step (1-based) at which it last arrived on its goal if it is on its goal
 when the episode ends, and the episode length otherwise (it did not finish).
 
@@ -55,7 +68,7 @@ equal infos compare unequal in Gymnasium's and PettingZoo's determinism checks).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -63,9 +76,9 @@ import numpy as np
 from mapf_env.rewards import REWARD_TERMS, RewardTerms
 
 METRICS: tuple[str, ...] = ("episode_success", "episode_success_collision_free",
-                            "agent_success", "agent_success_collision_free",
-                            "collisions_per_agent", "collision_rate", "makespan",
-                            "sum_of_costs", "return_per_agent")
+                            "agent_success", "agent_success_collision_free", "safe_rate",
+                            "finish_rate", "extra_time", "collisions_per_agent",
+                            "collision_rate", "makespan", "sum_of_costs", "return_per_agent")
 """The team metrics of an episode (the module table), in reporting order: the one list that
 the demo, SB3's TensorBoard callback and the experiment's tables use."""
 
@@ -81,7 +94,7 @@ SUMMARY_METRICS: tuple[str, ...] = (*METRICS, "episode_length", *DIAGNOSTIC_METR
 """Every entry of `EpisodeTracker.summary`, in its order."""
 
 AGENT_METRICS: tuple[str, ...] = ("return", "reached_goal", "reached_goal_collision_free",
-                                  "cost", "collision_steps")
+                                  "cost", "collision_steps", "safe", "finished", "extra_time")
 """Every entry of `EpisodeTracker.agent_summaries` (a robot's own statistics)."""
 
 INFO_KEYS: dict[str, str] = {name: f"metric_{name}" for name in SUMMARY_METRICS}
@@ -116,9 +129,21 @@ def own_metrics(info: Mapping[str, Any]) -> dict[str, float] | None:
 
 
 class EpisodeTracker:
-    """Accumulates one episode's per-robot statistics, one `update` per environment step."""
+    """Accumulates one episode's per-robot statistics, one `update` per environment step.
 
-    def __init__(self, n_agents: int) -> None:
+    Args:
+        n_agents: robots in the episode.
+        dt: seconds per step (for extra_time).
+        shortest_times: the per-robot shortest times of extra_time (module docstring): an
+            (N,) array, or a function returning it, called once when first needed (a layout
+            with obstacles computes its free-space paths only at the episode's end). None:
+            zeros (extra_time is then the plain arrival time).
+    """
+
+    def __init__(self, n_agents: int, dt: float = 0.1,
+                 shortest_times: np.ndarray | Callable[[], np.ndarray] | None = None) -> None:
+        self.dt = dt
+        self._shortest_times = shortest_times
         self.steps = 0
         self.returns = np.zeros(n_agents)
         self.term_returns = np.zeros((len(REWARD_TERMS), n_agents))
@@ -130,6 +155,8 @@ class EpisodeTracker:
         """Reached the goal with no step in collision up to the first arrival."""
         self.on_goal = np.zeros(n_agents, dtype=bool)
         self.last_arrival = np.zeros(n_agents, dtype=np.int64)
+        self.first_arrival = np.zeros(n_agents, dtype=np.int64)
+        """Step (1-based) of each robot's first arrival; 0 while it has not arrived."""
         self.all_on_goal = False
         self.all_on_goal_clean = False
         """All on goal at once, with no robot in collision up to the first such step."""
@@ -153,6 +180,7 @@ class EpisodeTracker:
         self.last_arrival[arrived] = self.steps
         # collision_steps already holds this step: a contact at the arrival step counts
         self.reached_clean |= on_goal & ~self.reached & (self.collision_steps == 0)
+        self.first_arrival[on_goal & ~self.reached] = self.steps
         self.reached |= on_goal
         self.on_goal = on_goal.copy()
         if not self.all_on_goal and on_goal.all():
@@ -163,6 +191,14 @@ class EpisodeTracker:
         """Per-robot cost: last arrival step if on goal now, else the episode length."""
         return np.where(self.on_goal, self.last_arrival, self.steps)
 
+    def extra_times(self) -> np.ndarray:
+        """Per-robot extra time in seconds, >= 0 (module docstring)."""
+        if callable(self._shortest_times):
+            self._shortest_times = np.asarray(self._shortest_times(), np.float64)
+        shortest = 0.0 if self._shortest_times is None else self._shortest_times
+        taken = np.where(self.reached, self.first_arrival, self.steps) * self.dt
+        return np.maximum(taken - shortest, 0.0)
+
     def summary(self) -> dict[str, float]:
         """The team-level metrics of the episode so far (see the module table)."""
         costs = self.costs()
@@ -172,6 +208,9 @@ class EpisodeTracker:
             "episode_success_collision_free": float(self.all_on_goal_clean),
             "agent_success": float(self.reached.mean()),
             "agent_success_collision_free": float(self.reached_clean.mean()),
+            "safe_rate": float((self.collision_steps == 0).mean()),
+            "finish_rate": float(self.on_goal.mean()),
+            "extra_time": float(self.extra_times().mean()),
             "collisions_per_agent": collisions,
             "collision_rate": collisions / self.steps if self.steps else 0.0,
             "makespan": float(costs.max()),
@@ -187,10 +226,12 @@ class EpisodeTracker:
         """Per-robot statistics (`AGENT_METRICS`), as floats.
 
         Own return, whether it reached its goal and whether collision-free (1.0 or 0.0; see
-        the module docstring), cost, steps in collision.
+        the module docstring), cost, steps in collision, whether it was never in collision,
+        whether it is on its goal now, its extra time.
         """
         columns = (self.returns, self.reached, self.reached_clean, self.costs(),
-                   self.collision_steps)
+                   self.collision_steps, self.collision_steps == 0, self.on_goal,
+                   self.extra_times())
         rows = np.stack(columns, axis=1).astype(np.float64).tolist()
         return [dict(zip(AGENT_METRICS, row, strict=True)) for row in rows]
 

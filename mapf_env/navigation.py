@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import gymnasium
@@ -11,10 +12,12 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from mapf_env.config import NavigationConfig
+from mapf_env.geodesic import path_lengths
 from mapf_env.global_map import GlobalMapRenderer
 from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
+from mapf_env.orca.dynamics import VelocityModel
 from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
 from mapf_env.scenarios import Episode, check_capacity, draw_episode, scenario_of
 from mapf_env.spawn import check_spawnable, clear_of_obstacles
@@ -248,7 +251,9 @@ class NavigationEnv(ParallelEnv):
         self.goals = episode.goals
         self._world = PhysicsWorld(world_config, episode.starts)
         self._map_renderer.set_goals(self.goals)
-        self._tracker = EpisodeTracker(n)
+        self._tracker = EpisodeTracker(n, cfg.dt, functools.partial(
+            _shortest_times, cfg, episode.starts.copy(), self.goals.copy(), self._discs,
+            self._boxes))
         self.agents = self.possible_agents[:]
         self._sense()
         self._map: np.ndarray | None = None
@@ -653,3 +658,18 @@ def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:
         high += [edge, edge]
     return gymnasium.spaces.Box(np.array(low, np.float32), np.array(high, np.float32),
                                 dtype=np.float32)
+
+
+def _shortest_times(cfg: NavigationConfig, starts: np.ndarray, goals: np.ndarray,
+                    discs: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Per robot, the fewest seconds to reach its goal (`mapf_env.metrics`' extra time).
+
+    Its path (straight, or the free-space shortest path where the layout has obstacles) less
+    the goal radius, at the top speed: a full force on both axes (``sqrt(2)`` times the
+    terminal speed along one), which no robot ever exceeds.
+    """
+    lengths = path_lengths(starts, goals, half_size=cfg.half_size,
+                           agent_radius=cfg.agent_radius, walls=cfg.walls, discs=discs,
+                           boxes=boxes)
+    top_speed = np.sqrt(2.0) * VelocityModel.of(cfg).terminal_speed
+    return np.maximum(lengths - cfg.goal_radius, 0.0) / top_speed

@@ -47,7 +47,69 @@ def test_collisions_and_returns_per_agent() -> None:
     agents = tracker.agent_summaries()
     assert agents[0] == {"return": 3.0, "reached_goal": False,
                          "reached_goal_collision_free": False, "cost": 3.0,
-                         "collision_steps": 2}
+                         "collision_steps": 2, "safe": False, "finished": False,
+                         "extra_time": pytest.approx(0.3)}
+
+
+def test_safe_rate_finish_rate_and_extra_time() -> None:
+    # robot 0: arrives at step 2, leaves at 4 (not finished), never in collision (safe);
+    # robot 1: hit at step 1, arrives at 3 and stays (finished, not safe);
+    # robot 2: never arrives, never hit (safe; extra time counts the whole episode)
+    tracker = EpisodeTracker(3, dt=0.5, shortest_times=lambda: np.array([0.25, 2.0, 1.0]))
+    on_goal = [[F, F, F], [T, F, F], [T, T, F], [F, T, F]]
+    hits = [[F, T, F], [F, F, F], [F, F, F], [F, F, F]]
+    for on, hit in zip(on_goal, hits, strict=True):
+        tracker.update(np.zeros(3), np.array(hit), np.array(on))
+    summary = tracker.summary()
+    assert summary["safe_rate"] == pytest.approx(2 / 3)
+    assert summary["finish_rate"] == pytest.approx(1 / 3)
+    # first arrivals 2 and 3 steps of 0.5 s, robot 2 the episode's 2 s; less the shortest
+    # times, robot 1's -0.5 clipped at 0
+    assert tracker.extra_times().tolist() == pytest.approx([0.75, 0.0, 1.0])
+    assert summary["extra_time"] == pytest.approx(1.75 / 3)
+    agents = tracker.agent_summaries()
+    assert [a["safe"] for a in agents] == [1.0, 0.0, 1.0]
+    assert [a["finished"] for a in agents] == [0.0, 1.0, 0.0]
+
+
+def test_env_extra_time_uses_the_top_speed_and_the_goal_radius() -> None:
+    """A robot driven at full force along x loses time to the top speed's straight line.
+
+    Its extra time is its arrival time less (0.5 - goal_radius) at sqrt(2) * terminal speed.
+    """
+    import mapf_env
+    from mapf_env.orca.dynamics import VelocityModel
+
+    env = mapf_env.parallel_env(n_agents=1, max_cycles=60)
+    env.reset(seed=0, options={"agent_positions": [[-0.25, 0.0]],
+                               "goal_positions": [[0.25, 0.0]]})
+    steps = 0
+    while env.agents:
+        *_, infos = env.step({"agent_0": np.array([1.0, 0.0])})
+        steps += 1
+        if infos["agent_0"]["on_goal"]:
+            break
+    top = np.sqrt(2.0) * VelocityModel.of(env.config).terminal_speed
+    expected = steps * 0.1 - (0.5 - env.config.goal_radius) / top
+    assert env.episode_summary()["extra_time"] == pytest.approx(expected)
+    assert expected > 0
+
+
+def test_env_extra_time_follows_the_free_space_path_around_a_wall() -> None:
+    """A box between start and goal: the shortest time is that of the way around it."""
+    from mapf_env.geodesic import path_lengths
+
+    wall = np.array([[-0.05, -0.6, 0.05, 0.6]])
+    kwargs = dict(half_size=1.0, agent_radius=0.02, walls=True, discs=np.zeros((0, 3)))
+    straight = path_lengths([[-0.3, 0.0]], [[0.3, 0.0]], boxes=np.zeros((0, 4)), **kwargs)
+    around = path_lengths([[-0.3, 0.0]], [[0.3, 0.0]], boxes=wall, **kwargs)
+    assert straight[0] == pytest.approx(0.6)
+    # around the box's end, past its corner with the centre a radius (0.02) off: at least
+    # the taut string; on the 8-connected grid (free cells keep r + h/2, h = 0.02) at most
+    # 1/cos(22.5 deg) = 1.082 times the taut string kept r + h off, plus a cell
+    taut = 2 * np.hypot(0.23, 0.62) + 0.14
+    assert around[0] >= taut - 1e-9
+    assert around[0] <= 1.0824 * (2 * np.hypot(0.21, 0.64) + 0.18) + 0.02
 
 
 def _scripted_episode(agents, goals, max_cycles: int) -> dict[str, float]:
