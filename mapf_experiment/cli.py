@@ -2,6 +2,8 @@
 
     mapf-eval runs/wm --agents 20 40 60 80 100 --episodes 128 --out eval/wm
     mapf-eval heuristic --out eval/heuristic
+    mapf-eval orca --out eval/orca                                 # privileged ORCA
+    mapf-eval runs/ippo --filter --out eval/ippo                   # + the safety filter
     mapf-eval runs/wm --h-mode zeros --out eval/wm-zeros          # world-model ablation
     mapf-experiment --budget cpu --out experiments/cpu             # resumable
     mapf-experiment --budget cpu --out experiments/cpu --executor ray   # tasks in parallel
@@ -59,7 +61,9 @@ def eval_parser() -> argparse.ArgumentParser:
         description="Evaluate a trained run, the heuristic controller or random actions on "
                     "several numbers of agents (deterministic actions, unseen seeds).")
     parser.add_argument("controller",
-                        help="'heuristic', 'random', or a run folder / model zip of mapf-train")
+                        help="'heuristic', 'random', 'orca' (privileged: reads the true "
+                             "state), 'orca-sensor' (sensor-only), or a run folder / model "
+                             "zip of mapf-train")
     parser.add_argument("--agents", type=int, nargs="+", default=list(AGENT_COUNTS),
                         help="numbers of agents")
     parser.add_argument("--episodes", type=int, default=128, help="episodes per N")
@@ -77,6 +81,10 @@ def eval_parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoder", default=None,
                         help="encoder file instead of the one stored with a wm-mappo or "
                              "wm-local run")
+    parser.add_argument("--filter", action="store_true",
+                        help="also evaluate the controller behind the safety filter "
+                             "(mapf_env.safety_filter): rows '<name> + filter' beside the "
+                             "raw controller's")
     parser.add_argument("--name", default=None, help="controller name in the results")
     parser.add_argument("--out", required=True, help="output folder")
     return parser
@@ -96,19 +104,25 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
     The output folder is checked and locked first, so an unusable or busy ``--out`` is an
     error before the controller is loaded or any episode runs, not after the sweep.
     """
-    from mapf_experiment.controllers import controller_from_spec
+    from mapf_experiment.controllers import controller_from_spec, observation_options
     from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
     from mapf_experiment.stats import summarize
     from mapf_experiment.sweep import evaluate_sweep
 
     options = _env_options(args.env_option)
     with folder_lock(args.out) as out:
-        controller = controller_from_spec(args.controller, h_mode=args.h_mode, name=args.name,
-                                          env_options=options, encoder_path=args.encoder)
-        rows = evaluate_sweep(controller, args.agents, args.episodes, seed=args.seed,
-                              env_options=options, batch_scenes=args.batch_scenes,
-                              video_dir=out / "videos" if args.videos else None,
-                              video_episodes=args.videos)
+        controllers = [controller_from_spec(args.controller, h_mode=args.h_mode,
+                                            name=args.name, env_options=options,
+                                            encoder_path=args.encoder)]
+        if args.filter:
+            from mapf_experiment.reference_controllers import FilteredBatchController
+
+            controllers.append(FilteredBatchController(controllers[0]))
+        rows = [row for controller in controllers for row in evaluate_sweep(
+            controller, args.agents, args.episodes, seed=args.seed,
+            env_options={**options, **observation_options(controller)},
+            batch_scenes=args.batch_scenes,
+            video_dir=out / "videos" if args.videos else None, video_episodes=args.videos)]
         summary = summarize(rows)
         write_csv(out / "rows.csv", rows)
         write_json(out / "rows.json", rows)

@@ -12,12 +12,16 @@ whole batch of scenes at once:
   finished scene keeps its final map). It returns one (N, 2) action array in [-1, 1] per
   scene, None for the finished ones;
 - ``check_env(env)`` raises ValueError when the controller cannot act in that env (another
-  LIDAR, another observation size or map size), before any episode is played.
+  LIDAR, another observation size or map size), before any episode is played;
+- optionally ``needs_envs = True``: ``act`` then also gets ``envs=``, the env of every scene
+  (None once its episode is over), for privileged references that read the true state
+  (`mapf_experiment.reference_controllers.OrcaBatchController`); policies never do.
 
 Implementations: `RandomBatchController`, `HeuristicBatchController` (the batch form of
 `mapf_env.HeuristicController`), `TrainedBatchController` (with the world-model ablations
-"zeros" and "shuffled", `H_MODES`), and `controller_from_spec` to pick one by name or by run
-folder.
+"zeros" and "shuffled", `H_MODES`), the classical references of
+`mapf_experiment.reference_controllers` (ORCA privileged and sensor-only, any controller +
+the safety filter), and `controller_from_spec` to pick one by name or by run folder.
 """
 
 from __future__ import annotations
@@ -367,16 +371,24 @@ def observation_options(controller: Controller) -> dict[str, Any]:
             if key in OBSERVATION_OPTIONS}
 
 
+REFERENCE_SPECS = ("random", "heuristic", "orca", "orca-sensor")
+"""The controllers `controller_from_spec` knows by name (the rest are run folders)."""
+
+
 def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
                          name: str | None = None,
                          env_options: dict[str, Any] | None = None,
                          encoder_path: str | os.PathLike | None = None,
-                         device: str = "cpu") -> Controller:
-    """The controller that `spec` names.
+                         device: str = "cpu", filtered: bool = False) -> Controller:
+    """The controller that `spec` names, optionally behind the safety filter.
 
     Args:
-        spec: "random", "heuristic", or the path of a run folder / model zip of
-            `sb3_ext.training` (loaded without unpickling by `sb3_ext.loading.load_actor`).
+        spec: "random", "heuristic", "orca" (privileged ORCA), "orca-sensor" (sensor-only
+            ORCA), or the path of a run folder / model zip of `sb3_ext.training` (loaded
+            without unpickling by `sb3_ext.loading.load_actor`).
+        filtered: wrap the controller in the safety filter
+            (`mapf_experiment.reference_controllers.FilteredBatchController`); `name` then
+            names the filtered controller (default "<name> + filter").
         h_mode: "real", "zeros" or "shuffled" ("wm-mappo" and "wm-local" runs only; see
             `TrainedBatchController`).
         name: the name in the results; default "random", "heuristic", or the run's algo
@@ -385,8 +397,23 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
         encoder_path: passed to `load_actor`.
         device: passed to `load_actor`.
     """
+    if filtered:
+        from mapf_experiment.reference_controllers import FilteredBatchController
+
+        inner = controller_from_spec(spec, h_mode=h_mode, env_options=env_options,
+                                     encoder_path=encoder_path, device=device)
+        return FilteredBatchController(inner, name)
     if h_mode not in H_MODES:
         raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
+    if spec in ("orca", "orca-sensor"):
+        from mapf_experiment import reference_controllers as references
+
+        if h_mode != "real":
+            raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' and 'wm-local' runs "
+                             f"only, not to {spec!r}")
+        if spec == "orca":
+            return references.OrcaBatchController(name or references.PRIVILEGED_NAME)
+        return references.SensorOrcaBatchController(name or references.SENSOR_NAME)
     if spec in ("random", "heuristic"):
         if h_mode != "real":
             raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' and 'wm-local' runs "
@@ -398,8 +425,8 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
 
     path = Path(spec)
     if not path.exists():
-        raise ValueError(f"controller spec {str(spec)!r} is neither 'random', 'heuristic' nor "
-                         "an existing run folder or model zip")
+        raise ValueError(f"controller spec {str(spec)!r} is neither one of "
+                         f"{list(REFERENCE_SPECS)} nor an existing run folder or model zip")
     loaded = load_actor(path, encoder_path=encoder_path, device=device)
     resumed = [int(resume["num_timesteps"]) for resume in loaded.run.get("resumes", [])]
     return TrainedBatchController(loaded.actor, name or default_trained_name(loaded.algo, h_mode),

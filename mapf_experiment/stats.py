@@ -15,6 +15,9 @@ agent_success            fraction of the robots that reached their goal (POGEMA'
                          individual success rate)
 agent_success_           fraction of the robots that reached their goal without being in
 collision_free           collision at any step up to their first arrival
+safe_rate                fraction of the robots never in collision in the episode (GCBF+)
+finish_rate              fraction of the robots on their goal when the episode ends
+extra_time               seconds to a robot's first arrival beyond the fastest possible
 collisions_per_agent     mean number of steps a robot spent in a collision
 collision_rate           fraction of the robot-steps spent in collision:
                          collisions_per_agent / episode length
@@ -59,29 +62,23 @@ from typing import Any
 
 import numpy as np
 
-METRICS: tuple[str, ...] = (
-    "episode_success",
-    "episode_success_collision_free",
-    "agent_success",
-    "agent_success_collision_free",
-    "collisions_per_agent",
-    "collision_rate",
-    "makespan",
-    "sum_of_costs",
-    "return_per_agent",
-)
-"""The reported metrics (the module table), in table order: each collision-aware one next to
-the metric it qualifies."""
+from mapf_env.metrics import METRICS
 
 COLLISION_METRICS: tuple[str, ...] = ("episode_success_collision_free",
                                       "agent_success_collision_free", "collision_rate")
 """The metrics of `METRICS` that rows written before issue 13 lack (see `default_metrics`)."""
+
+SAFETY_METRICS: tuple[str, ...] = ("safe_rate", "finish_rate", "extra_time")
+"""The metrics of `METRICS` that rows written before the classical references lack."""
 
 METRIC_RANGES: dict[str, tuple[float, float]] = {
     "episode_success": (0.0, 1.0),
     "episode_success_collision_free": (0.0, 1.0),
     "agent_success": (0.0, 1.0),
     "agent_success_collision_free": (0.0, 1.0),
+    "safe_rate": (0.0, 1.0),
+    "finish_rate": (0.0, 1.0),
+    "extra_time": (0.0, math.inf),
     "collisions_per_agent": (0.0, math.inf),
     "collision_rate": (0.0, 1.0),
     "makespan": (0.0, math.inf),
@@ -449,15 +446,16 @@ def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, flo
 
 
 def default_metrics(records: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
-    """`METRICS`, less each of `COLLISION_METRICS` that some of `records` lacks.
+    """`METRICS`, less each of `COLLISION_METRICS` and `SAFETY_METRICS` some of `records` lack.
 
-    `records` are rows or summaries. Rows written before the collision-aware metrics existed
+    `records` are rows or summaries. Rows written before those metrics existed
     (or an experiment resumed over such evaluation files, where only some rows hold them)
     are summarized and tabulated with the metrics they all have; the other metrics of
     `METRICS` stay required. Pass ``metrics=`` explicitly to get an error for a missing one.
     """
     records = list(records)
-    return tuple(metric for metric in METRICS if metric not in COLLISION_METRICS
+    optional = (*COLLISION_METRICS, *SAFETY_METRICS)
+    return tuple(metric for metric in METRICS if metric not in optional
                  or all(metric in record for record in records))
 
 

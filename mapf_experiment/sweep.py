@@ -302,8 +302,14 @@ def _play_batch(controller: Controller, envs: list[NavigationEnv], n_agents: int
     scenes = [_Scene(env, i, s, i in plan.video_episodes)
               for env, i, s in zip(envs[:len(batch)], batch, seeds, strict=True)]
     maps = np.stack([s.env.state() for s in scenes]) if controller.needs_maps else None
+    reads_envs = getattr(controller, "needs_envs", False)
     while any(scene.metrics is None for scene in scenes):
-        actions = controller.act([scene.observations for scene in scenes], maps)
+        observations = [scene.observations for scene in scenes]
+        if reads_envs:  # a privileged reference: the playing scenes' envs (their true state)
+            actions = controller.act(observations, maps, envs=[
+                None if scene.metrics is not None else scene.env for scene in scenes])
+        else:
+            actions = controller.act(observations, maps)
         if len(actions) != len(scenes):
             raise ValueError(f"controller {controller.name!r} returned {len(actions)} action "
                              f"arrays for {len(scenes)} scenes")

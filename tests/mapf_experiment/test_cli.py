@@ -41,7 +41,7 @@ def test_eval_writes_rows_summaries_and_the_table(tmp_path: Path,
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["no/such/run"], "neither 'random', 'heuristic' nor an existing run"),
+    (["no/such/run"], "'orca-sensor'] nor an existing run"),
     (["random", "--agents", "100000"], "n_agents"),
     (["random", "--env-option", "lidar_rnage=0.1"], "lidar_rnage"),
 ])

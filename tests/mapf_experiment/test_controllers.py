@@ -219,5 +219,5 @@ def test_controller_from_spec(ippo_run: Path) -> None:
         controller_from_spec("random", h_mode="zeros")
     with pytest.raises(ValueError, match="'wm-mappo' or 'wm-local' actor"):
         controller_from_spec(ippo_run / "model.zip", h_mode="shuffled")
-    with pytest.raises(ValueError, match=r"neither 'random', 'heuristic' nor an existing run"):
+    with pytest.raises(ValueError, match=r"'orca-sensor'\] nor an existing run"):
         controller_from_spec("heuristics")
