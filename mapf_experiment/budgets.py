@@ -93,6 +93,9 @@ class Budget:
                "(h_mode 'zeros': h and wm-local's f) and taken from another scene "
                "('shuffled'); evaluation only (ablations adds wm-mappo's and trains the "
                "no-skip encoder)."})
+    filtered_algos: tuple[str, ...] = field(default=("ippo",), metadata={
+        "doc": "Trained variants also swept behind the safety filter (mapf_env.safety_filter;"
+               " those of algos; evaluation only)."})
     families: tuple[str, ...] = field(default=(), metadata={
         "doc": "Scenario families (mapf_env.SCENARIOS), each trained and swept in "
                "out/<family>/ on one world model shared by all (`family_budget`); each "
@@ -133,6 +136,10 @@ class Budget:
                              f"{self.algos!r}")
         if self.ablations and "wm-mappo" not in self.algos:
             raise ValueError("ablations need 'wm-mappo' in algos (its h is ablated)")
+        if len(set(self.filtered_algos)) != len(self.filtered_algos) or \
+                not set(self.filtered_algos) <= set(ALGOS):
+            raise ValueError(f"filtered_algos must be distinct names of {list(ALGOS)}, got "
+                             f"{self.filtered_algos!r}")
         if self.mixed_algos and (not self.mixed_agents or not set(self.mixed_algos)
                                  <= set(self.algos)
                                  or len(set(self.mixed_algos)) != len(self.mixed_algos)):

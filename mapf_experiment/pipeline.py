@@ -45,10 +45,13 @@ from training (`mapf_experiment.sweep`): "ippo", "mappo", "wm-mappo" (skip-conne
 encoder, as in the thesis), the ablations "wm-mappo (h = 0)" (h replaced by zeros, i.e. by
 the mean h, since h is normalized: `sb3_ext.latent_normalization`),
 "wm-mappo (shuffled h)" (the h of another scene of the same batch) and "wm-mappo (no-skip
-encoder)" (trained on the encoder of the autoencoder without skips), and the references
-"heuristic" (`mapf_env.heuristic`) and "random". Trained controllers are summarized with one
-sample per training seed (the 95% interval is across seeds); heuristic and random, which have
-no training seed, across episodes.
+encoder)" (trained on the encoder of the autoencoder without skips), the `filtered_algos`
+behind the safety filter ("ippo + filter", `mapf_env.safety_filter`), and the references
+"orca (privileged)" (reads the true state of every robot: the ceiling of a reactive
+controller), "orca (sensor-only)" (the same observations as a policy), "heuristic"
+(`mapf_env.heuristic`), "heuristic + filter" and "random". Trained controllers are summarized
+with one sample per training seed (the 95% interval is across seeds); the references, which
+have no training seed, across episodes.
 
 **Provenance.** A resumed experiment may hold policies trained by older code: results.md's
 "Source" section and ``results/provenance.json`` say which commit wrote the results and which
@@ -80,6 +83,7 @@ from mapf_experiment.budgets import Budget, budget_field_defaults, family_budget
 from mapf_experiment.executors import Executor, SerialExecutor, Task
 from mapf_experiment.figures import plot_vs_agents
 from mapf_experiment.progress import Progress
+from mapf_experiment.reference_controllers import FILTER_SUFFIX, PRIVILEGED_NAME, SENSOR_NAME
 from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
 from mapf_experiment.stats import summarize
 from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
@@ -273,7 +277,7 @@ def _plan_part(budget: Budget, out: Path, encoders: dict[str, Path], progress: b
                         out / "return_runs", algo, n_agents, budget.return_ppo_steps, preset)
 
     sweep_files = []
-    for label, spec, h_mode, seed in sweep_controllers(budget, runs):
+    for label, spec, h_mode, seed, filtered in sweep_controllers(budget, runs):
         name = f"{_slug(label)}{_seed_suffix(seed)}"
         parts = [out / "eval" / "sweep" / "parts" / f"{name}_n{n}.json"
                  for n in budget.eval_agents]
@@ -285,7 +289,7 @@ def _plan_part(budget: Budget, out: Path, encoders: dict[str, Path], progress: b
         tasks.evaluations += [
             task(f"evaluate {label}" + ("" if seed is None else f" seed {seed}") + f" N={n}",
                  evaluate_cached, part, spec, label, h_mode, seed, budget, (n,), videos=videos,
-                 encoder=encoder)
+                 encoder=encoder, filtered=filtered)
             for n, part in zip(budget.eval_agents, parts, strict=True)]
     return_files = []
     for (label, n_agents, seed), run_dir in return_runs.items():
@@ -460,36 +464,59 @@ def train_policy(budget: Budget, root: Path, algo: str, n_agents: int | tuple[in
     return run_dir
 
 
+SweptController = tuple[str, str, str, int | None, bool]
+"""(label, controller spec, h_mode, training seed, behind the safety filter)."""
+
+
 def sweep_controllers(budget: Budget, runs: dict[tuple[str, int], Path]
-                      ) -> list[tuple[str, str, str, int | None]]:
-    """(label, controller spec, h_mode, training seed) of every swept controller."""
-    controllers: list[tuple[str, str, str, int | None]] = []
+                      ) -> list[SweptController]:
+    """(label, controller spec, h_mode, training seed, filtered) of every swept controller.
+
+    The trained variants and their ablations, the `Budget.filtered_algos` behind the safety
+    filter, and the references: ORCA (privileged and sensor-only), the heuristic raw and
+    filtered, random.
+    """
+    controllers: list[SweptController] = []
     for seed in budget.seeds:
-        controllers += [(algo, str(runs[algo, seed]), "real", seed) for algo in budget.algos]
-        controllers += [(label, str(runs[label, seed]), "real", seed) for label in
+        controllers += [(algo, str(runs[algo, seed]), "real", seed, False)
+                        for algo in budget.algos]
+        controllers += [(label, str(runs[label, seed]), "real", seed, False) for label in
                         (mixed_label(algo, budget.mixed_agents) for algo in budget.trained_mixed)]
         for algo in budget.context_ablations:
-            controllers += [(context_label(algo, h_mode), str(runs[algo, seed]), h_mode, seed)
-                            for h_mode in ("zeros", "shuffled")]
+            controllers += [(context_label(algo, h_mode), str(runs[algo, seed]), h_mode, seed,
+                             False) for h_mode in ("zeros", "shuffled")]
         if budget.ablations:
             wm = str(runs["wm-mappo", seed])
-            controllers += [(ZEROS, wm, "zeros", seed), (SHUFFLED, wm, "shuffled", seed),
-                            (NO_SKIP, str(runs[NO_SKIP, seed]), "real", seed)]
-    return [*controllers, ("heuristic", "heuristic", "real", None),
-            ("random", "random", "real", None)]
+            controllers += [(ZEROS, wm, "zeros", seed, False),
+                            (SHUFFLED, wm, "shuffled", seed, False),
+                            (NO_SKIP, str(runs[NO_SKIP, seed]), "real", seed, False)]
+        controllers += [(filtered_label(algo), str(runs[algo, seed]), "real", seed, True)
+                        for algo in budget.filtered_algos if algo in budget.algos]
+    return [*controllers, (PRIVILEGED_NAME, "orca", "real", None, False),
+            (SENSOR_NAME, "orca-sensor", "real", None, False),
+            ("heuristic", "heuristic", "real", None, False),
+            (filtered_label("heuristic"), "heuristic", "real", None, True),
+            ("random", "random", "real", None, False)]
+
+
+def filtered_label(label: str) -> str:
+    """The label of a controller behind the safety filter: "ippo + filter"."""
+    return f"{label}{FILTER_SUFFIX}"
 
 
 def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed: int | None,
                     budget: Budget, agent_counts: tuple[int, ...],
                     videos: Path | None = None, episodes: int | None = None,
-                    encoder: Path | None = None) -> list[dict[str, Any]]:
+                    encoder: Path | None = None, filtered: bool = False
+                    ) -> list[dict[str, Any]]:
     """The sweep rows of one controller, cached at `path`.
 
     They are read from `path` if a previous run wrote them, else evaluated
     (`mapf_experiment.sweep.evaluate_sweep`, `episodes` per N, the budget's eval_episodes by
     default) and written there. A world-model run loads `encoder` (this experiment's own
     encoder file; None: the path its config.json recorded), so that an experiment folder
-    copied elsewhere (`mapf_experiment.snapshot`) still evaluates.
+    copied elsewhere (`mapf_experiment.snapshot`) still evaluates. `filtered` puts the
+    controller behind the safety filter.
     """
     if path.exists():
         return json.loads(path.read_text(encoding="utf-8"))
@@ -497,7 +524,8 @@ def evaluate_cached(path: Path, spec: str | Path, label: str, h_mode: str, seed:
     from mapf_experiment.sweep import evaluate_sweep
 
     controller = controller_from_spec(str(spec), h_mode=h_mode, name=label,
-                                      env_options=budget.env_options, encoder_path=encoder)
+                                      env_options=budget.env_options, encoder_path=encoder,
+                                      filtered=filtered)
     rows = evaluate_sweep(controller, agent_counts, episodes or budget.eval_episodes,
                           env_options={**budget.env_options, **observation_options(controller)},
                           video_dir=videos, video_episodes=(0,) if videos else (),
@@ -692,8 +720,8 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
         + f"; evaluated on N={list(budget.eval_agents)}, "
         f"{budget.eval_episodes} episodes per N, deterministic actions. Each cell: mean "
         "[95% interval, clipped to the metric's range]; trained controllers: across training "
-        "seeds (one mean per seed), heuristic and random: across episodes (Wilson interval "
-        "for episode success).", "",
+        "seeds (one mean per seed), references (ORCA, heuristic, random): across episodes "
+        "(Wilson interval for episode success).", "",
         markdown_table(sweep), "",
     ]
     if returns:
@@ -730,7 +758,7 @@ def _record_timings(out: Path, timings: dict[str, float]) -> None:
 
 
 def _seed_suffix(seed: int | None) -> str:
-    """"_seed<s>" for a trained controller's file, "" for heuristic and random."""
+    """"_seed<s>" for a trained controller's file, "" for the references."""
     return "" if seed is None else f"_seed{seed}"
 
 

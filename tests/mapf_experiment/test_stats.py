@@ -303,7 +303,8 @@ def test_every_metric_has_a_declared_range():
     from mapf_experiment.sweep import METRIC_KEYS
 
     assert set(METRICS) | set(METRIC_KEYS) <= set(stats.METRIC_RANGES)
-    assert {"episode_success", "agent_success", *stats.COLLISION_METRICS} == stats.RATE_METRICS
+    assert {"episode_success", "agent_success", "safe_rate", "finish_rate",
+            *stats.COLLISION_METRICS} == stats.RATE_METRICS
     assert stats.METRIC_RANGES["return_per_agent"] == (-math.inf, math.inf)
     for metric in ("collisions_per_agent", "makespan", "sum_of_costs"):
         assert stats.METRIC_RANGES[metric] == (0.0, math.inf)
