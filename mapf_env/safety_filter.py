@@ -45,7 +45,7 @@ import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.orca.config import SENSOR_ORCA, OrcaConfig
-from mapf_env.orca.sensed import LidarTracker, check_lidar_observations
+from mapf_env.orca.sensed import LidarTracker
 from mapf_env.orca.solver import OrcaStep, orca_actions
 
 Policy = Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
@@ -60,7 +60,6 @@ class SafetyFilter:
     """
 
     def __init__(self, config: NavigationConfig, params: OrcaConfig | None = None) -> None:
-        check_lidar_observations(config, "SafetyFilter")
         self.config = config
         self.params = params if params is not None else SENSOR_ORCA
         if not isinstance(self.params, OrcaConfig):

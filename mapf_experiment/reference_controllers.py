@@ -26,7 +26,7 @@ import numpy as np
 from mapf_env.config import NavigationConfig
 from mapf_env.orca import OrcaConfig, OrcaController
 from mapf_env.orca.config import SENSOR_ORCA
-from mapf_env.orca.sensed import SensorOrcaController, check_lidar_observations
+from mapf_env.orca.sensed import SensorOrcaController
 from mapf_env.safety_filter import SafetyFilter
 
 if TYPE_CHECKING:
@@ -118,11 +118,6 @@ class SensorOrcaBatchController(_PerScene):
     def __init__(self, name: str = SENSOR_NAME, params: OrcaConfig | None = None) -> None:
         super().__init__(name, params)
 
-    def check_env(self, env: NavigationEnv) -> None:
-        """Keep the config; ValueError if the env's observations have no LIDAR."""
-        check_lidar_observations(env.config, f"controller {self.name!r}")
-        super().check_env(env)
-
     def start(self, episode_seeds: Sequence[int]) -> None:
         """One controller per scene, every robot at rest."""
         config = self._require_config()
@@ -159,9 +154,8 @@ class FilteredBatchController(_PerScene):
         self.resumed_steps = getattr(inner, "resumed_steps", ())
 
     def check_env(self, env: NavigationEnv) -> None:
-        """The inner controller's checks; ValueError if the observations have no LIDAR."""
+        """The inner controller's checks; keep the env's config for the filters."""
         self.inner.check_env(env)
-        check_lidar_observations(env.config, f"controller {self.name!r}'s safety filter")
         super().check_env(env)
 
     def start(self, episode_seeds: Sequence[int]) -> None:

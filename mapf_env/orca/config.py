@@ -61,6 +61,12 @@ class OrcaConfig:
     goal_time: float = _parameter(
         0.5, "Near the goal the preferred speed is distance / goal_time (seconds), so a "
         "robot slows down instead of overshooting.", low=0.0, low_open=True)
+    keep_right: float = _parameter(
+        0.05, "Radians the preferred velocity is turned clockwise: perfectly symmetric "
+        "encounters (two robots exactly head-on) otherwise stall, both slowing to a stop "
+        "face to face (RVO2's examples perturb the preferred velocity at random for this; "
+        "a fixed turn keeps ORCA deterministic and makes every robot pass on the same side; "
+        "it lengthens a free path by 1 / cos(0.05) - 1 = 0.1 %).", low=0.0)
     responsibility: float = _parameter(
         0.5, "The share of each avoidance a robot takes (ORCA: 0.5, both robots do half).",
         low=0.0, low_open=True)

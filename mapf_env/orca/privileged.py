@@ -102,8 +102,7 @@ class OrcaController:
         else:
             targets = goals
             remaining = np.linalg.norm(goals - positions, axis=1)
-        preferred = preferred_velocities(targets, positions, remaining, self.max_speed,
-                                         p.goal_time)
+        preferred = preferred_velocities(targets, positions, remaining, p, self.max_speed)
         self.last = orca_actions(self.model, p, cfg.agent_radius, velocities, preferred,
                                  self._neighbours(positions, velocities),
                                  self._obstacle_offsets(positions))

@@ -38,18 +38,10 @@ MATCH_DISTANCE = 0.05
 most 0.02 per step each, and a ray's hit slides along a surface as the geometry turns)."""
 
 
-def check_lidar_observations(config: NavigationConfig, who: str) -> None:
-    """ValueError unless the env's observations hold a LIDAR (`who` names the caller)."""
-    if config.n_lidar_rays < 1:
-        raise ValueError(f"{who} reads the LIDAR of the observation, but the env has "
-                         f"n_lidar_rays={config.n_lidar_rays}; allowed: n_lidar_rays >= 1")
-
-
 class LidarTracker:
     """Own velocity and neighbour estimates from consecutive observations (module docs)."""
 
     def __init__(self, config: NavigationConfig, max_neighbors: int) -> None:
-        check_lidar_observations(config, "LidarTracker")
         self.config = config
         self.model = VelocityModel.of(config)
         self.directions = ray_directions(config.n_lidar_rays)
@@ -68,8 +60,9 @@ class LidarTracker:
         cfg = self.config
         observations = np.asarray(observations, np.float64)
         if observations.ndim != 2 or observations.shape[1] != cfg.obs_dim:
-            raise ValueError(f"observations must be (N, {cfg.obs_dim}) (the env's observation "
-                             f"rows), got shape {observations.shape}")
+            raise ValueError(f"observations must be (N, {cfg.obs_dim}) rows of the env (goal "
+                             f"vector, {cfg.n_lidar_rays} LIDAR distances, then the optional "
+                             f"velocity and position), got shape {observations.shape}")
         if self._goal_vectors is not None and len(self._goal_vectors) != len(observations):
             self.reset()
         goal_vectors = observations[:, :2]
@@ -145,8 +138,8 @@ class SensorOrcaController:
         own, neighbours = self.tracker.observe(observations)
         goal_vectors = np.asarray(observations, np.float64)[:, :2]
         preferred = preferred_velocities(goal_vectors, np.zeros_like(goal_vectors),
-                                         np.linalg.norm(goal_vectors, axis=1),
-                                         self.max_speed, self.params.goal_time)
+                                         np.linalg.norm(goal_vectors, axis=1), self.params,
+                                         self.max_speed)
         self.last = orca_actions(self.tracker.model, self.params, self.config.agent_radius,
                                  own, preferred, neighbours, np.full((len(own), 0, 2), np.nan))
         self.tracker.applied(self.last.actions)

@@ -72,16 +72,21 @@ def orca_actions(model: VelocityModel, params: OrcaConfig, agent_radius: float,
 
 
 def preferred_velocities(targets: np.ndarray, positions: np.ndarray,
-                         remaining: np.ndarray, max_speed: float, goal_time: float
+                         remaining: np.ndarray, params: OrcaConfig, max_speed: float
                          ) -> np.ndarray:
     """(N, 2): toward `targets` at `max_speed`, slower (remaining / goal_time) near the goal.
 
-    `remaining` is the distance still to drive (straight or along the free space).
+    `remaining` is the distance still to drive (straight or along the free space); the
+    direction is turned clockwise by ``params.keep_right`` (symmetry breaking, `OrcaConfig`).
     """
     heading = np.asarray(targets, np.float64) - np.asarray(positions, np.float64)
     length = np.linalg.norm(heading, axis=1, keepdims=True)
-    speed = np.minimum(max_speed, np.asarray(remaining)[:, None] / goal_time)
-    return np.where(length > 1e-12, heading / np.maximum(length, 1e-300), 0.0) * speed
+    speed = np.minimum(max_speed, np.asarray(remaining)[:, None] / params.goal_time)
+    unit = np.where(length > 1e-12, heading / np.maximum(length, 1e-300), 0.0)
+    cos, sin = np.cos(params.keep_right), np.sin(params.keep_right)
+    turned = np.stack([cos * unit[:, 0] + sin * unit[:, 1],
+                       -sin * unit[:, 0] + cos * unit[:, 1]], axis=1)
+    return turned * speed
 
 
 def nearest_slots(pair_i: np.ndarray, pair_j: np.ndarray, distance_sq: np.ndarray,
