@@ -61,7 +61,8 @@ the dirty flag of each.
 **Figures.** ``success_vs_agents.png`` (episode success, Fig 5.4 analogue),
 ``agent_success_vs_agents.png``, their collision-free counterparts
 ``collision_free_success_vs_agents.png`` and ``collision_free_agent_success_vs_agents.png``
-and ``collision_rate_vs_agents.png`` (`mapf_env.metrics`; left out when the sweep rows come
+and ``collision_rate_vs_agents.png``, ``safe_rate_vs_agents.png`` (of the controllers whose
+rows hold it) (`mapf_env.metrics`; left out when the sweep rows come
 from code older than those metrics), and ``return_vs_agents.png`` (mean episode return per
 agent of policies trained and evaluated at each N: Fig 5.3 analogue).
 """
@@ -633,10 +634,17 @@ def _collision_figures(budget: Budget, results: Path, sweep: list[dict[str, Any]
             "collision_rate", f"Collision rate vs N ({trained})",
             "fraction of robot-steps in collision", None),
     }
-    return {name: plot_vs_agents(sweep, metric, results / name, title=title, ylabel=ylabel,
-                                 ylim=ylim)
-            for name, (metric, title, ylabel, ylim) in plots.items()
-            if all(metric in summary for summary in sweep)}
+    figures = {name: plot_vs_agents(sweep, metric, results / name, title=title,
+                                    ylabel=ylabel, ylim=ylim)
+               for name, (metric, title, ylabel, ylim) in plots.items()
+               if all(metric in summary for summary in sweep)}
+    safe = [summary for summary in sweep if "safe_rate" in summary]  # newer rows only
+    if safe:
+        figures["safe_rate_vs_agents.png"] = plot_vs_agents(
+            safe, "safe_rate", results / "safe_rate_vs_agents.png",
+            title=f"Safe rate vs N ({trained})",
+            ylabel="fraction of robots never in collision", ylim=(-0.02, 1.02))
+    return figures
 
 
 LEARNING_METRICS = ("mapf/agent_success", "mapf/return_per_agent")

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from mapf_env.files import write_atomic
-from mapf_experiment.stats import default_metrics
+from mapf_experiment.stats import OPTIONAL_METRICS, table_metrics
 
 # readable column headers of the metrics and of the usual key columns
 METRIC_LABELS: dict[str, str] = {
@@ -113,14 +113,15 @@ def markdown_table(summaries: Iterable[Mapping[str, Any]],
     The `columns` come first (left-aligned), then one right-aligned column per metric holding
     ``mean [low, high]``. `digits` is None for the per-metric defaults (`METRIC_DIGITS`), one
     int for every metric, or a mapping overriding some metrics. `metrics` None means
-    `mapf_experiment.stats.default_metrics` of the summaries (all of `stats.METRICS` but the
-    collision-aware ones that summaries of older rows lack). The text ends with a newline.
-    A summary missing a metric's mean raises ValueError naming it; missing or None bounds
-    print as the mean alone.
+    `mapf_experiment.stats.table_metrics` of the summaries (all of `stats.METRICS` but the
+    optional ones that no summary has). The text ends with a newline. A summary missing an
+    optional metric (`stats.OPTIONAL_METRICS`: rows from before it existed) shows "–"; one
+    missing another metric's mean raises ValueError naming it; missing or None bounds print
+    as the mean alone.
     """
     summaries = list(summaries)
     if metrics is None:
-        metrics = default_metrics(summaries)
+        metrics = table_metrics(summaries)
     metrics = (metrics,) if isinstance(metrics, str) else tuple(metrics)
     columns = (columns,) if isinstance(columns, str) else tuple(columns)
     chosen = _metric_digits(metrics, digits)
@@ -131,6 +132,9 @@ def markdown_table(summaries: Iterable[Mapping[str, Any]],
     for summary in summaries:
         cells = [_cell(summary.get(column)) for column in columns]
         for metric in metrics:
+            if summary.get(metric) is None and metric in OPTIONAL_METRICS:
+                cells.append("–")
+                continue
             if summary.get(metric) is None:
                 raise ValueError(f"metric {metric!r} is missing from a summary "
                                  f"(keys: {sorted(summary)})")

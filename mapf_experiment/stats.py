@@ -445,6 +445,21 @@ def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, flo
     return out
 
 
+OPTIONAL_METRICS: tuple[str, ...] = (*COLLISION_METRICS, *SAFETY_METRICS)
+"""The metrics older rows may lack: left out where they are missing, required elsewhere."""
+
+
+def table_metrics(summaries: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
+    """The columns of a table of `summaries`: `METRICS`, less optional ones none of them has.
+
+    A summary lacking an optional metric another one has shows it as missing (a controller
+    evaluated before the metric existed).
+    """
+    summaries = list(summaries)
+    return tuple(metric for metric in METRICS if metric not in OPTIONAL_METRICS
+                 or any(metric in summary for summary in summaries))
+
+
 def default_metrics(records: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
     """`METRICS`, less each of `COLLISION_METRICS` and `SAFETY_METRICS` some of `records` lack.
 
@@ -454,8 +469,7 @@ def default_metrics(records: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
     `METRICS` stay required. Pass ``metrics=`` explicitly to get an error for a missing one.
     """
     records = list(records)
-    optional = (*COLLISION_METRICS, *SAFETY_METRICS)
-    return tuple(metric for metric in METRICS if metric not in optional
+    return tuple(metric for metric in METRICS if metric not in OPTIONAL_METRICS
                  or all(metric in record for record in records))
 
 
@@ -503,8 +517,9 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     sorted by those values (numbers, then strings, then None), so the output order does not
     depend on the order the evaluation ran in. Each summary holds the group keys,
     ``n_episodes`` and, per metric m, ``m`` (the mean), ``m_low`` and ``m_high``. `metrics`
-    None means `default_metrics` of the rows: `METRICS`, less the collision-aware ones that
-    not every row holds (rows from older code).
+    None means, for each group, `default_metrics` of its rows: `METRICS`, less the optional
+    ones (collision-aware, safety) that not every row of the group holds (rows from older
+    code, e.g. a controller evaluated before those metrics existed beside one after).
 
     With ``unit=None`` the episodes are the independent samples: ``episode_success`` (0 or 1)
     gets the Wilson interval on the pooled episodes, the other metrics the t interval. This
@@ -530,8 +545,8 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     if not rows:
         raise ValueError("rows must hold at least one row")
     group_by = (group_by,) if isinstance(group_by, str) else tuple(group_by)
-    if metrics is None:
-        metrics = default_metrics(rows)
+    per_group = metrics is None  # each group with the optional metrics all its rows hold
+    metrics = METRICS if metrics is None else metrics
     metrics = (metrics,) if isinstance(metrics, str) else tuple(metrics)
     if not metrics:
         raise ValueError("metrics must name at least one metric")
@@ -545,6 +560,7 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     summaries = []
     for key in sorted(groups, key=lambda values: tuple(_sort_key(v) for v in values)):
         summary: dict[str, Any] = dict(zip(group_by, key, strict=True))
-        summary.update(_summarize_group(groups[key], metrics, unit, confidence, bounds))
+        chosen = default_metrics(groups[key]) if per_group else metrics
+        summary.update(_summarize_group(groups[key], chosen, unit, confidence, bounds))
         summaries.append(summary)
     return summaries

@@ -1,8 +1,9 @@
 """The parameters of ORCA and of the safety filter: defaults, ranges and why, in one place.
 
-The defaults were tuned on training seeds only (``benchmarks/bench_orca.py --tune``: episode
-seeds 0..31 at N = 20 and 60 on ``open``, the sweep's evaluation seeds start at 10⁹) and then
-frozen; each field says what the tuning found. A bad value raises ValueError naming the field
+The defaults were tuned on tuning seeds only (``benchmarks/bench_orca.py --tune``: 8 episodes
+at N = 20, 60 and 150 on ``open`` with episode seeds N·10⁶ + i; the sweep's evaluation seeds
+start at 10⁹) and then frozen; the fields say what the tuning found, its table is in
+docs/orca_tuning.md. A bad value raises ValueError naming the field
 and its allowed range; `check_against` refuses values that make no sense for an env (a
 neighbour distance below the robot's diameter).
 """
@@ -29,8 +30,10 @@ class OrcaConfig:
 
     time_horizon: float = _parameter(
         1.0, "τ [timeHorizon], seconds: velocities must stay collision-free with every "
-        "neighbour for this long. Tuned over 0.5 / 1 / 2 s: 0.5 s reacts too late for robots "
-        "that need several steps to turn at 0.19 units/s, 2 s makes crowds freeze.",
+        "neighbour for this long. Tuned over 0.5 / 1 / 2 s with the margins 0.005 / 0.01 / "
+        "0.02: at margin 0.01 all three are collision-free on 99.8-100 % of robots at N = 20 "
+        "and 60; at N = 150 1 s (0.94 collision-free, 0.99 arrived) and 0.5 s (0.94, 0.98) "
+        "beat 2 s (0.92, 0.96), where crowds freeze.",
         low=0.0, low_open=True)
     obstacle_time_horizon: float = _parameter(
         0.5, "τ_obstacle [timeHorizonObst], seconds, for walls and obstacles (static, so a "
@@ -40,7 +43,8 @@ class OrcaConfig:
         0.01, "Added to the combined radius of two robots (and to a robot's radius against "
         "obstacles), world units: the env counts a collision when surfaces are closer than "
         "collision_margin (0.005), and a robot moves with its average, not its end-of-step, "
-        "velocity within a step.", low=0.0)
+        "velocity within a step. Tuned: 0.005 leaves 10 % of the robots with a contact at "
+        "N = 60, 0.02 loses arrivals at N = 150 (0.93 instead of 0.99).", low=0.0)
     max_neighbors: int = _parameter(
         8, "K [maxNeighbors]: the nearest robots (or LIDAR hits) that get a half-plane.",
         low=1, integer=True)
@@ -115,5 +119,7 @@ SENSOR_ORCA = OrcaConfig(margin=0.05, responsibility=1.0)
 a neighbour as one or two surface points and its velocity only as the change of those points
 over one step, so the estimated disc is often off by up to a radius: a margin of 0.05 (one
 radius and a quarter more) covers that, and full responsibility (1.0 instead of ORCA's 0.5)
-because a robot cannot tell a robot that avoids it from one that does not (tuning on training
-seeds, benchmarks/bench_orca.py --tune)."""
+because a robot cannot tell a robot that avoids it from one that does not. Tuned over margins
+0.01-0.07 and responsibility 0.5 / 1 (benchmarks/bench_orca.py --tune): collision-free agent
+success 0.96 / 0.85 at N = 20 / 60, against 0.74 / 0.31 with the privileged margin 0.01; a
+margin of 0.07 makes robots keep so far apart that fewer arrive (0.92 / 0.71)."""

@@ -127,7 +127,7 @@ def least_violating(soft: np.ndarray, hard: np.ndarray) -> np.ndarray:
     r0, r1, r2 = (rows[:, triples[:, k], :3] for k in range(3))  # (M, T, 3) each
     o0, o1, o2 = (rows[:, triples[:, k], 3:] for k in range(3))
     # Cramer's rule: the inverse's columns are the rows' cross products over the determinant
-    c12, c20, c01 = np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)
+    c12, c20, c01 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)
     det = (r0 * c12).sum(-1)
     singular = np.abs(det) < 1e-12
     points = (o0 * c12 + o1 * c20 + o2 * c01) / np.where(singular, 1.0, det)[..., None]
@@ -143,6 +143,13 @@ def least_violating(soft: np.ndarray, hard: np.ndarray) -> np.ndarray:
     if not found.all():  # not expected (the hard box has vertices): its centre, never NaN
         velocities[~found] = _hard_centre(hard[~found])
     return velocities
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (..., 3) arrays (np.cross's checks cost more than this)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def _hard_centre(hard: np.ndarray) -> np.ndarray:

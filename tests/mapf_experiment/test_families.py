@@ -85,8 +85,9 @@ def test_one_world_model_serves_every_family(families: Path) -> None:
 
 def test_each_family_is_swept_to_its_capacity_with_mixes_and_context_ablations(
         families: Path) -> None:
-    expected = {"ippo", "wm-local", "wm-local (mixed 2/4)", "wm-local (context = 0)",
-                "wm-local (shuffled context)", "heuristic", "random"}
+    expected = {"ippo", "ippo + filter", "wm-local", "wm-local (mixed 2/4)",
+                "wm-local (context = 0)", "wm-local (shuffled context)", "orca (privileged)",
+                "orca (sensor-only)", "heuristic", "heuristic + filter", "random"}
     heuristic = {}
     for family, capacity in (("open", 150), ("bottleneck", 141)):
         summary = json.loads((families / family / "results" / "sweep_summary.json").read_text())

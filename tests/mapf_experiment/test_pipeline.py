@@ -12,7 +12,10 @@ from mapf_experiment.budgets import BUDGETS, Budget, get_budget
 from mapf_experiment.pipeline import NO_SKIP, SHUFFLED, ZEROS, _slug, run_experiment
 
 SMOKE = BUDGETS["smoke"]
-CONTROLLERS = {"ippo", "mappo", "wm-mappo", ZEROS, SHUFFLED, NO_SKIP, "heuristic", "random"}
+REFERENCES = {"orca (privileged)", "orca (sensor-only)", "heuristic", "heuristic + filter",
+              "random"}
+CONTROLLERS = {"ippo", "ippo + filter", "mappo", "wm-mappo", ZEROS, SHUFFLED, NO_SKIP,
+               *REFERENCES}
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +34,7 @@ def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path)
     assert {(row["controller"], row["n_agents"]) for row in summary} == {
         (c, n) for c in CONTROLLERS for n in SMOKE.eval_agents}
     for row in summary:  # trained controllers: one sample per training seed
-        units = len(SMOKE.seeds) if row["controller"] not in ("heuristic", "random") \
+        units = len(SMOKE.seeds) if row["controller"] not in REFERENCES \
             else SMOKE.eval_episodes
         assert row["n_units"] == units and row["n_episodes"] == SMOKE.eval_episodes
         assert 0.0 <= row["agent_success"] <= 1.0

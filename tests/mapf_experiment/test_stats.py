@@ -405,6 +405,25 @@ def test_default_metrics_are_all_metrics_for_new_rows_and_the_old_ones_for_old_r
     assert summary["agent_success_collision_free"] == 0.5 and "collision_rate_low" in summary
 
 
+def test_old_and_new_controllers_in_one_table_show_the_new_metrics_where_they_exist():
+    """ORCA evaluated today beside a heuristic evaluated before the safety metrics."""
+    from mapf_experiment.report import markdown_table
+
+    before = _rows(METRICS)
+    for row in before:
+        for metric in stats.SAFETY_METRICS:
+            del row[metric]
+    after = [{**row, "controller": "orca (privileged)"} for row in _rows(METRICS)]
+    old, new = summarize(before + after)  # sorted: "heuristic", then "orca (privileged)"
+    assert "safe_rate" not in old and new["safe_rate"] == 0.5
+    assert old["agent_success_collision_free"] == new["agent_success_collision_free"] == 0.5
+    table = markdown_table([old, new]).splitlines()
+    assert "safe rate" in table[0] and "extra time (s)" in table[0]
+    cells = [line.split(" | ") for line in table[2:]]
+    safe = table[0].split(" | ").index("safe rate")
+    assert cells[0][safe] == "–" and cells[1][safe].startswith("0.50")
+
+
 def test_old_rows_still_miss_a_collision_metric_asked_for_by_name():
     with pytest.raises(ValueError, match="'episode_success_collision_free' is missing"):
         summarize(_rows(OLD), metrics=METRICS)
