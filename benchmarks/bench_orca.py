@@ -90,8 +90,11 @@ def tune() -> None:
             {"time_horizon": tau, "margin": margin}
             for tau, margin in itertools.product((0.5, 1.0, 2.0), (0.005, 0.01, 0.02))]),
         "sensor-only": (SensorOrcaBatchController, [
-            {"margin": margin, "responsibility": share}
-            for margin, share in itertools.product((0.01, 0.03, 0.05, 0.07), (0.5, 1.0))]),
+            {"time_horizon": tau, "margin": margin, "responsibility": share}
+            for tau, margin, share in [
+                *((1.0, margin, share) for margin, share in itertools.product(
+                    (0.01, 0.03, 0.05, 0.07), (0.5, 1.0))),
+                (0.5, 0.05, 1.0), (2.0, 0.05, 1.0)]]),
     }
     for kind, (make, candidates) in grids.items():
         print(f"\n{kind} ORCA, tuning seeds (base {TUNE_SEED}), {TUNE_EPISODES} episodes per N")

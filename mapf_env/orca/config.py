@@ -29,11 +29,12 @@ class OrcaConfig:
     """ORCA's parameters (van den Berg et al. 2011; RVO2's names in brackets)."""
 
     time_horizon: float = _parameter(
-        1.0, "τ [timeHorizon], seconds: velocities must stay collision-free with every "
+        0.5, "τ [timeHorizon], seconds: velocities must stay collision-free with every "
         "neighbour for this long. Tuned over 0.5 / 1 / 2 s with the margins 0.005 / 0.01 / "
         "0.02: at margin 0.01 all three are collision-free on 99.8-100 % of robots at N = 20 "
-        "and 60; at N = 150 1 s (0.94 collision-free, 0.99 arrived) and 0.5 s (0.94, 0.98) "
-        "beat 2 s (0.92, 0.96), where crowds freeze.",
+        "and 60; at N = 150 0.5 s is best (0.960 collision-free, 0.985 arrived; 1 s: 0.943, "
+        "0.988; 2 s: 0.924, 0.963, crowds freeze). Robots this agile (one step nearly stops "
+        "them) need no longer look-ahead.",
         low=0.0, low_open=True)
     obstacle_time_horizon: float = _parameter(
         0.5, "τ_obstacle [timeHorizonObst], seconds, for walls and obstacles (static, so a "
@@ -44,7 +45,7 @@ class OrcaConfig:
         "obstacles), world units: the env counts a collision when surfaces are closer than "
         "collision_margin (0.005), and a robot moves with its average, not its end-of-step, "
         "velocity within a step. Tuned: 0.005 leaves 10 % of the robots with a contact at "
-        "N = 60, 0.02 loses arrivals at N = 150 (0.93 instead of 0.99).", low=0.0)
+        "N = 60, 0.02 loses arrivals at N = 150 (0.92 instead of 0.99 at τ = 0.5).", low=0.0)
     max_neighbors: int = _parameter(
         8, "K [maxNeighbors]: the nearest robots (or LIDAR hits) that get a half-plane.",
         low=1, integer=True)
@@ -114,12 +115,13 @@ def _check(f: dataclasses.Field, value: Any) -> None:
 PRIVILEGED_ORCA = OrcaConfig()
 """The privileged controller's parameters: the defaults."""
 
-SENSOR_ORCA = OrcaConfig(margin=0.05, responsibility=1.0)
+SENSOR_ORCA = OrcaConfig(time_horizon=1.0, margin=0.05, responsibility=1.0)
 """The sensor-only controller's and the safety filter's parameters. A LIDAR of 12 rays sees
 a neighbour as one or two surface points and its velocity only as the change of those points
 over one step, so the estimated disc is often off by up to a radius: a margin of 0.05 (one
 radius and a quarter more) covers that, and full responsibility (1.0 instead of ORCA's 0.5)
 because a robot cannot tell a robot that avoids it from one that does not. Tuned over margins
-0.01-0.07 and responsibility 0.5 / 1 (benchmarks/bench_orca.py --tune): collision-free agent
-success 0.96 / 0.85 at N = 20 / 60, against 0.74 / 0.31 with the privileged margin 0.01; a
-margin of 0.07 makes robots keep so far apart that fewer arrive (0.92 / 0.71)."""
+0.01-0.07, responsibility 0.5 / 1 and τ 0.5 / 1 / 2 s (benchmarks/bench_orca.py --tune):
+collision-free agent success 0.96 / 0.85 / 0.41 at N = 20 / 60 / 150, against 0.74 / 0.31 /
+0.13 with the privileged margin 0.01; a margin of 0.07 keeps robots so far apart that fewer
+arrive (0.92 / 0.71 / 0.27); τ = 0.5 s and 2 s sum to 0.02 and 0.08 less over the three N."""
