@@ -44,7 +44,7 @@ from collections.abc import Callable
 import numpy as np
 
 from mapf_env.config import NavigationConfig
-from mapf_env.orca.config import SENSOR_ORCA, OrcaConfig
+from mapf_env.orca.config import SENSOR_ORCA, OrcaConfig, params_or
 from mapf_env.orca.sensed import LidarTracker
 from mapf_env.orca.solver import OrcaStep, orca_actions
 
@@ -61,9 +61,7 @@ class SafetyFilter:
 
     def __init__(self, config: NavigationConfig, params: OrcaConfig | None = None) -> None:
         self.config = config
-        self.params = params if params is not None else SENSOR_ORCA
-        if not isinstance(self.params, OrcaConfig):
-            raise ValueError(f"params must be an OrcaConfig, got {type(self.params).__name__}")
+        self.params = params_or(params, SENSOR_ORCA)
         self.tracker = LidarTracker(config, self.params.max_neighbors)
         self.last: OrcaStep | None = None
         self.changed = np.zeros(0, bool)

@@ -25,7 +25,6 @@ import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.orca import OrcaConfig, OrcaController
-from mapf_env.orca.config import SENSOR_ORCA
 from mapf_env.orca.sensed import SensorOrcaController
 from mapf_env.safety_filter import SafetyFilter
 
@@ -121,7 +120,7 @@ class SensorOrcaBatchController(_PerScene):
     def start(self, episode_seeds: Sequence[int]) -> None:
         """One controller per scene, every robot at rest."""
         config = self._require_config()
-        self._scenes = [SensorOrcaController(config, self.params or SENSOR_ORCA)
+        self._scenes = [SensorOrcaController(config, self.params)
                         for _ in episode_seeds]
 
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None

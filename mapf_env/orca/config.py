@@ -97,6 +97,15 @@ class OrcaConfig:
                 for f in dataclasses.fields(self)}
 
 
+def params_or(params: OrcaConfig | None, default: OrcaConfig) -> OrcaConfig:
+    """`params`, or `default` when None; ValueError for anything but an `OrcaConfig`."""
+    if params is None:
+        return default
+    if not isinstance(params, OrcaConfig):
+        raise ValueError(f"params must be an OrcaConfig, got {type(params).__name__}")
+    return params
+
+
 def _check(f: dataclasses.Field, value: Any) -> None:
     meta = f.metadata
     if value is None and meta["optional"]:

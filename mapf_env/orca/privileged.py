@@ -28,7 +28,7 @@ from mapf_env.config import NavigationConfig
 from mapf_env.free_space import FreeSpace
 from mapf_env.geodesic import GoalDistances
 from mapf_env.neighbors import self_pairs
-from mapf_env.orca.config import OrcaConfig
+from mapf_env.orca.config import PRIVILEGED_ORCA, OrcaConfig, params_or
 from mapf_env.orca.dynamics import VelocityModel
 from mapf_env.orca.half_planes import nearest_surface_offsets
 from mapf_env.orca.solver import (
@@ -53,9 +53,7 @@ class OrcaController:
 
     def __init__(self, config: NavigationConfig, params: OrcaConfig | None = None) -> None:
         self.config = config
-        self.params = params if params is not None else OrcaConfig()
-        if not isinstance(self.params, OrcaConfig):
-            raise ValueError(f"params must be an OrcaConfig, got {type(self.params).__name__}")
+        self.params = params_or(params, PRIVILEGED_ORCA)
         self.params.check_against(config)
         self.model = VelocityModel.of(config)
         self.max_speed = (self.params.max_speed if self.params.max_speed is not None

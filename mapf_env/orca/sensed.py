@@ -29,7 +29,7 @@ import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.lidar import ray_directions
-from mapf_env.orca.config import SENSOR_ORCA, OrcaConfig
+from mapf_env.orca.config import SENSOR_ORCA, OrcaConfig, params_or
 from mapf_env.orca.dynamics import VelocityModel
 from mapf_env.orca.solver import Neighbours, OrcaStep, orca_actions, preferred_velocities
 
@@ -121,9 +121,7 @@ class SensorOrcaController:
 
     def __init__(self, config: NavigationConfig, params: OrcaConfig | None = None) -> None:
         self.config = config
-        self.params = params if params is not None else SENSOR_ORCA
-        if not isinstance(self.params, OrcaConfig):
-            raise ValueError(f"params must be an OrcaConfig, got {type(self.params).__name__}")
+        self.params = params_or(params, SENSOR_ORCA)
         self.tracker = LidarTracker(config, self.params.max_neighbors)
         self.max_speed = (self.params.max_speed if self.params.max_speed is not None
                           else self.tracker.model.terminal_speed)
