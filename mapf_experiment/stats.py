@@ -15,6 +15,9 @@ agent_success            fraction of the robots that reached their goal (POGEMA'
                          individual success rate)
 agent_success_           fraction of the robots that reached their goal without being in
 collision_free           collision at any step up to their first arrival
+safe_rate                fraction of the robots never in collision in the episode (GCBF+)
+finish_rate              fraction of the robots on their goal when the episode ends
+extra_time               seconds to a robot's first arrival beyond the fastest possible
 collisions_per_agent     mean number of steps a robot spent in a collision
 collision_rate           fraction of the robot-steps spent in collision:
                          collisions_per_agent / episode length
@@ -59,29 +62,23 @@ from typing import Any
 
 import numpy as np
 
-METRICS: tuple[str, ...] = (
-    "episode_success",
-    "episode_success_collision_free",
-    "agent_success",
-    "agent_success_collision_free",
-    "collisions_per_agent",
-    "collision_rate",
-    "makespan",
-    "sum_of_costs",
-    "return_per_agent",
-)
-"""The reported metrics (the module table), in table order: each collision-aware one next to
-the metric it qualifies."""
+from mapf_env.metrics import METRICS
 
 COLLISION_METRICS: tuple[str, ...] = ("episode_success_collision_free",
                                       "agent_success_collision_free", "collision_rate")
 """The metrics of `METRICS` that rows written before issue 13 lack (see `default_metrics`)."""
+
+SAFETY_METRICS: tuple[str, ...] = ("safe_rate", "finish_rate", "extra_time")
+"""The metrics of `METRICS` that rows written before the classical references lack."""
 
 METRIC_RANGES: dict[str, tuple[float, float]] = {
     "episode_success": (0.0, 1.0),
     "episode_success_collision_free": (0.0, 1.0),
     "agent_success": (0.0, 1.0),
     "agent_success_collision_free": (0.0, 1.0),
+    "safe_rate": (0.0, 1.0),
+    "finish_rate": (0.0, 1.0),
+    "extra_time": (0.0, math.inf),
     "collisions_per_agent": (0.0, math.inf),
     "collision_rate": (0.0, 1.0),
     "makespan": (0.0, math.inf),
@@ -448,16 +445,31 @@ def _metric_ranges(metrics: Sequence[str], ranges: Mapping[str, tuple[float, flo
     return out
 
 
-def default_metrics(records: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
-    """`METRICS`, less each of `COLLISION_METRICS` that some of `records` lacks.
+OPTIONAL_METRICS: tuple[str, ...] = (*COLLISION_METRICS, *SAFETY_METRICS)
+"""The metrics older rows may lack: left out where they are missing, required elsewhere."""
 
-    `records` are rows or summaries. Rows written before the collision-aware metrics existed
+
+def table_metrics(summaries: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
+    """The columns of a table of `summaries`: `METRICS`, less optional ones none of them has.
+
+    A summary lacking an optional metric another one has shows it as missing (a controller
+    evaluated before the metric existed).
+    """
+    summaries = list(summaries)
+    return tuple(metric for metric in METRICS if metric not in OPTIONAL_METRICS
+                 or any(metric in summary for summary in summaries))
+
+
+def default_metrics(records: Iterable[Mapping[str, Any]]) -> tuple[str, ...]:
+    """`METRICS`, less each of `COLLISION_METRICS` and `SAFETY_METRICS` some of `records` lack.
+
+    `records` are rows or summaries. Rows written before those metrics existed
     (or an experiment resumed over such evaluation files, where only some rows hold them)
     are summarized and tabulated with the metrics they all have; the other metrics of
     `METRICS` stay required. Pass ``metrics=`` explicitly to get an error for a missing one.
     """
     records = list(records)
-    return tuple(metric for metric in METRICS if metric not in COLLISION_METRICS
+    return tuple(metric for metric in METRICS if metric not in OPTIONAL_METRICS
                  or all(metric in record for record in records))
 
 
@@ -505,8 +517,9 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     sorted by those values (numbers, then strings, then None), so the output order does not
     depend on the order the evaluation ran in. Each summary holds the group keys,
     ``n_episodes`` and, per metric m, ``m`` (the mean), ``m_low`` and ``m_high``. `metrics`
-    None means `default_metrics` of the rows: `METRICS`, less the collision-aware ones that
-    not every row holds (rows from older code).
+    None means, for each group, `default_metrics` of its rows: `METRICS`, less the optional
+    ones (collision-aware, safety) that not every row of the group holds (rows from older
+    code, e.g. a controller evaluated before those metrics existed beside one after).
 
     With ``unit=None`` the episodes are the independent samples: ``episode_success`` (0 or 1)
     gets the Wilson interval on the pooled episodes, the other metrics the t interval. This
@@ -532,8 +545,8 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     if not rows:
         raise ValueError("rows must hold at least one row")
     group_by = (group_by,) if isinstance(group_by, str) else tuple(group_by)
-    if metrics is None:
-        metrics = default_metrics(rows)
+    per_group = metrics is None  # each group with the optional metrics all its rows hold
+    metrics = METRICS if metrics is None else metrics
     metrics = (metrics,) if isinstance(metrics, str) else tuple(metrics)
     if not metrics:
         raise ValueError("metrics must name at least one metric")
@@ -547,6 +560,7 @@ def summarize(rows: Iterable[Mapping[str, Any]],
     summaries = []
     for key in sorted(groups, key=lambda values: tuple(_sort_key(v) for v in values)):
         summary: dict[str, Any] = dict(zip(group_by, key, strict=True))
-        summary.update(_summarize_group(groups[key], metrics, unit, confidence, bounds))
+        chosen = default_metrics(groups[key]) if per_group else metrics
+        summary.update(_summarize_group(groups[key], chosen, unit, confidence, bounds))
         summaries.append(summary)
     return summaries

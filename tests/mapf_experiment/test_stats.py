@@ -303,7 +303,8 @@ def test_every_metric_has_a_declared_range():
     from mapf_experiment.sweep import METRIC_KEYS
 
     assert set(METRICS) | set(METRIC_KEYS) <= set(stats.METRIC_RANGES)
-    assert {"episode_success", "agent_success", *stats.COLLISION_METRICS} == stats.RATE_METRICS
+    assert {"episode_success", "agent_success", "safe_rate", "finish_rate",
+            *stats.COLLISION_METRICS} == stats.RATE_METRICS
     assert stats.METRIC_RANGES["return_per_agent"] == (-math.inf, math.inf)
     for metric in ("collisions_per_agent", "makespan", "sum_of_costs"):
         assert stats.METRIC_RANGES[metric] == (0.0, math.inf)
@@ -402,6 +403,25 @@ def test_default_metrics_are_all_metrics_for_new_rows_and_the_old_ones_for_old_r
     assert "collision_rate" not in summary and summary["agent_success"] == 0.5
     (summary,) = summarize(_rows(METRICS))
     assert summary["agent_success_collision_free"] == 0.5 and "collision_rate_low" in summary
+
+
+def test_old_and_new_controllers_in_one_table_show_the_new_metrics_where_they_exist():
+    """ORCA evaluated today beside a heuristic evaluated before the safety metrics."""
+    from mapf_experiment.report import markdown_table
+
+    before = _rows(METRICS)
+    for row in before:
+        for metric in stats.SAFETY_METRICS:
+            del row[metric]
+    after = [{**row, "controller": "orca (privileged)"} for row in _rows(METRICS)]
+    old, new = summarize(before + after)  # sorted: "heuristic", then "orca (privileged)"
+    assert "safe_rate" not in old and new["safe_rate"] == 0.5
+    assert old["agent_success_collision_free"] == new["agent_success_collision_free"] == 0.5
+    table = markdown_table([old, new]).splitlines()
+    assert "safe rate" in table[0] and "extra time (s)" in table[0]
+    cells = [line.split(" | ") for line in table[2:]]
+    safe = table[0].split(" | ").index("safe rate")
+    assert cells[0][safe] == "–" and cells[1][safe].startswith("0.50")
 
 
 def test_old_rows_still_miss_a_collision_metric_asked_for_by_name():
