@@ -59,6 +59,9 @@ def test_every_episode_term_on_a_scene_whose_terms_are_known(tmp_path: Path) -> 
         assert row["mapf/return_per_agent"] == pytest.approx(8.0 + row["mapf/return_collision"])
         assert row["mapf/agent_success"] == 1.0 and row["mapf/episode_success"] == 1.0
         assert row["mapf/makespan"] == 1.0
+        # the field's safety metrics reach TensorBoard too (mapf_env.metrics.SAFETY_METRICS)
+        assert row["mapf/finish_rate"] == 1.0
+        assert row["mapf/safe_rate"] == pytest.approx(1.0 - row["mapf/collision_rate"])
 
 
 def test_collision_term_and_contacts_in_a_crowded_scene(tmp_path: Path) -> None:
@@ -76,6 +79,7 @@ def test_collision_term_and_contacts_in_a_crowded_scene(tmp_path: Path) -> None:
         assert row["mapf/return_collision"] == pytest.approx(
             -0.5 * row["mapf/collisions_per_agent"])
         assert 0 < row["mapf/contacts_per_agent"] <= row["mapf/collisions_per_agent"]
+        assert 0 <= row["mapf/safe_rate"] < 1  # some robots touched another
         terms = sum(row[f"mapf/return_{t}"] for t in ("progress", "collision", "goal", "team"))
         assert terms == pytest.approx(row["mapf/return_per_agent"])
         expected = rollout_statistics(**buffer)
