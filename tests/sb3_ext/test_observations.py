@@ -166,6 +166,9 @@ def test_layout_slices() -> None:
 def test_parallel_api(layout: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # PettingZoo's test resets with options={"options": 1}, which the env ignores with
+        # its deliberate one-time warning (mapf_env.navigation: a typo must not go unnoticed)
+        warnings.filterwarnings("ignore", message=r"reset options \['options'\] are ignored")
         parallel_api_test(_wrapped(layout), num_cycles=40)
 
 
