@@ -163,7 +163,9 @@ def test_checkpoints_record_the_code_of_every_segment(tmp_path: Path) -> None:
     assert load_checkpoint(tmp_path / "checkpoints" / "step_0000010.pt")["provenance"] == \
         expected[:1]
     encoder = export_encoder(tmp_path / "checkpoint.pt", tmp_path / "encoder.pt")
-    assert load_encoder(encoder).train_summary["provenance"] == expected
+    # the export merges consecutive segments of the same code (an interrupted training
+    # exports the uninterrupted one's bytes), so one code is one segment there
+    assert load_encoder(encoder).train_summary["provenance"] == expected[:1]
 
 
 def test_finished_run_resumed_does_nothing(tmp_path: Path) -> None:
@@ -264,3 +266,14 @@ def test_an_interrupted_training_exports_the_uninterrupted_encoder_byte_for_byte
     a = export_encoder(straight / "checkpoint.pt", tmp_path / "a.pt").read_bytes()
     b = export_encoder(crashed / "checkpoint.pt", tmp_path / "b.pt").read_bytes()
     assert a == b
+
+
+def test_code_segments_keep_every_change_of_code() -> None:
+    from wm_encoder.export import code_segments
+
+    a = {"version": "0.1.0", "commit": "a" * 40, "dirty": False}
+    b = {**a, "commit": "b" * 40}
+    segments = [{"from_step": 0, **a}, {"from_step": 10, **a}, {"from_step": 20, **b},
+                {"from_step": 30, **a}]
+    assert code_segments(segments) == [segments[0], segments[2], segments[3]]
+    assert code_segments(None) is None  # a checkpoint from before provenance records
