@@ -92,6 +92,7 @@ from mapf_experiment.report import markdown_table, write_csv, write_json, write_
 from mapf_experiment.stats import summarize
 from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
 from sb3_ext.algos import uses_world_model
+from sb3_ext.config import default_n_envs
 
 WM_VARIANTS = {"skip": True, "noskip": False}  # autoencoder name -> skip connections
 ZEROS, SHUFFLED, NO_SKIP = "wm-mappo (h = 0)", "wm-mappo (shuffled h)", \
@@ -415,15 +416,13 @@ def train_world_model(budget: Budget, out: Path, data: Path, variant: str,
 def scenes_for(budget: Budget, n_agents: int | tuple[int, ...]) -> int:
     """Scenes per vec env at `n_agents`: ``n_envs`` at ``train_agents``, fewer for larger N.
 
-    This way every PPO update sees about the same number of agents (n_envs · train_agents), and a
-    fixed agent-step budget gives about the same number of updates at every N. A mixed crowd
-    (a tuple of counts, one scene of each in turn) gets whole rounds of its counts: 10/20/40
-    with 8 scenes of 20 (160 robots) gets 2 rounds, 6 scenes, 140 robots.
+    `sb3_ext.config.default_n_envs`, the rule of ``mapf-train`` and `PPOConfig`, with the
+    budget's ``n_envs · train_agents`` robots per step: every PPO update sees about the same
+    number of agents, and a fixed agent-step budget gives about the same number of updates at
+    every N. A mixed crowd (a tuple of counts, one scene of each in turn) gets whole rounds of
+    its counts: 10/20/40 with 8 scenes of 20 (160 robots) gets 2 rounds, 6 scenes, 140 robots.
     """
-    if isinstance(n_agents, tuple):
-        rounds = max(1, round(budget.n_envs * budget.train_agents / sum(n_agents)))
-        return rounds * len(n_agents)
-    return max(1, round(budget.n_envs * budget.train_agents / n_agents))
+    return default_n_envs(n_agents, budget.n_envs * budget.train_agents)
 
 
 def run_name(algo: str, n_agents: int | tuple[int, ...], seed: int, preset: str = "") -> str:

@@ -22,7 +22,13 @@ from collections.abc import Sequence
 from mapf_env.command_line import command
 from mapf_env.files import check_writable_target
 from sb3_ext.algos import ALGOS, uses_world_model
-from sb3_ext.config import ADVANTAGE_NORMALIZATIONS, ENCODER_PRECISIONS, PPOConfig
+from sb3_ext.config import (
+    ADVANTAGE_NORMALIZATIONS,
+    AGENTS_PER_STEP,
+    ENCODER_PRECISIONS,
+    PPOConfig,
+    default_n_envs,
+)
 from sb3_ext.presets import PRESETS, preset_config
 
 _DEFAULTS = PPOConfig()
@@ -45,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
                         metavar="N",
                         help="robots per scene (thesis §5.3: 20); several distinct counts "
                              "train a mixed crowd, scene k getting the (k mod count)-th, so "
-                             "--n-envs must be at least their number")
+                             "--n-envs, when given, must be at least their number")
     parser.add_argument("--steps", type=int, default=_DEFAULTS.total_steps,
                         help="agent-steps to train for")
     parser.add_argument("--encoder", default=None,
@@ -56,8 +62,14 @@ def build_parser() -> argparse.ArgumentParser:
                              f"default {_DEFAULTS.encoder_precision}: bfloat16 where native)")
     parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
     parser.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
-    parser.add_argument("--n-envs", type=int, default=_DEFAULTS.n_envs,
-                        help="scenes stepped together")
+    parser.add_argument("--n-envs", type=int, default=None,
+                        help="scenes stepped together (default %(default)s: by the rule of "
+                             "sb3_ext.config.default_n_envs, about "
+                             f"{AGENTS_PER_STEP} robots per step whatever --agents: "
+                             f"{default_n_envs(20)} scenes at 20 robots, "
+                             f"{default_n_envs(100)} at 100, whole rounds of a mixed crowd's "
+                             "counts; so an update sees the same number of agent-steps at "
+                             "every N. A value given here wins)")
     parser.add_argument("--num-cpus", type=int, default=_DEFAULTS.num_cpus,
                         help="worker processes for the scenes (0: none)")
     parser.add_argument("--lr", type=float, default=argparse.SUPPRESS,
@@ -81,6 +93,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def build_config(args: argparse.Namespace) -> PPOConfig:
+    """The `PPOConfig` of parsed ``mapf-train`` arguments: the preset, then what was given.
+
+    ``--n-envs`` absent gives None, i.e. `sb3_ext.config.default_n_envs`'s scenes for
+    ``--agents``. ValueError (from `PPOConfig`) for a bad value.
+    """
+    recipe = {name: getattr(args, option) for option, name in _RECIPE_OPTIONS.items()
+              if hasattr(args, option)}  # given on the command line: over the preset
+    return preset_config(args.preset, algo=args.algo, n_agents=args.agents,
+                         total_steps=args.steps, encoder_path=args.encoder,
+                         encoder_precision=args.encoder_precision
+                         or _DEFAULTS.encoder_precision, seed=args.seed,
+                         n_envs=args.n_envs, num_cpus=args.num_cpus,
+                         checkpoint_every=args.checkpoint_every, **recipe)
+
+
 @command("mapf-train", extras=("world-model", "rl"))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
@@ -96,14 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"wm-mappo and wm-local only, not to --algo {args.algo} (which uses no "
                      "encoder)")
     try:
-        recipe = {name: getattr(args, option) for option, name in _RECIPE_OPTIONS.items()
-                  if hasattr(args, option)}  # given on the command line: over the preset
-        config = preset_config(args.preset, algo=args.algo, n_agents=args.agents,
-                               total_steps=args.steps, encoder_path=args.encoder,
-                               encoder_precision=args.encoder_precision
-                               or _DEFAULTS.encoder_precision, seed=args.seed,
-                               n_envs=args.n_envs, num_cpus=args.num_cpus,
-                               checkpoint_every=args.checkpoint_every, **recipe)
+        config = build_config(args)
     except ValueError as error:
         parser.error(str(error))
     check_writable_target(args.out, kind="folder")  # before the seconds SB3 takes to import

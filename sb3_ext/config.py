@@ -92,11 +92,16 @@ class PPOConfig:
         2_000_000, "Agent-steps to train for. SB3 collects whole rollouts, so a run stops at "
         "the first multiple of rollout_size = n_steps·sum(scene_agents) (n_steps·n_envs·"
         "n_agents for one count) at or above it.", "ours", 1)
-    n_envs: int = _field(
-        8, "Independent scenes stepped together (SB3 sees sum(scene_agents) = "
-        "n_envs·n_agents sub-envs).",
-        "ours (one policy forward and one encoder call per step serve 8 scenes, 160 robots "
-        "at N=20)", 1)
+    n_envs: int | None = _field(
+        None, "Independent scenes stepped together (SB3 sees sum(scene_agents) = "
+        "n_envs·n_agents sub-envs). None: by the rule of `default_n_envs`, about "
+        "AGENTS_PER_STEP = 160 robots per vec-env step whatever N (8 scenes at N=20, 2 at "
+        "N=100; whole rounds of a mixed crowd's counts), so that a PPO update sees about the "
+        "same number of agent-steps and a budget gives about the same number of updates at "
+        "every N. Stored resolved (an int) in config.json.",
+        "ours (8 scenes at N=20: one policy forward and one encoder call per step serve 160 "
+        "robots; at N=100, 8 scenes made 1 M agent-steps 10 updates and held-out agent "
+        "success 0.20, 2 scenes 1.00: issue 23)", 1)
     num_cpus: int = _field(0, "Worker processes for the scenes (0: all in this process).",
                            "ours", 0)
     n_steps: int = _field(
@@ -163,6 +168,8 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_agents", check_agent_mix(self.n_agents))
+        if self.n_envs is None:  # the one rule (default_n_envs); an explicit value wins
+            object.__setattr__(self, "n_envs", default_n_envs(self.n_agents))
         _validate_types(self)
         check_algo(self.algo)
         from sb3_ext.presets import check_preset  # presets builds PPOConfigs: import here
@@ -292,6 +299,29 @@ class PPOConfig:
         return out
 
 
+AGENTS_PER_STEP = 160
+"""Robots per vec-env step that `default_n_envs` aims at: 8 scenes of the thesis' 20 robots."""
+
+
+def default_n_envs(n_agents: int | Sequence[int], agents_per_step: int = AGENTS_PER_STEP
+                   ) -> int:
+    """Scenes per vec env so that one step has about `agents_per_step` robots, whatever N.
+
+    The one rule of rollout size (`PPOConfig.n_envs` None, ``mapf-train`` without
+    ``--n-envs``, `mapf_experiment.pipeline.scenes_for`): a PPO update then sees about
+    ``n_steps · agents_per_step`` agent-steps at every N, and a fixed agent-step budget gives
+    about the same number of updates. One count N gets ``max(1, round(agents_per_step / N))``
+    scenes (8 at N = 20, 2 at N = 100); a mixed crowd (several counts, one scene of each in
+    turn) gets whole rounds of its counts: 10/20/40 gets ``round(160 / 70) = 2`` rounds, 6
+    scenes, 140 robots.
+    """
+    if isinstance(n_agents, int):
+        return max(1, round(agents_per_step / n_agents))
+    counts = tuple(n_agents)
+    rounds = max(1, round(agents_per_step / sum(counts)))
+    return rounds * len(counts)
+
+
 def scene_sizes(agent_counts: Sequence[int], n_envs: int) -> tuple[int, ...]:
     """Robots of each of `n_envs` scenes: scene k gets ``agent_counts[k % len(agent_counts)]``.
 
@@ -335,6 +365,8 @@ def _validate_types(config: PPOConfig) -> None:
         is_number = (is_int or isinstance(value, float)) and math.isfinite(value)
         if kind == "int" and not is_int:
             raise ValueError(f"{f.name} must be an int, got {value!r}")
+        if kind == "int | None" and not (is_int or value is None):
+            raise ValueError(f"{f.name} must be an int or None, got {value!r}")
         if kind.startswith("float") and not (is_number or (kind.endswith("None")
                                                           and value is None)):
             raise ValueError(f"{f.name} must be a finite number, got {value!r}")

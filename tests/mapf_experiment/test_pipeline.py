@@ -150,6 +150,26 @@ def test_scenes_and_names_of_single_and_mixed_crowds() -> None:
     assert run_name("wm-mappo", 40, 0, "thesis") == "wm-mappo_n40_seed0_thesis"
 
 
+def test_scenes_for_is_unchanged_for_every_budget() -> None:
+    """scenes_for (now sb3_ext's rule) gives its old formula's scenes: no budget changes."""
+    from mapf_experiment.pipeline import scenes_for
+
+    def before(budget: Budget, n_agents: int | tuple[int, ...]) -> int:  # the old body
+        if isinstance(n_agents, tuple):
+            rounds = max(1, round(budget.n_envs * budget.train_agents / sum(n_agents)))
+            return rounds * len(n_agents)
+        return max(1, round(budget.n_envs * budget.train_agents / n_agents))
+
+    for budget in BUDGETS.values():
+        crowds = [*range(1, 301), *budget.return_agents, *budget.thesis_return_agents,
+                  (10, 20, 40), (2, 4), (100, 150)]
+        if budget.mixed_agents:
+            crowds.append(budget.mixed_agents)
+        for n_agents in crowds:
+            assert scenes_for(budget, n_agents) == before(budget, n_agents), (budget.name,
+                                                                              n_agents)
+
+
 @pytest.fixture(scope="module")
 def large_smoke(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Budget]:
     """The smoke scale with large-n's structure: recommended preset, thesis extras, a mix."""
