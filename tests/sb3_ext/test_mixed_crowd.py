@@ -57,7 +57,7 @@ def test_config_of_a_mix() -> None:
     assert PPOConfig.from_dict(data) == config
     single = PPOConfig(n_agents=[7])
     assert single.n_agents == 7 and single == PPOConfig(n_agents=7)
-    assert single.agent_counts == (7,) and single.scene_agents == (7,) * 8
+    assert single.agent_counts == (7,) and single.scene_agents == (7,) * 23  # round(160 / 7)
     assert PPOConfig.from_dict(json.loads(json.dumps(single.to_dict()))).n_agents == 7
     assert PPOConfig().rollout_size == 128 * 8 * 20  # the single-N formula
 
