@@ -117,6 +117,14 @@ class NavigationConfig:
     lidar_noise_std: float = _option(
         0.0, "Std of Gaussian noise added to each LIDAR distance (then clipped to range).",
         "ours", low=0.0)
+    lidar_history: int = _option(
+        1, "LIDAR scans in the observation: the current one and the k - 1 before it, newest "
+        "first, each n_lidar_rays long, right after the goal vector (so the current scan "
+        "keeps its place 2 .. 1+R whatever k). One scan shows where the neighbours are, not "
+        "where they are going; Long et al. (ICRA 2018) stack the last three. At reset the "
+        "missing past scans are copies of the first one (copy-padded: a robot at rest; zeros "
+        "would read as obstacles touching every ray).", "ours (Long et al. 2018: 3)", low=1,
+        high=16)
     observe_velocity: bool = _option(
         False, "Append the robot's own velocity (vx, vy) to its observation.", "ours")
     observe_position: bool = _option(
@@ -141,6 +149,28 @@ class NavigationConfig:
         "starts the next step at rest; positions are untouched (the containment guarantee "
         "holds) and the observation's velocity is then 0.",
         "ours", choices=("none", "stop"))
+    near_miss_penalty: float = _option(
+        0.0, "Near-miss shaping: a robot pays this much (reward -near_miss_penalty) at every "
+        "step where one of its LIDAR rays reads less than near_miss_distance, i.e. where it "
+        "senses another robot, a wall or an obstacle that close (the noise-free reading: the "
+        "LIDAR has no identities, so the term is what the robot itself can see coming). A "
+        "contact reads about agent_radius, so it is a near miss too. Info key "
+        "reward_near_miss. 0: off (the thesis).", "ours (JaxNav: -0.1 when a ray reads below "
+        "r + 0.1; GA3C-CADRL: within 0.2 m)", low=0.0)
+    near_miss_distance: float | None = _option(
+        None, "The LIDAR reading (from the robot's centre, world units) below which a ray is "
+        "a near miss of near_miss_penalty; at most lidar_range. None: 2 * agent_radius, a "
+        "surface gap of one radius, about the distance a robot covers in one step at top "
+        "speed (0.027).", "ours (JaxNav's r + 0.1 in its units)", low=0.0, low_open=True)
+    progress_metric: str = _option(
+        "euclidean", "The distance d of the progress term: 'euclidean' (the straight line, "
+        "thesis Table 3.1) or 'geodesic' (the free-space shortest path around this "
+        "episode's walls and obstacles, mapf_env.geodesic on the grid of "
+        "mapf_env.free_space, so that driving around a wall toward a door is progress and "
+        "driving into it is not). Without obstacles the two are the same (the walls are "
+        "convex). Costs one Dijkstra search per robot at reset (about 1 ms each on the "
+        "default 100 x 100 grid).", "ours (issue 23: the globally guided reward)",
+        choices=("euclidean", "geodesic"))
     max_cycles: int = _option(128, "Step limit; reaching it truncates the episode.",
                               "thesis §3.2 (128-step episodes)", low=1)
     progress_weight: float = _option(
@@ -225,10 +255,17 @@ class NavigationConfig:
         return self.half_size - self.agent_radius - self.collision_margin
 
     @property
+    def near_miss_reading(self) -> float:
+        """The near-miss distance in force: the option, or 2 * agent_radius."""
+        if self.near_miss_distance is not None:
+            return self.near_miss_distance
+        return 2.0 * self.agent_radius
+
+    @property
     def obs_dim(self) -> int:
         """Length of one robot's observation vector."""
-        return (2 + self.n_lidar_rays + (2 if self.observe_velocity else 0)
-                + (2 if self.observe_position else 0))
+        return (2 + self.lidar_history * self.n_lidar_rays
+                + (2 if self.observe_velocity else 0) + (2 if self.observe_position else 0))
 
     @property
     def substep_dt(self) -> float:
@@ -246,6 +283,12 @@ class NavigationConfig:
                 f"half_size={self.half_size} is too small for agent_radius={self.agent_radius}:"
                 f" half_size must exceed agent_radius + collision_margin "
                 f"= {self.agent_radius + self.collision_margin}")
+        used = self.near_miss_penalty > 0 or self.near_miss_distance is not None
+        if used and self.near_miss_reading > self.lidar_range:
+            given = "" if self.near_miss_distance is not None else " (None: 2 * agent_radius)"
+            raise ValueError(f"near_miss_distance={self.near_miss_reading:g}{given} is out of "
+                             f"range; allowed (0, lidar_range={self.lidar_range:g}]: a ray "
+                             "never reads more than the LIDAR's range")
         for x, y, r in self.disc_obstacles:
             if r <= 0:
                 raise ValueError(f"disc_obstacles: radius must be > 0, got {(x, y, r)}")

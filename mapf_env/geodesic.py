@@ -61,6 +61,43 @@ class GoalDistances:
         along = self.fields[rows, cells[:, 0], cells[:, 1]]
         return along + np.linalg.norm(points - self._centres(cells), axis=1)
 
+    def path_distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) path length from ``points[i]`` to goal i that varies continuously with the point.
+
+        The progress distance of ``progress_metric="geodesic"``: `distance` reads the field of
+        the point's cell plus the straight offset to its centre, which grows again as a
+        robot passes its cell's centre toward the goal (a per-step progress of the wrong
+        sign at sub-cell scale). This takes the least ``field(c) + |point - centre(c)|`` over
+        the point's cell and its 8 neighbours c, a neighbour across a diagonal only where
+        both cells beside that move are free (no corner cutting, as the graph): 1-Lipschitz
+        in the point within a cell, equal to the field at a free cell's centre, with jumps
+        of a small fraction of a cell at cell borders. Where all nine are blocked, `distance`
+        (nearest free cell within 2); inf where that finds none.
+        """
+        points = np.asarray(points, np.float64).reshape(-1, 2)
+        fs = self.free_space
+        g = fs.cells
+        col = np.clip(np.floor((points[:, 0] + fs.half_size) / fs.cell), 0, g - 1)
+        row = np.clip(np.floor((fs.half_size - points[:, 1]) / fs.cell), 0, g - 1)
+        cells = np.stack([row, col], axis=1).astype(np.intp)
+        around = cells[:, None, :] + _WINDOW[None]  # (N, 9, 2), may leave the grid
+        inside = ((around >= 0) & (around < g)).all(axis=2)
+        around = np.clip(around, 0, g - 1)
+        free = fs.free[around[..., 0], around[..., 1]] & inside
+        # a diagonal move needs both cells beside it free: window index 3 dr + dc + 4
+        for k, (dr, dc) in enumerate(_WINDOW):
+            if dr and dc:
+                free[:, k] &= free[:, 3 * dr + 4] & free[:, dc + 4]
+        rows = np.arange(len(points))
+        values = self.fields[rows[:, None], around[..., 0], around[..., 1]]
+        centres = self._centres(around.reshape(-1, 2)).reshape(around.shape)
+        gaps = np.linalg.norm(centres - points[:, None, :], axis=2)
+        best = np.where(free, values + gaps, np.inf).min(axis=1)
+        missing = ~np.isfinite(best)
+        if missing.any():  # pushed deep into an obstacle's margin: the nearest free cell
+            best = np.where(missing, self.distance(points), best)
+        return best
+
     def waypoint(self, points: np.ndarray, hops: int = 3) -> np.ndarray:
         """(N, 2): where robot i should head for goal i, `hops` descent hops ahead.
 
@@ -105,6 +142,10 @@ class GoalDistances:
             best = np.argmin(np.where(free, gaps, np.inf), axis=1)
             cells[blocked] = around[np.arange(len(best)), best]
         return cells
+
+
+_WINDOW = np.array([(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+"""(row, col) offsets of a cell's 3 x 3 window, index 3 (dr + 1) + (dc + 1)."""
 
 
 def _grid_graph(free: np.ndarray):

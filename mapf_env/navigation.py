@@ -13,13 +13,14 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from mapf_env.config import NavigationConfig
-from mapf_env.geodesic import path_lengths
+from mapf_env.free_space import FreeSpace
+from mapf_env.geodesic import GoalDistances, path_lengths
 from mapf_env.global_map import GlobalMapRenderer
 from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.orca.dynamics import VelocityModel
-from mapf_env.rewards import RewardTerms, collision_flags, reward_terms
+from mapf_env.rewards import RewardTerms, collision_flags, near_miss_flags, reward_terms
 from mapf_env.scenarios import Episode, check_capacity, draw_episode, scenario_of
 from mapf_env.spawn import check_spawnable, clear_of_obstacles
 from mapf_env.world import PhysicsWorld
@@ -29,7 +30,8 @@ AgentID = str
 
 _INFO_TEMPLATE: dict[str, Any] = {
     "reward_progress": 0.0, "reward_collision": 0.0, "reward_goal": 0.0, "reward_team": 0.0,
-    "on_goal": False, "in_collision": False, "TimeLimit.truncated": False, **PENDING}
+    "reward_near_miss": 0.0, "on_goal": False, "in_collision": False,
+    "TimeLimit.truncated": False, **PENDING}
 """An agent's info before its step values are set: every key, neutral values."""
 
 
@@ -57,17 +59,22 @@ class NavigationEnv(ParallelEnv):
     it is given, so a rejected action leaves the same agent to act.
 
     ## Observation space (per agent)
-    ``Box(float32, (2 + n_lidar_rays [+ 2] [+ 2],))``:
+    ``Box(float32, (2 + k R [+ 2] [+ 2],))`` with R = ``n_lidar_rays``, k = ``lidar_history``:
 
     | index | meaning | range |
     |---|---|---|
     | 0, 1 | goal displacement (goal - position), world units | ±2 half_size (walls), else ±inf |
     | 2 .. 1+R | LIDAR distance of ray k (angle 2 pi k / R), from the centre | [0, lidar_range] |
-    | 2+R, 3+R | own velocity, only with ``observe_velocity=True`` | unbounded |
+    | 2+jR .. 1+(j+1)R | the scan of j steps before (j = 1 .. k-1) | [0, lidar_range] |
+    | next two | own velocity, only with ``observe_velocity=True`` | unbounded |
     | last two | own position (x, y) / half_size, with ``observe_position=True`` | ±1 (walls) |
 
     The LIDAR sees other robots, walls and obstacles, never goals; ``lidar_range`` means
     nothing was hit. Optional Gaussian noise (``lidar_noise_std``) is clipped to the range.
+    With ``lidar_history=k`` the observation holds the last k scans, newest first (as seen,
+    noise included), so the current scan stays at 2 .. 1+R; at ``reset`` the scans before
+    the first are copies of it (copy-padded: zeros would read as obstacles touching every
+    ray).
 
     ## State
     ``state()`` returns the global map, ``Box(0, 255, (S, S, 3), uint8)`` with S =
@@ -101,15 +108,21 @@ class NavigationEnv(ParallelEnv):
     sum of every robot's, as VMAS shares it) ``+ collision_reward`` per step
     with another robot's surface closer than ``collision_margin`` ``+ goal_reward`` once, at the
     first arrival within ``goal_radius`` ``+ team_reward`` to everyone when all robots are on
-    their goals at once.
+    their goals at once ``- near_miss_penalty`` per step where a ray of the robot's own
+    (noise-free) LIDAR reads less than ``near_miss_distance`` (default 2 ``agent_radius``;
+    the penalty is 0 by default: the thesis has no such term). d is the straight-line distance,
+    or with ``progress_metric="geodesic"`` the free-space shortest path around this
+    episode's walls and obstacles (`mapf_env.geodesic.GoalDistances.path_distance`, one
+    Dijkstra search per robot at ``reset``; the same as the straight line without
+    obstacles), so that in the obstacle families driving round toward a door is progress.
 
     ## Infos
     Every agent's info holds the same keys from ``reset`` to the last step (TorchRL builds
     its info spec from the reset infos; option ``reset_infos=False`` gives empty reset infos,
     which SuperSuit's vector env needs, see `NavigationConfig`):
     - the step's reward terms ``reward_progress``, ``reward_collision``, ``reward_goal``,
-      ``reward_team`` (0 at reset), the flags ``on_goal`` and ``in_collision``, and
-      ``"TimeLimit.truncated"`` (see below);
+      ``reward_team``, ``reward_near_miss`` (0 at reset), the flags ``on_goal`` and
+      ``in_collision``, and ``"TimeLimit.truncated"`` (see below);
     - the episode metrics of ``mapf_env.metrics``: the team's as ``metric_<name>`` (the same
       for all agents) and the agent's own as ``agent_<name>``, with the flag
       ``episode_over``. Until the step that ends the episode they are 0.0 and False; there
@@ -160,7 +173,9 @@ class NavigationEnv(ParallelEnv):
     ``metric_episode_success_collision_free``, ``metric_collision_rate``,
     ``agent_reached_goal_collision_free``) and the option ``on_collision`` (default "none":
     trajectories unchanged); scenario families (option ``scenario``; the default ``open`` is
-    unchanged).
+    unchanged). 2026-12: the objective options ``near_miss_penalty`` / ``near_miss_distance``
+    (info ``reward_near_miss``, episode metric ``return_near_miss``), ``lidar_history`` and
+    ``progress_metric``; their defaults give the same trajectories as before.
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
@@ -254,6 +269,9 @@ class NavigationEnv(ParallelEnv):
         self.goals = episode.goals
         self._world = PhysicsWorld(world_config, episode.starts)
         self._map_renderer.set_goals(self.goals)
+        self._goal_distances = self._free_space_distances()
+        self._scans: np.ndarray | None = None  # the LIDAR history restarts (copy-padded)
+        self._progress_distance: np.ndarray | None = None
         self._tracker = EpisodeTracker(n, cfg.dt, functools.partial(
             _shortest_times, cfg, episode.starts.copy(), self.goals.copy(), self._discs,
             self._boxes))
@@ -314,15 +332,15 @@ class NavigationEnv(ParallelEnv):
     def _advance(self, forces: np.ndarray) -> tuple[RewardTerms, bool, bool]:
         """Apply the (N, 2) forces for one step; the reward terms, all-on-goal, truncated."""
         cfg = self.config
-        previous_distance = self._distance
+        previous_distance = self._progress_distance
         self._world.step(forces)
         self._sense()
         if cfg.on_collision == "stop":  # hard contacts: robots in collision end at rest
             self._world.halt(self._in_collision)
         first_arrival = self._on_goal & ~self._tracker.reached
         all_on_goal = bool(self._on_goal.all())
-        terms = reward_terms(cfg, previous_distance, self._distance, self._in_collision,
-                             first_arrival, all_on_goal)
+        terms = reward_terms(cfg, previous_distance, self._progress_distance,
+                             self._in_collision, first_arrival, all_on_goal, self._near_miss)
         self._tracker.update(terms.total, self._in_collision, self._on_goal, terms)
         self._map = None
         truncated = not all_on_goal and self._tracker.steps >= cfg.max_cycles
@@ -405,20 +423,62 @@ class NavigationEnv(ParallelEnv):
             positions, cfg.agent_radius, self._lidar_directions, cfg.lidar_range,
             half_size=cfg.half_size if cfg.walls else None, disc_obstacles=self._discs,
             box_obstacles=self._boxes, pairs=(pair_i, pair_j))
+        # near misses from the noise-free readings (the world as it is, not sensor noise)
+        self._near_miss = near_miss_flags(lidar, cfg.near_miss_reading) \
+            if cfg.near_miss_penalty > 0 else None
         if cfg.lidar_noise_std > 0:
             lidar = np.clip(lidar + self.np_random.normal(0.0, cfg.lidar_noise_std, lidar.shape),
                             0.0, cfg.lidar_range)
         self._lidar = lidar
+        if cfg.lidar_history > 1:  # (k, N, R), newest first; copy-padded at reset
+            if self._scans is None:
+                self._scans = np.repeat(lidar[None], cfg.lidar_history, axis=0)
+            else:
+                self._scans[1:] = self._scans[:-1]  # numpy copies overlapping slices safely
+                self._scans[0] = lidar
         self._displacement = self.goals - positions
         squares = self._displacement * self._displacement  # x^2 + y^2: cheaper than np.einsum
         self._distance = np.sqrt(squares[:, 0] + squares[:, 1])
+        self._progress_distance = self._geodesic_distance(positions)
         self._on_goal = self._distance <= cfg.goal_radius
         self._in_collision = collision_flags(positions, pair_i, pair_j,
                                              2 * cfg.agent_radius + cfg.collision_margin)
 
+    def _free_space_distances(self) -> GoalDistances | None:
+        """This episode's free-space distances to the goals, for geodesic progress; else None.
+
+        None with ``progress_metric="euclidean"`` and in a layout without obstacles, where
+        the free-space path is the straight line (the walls are convex).
+        """
+        cfg = self.config
+        if cfg.progress_metric != "geodesic" or not (len(self._discs) or len(self._boxes)):
+            return None
+        free = FreeSpace(half_size=cfg.half_size, agent_radius=cfg.agent_radius,
+                         walls=cfg.walls, disc_obstacles=self._discs, box_obstacles=self._boxes)
+        return GoalDistances(free, self.goals)
+
+    def _geodesic_distance(self, positions: np.ndarray) -> np.ndarray:
+        """The progress distance d of every robot (`NavigationConfig.progress_metric`).
+
+        Geodesic: `GoalDistances.path_distance`. A robot whose start has no free-space path
+        to its goal (static obstacles that cut it off) is measured by the straight line for
+        the whole episode; one pushed where the grid finds no path keeps its previous
+        distance (progress 0) until it is back.
+        """
+        if self._goal_distances is None:
+            return self._distance
+        along = self._goal_distances.path_distance(positions)
+        found = np.isfinite(along)
+        if self._progress_distance is None:  # at reset
+            self._geodesic_rows = found
+            return np.where(found, along, self._distance)
+        kept = np.where(found, along, self._progress_distance)
+        return np.where(self._geodesic_rows, kept, self._distance)
+
     def _observation_array(self) -> np.ndarray:
         """(N, D) float32 observations, row i that of agent_i (class docstring)."""
-        parts = [self._displacement, self._lidar]
+        scans = [self._lidar] if self._scans is None else list(self._scans)  # newest first
+        parts = [self._displacement, *scans]
         if self.config.observe_velocity:
             parts.append(self._world.velocities)
         if self.config.observe_position:
@@ -436,16 +496,17 @@ class NavigationEnv(ParallelEnv):
         with the step's values set (a C-level dict copy: cheaper than building every key).
         """
         n = self.config.n_agents
-        columns = [np.zeros(n)] * 4 if terms is None else \
-            [terms.progress, terms.collision, terms.goal, terms.team]
+        columns = [np.zeros(n)] * 5 if terms is None else \
+            [terms.progress, terms.collision, terms.goal, terms.team, terms.near_miss]
         rows = zip(*(column.tolist() for column in columns), self._on_goal.tolist(),
                    self._in_collision.tolist(), strict=True)
         infos = {}
-        for agent, (progress, collision, goal, team, on_goal, hit) in zip(
+        for agent, (progress, collision, goal, team, near_miss, on_goal, hit) in zip(
                 self.possible_agents, rows, strict=True):
             info = _INFO_TEMPLATE.copy()
             info["reward_progress"], info["reward_collision"] = progress, collision
             info["reward_goal"], info["reward_team"] = goal, team
+            info["reward_near_miss"] = near_miss
             info["on_goal"], info["in_collision"] = on_goal, hit
             infos[agent] = info
         if truncated:
@@ -659,8 +720,9 @@ def _short_repr(value: Any, limit: int = 60) -> str:
 def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:
     """The per-robot observation Box described in the env docstring."""
     reach = 2.0 * cfg.half_size if cfg.walls else np.inf  # without walls robots may wander
-    low = [-reach, -reach] + [0.0] * cfg.n_lidar_rays
-    high = [reach, reach] + [cfg.lidar_range] * cfg.n_lidar_rays
+    scans = cfg.lidar_history * cfg.n_lidar_rays
+    low = [-reach, -reach] + [0.0] * scans
+    high = [reach, reach] + [cfg.lidar_range] * scans
     if cfg.observe_velocity:
         low += [-np.inf, -np.inf]
         high += [np.inf, np.inf]

@@ -89,6 +89,7 @@ METRIC_RANGES: dict[str, tuple[float, float]] = {
     "return_collision": (-math.inf, math.inf),  # a term's sign is its weight's: any
     "return_goal": (-math.inf, math.inf),
     "return_team": (-math.inf, math.inf),
+    "return_near_miss": (-math.inf, 0.0),  # -near_miss_penalty per step, penalty >= 0
     "contacts_per_agent": (0.0, math.inf),
 }
 """(low, high) every value of each metric lies in: summary intervals are clipped to it. A

@@ -157,9 +157,9 @@ def test_per_term_returns_add_up_to_the_return() -> None:
 
     tracker = EpisodeTracker(2)
     steps = [RewardTerms(np.array([0.1, -0.2]), np.array([-1.0, 0.0]), np.array([0.0, 10.0]),
-                         np.array([0.0, 0.0])),
+                         np.array([0.0, 0.0]), np.array([-0.1, 0.0])),
              RewardTerms(np.array([0.3, 0.0]), np.array([-1.0, -1.0]), np.array([10.0, 0.0]),
-                         np.array([10.0, 10.0]))]
+                         np.array([10.0, 10.0]), np.array([-0.1, -0.1]))]
     for terms in steps:
         tracker.update(terms.total, terms.collision < 0, np.array([T, T]), terms)
     summary = tracker.summary()
@@ -167,7 +167,9 @@ def test_per_term_returns_add_up_to_the_return() -> None:
     assert summary["return_collision"] == pytest.approx(-3.0 / 2)
     assert summary["return_goal"] == pytest.approx(10.0)
     assert summary["return_team"] == pytest.approx(10.0)
-    total = sum(summary[f"return_{t}"] for t in ("progress", "collision", "goal", "team"))
+    assert summary["return_near_miss"] == pytest.approx(-0.3 / 2)
+    total = sum(summary[f"return_{t}"]
+                for t in ("progress", "collision", "goal", "team", "near_miss"))
     assert total == pytest.approx(summary["return_per_agent"])
 
 
