@@ -73,12 +73,19 @@ def test_config_of_a_mix() -> None:
     ("20", "got '20'"),
     ([10, 100_000], "n_agents=100000 cannot be spawned"),
     (100_000, "n_agents=100000 cannot be spawned"),
-    ([2, 3, 4, 5, 6, 7, 8, 9, 10], "n_envs must be at least the number of counts"),
 ])
 def test_bad_agent_mix_is_refused(n_agents, message: str) -> None:
     with pytest.raises(ValueError, match=message) as error:
         PPOConfig(n_agents=n_agents)
     assert "n_agents" in str(error.value)
+
+
+def test_an_explicit_n_envs_below_the_number_of_counts_is_refused() -> None:
+    counts = [2, 3, 4, 5, 6, 7, 8, 9, 10]
+    with pytest.raises(ValueError, match="n_envs must be at least the number of counts") as error:
+        PPOConfig(n_agents=counts, n_envs=8)
+    assert "n_agents" in str(error.value)
+    assert PPOConfig(n_agents=counts).n_envs == 27  # the rule: whole rounds, round(160/54) = 3
 
 
 def test_a_count_above_a_scenario_familys_capacity_is_refused_before_training() -> None:
