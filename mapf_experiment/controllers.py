@@ -353,7 +353,7 @@ def default_trained_name(algo: str, h_mode: str = "real") -> str:
     return algo if h_mode == "real" else f"{algo}-{h_mode}"
 
 
-OBSERVATION_OPTIONS = ("n_lidar_rays", "observe_velocity", "observe_position")
+OBSERVATION_OPTIONS = ("n_lidar_rays", "lidar_history", "observe_velocity", "observe_position")
 """The env options that shape a robot's local observation (`NavigationConfig.obs_dim`)."""
 
 

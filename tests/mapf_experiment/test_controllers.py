@@ -221,3 +221,15 @@ def test_controller_from_spec(ippo_run: Path) -> None:
         controller_from_spec(ippo_run / "model.zip", h_mode="shuffled")
     with pytest.raises(ValueError, match=r"'orca-sensor'\] nor an existing run"):
         controller_from_spec("heuristics")
+
+
+def test_an_evaluation_gets_the_observation_options_a_run_was_trained_with() -> None:
+    from types import SimpleNamespace
+
+    from mapf_experiment.controllers import observation_options
+
+    run = SimpleNamespace(run_config=SimpleNamespace(env_options={
+        "lidar_history": 3, "observe_velocity": True, "collision_reward": -0.1}))
+    # the observation's shape comes along (a stacked LIDAR included); the objective does not
+    assert observation_options(run) == {"lidar_history": 3, "observe_velocity": True}
+    assert observation_options(HeuristicBatchController({"n_agents": 2})) == {}
