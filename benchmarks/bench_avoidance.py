@@ -1,0 +1,109 @@
+"""Which objective teaches robots to avoid each other: candidate recipes trained side by side.
+
+    python benchmarks/bench_avoidance.py [--agents 20] [--steps 1500000] [--episodes 64]
+                                         [--seeds 0] [--candidates recommended ...] [--out DIR]
+
+Each candidate is the ``recommended`` preset (`sb3_ext.presets`) with some of the objective
+and observation options of `mapf_env.config.NavigationConfig` changed (own velocity, a
+history of LIDAR scans, near-miss shaping, the contact penalty), trained with IPPO from
+scratch at ``--agents`` robots on ``open`` (scenes by `sb3_ext.config.default_n_envs`), then
+played on ``--episodes`` held-out episodes (`mapf_experiment.sweep`, deterministic actions,
+the observation options the run was trained with). Printed per candidate and training seed:
+collision-free agent success (the primary metric: arrived without ever touching), agent
+success, safe rate (robots that never touched), contact steps per robot, and the training
+seconds; first the same columns for the references that need no training, the heuristic and
+the sensor-only ORCA (`mapf_env.orca`), on the same episodes. The runs stay in ``--out``
+(default: a temporary folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapf_experiment.controllers import Controller, controller_from_spec, observation_options
+from mapf_experiment.sweep import evaluate_sweep
+from sb3_ext.presets import preset_config
+from sb3_ext.runs import MODEL_FILE
+from sb3_ext.training import train
+
+SENSING = {"observe_velocity": True, "lidar_history": 3}
+"""What Long et al. 2018 give their policy beyond one scan: its velocity, the last 3 scans."""
+
+CANDIDATES: dict[str, dict[str, Any]] = {
+    "recommended": {},
+    "velocity": {"observe_velocity": True},
+    "velocity + 3 scans": SENSING,
+    "3 scans + near-miss 0.05": {**SENSING, "near_miss_penalty": 0.05,
+                                 "near_miss_distance": 0.06},
+    "3 scans + near-miss 0.2 + collision -1": {**SENSING, "near_miss_penalty": 0.2,
+                                               "near_miss_distance": 0.06,
+                                               "collision_reward": -1.0},
+}
+"""Each candidate's env options over the ``recommended`` preset's."""
+
+COLUMNS = ("cf. agent success", "agent success", "safe rate", "contact steps/robot")
+REFERENCES = ("heuristic", "orca-sensor")
+
+
+def held_out(controller: Controller, n_agents: int, episodes: int) -> dict[str, float]:
+    """The means of `COLUMNS` over `episodes` held-out episodes of `n_agents` robots."""
+    rows = evaluate_sweep(controller, (n_agents,), episodes,
+                          env_options=observation_options(controller))
+    keys = ("agent_success_collision_free", "agent_success", "safe_rate",
+            "collisions_per_agent")
+    return {column: float(np.mean([row[key] for row in rows]))
+            for column, key in zip(COLUMNS, keys, strict=True)}
+
+
+def train_candidate(run: Path, name: str, n_agents: int, steps: int, seed: int) -> float:
+    """Train candidate `name` into `run` (kept if already there); the seconds it took."""
+    config = preset_config("recommended", algo="ippo", n_agents=n_agents, total_steps=steps,
+                           checkpoint_every=0, seed=seed, env_options=CANDIDATES[name])
+    start = time.perf_counter()
+    if not (run / MODEL_FILE).exists():
+        train(config, run, progress_bar=False)
+    return time.perf_counter() - start
+
+
+def _line(name: str, values: dict[str, float], extra: str = "") -> str:
+    cells = " | ".join(f"{values[column]:.3f}" for column in COLUMNS)
+    return f"{name} | {cells} | {extra}"
+
+
+def main() -> None:
+    """Play the references, train and play every candidate asked for; print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=1_500_000)
+    parser.add_argument("--episodes", type=int, default=64)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES),
+                        choices=list(CANDIDATES), metavar="NAME")
+    parser.add_argument("--out", default=None, help="folder for the runs (default: a temp one)")
+    args = parser.parse_args()
+    print(f"IPPO from scratch at N={args.agents} on open, {args.steps:,} agent-steps; "
+          f"held-out: {args.episodes} episodes")
+    print("controller | " + " | ".join(COLUMNS) + " | training seconds")
+    for spec in REFERENCES:
+        print(_line(spec, held_out(controller_from_spec(spec), args.agents, args.episodes)),
+              flush=True)
+    with tempfile.TemporaryDirectory() as temporary:
+        root = Path(args.out or temporary)
+        for name in args.candidates:
+            for seed in args.seeds:
+                slug = name.replace(" ", "").replace("+", "_")
+                run = root / f"{slug}_n{args.agents}_seed{seed}"
+                seconds = train_candidate(run, name, args.agents, args.steps, seed)
+                values = held_out(controller_from_spec(str(run), name=name), args.agents,
+                                  args.episodes)
+                print(_line(f"{name} (seed {seed})", values, f"{seconds:.0f}"), flush=True)
+
+
+if __name__ == "__main__":
+    main()
