@@ -86,7 +86,12 @@ def main() -> None:
     parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES),
                         choices=list(CANDIDATES), metavar="NAME")
     parser.add_argument("--out", default=None, help="folder for the runs (default: a temp one)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (1, as the experiment's executors give each task)")
     args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
     print(f"IPPO from scratch at N={args.agents} on open, {args.steps:,} agent-steps; "
           f"held-out: {args.episodes} episodes")
     print("controller | " + " | ".join(COLUMNS) + " | training seconds")
