@@ -15,17 +15,7 @@ import mapf_env
 from mapf_env.free_space import FreeSpace
 from mapf_env.geodesic import GoalDistances
 from mapf_env.metrics import episode_metrics
-
-
-def _scene(agents, goals, **options):
-    env = mapf_env.parallel_env(n_agents=len(agents), **options)
-    env.reset(seed=0, options={"agent_positions": agents, "goal_positions": goals})
-    return env
-
-
-def _step(env, forces):
-    forces = np.asarray(forces, dtype=np.float64)
-    return env.step(dict(zip(env.possible_agents, forces, strict=True)))
+from tests.mapf_env.scripted import scripted_scene, step_forces
 
 
 @pytest.mark.parametrize(("options", "match"), [
@@ -51,14 +41,14 @@ def test_bad_values_are_refused_naming_the_option(options, match) -> None:
 def test_a_near_miss_costs_the_penalty_and_is_its_own_term() -> None:
     # agent 0 and 1 with a surface gap of 0.01 (readings 0.03 < 2 r = 0.04); agent 2 alone
     agents, goals = [[0.0, 0.0], [0.05, 0.0], [0.5, 0.5]], [[0.0, 0.5], [0.05, 0.5], [0.5, -0.5]]
-    env = _scene(agents, goals, near_miss_penalty=0.25)
-    _, rewards, _, _, infos = _step(env, np.zeros((3, 2)))
+    env = scripted_scene(agents, goals, near_miss_penalty=0.25)
+    _, rewards, _, _, infos = step_forces(env, np.zeros((3, 2)))
     assert [infos[a]["reward_near_miss"] for a in env.possible_agents] == [-0.25, -0.25, 0.0]
     for agent, info in infos.items():
         terms = ("progress", "collision", "goal", "team", "near_miss")
         assert rewards[agent] == pytest.approx(sum(info[f"reward_{t}"] for t in terms))
-    plain = _scene(agents, goals)  # default: no such term, the same rewards otherwise
-    _, plain_rewards, _, _, plain_infos = _step(plain, np.zeros((3, 2)))
+    plain = scripted_scene(agents, goals)  # default: no such term, the same rewards otherwise
+    _, plain_rewards, _, _, plain_infos = step_forces(plain, np.zeros((3, 2)))
     assert all(info["reward_near_miss"] == 0.0 for info in plain_infos.values())
     assert plain_rewards["agent_0"] == pytest.approx(rewards["agent_0"] + 0.25)
     assert plain_rewards["agent_2"] == rewards["agent_2"]
@@ -66,19 +56,19 @@ def test_a_near_miss_costs_the_penalty_and_is_its_own_term() -> None:
 
 def test_near_miss_distance_sets_the_reading_and_walls_count() -> None:
     agents, goals = [[0.0, 0.0], [0.05, 0.0], [0.95, 0.0]], [[0.0, 0.5], [0.05, 0.5], [0.5, 0.5]]
-    tight = _scene(agents, goals, near_miss_penalty=1.0, near_miss_distance=0.025)
-    _, _, _, _, infos = _step(tight, np.zeros((3, 2)))
+    tight = scripted_scene(agents, goals, near_miss_penalty=1.0, near_miss_distance=0.025)
+    _, _, _, _, infos = step_forces(tight, np.zeros((3, 2)))
     assert [infos[a]["reward_near_miss"] for a in tight.possible_agents] == [0.0, 0.0, 0.0]
-    wide = _scene(agents, goals, near_miss_penalty=1.0, near_miss_distance=0.06)
-    _, _, _, _, infos = _step(wide, np.zeros((3, 2)))  # the wall is 0.05 from agent 2
+    wide = scripted_scene(agents, goals, near_miss_penalty=1.0, near_miss_distance=0.06)
+    _, _, _, _, infos = step_forces(wide, np.zeros((3, 2)))  # the wall is 0.05 from agent 2
     assert [infos[a]["reward_near_miss"] for a in wide.possible_agents] == [-1.0, -1.0, -1.0]
 
 
 def test_near_miss_returns_reach_the_episode_metrics() -> None:
-    env = _scene([[0.0, 0.0], [0.05, 0.0]], [[0.0, 0.5], [0.05, 0.5]], near_miss_penalty=0.5,
-                 max_cycles=3)
+    env = scripted_scene([[0.0, 0.0], [0.05, 0.0]], [[0.0, 0.5], [0.05, 0.5]],
+                         near_miss_penalty=0.5, max_cycles=3)
     for _ in range(3):
-        _, _, _, _, infos = _step(env, np.zeros((2, 2)))
+        _, _, _, _, infos = step_forces(env, np.zeros((2, 2)))
     assert episode_metrics(infos["agent_0"])["return_near_miss"] == pytest.approx(-1.5)
 
 
@@ -90,7 +80,7 @@ def _rollout(steps: int, **options) -> list[np.ndarray]:
     rng = np.random.default_rng(0)
     record = [np.stack(list(observations.values()))]
     for _ in range(steps):
-        observations = _step(env, rng.uniform(-1, 1, (6, 2)))[0]
+        observations = step_forces(env, rng.uniform(-1, 1, (6, 2)))[0]
         record.append(np.stack(list(observations.values())))
     return record
 
@@ -169,14 +159,14 @@ def test_geodesic_progress_follows_the_path_not_the_straight_line() -> None:
     # driving left brings it nearer in a straight line and farther along the free space
     agents, goals = [[0.05, -0.1]], [[-0.15, 0.15]]
     options = {"half_size": 0.3, "box_obstacles": [WALL]}
-    straight = _scene(agents, goals, **options)
-    geodesic = _scene(agents, goals, progress_metric="geodesic", **options)
+    straight = scripted_scene(agents, goals, **options)
+    geodesic = scripted_scene(agents, goals, progress_metric="geodesic", **options)
     free = FreeSpace(half_size=0.3, agent_radius=0.02, walls=True, disc_obstacles=np.zeros((0, 3)),
                      box_obstacles=np.array([WALL]))
     path = GoalDistances(free, np.array(goals))
     before = path.path_distance(geodesic.positions)[0]
-    _, _, _, _, infos_straight = _step(straight, [[-1.0, 0.0]])
-    _, _, _, _, infos_geodesic = _step(geodesic, [[-1.0, 0.0]])
+    _, _, _, _, infos_straight = step_forces(straight, [[-1.0, 0.0]])
+    _, _, _, _, infos_geodesic = step_forces(geodesic, [[-1.0, 0.0]])
     assert np.array_equal(straight.positions, geodesic.positions)  # the same motion
     assert infos_straight["agent_0"]["reward_progress"] > 0
     assert infos_geodesic["agent_0"]["reward_progress"] < 0
@@ -187,8 +177,9 @@ def test_geodesic_progress_follows_the_path_not_the_straight_line() -> None:
 
 def test_geodesic_progress_without_obstacles_is_the_straight_line() -> None:
     agents, goals = [[0.0, 0.0], [0.3, 0.3]], [[0.5, 0.0], [-0.5, 0.3]]
-    plain, geodesic = _scene(agents, goals), _scene(agents, goals, progress_metric="geodesic")
+    plain = scripted_scene(agents, goals)
+    geodesic = scripted_scene(agents, goals, progress_metric="geodesic")
     for _ in range(3):
-        a = _step(plain, [[1.0, 0.2], [-1.0, 0.0]])[1]
-        b = _step(geodesic, [[1.0, 0.2], [-1.0, 0.0]])[1]
+        a = step_forces(plain, [[1.0, 0.2], [-1.0, 0.0]])[1]
+        b = step_forces(geodesic, [[1.0, 0.2], [-1.0, 0.0]])[1]
         assert a == b
