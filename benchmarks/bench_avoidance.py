@@ -44,6 +44,10 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "3 scans + near-miss 0.2 + collision -1": {**SENSING, "near_miss_penalty": 0.2,
                                                "near_miss_distance": 0.06,
                                                "collision_reward": -1.0},
+    "3 scans + near-miss 0.5 + collision -5": {**SENSING, "near_miss_penalty": 0.5,
+                                               "near_miss_distance": 0.06,
+                                               "collision_reward": -5.0},
+    "3 scans + hard contacts": {**SENSING, "on_collision": "stop"},
 }
 """Each candidate's env options over the ``recommended`` preset's."""
 
