@@ -149,6 +149,28 @@ class NavigationConfig:
         "starts the next step at rest; positions are untouched (the containment guarantee "
         "holds) and the observation's velocity is then 0.",
         "ours", choices=("none", "stop"))
+    contact_response: str = _option(
+        "none", "What a contact does to a robot's attempt (a training mode; evaluation keeps "
+        "'none'). 'none': nothing, the episode goes on for every robot (the thesis). "
+        "'respawn': a robot in collision (the flag of collision_reward) ends its attempt, as "
+        "in Long et al. 2018's per-robot reset: it receives contact_end_reward once, its "
+        "termination flag is True for that step, and it is moved to a new start with a new "
+        "goal drawn by the scenario family's rules (clear of every robot, goal and obstacle), "
+        "its velocity zeroed and its LIDAR history restarted, so the observation returned for "
+        "it is the first one of a new attempt; the scene goes on and agents keeps all N "
+        "robots (so it breaks PettingZoo's rule that a terminated agent leaves). Each robot "
+        "of a colliding pair is in collision, so both respawn. At the step that ends the "
+        "episode (all on goal, or max_cycles) a robot in collision is terminated and "
+        "penalised but not moved. Arrival metrics then describe each robot's current "
+        "attempt (see NavigationEnv). A scripted layout in reset options is refused.",
+        "ours (Long et al., ICRA 2018: a collision ends that robot's episode, others go on)",
+        choices=("none", "respawn"))
+    contact_end_reward: float = _option(
+        -10.0, "contact_response='respawn': the one-time reward of a robot whose attempt a "
+        "contact ends, on top of collision_reward (in the info's reward_collision). About "
+        "minus the arrival reward goal_reward = +10, as Long et al. 2018 pair -15 for a "
+        "collision with +15 for an arrival. Must be <= 0; unused with 'none'.",
+        "ours (Long et al., ICRA 2018: -15 / +15)", high=0.0)
     near_miss_penalty: float = _option(
         0.0, "Near-miss shaping: a robot pays this much (reward -near_miss_penalty) at every "
         "step where one of its LIDAR rays reads less than near_miss_distance, i.e. where it "

@@ -53,6 +53,12 @@ class GoalDistances:
         """(N, G, G) path length (world units) from each cell's centre to goal i; inf where
         blocked or cut off."""
 
+    def replace_goals(self, rows: np.ndarray, goals: np.ndarray) -> None:
+        """Give robots `rows` (k,) the new `goals` (k, 2): one Dijkstra search each (respawn)."""
+        fresh = GoalDistances(self.free_space, goals)
+        self.goals[rows] = fresh.goals
+        self.fields[rows] = fresh.fields
+
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) path length from ``points[i]`` to goal i (world units; inf if unreachable)."""
         points = np.asarray(points, np.float64).reshape(-1, 2)

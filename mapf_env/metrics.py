@@ -19,6 +19,7 @@ where "on goal" means within `goal_radius` and a robot may leave its goal again:
 | return_per_agent | mean over robots of the undiscounted episode return |
 | return_<term> | the same for one reward term (progress, collision, goal, team) |
 | contacts_per_agent | mean over robots of the steps at which it enters collision |
+| respawns_per_agent | mean over robots of the attempts a contact ended and restarted (below) |
 
 The four return_<term> add up to return_per_agent; collisions_per_agent / contacts_per_agent is
 the mean length of a contact in steps.
@@ -54,6 +55,17 @@ episode's duration instead (as its cost counts the episode length). The free-spa
 measured on the grid (8-connected moves: up to 1/cos(22.5°), 8.2 %, longer than the true
 path), so each robot's value is clipped at 0. In seconds; 0 means "as fast as physics allows".
 
+**Attempts** (env option ``contact_response="respawn"``, a training mode). A contact ends a
+robot's attempt and `EpisodeTracker.restart` starts a new one at a new start with a new goal,
+within the same episode. The arrival statistics are then those of the robot's current attempt:
+reached (the goal reward is paid once per attempt), its first and last arrival, on goal, cost
+and extra time (measured from the attempt's start against its own shortest time); the returns,
+steps in collision, contacts and ``safe`` count the whole episode, all attempts together, and
+``respawns_per_agent`` counts the restarts (0 without respawn). Since every contact ends an
+attempt, a current attempt has never been in collision before its arrival, so there
+``agent_success_collision_free`` equals ``agent_success`` and ``safe_rate`` is the fraction of
+robots that never respawned (nor collided at the last step).
+
 A robot's cost is the step (1-based) at which it last arrived on its goal if it is on its goal
 when the episode ends, and the episode length otherwise (it did not finish).
 
@@ -85,7 +97,7 @@ the demo, SB3's TensorBoard callback and the experiment's tables use."""
 TERM_METRICS: tuple[str, ...] = tuple(f"return_{term}" for term in REWARD_TERMS)
 """Per-term episode returns per robot (the module table)."""
 
-DIAGNOSTIC_METRICS: tuple[str, ...] = (*TERM_METRICS, "contacts_per_agent")
+DIAGNOSTIC_METRICS: tuple[str, ...] = (*TERM_METRICS, "contacts_per_agent", "respawns_per_agent")
 """The summary's entries beyond `METRICS`, for a training diagnosis (which reward term drives
 the return, how long contacts last; `sb3_ext.diagnostics`)."""
 
@@ -144,6 +156,10 @@ class EpisodeTracker:
                  shortest_times: np.ndarray | Callable[[], np.ndarray] | None = None) -> None:
         self.dt = dt
         self._shortest_times = shortest_times
+        self._shortest_source = shortest_times
+        self.attempt_start = np.zeros(n_agents, dtype=np.int64)
+        """Step after which each robot's current attempt began (0: at reset)."""
+        self.respawns = np.zeros(n_agents, dtype=np.int64)
         self.steps = 0
         self.returns = np.zeros(n_agents)
         self.term_returns = np.zeros((len(REWARD_TERMS), n_agents))
@@ -179,13 +195,36 @@ class EpisodeTracker:
         arrived = on_goal & ~self.on_goal
         self.last_arrival[arrived] = self.steps
         # collision_steps already holds this step: a contact at the arrival step counts
-        self.reached_clean |= on_goal & ~self.reached & (self.collision_steps == 0)
+        clean = self.collision_steps == 0 if not self.respawns.any() else \
+            self.collision_steps == self._collisions_at_start
+        self.reached_clean |= on_goal & ~self.reached & clean
         self.first_arrival[on_goal & ~self.reached] = self.steps
         self.reached |= on_goal
         self.on_goal = on_goal.copy()
         if not self.all_on_goal and on_goal.all():
             self.all_on_goal = True
             self.all_on_goal_clean = not self.collision_steps.any()
+
+    def restart(self, robots: np.ndarray) -> None:
+        """Start a new attempt for the robots of the (k,) indices `robots` after this step.
+
+        Their arrival statistics restart (module docstring, "Attempts"); the shortest times
+        are computed again when next needed (the source function reads the new starts and
+        goals).
+        """
+        if not self.respawns.any():
+            self._collisions_at_start = np.zeros_like(self.collision_steps)
+        self.respawns[robots] += 1
+        self._collisions_at_start[robots] = self.collision_steps[robots]
+        self.attempt_start[robots] = self.steps
+        self.reached[robots] = False
+        self.reached_clean[robots] = False
+        self.on_goal[robots] = False
+        self.in_collision[robots] = False
+        self.first_arrival[robots] = 0
+        self.last_arrival[robots] = 0
+        if callable(self._shortest_source):
+            self._shortest_times = self._shortest_source
 
     def costs(self) -> np.ndarray:
         """Per-robot cost: last arrival step if on goal now, else the episode length."""
@@ -196,7 +235,8 @@ class EpisodeTracker:
         if callable(self._shortest_times):
             self._shortest_times = np.asarray(self._shortest_times(), np.float64)
         shortest = 0.0 if self._shortest_times is None else self._shortest_times
-        taken = np.where(self.reached, self.first_arrival, self.steps) * self.dt
+        taken = (np.where(self.reached, self.first_arrival, self.steps)
+                 - self.attempt_start) * self.dt
         return np.maximum(taken - shortest, 0.0)
 
     def summary(self) -> dict[str, float]:
@@ -220,6 +260,7 @@ class EpisodeTracker:
             **{key: float(row.mean())
                for key, row in zip(TERM_METRICS, self.term_returns, strict=True)},
             "contacts_per_agent": float(self.contacts.mean()),
+            "respawns_per_agent": float(self.respawns.mean()),
         }
 
     def agent_summaries(self) -> list[dict[str, float]]:

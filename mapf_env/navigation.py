@@ -21,7 +21,7 @@ from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
 from mapf_env.orca.dynamics import VelocityModel
 from mapf_env.rewards import RewardTerms, collision_flags, near_miss_flags, reward_terms
-from mapf_env.scenarios import Episode, check_capacity, draw_episode, scenario_of
+from mapf_env.scenarios import Episode, check_capacity, draw_episode, draw_respawn, scenario_of
 from mapf_env.spawn import check_spawnable, clear_of_obstacles
 from mapf_env.world import PhysicsWorld
 
@@ -47,7 +47,8 @@ class NavigationEnv(ParallelEnv):
     ## Agents
     ``possible_agents = ["agent_0", ..., "agent_{N-1}"]``. Every robot stays in ``agents``
     until the episode ends (robots on their goal keep being simulated and may be pushed off),
-    because SuperSuit's parameter sharing cannot handle agents that leave.
+    because SuperSuit's parameter sharing cannot handle agents that leave. With
+    ``contact_response="respawn"`` a robot whose attempt ends stays in ``agents`` too (below).
 
     ## Action space (per agent)
     ``Box(-1, 1, (2,), float32)``: the force (Fx, Fy) in world axes, multiplied by
@@ -103,6 +104,30 @@ class NavigationEnv(ParallelEnv):
     rest, so that pushing through costs time. The rule is deterministic; the elastic bounce
     within the step still happens.
 
+    ## Contact response (a training mode)
+    ``contact_response="none"`` (default): a contact ends nothing. ``"respawn"``: Long et
+    al.'s (ICRA 2018) per-robot reset. Every robot in collision after a step ends its
+    *attempt* (each robot of a colliding pair is in collision, so both do): it receives
+    ``contact_end_reward`` (default -10, about minus ``goal_reward``) once, added to that
+    step's ``reward_collision``; its ``terminations`` entry is True for that step (its info's
+    ``"TimeLimit.truncated"`` False, even at the step limit); and it is moved to a new start
+    with a new goal, drawn from ``np_random`` by the scenario family's rules (the start
+    region, and the goal region across the ``bottleneck`` wall, in the reachable free space,
+    clear of every obstacle and at least the spawn separation from every other robot and
+    goal), at rest, its LIDAR history restarted. The observation returned for it is the first
+    observation of the new attempt; the other robots' observations see it there (their
+    history not shifted twice); ``state()`` draws the new goals. The scene goes on and
+    ``agents`` keeps all N robots, so this mode breaks PettingZoo's rule that a terminated
+    agent leaves: it is meant for training (``sb3_ext``: that robot's sub-env sees done and a
+    fresh first observation), and evaluation keeps "none". At the step that ends the episode
+    (all on goal, or ``max_cycles``) a robot in collision is penalised and terminated but not
+    moved. The same seed gives the same trajectory. `attempts_ended` gives the step's robots
+    for `step_arrays`. A scripted layout in ``reset`` options is refused in this mode.
+    Episode metrics then describe each robot's *current attempt* for its arrival (reached,
+    the goal reward once per attempt, on goal, cost, extra time from the attempt's start)
+    and the whole episode for returns, collisions, contacts and ``safe``; the diagnostic
+    ``respawns_per_agent`` counts the moves (`mapf_env.metrics`, "Attempts").
+
     ## Rewards (per agent, weights in the config; thesis Table 3.1)
     ``progress_weight * (d(t-1) - d(t))`` (d = distance to goal; with ``shared_progress`` the
     sum of every robot's, as VMAS shares it) ``+ collision_reward`` per step
@@ -130,7 +155,9 @@ class NavigationEnv(ParallelEnv):
       ``own_metrics(info)`` read them back as dicts (None before the end).
 
     ## Episode end
-    - All robots on their goals at the same step: ``terminations`` all True.
+    - All robots on their goals at the same step: ``terminations`` all True. (With
+      ``contact_response="respawn"`` a single robot's entry is True at the step a contact
+      ends its attempt; the episode goes on.)
     - ``max_cycles`` steps (default 128): ``truncations`` all True and every agent's info has
       ``"TimeLimit.truncated": True`` (False at every other step, so SB3 bootstraps through
       SuperSuit only at the step limit).
@@ -175,7 +202,9 @@ class NavigationEnv(ParallelEnv):
     trajectories unchanged); scenario families (option ``scenario``; the default ``open`` is
     unchanged). 2026-12: the objective options ``near_miss_penalty`` / ``near_miss_distance``
     (info ``reward_near_miss``, episode metric ``return_near_miss``), ``lidar_history`` and
-    ``progress_metric``; their defaults give the same trajectories as before.
+    ``progress_metric``; their defaults give the same trajectories as before. 2026-12: the
+    options ``contact_response`` / ``contact_end_reward`` (default "none": trajectories
+    unchanged) and the diagnostic metric ``respawns_per_agent`` (0 without respawn).
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
@@ -247,6 +276,11 @@ class NavigationEnv(ParallelEnv):
         left as it was.
         """
         scripted = self._scripted_layout(options)
+        if scripted is not None and self.config.contact_response == "respawn":
+            raise ValueError("reset options agent_positions / goal_positions (a scripted "
+                             "layout) cannot be used with contact_response='respawn': a "
+                             "respawn draws new starts and goals from the scenario family; "
+                             "use contact_response='none' for scripted layouts")
         rng = self.np_random
         if seed is not None or self._world is None:
             rng, _ = seeding.np_random(seed)
@@ -272,9 +306,13 @@ class NavigationEnv(ParallelEnv):
         self._goal_distances = self._free_space_distances()
         self._scans: np.ndarray | None = None  # the LIDAR history restarts (copy-padded)
         self._progress_distance: np.ndarray | None = None
+        self._episode_layout = episode  # its spawn regions, for respawns
+        # each robot's current attempt (updated in place by a respawn), for extra_time
+        self._attempt_starts, self._attempt_goals = episode.starts.copy(), self.goals.copy()
         self._tracker = EpisodeTracker(n, cfg.dt, functools.partial(
-            _shortest_times, cfg, episode.starts.copy(), self.goals.copy(), self._discs,
+            _shortest_times, cfg, self._attempt_starts, self._attempt_goals, self._discs,
             self._boxes))
+        self._ended = np.zeros(n, dtype=bool)
         self.agents = self.possible_agents[:]
         self._sense()
         self._map: np.ndarray | None = None
@@ -289,7 +327,13 @@ class NavigationEnv(ParallelEnv):
         observations = self._observation_dict()
         infos = self._infos(terms, truncated, episode_over=all_on_goal or truncated)
         reward_dict = dict(zip(agents, terms.total.tolist(), strict=True))
-        terminations = dict.fromkeys(agents, all_on_goal)
+        if self._ended.any():  # contact_response="respawn": those attempts ended
+            terminations = dict(zip(agents, (self._ended | all_on_goal).tolist(), strict=True))
+            if truncated:  # terminated wins (Gymnasium): SB3 must not bootstrap them
+                for index in np.flatnonzero(self._ended).tolist():
+                    infos[agents[index]]["TimeLimit.truncated"] = False
+        else:
+            terminations = dict.fromkeys(agents, all_on_goal)
         truncations = dict.fromkeys(agents, truncated)
         if all_on_goal or truncated:
             self.agents = []
@@ -310,7 +354,8 @@ class NavigationEnv(ParallelEnv):
             exactly that of ``step(dict(zip(possible_agents, actions)))``; only the infos are
             not built (`episode_summary` gives the team metrics after the last step).
             ``mapf_experiment.sweep`` plays its episodes through it: at N = 100 the dicts
-            cost about a third of a step.
+            cost about a third of a step. With ``contact_response="respawn"`` the robots
+            whose attempt the step ended are `attempts_ended`.
         """
         self._require_reset("step")
         if not self.agents:
@@ -319,6 +364,16 @@ class NavigationEnv(ParallelEnv):
         if all_on_goal or truncated:
             self.agents = []
         return self._observation_array(), terms.total, all_on_goal, truncated
+
+    @property
+    def attempts_ended(self) -> np.ndarray:
+        """(N,) bool: the robots whose attempt a contact ended at the last step (a copy).
+
+        Always False with ``contact_response="none"``; with "respawn" the robots whose
+        ``terminations`` entry the step set True (class docstring, "Contact response").
+        """
+        self._require_reset("attempts_ended")
+        return self._ended.copy()
 
     def episode_summary(self) -> dict[str, float]:
         """The team metrics of the episode so far (`mapf_env.metrics.EpisodeTracker.summary`).
@@ -341,10 +396,46 @@ class NavigationEnv(ParallelEnv):
         all_on_goal = bool(self._on_goal.all())
         terms = reward_terms(cfg, previous_distance, self._progress_distance,
                              self._in_collision, first_arrival, all_on_goal, self._near_miss)
+        respawn = cfg.contact_response == "respawn"
+        if respawn:
+            self._ended = self._in_collision.copy()
+            if self._ended.any():  # the one-time penalty, carried by the collision term
+                terms = dataclasses.replace(terms, collision=terms.collision + np.where(
+                    self._ended, cfg.contact_end_reward, 0.0))
         self._tracker.update(terms.total, self._in_collision, self._on_goal, terms)
         self._map = None
         truncated = not all_on_goal and self._tracker.steps >= cfg.max_cycles
+        if respawn and self._ended.any() and not (all_on_goal or truncated):
+            self._respawn(np.flatnonzero(self._ended))
         return terms, all_on_goal, truncated
+
+    def _respawn(self, robots: np.ndarray) -> None:
+        """New attempts for `robots` (k,): new starts and goals, at rest, sensed afresh.
+
+        The new points come from the family's sampler (`mapf_env.scenarios.draw_respawn`,
+        from ``np_random``), clear of the other robots' positions and goals. Then the world
+        is sensed again, without shifting the LIDAR history (the step's scan of every robot
+        is replaced by the one after the move) and with the moved robots' history restarted
+        (copy-padded with their first scan, as at reset); the step's collision flags stay
+        (they drove the reward and the infos report them).
+        """
+        others = np.ones(self.config.n_agents, dtype=bool)
+        others[robots] = False
+        avoid = np.concatenate([self._world.positions[others], self.goals[others]])
+        starts, goals = draw_respawn(self.config, self._episode_layout, self.np_random,
+                                     len(robots), avoid)
+        self._world.respawn(robots, starts)
+        self.goals = self.goals.copy()
+        self.goals[robots] = goals
+        self._attempt_starts[robots] = starts
+        self._attempt_goals[robots] = goals
+        self._map_renderer.set_goals(self.goals)
+        if self._goal_distances is not None:
+            self._goal_distances.replace_goals(robots, goals)
+        collided = self._in_collision
+        self._sense(restarted=robots)
+        self._in_collision = collided
+        self._tracker.restart(robots)
 
     # --- views ----------------------------------------------------------------------------
     def state(self) -> np.ndarray:
@@ -414,8 +505,13 @@ class NavigationEnv(ParallelEnv):
         return self._lidar_directions.copy()
 
     # --- internals ------------------------------------------------------------------------
-    def _sense(self) -> None:
-        """Recompute LIDAR, distances, on-goal and collision flags from the world arrays."""
+    def _sense(self, restarted: np.ndarray | None = None) -> None:
+        """Recompute LIDAR, distances, on-goal and collision flags from the world arrays.
+
+        `restarted` (k,) indices: a second sensing after a respawn within the same step: the
+        newest scan is replaced instead of the history shifted, those robots' history and
+        geodesic rows restart (`_respawn`).
+        """
         cfg = self.config
         positions = self._world.positions
         pair_i, pair_j = self_pairs(positions, self._neighbour_cutoff)
@@ -433,13 +529,16 @@ class NavigationEnv(ParallelEnv):
         if cfg.lidar_history > 1:  # (k, N, R), newest first; copy-padded at reset
             if self._scans is None:
                 self._scans = np.repeat(lidar[None], cfg.lidar_history, axis=0)
+            elif restarted is not None:
+                self._scans[0] = lidar
+                self._scans[:, restarted] = lidar[restarted]
             else:
                 self._scans[1:] = self._scans[:-1]  # numpy copies overlapping slices safely
                 self._scans[0] = lidar
         self._displacement = self.goals - positions
         squares = self._displacement * self._displacement  # x^2 + y^2: cheaper than np.einsum
         self._distance = np.sqrt(squares[:, 0] + squares[:, 1])
-        self._progress_distance = self._geodesic_distance(positions)
+        self._progress_distance = self._geodesic_distance(positions, restarted)
         self._on_goal = self._distance <= cfg.goal_radius
         self._in_collision = collision_flags(positions, pair_i, pair_j,
                                              2 * cfg.agent_radius + cfg.collision_margin)
@@ -457,7 +556,8 @@ class NavigationEnv(ParallelEnv):
                          walls=cfg.walls, disc_obstacles=self._discs, box_obstacles=self._boxes)
         return GoalDistances(free, self.goals)
 
-    def _geodesic_distance(self, positions: np.ndarray) -> np.ndarray:
+    def _geodesic_distance(self, positions: np.ndarray, restarted: np.ndarray | None = None
+                           ) -> np.ndarray:
         """The progress distance d of every robot (`NavigationConfig.progress_metric`).
 
         Geodesic: `GoalDistances.path_distance`. A robot whose start has no free-space path
@@ -472,6 +572,11 @@ class NavigationEnv(ParallelEnv):
         if self._progress_distance is None:  # at reset
             self._geodesic_rows = found
             return np.where(found, along, self._distance)
+        if restarted is not None:  # a new attempt: measured as a reset measures it
+            self._geodesic_rows[restarted] = found[restarted]
+            self._progress_distance = self._progress_distance.copy()
+            self._progress_distance[restarted] = np.where(
+                found, along, self._distance)[restarted]
         kept = np.where(found, along, self._progress_distance)
         return np.where(self._geodesic_rows, kept, self._distance)
 

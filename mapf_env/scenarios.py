@@ -50,6 +50,7 @@ import dataclasses
 import functools
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -99,6 +100,13 @@ class Episode:
     boxes: np.ndarray
     starts: np.ndarray
     goals: np.ndarray
+    start_region: np.ndarray | None = None
+    """(4,) box the starts were drawn in (and the goals, without `goal_region`); None for a
+    scripted layout."""
+    goal_region: np.ndarray | None = None
+    """(4,) box of the goals, or None when they share `start_region`."""
+    allowed: Callable[[np.ndarray], np.ndarray] | None = None
+    """The spawn predicate of the layout (in the reachable part of the free space), or None."""
 
 
 @dataclass(frozen=True)
@@ -409,7 +417,8 @@ def draw_episode(config: NavigationConfig, rng: np.random.Generator) -> Episode:
                               clearance=clearance, disc_obstacles=static_discs,
                               box_obstacles=static_boxes)
         points = points[rng.permutation(2 * n)]
-        return Episode(static_discs, static_boxes, points[:n], points[n:].copy())
+        return Episode(static_discs, static_boxes, points[:n], points[n:].copy(),
+                       _spawn_square(config))
     needed = math.pi * separation * separation / 4.0 / SPAWN_DENSITY  # free area per point
     best_room, failed_spawns = 0.0, 0
     for _ in range(MAX_LAYOUT_DRAWS):
@@ -437,7 +446,8 @@ def draw_episode(config: NavigationConfig, rng: np.random.Generator) -> Episode:
             starts, goals = points[:n], points[n:].copy()
         else:
             starts, goals = placed
-        return Episode(discs, boxes, starts, goals)
+        return Episode(discs, boxes, starts, goals, layout.start_region, layout.goal_region,
+                       free.in_main)
     raise ValueError(
         f"scenario {scenario.name!r}: none of {MAX_LAYOUT_DRAWS} layouts had room for "
         f"n_agents={n} robots and their goals where every goal is reachable (the roomiest "
@@ -445,6 +455,40 @@ def draw_episode(config: NavigationConfig, rng: np.random.Generator) -> Episode:
         "enough area failed to spawn); lower n_agents"
         + (" or obstacle_fraction" if scenario.name == "obstacles" else "")
         + ", or keep static obstacles off the doors and spawn regions")
+
+
+def draw_respawn(config: NavigationConfig, episode: Episode, rng: np.random.Generator,
+                 count: int, avoid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """New starts and goals for `count` robots whose attempts ended (``contact_response``).
+
+    Drawn by the family's rules of `draw_episode`, in this episode's layout: in the start
+    region (the goals in the goal region where the family has one, e.g. across the
+    ``bottleneck`` wall; else starts and goals are drawn together and shuffled, as at reset),
+    in the reachable free space, ``agent_radius + collision_margin`` clear of every obstacle
+    and the spawn separation from each other and from every point of `avoid` (the other
+    robots' positions and goals). One vectorized sampler call per region (`spawn_in_region`,
+    bounded rounds); ValueError when the scene is too crowded to place them.
+    """
+    separation = config.min_spawn_separation
+    clearance = config.agent_radius + config.collision_margin
+    try:
+        if episode.goal_region is None:
+            points = spawn_in_region(rng, 2 * count, episode.start_region, separation,
+                                     clearance, episode.discs, episode.boxes,
+                                     allowed=episode.allowed, avoid=avoid)
+            points = points[rng.permutation(2 * count)]
+            return points[:count], points[count:].copy()
+        starts = spawn_in_region(rng, count, episode.start_region, separation, clearance,
+                                 episode.discs, episode.boxes, allowed=episode.allowed,
+                                 avoid=avoid)
+        goals = spawn_in_region(rng, count, episode.goal_region, separation, clearance,
+                                episode.discs, episode.boxes, allowed=episode.allowed,
+                                avoid=np.concatenate([avoid, starts]))
+    except ValueError as error:
+        raise ValueError(f"contact_response='respawn': no room to respawn {count} robot(s) "
+                         f"clear of the other robots and goals ({error}); lower n_agents") \
+            from error
+    return starts, goals
 
 
 def _robots(config: NavigationConfig, area: float, points_per_robot: int) -> int:

@@ -255,6 +255,22 @@ class PhysicsWorld:
         self._velocity_records[self._rows] = self.velocities
         batch.set_space_bodies(self.space, _VELOCITY_FIELDS, self._velocity_buffer)
 
+    def respawn(self, robots: np.ndarray, positions: np.ndarray) -> None:
+        """Move the robots of the (k,) indices `robots` to `positions` (k, 2), at rest.
+
+        ``contact_response="respawn"`` (`NavigationConfig`): the env calls it with new starts
+        that are clear of every robot and obstacle, so the containment guarantee holds. One
+        pymunk write per moved body (k is the few robots whose attempt ended).
+        """
+        for row, (x, y) in zip(robots.tolist(), positions.tolist(), strict=True):
+            body = self._bodies[row]
+            body.position = (x, y)
+            body.velocity = (0.0, 0.0)
+        self.positions = self.positions.copy()
+        self.velocities = self.velocities.copy()
+        self.positions[robots] = positions
+        self.velocities[robots] = 0.0
+
     def _keep_clear(self, previous: np.ndarray) -> None:
         """The containment backstop: put robots that went too deep back to the clearance.
 

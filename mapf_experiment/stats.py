@@ -91,6 +91,7 @@ METRIC_RANGES: dict[str, tuple[float, float]] = {
     "return_team": (-math.inf, math.inf),
     "return_near_miss": (-math.inf, 0.0),  # -near_miss_penalty per step, penalty >= 0
     "contacts_per_agent": (0.0, math.inf),
+    "respawns_per_agent": (0.0, math.inf),  # contact_response="respawn" (training); else 0
 }
 """(low, high) every value of each metric lies in: summary intervals are clipped to it. A
 metric `summarize` is asked for must be declared here or passed in its ``ranges``."""

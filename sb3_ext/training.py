@@ -142,7 +142,8 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
     """(the env PPO gets, the `MapfVecEnv` inside it).
 
     ``make_vec_env`` (the config's ``n_agents``: one count or the scenes of a mixed crowd) →
-    SB3's ``VecMonitor`` (per-agent ``rollout/ep_rew_mean``) →
+    SB3's ``VecMonitor`` (per-agent ``rollout/ep_rew_mean``; per attempt with the env option
+    ``contact_response="respawn"``, see `sb3_ext.vec_env`) →
     ``VecNormalize(norm_obs=False, norm_reward=True)`` if ``normalize_values`` (statistics
     loaded from `vecnormalize` when given).
     """

@@ -61,6 +61,17 @@ same way: the same one call (`sb3_ext.map_to_latent.MapToLatent.encode_local`) a
 for every robot of every queued map, sampled in one vectorized gather at the positions its
 rows carry, written before h (``[local | f | h]``).
 
+**Per-robot respawn** (env option ``contact_response="respawn"``): a robot whose attempt a
+contact ends keeps its place in ``agents`` with ``terminations`` True and its fresh first
+observation, so ``MarkovVectorEnv`` (which ends a scene only when every agent is done) passes
+that one sub-env ``done`` with the new attempt's observation and leaves the scene running. SB3
+then treats it as a terminal step: no ``terminal_observation`` is added (there is none to
+bootstrap from, and the env sets ``TimeLimit.truncated`` False for it even at the step limit),
+so its value target stops there. SB3's ``VecMonitor`` therefore counts each *attempt* as an
+episode (``rollout/ep_rew_mean`` / ``ep_len_mean`` are per attempt), while the team metrics of
+`sb3_ext.callbacks.MapfMetricsCallback` still come once per scene episode (only its last step
+carries them), ``mapf/respawns_per_agent`` among them.
+
 Reset options (e.g. a scripted layout, ``set_options``) reach only the next explicit
 ``reset``: SuperSuit's auto-reset at an episode's end passes none.
 """

@@ -233,3 +233,14 @@ def test_an_evaluation_gets_the_observation_options_a_run_was_trained_with() -> 
     # the observation's shape comes along (a stacked LIDAR included); the objective does not
     assert observation_options(run) == {"lidar_history": 3, "observe_velocity": True}
     assert observation_options(HeuristicBatchController({"n_agents": 2})) == {}
+
+
+def test_a_run_trained_with_respawn_is_evaluated_on_the_default_contact_response() -> None:
+    from types import SimpleNamespace
+
+    from mapf_experiment.controllers import observation_options
+
+    run = SimpleNamespace(run_config=SimpleNamespace(env_options={
+        "contact_response": "respawn", "contact_end_reward": -15.0, "lidar_history": 3}))
+    # a training objective, not an observation option: evaluation keeps episodes as they are
+    assert observation_options(run) == {"lidar_history": 3}

@@ -183,3 +183,51 @@ def test_batched_maps_match_per_scene_encoding(encoder_kind: str) -> None:
     for a, b in zip(batched, single, strict=True):
         assert not np.isnan(a).any()
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+
+
+RESPAWN = {"contact_response": "respawn", "half_size": 0.4}
+"""Six robots in a small square: contacts, so respawns, within a few steps."""
+
+
+def test_a_respawn_is_done_for_that_sub_env_only_with_its_fresh_observation() -> None:
+    venv = make_vec_env("ippo", 6, 2, env_options=RESPAWN, seed=1)
+    venv.reset()
+    scenes = venv.venv.venv.vec_envs  # SuperSuit's MarkovVectorEnvs, one per scene
+    rng, seen = np.random.default_rng(0), 0
+    for _ in range(100):
+        observations, _, dones, infos = venv.step(
+            rng.choice([-1.0, 1.0], (12, 2)).astype(np.float32))
+        over = np.array([info.get("episode_over", False) for info in infos])
+        respawned = dones.astype(bool) & ~over
+        if not respawned.any():
+            continue
+        seen += 1
+        for index in np.flatnonzero(respawned).tolist():
+            scene = scenes[index // 6].par_env.unwrapped
+            assert infos[index]["in_collision"] and not infos[index]["TimeLimit.truncated"]
+            assert "terminal_observation" not in infos[index]  # a termination: no bootstrap
+            np.testing.assert_allclose(observations[index, :2],
+                                       scene.goals[index % 6] - scene.positions[index % 6],
+                                       rtol=1e-6, atol=1e-6)  # the new attempt's first
+        # the scene goes on: the others are not done, and nothing carries episode metrics
+        assert not any(info.get("episode_over") for info in infos)
+        assert not dones.astype(bool)[~respawned].any()
+    assert seen > 0
+    venv.close()
+
+
+def test_ppo_trains_with_respawn_and_sees_the_respawns_in_its_dones(tmp_path) -> None:
+    from sb3_ext.config import PPOConfig
+    from sb3_ext.training import train
+
+    # 2 scenes of 6 robots in [-0.25, 0.25]^2, two updates of 128 steps
+    config = PPOConfig(algo="ippo", n_agents=6, n_envs=2, n_steps=128, total_steps=3072,
+                       checkpoint_every=3072, env_options={**RESPAWN, "half_size": 0.25})
+    recorder = StepRecorder()
+    path = train(config, tmp_path / "run", progress_bar=False, callbacks=[recorder])
+    assert path.exists()
+    dones = np.array([step[0] for step in recorder.steps], dtype=bool)
+    over = np.array([[info.get("episode_over", False) for info in step[1]]
+                     for step in recorder.steps], dtype=bool)
+    single = dones & ~over  # done without the scene's end: a respawn
+    assert single.any() and (single.sum(axis=1) < 6).any()
