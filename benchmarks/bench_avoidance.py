@@ -5,7 +5,8 @@
 
 Each candidate is the ``recommended`` preset (`sb3_ext.presets`) with some of the objective
 and observation options of `mapf_env.config.NavigationConfig` changed (own velocity, a
-history of LIDAR scans, near-miss shaping, the contact penalty), trained with IPPO from
+history of LIDAR scans, near-miss shaping, the contact penalty, a contact that ends the
+robot's attempt), trained with IPPO from
 scratch at ``--agents`` robots on ``open`` (scenes by `sb3_ext.config.default_n_envs`), then
 played on ``--episodes`` held-out episodes (`mapf_experiment.sweep`, deterministic actions,
 the observation options the run was trained with). Printed per candidate and training seed:
@@ -48,6 +49,8 @@ CANDIDATES: dict[str, dict[str, Any]] = {
                                                "near_miss_distance": 0.06,
                                                "collision_reward": -5.0},
     "3 scans + hard contacts": {**SENSING, "on_collision": "stop"},
+    "respawn": {"contact_response": "respawn"},
+    "3 scans + respawn": {**SENSING, "contact_response": "respawn"},
 }
 """Each candidate's env options over the ``recommended`` preset's."""
 

@@ -108,10 +108,14 @@ def test_respawned_starts_are_clear_of_every_robot_and_obstacle(family: str) -> 
         assert np.all(np.abs(starts) <= cfg.spawn_half_size)
         assert not np.any(np.all(env.goals[moved] == goals_before[moved], axis=1))
         if family == "bottleneck":  # starts stay on the start side, goals on the other
-            first_starts = np.asarray(env._episode_layout.starts)
-            region = env._episode_layout.start_region
-            assert np.all((starts >= region[:2]) & (starts <= region[2:]))
-            assert np.all((first_starts >= region[:2]) & (first_starts <= region[2:]))
+            layout = env._episode_layout
+            start_box, goal_box = layout.start_region, layout.goal_region
+            # (x0, y0, x1, y1) boxes on either side of the wall
+            assert goal_box is not None and (start_box[2] < goal_box[0]
+                                             or goal_box[2] < start_box[0])
+            assert np.all((starts >= start_box[:2]) & (starts <= start_box[2:]))
+            goals = env.goals[moved]
+            assert np.all((goals >= goal_box[:2]) & (goals <= goal_box[2:]))
     assert checked, f"no respawn in {family}"
 
 
