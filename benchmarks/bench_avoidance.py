@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from bench_large_n import StartFrom  # the script's folder is on sys.path
 
 from mapf_experiment.controllers import Controller, controller_from_spec, observation_options
 from mapf_experiment.sweep import evaluate_sweep
@@ -51,8 +52,12 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "3 scans + hard contacts": {**SENSING, "on_collision": "stop"},
     "respawn": {"contact_response": "respawn"},
     "3 scans + respawn": {**SENSING, "contact_response": "respawn"},
+    "recommended, then respawn": {"contact_response": "respawn"},
 }
 """Each candidate's env options over the ``recommended`` preset's."""
+
+FINE_TUNED = {"recommended, then respawn": "recommended"}
+"""Candidates that start from another candidate's trained policy (same N, steps and seed)."""
 
 COLUMNS = ("cf. agent success", "agent success", "safe rate", "contact steps/robot")
 REFERENCES = ("heuristic", "orca-sensor")
@@ -68,13 +73,29 @@ def held_out(controller: Controller, n_agents: int, episodes: int) -> dict[str, 
             for column, key in zip(COLUMNS, keys, strict=True)}
 
 
-def train_candidate(run: Path, name: str, n_agents: int, steps: int, seed: int) -> float:
-    """Train candidate `name` into `run` (kept if already there); the seconds it took."""
+def run_folder(root: Path, name: str, n_agents: int, seed: int) -> Path:
+    """Where candidate `name` is trained."""
+    slug = name.replace(" ", "").replace("+", "_").replace(",", "")
+    return root / f"{slug}_n{n_agents}_seed{seed}"
+
+
+def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int) -> float:
+    """Train candidate `name` (kept if already there); the seconds it took.
+
+    A `FINE_TUNED` candidate first trains the one it starts from, then `steps` more from its
+    policy (a curriculum on the objective: learn to arrive, then that a contact ends it).
+    """
+    callbacks = None
+    if name in FINE_TUNED:
+        base = FINE_TUNED[name]
+        train_candidate(root, base, n_agents, steps, seed)
+        callbacks = [StartFrom(run_folder(root, base, n_agents, seed) / MODEL_FILE)]
     config = preset_config("recommended", algo="ippo", n_agents=n_agents, total_steps=steps,
                            checkpoint_every=0, seed=seed, env_options=CANDIDATES[name])
+    run = run_folder(root, name, n_agents, seed)
     start = time.perf_counter()
     if not (run / MODEL_FILE).exists():
-        train(config, run, progress_bar=False)
+        train(config, run, progress_bar=False, callbacks=callbacks)
     return time.perf_counter() - start
 
 
@@ -109,9 +130,8 @@ def main() -> None:
         root = Path(args.out or temporary)
         for name in args.candidates:
             for seed in args.seeds:
-                slug = name.replace(" ", "").replace("+", "_")
-                run = root / f"{slug}_n{args.agents}_seed{seed}"
-                seconds = train_candidate(run, name, args.agents, args.steps, seed)
+                seconds = train_candidate(root, name, args.agents, args.steps, seed)
+                run = run_folder(root, name, args.agents, seed)
                 values = held_out(controller_from_spec(str(run), name=name), args.agents,
                                   args.episodes)
                 print(_line(f"{name} (seed {seed})", values, f"{seconds:.0f}"), flush=True)

@@ -53,7 +53,7 @@ CANDIDATES: dict[str, dict[str, Any]] = {
 """Each candidate's PPOConfig changes to the thesis preset."""
 
 
-class _StartFrom(BaseCallback):
+class StartFrom(BaseCallback):
     """Load another run's policy weights when training starts (a curriculum step)."""
 
     def __init__(self, model_zip: Path) -> None:
@@ -98,7 +98,7 @@ def run_candidate(name: str, root: Path, n_agents: int, steps: int, episodes: in
     callbacks = None
     if name == "curriculum":
         base, _ = _train(root / f"thesis_n20_{steps}", 20, steps, {})
-        callbacks = [_StartFrom(base / MODEL_FILE)]
+        callbacks = [StartFrom(base / MODEL_FILE)]
     run, seconds = _train(root / f"{name.split()[0]}_n{n_agents}", n_agents, steps,
                           CANDIDATES[name], callbacks)
     rows = read_diagnostics(run / DIAGNOSTICS_FILE)
