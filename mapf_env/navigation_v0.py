@@ -49,9 +49,17 @@ def parallel_env(**options: Any) -> NavigationEnv:
 def raw_env(**options: Any) -> NavigationAECEnv:
     """The navigation env as an AEC env without the order-enforcing wrapper.
 
-    This is PettingZoo's ``raw_env`` convention.
+    This is PettingZoo's ``raw_env`` convention. ``contact_response="respawn"`` is refused:
+    a respawned robot is terminated and stays in ``agents`` (a training mode of the parallel
+    env, `NavigationEnv`'s "Contact response"), which an AEC env, where a terminated agent
+    leaves, cannot express.
     """
-    return NavigationAECEnv(NavigationEnv(**options))
+    parallel = NavigationEnv(**options)
+    if parallel.config.contact_response != "none":
+        raise ValueError(f"contact_response={parallel.config.contact_response!r} is a training "
+                         "mode of the parallel env (a terminated robot stays in agents); the "
+                         "AEC env (mapf_env.env) needs contact_response='none'")
+    return NavigationAECEnv(parallel)
 
 
 def env(**options: Any) -> AECEnv:

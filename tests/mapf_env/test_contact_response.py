@@ -169,3 +169,10 @@ def test_bad_input_is_refused_in_one_line() -> None:
         env.reset(seed=0, options={"agent_positions": layout, "goal_positions": layout})
     with pytest.raises(RuntimeError, match="reset"):  # refused before any work: no episode
         env.step({})
+
+
+def test_the_aec_view_refuses_respawn() -> None:
+    with pytest.raises(ValueError, match=r"contact_response='respawn' is a training mode.*"
+                                         r"AEC env \(mapf_env\.env\) needs"):
+        mapf_env.env(n_agents=4, contact_response="respawn")
+    mapf_env.env(n_agents=4, contact_response="none").reset(seed=0)  # the default still works
