@@ -17,6 +17,9 @@ Anything else (TypeError, AssertionError, an ImportError of a broken install, ..
 an environment problem worth a traceback and propagates. Setting ``MAPF_TRACEBACK=1`` makes
 expected failures propagate too, with their traceback, for debugging.
 
+`parse_env_options` turns the repeatable ``--env-option KEY=VALUE`` of ``mapf-train`` and
+``mapf-eval`` into env options (one parser for both).
+
 Commands must import lightly for this to work: a module-level ``import torch`` in a command's
 module fails before the command runs. Heavy imports belong inside the functions.
 """
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import json
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -32,7 +36,7 @@ from collections.abc import Callable, Sequence
 from mapf_env.folder_lock import FolderInUseError
 
 __all__ = ["EXTRA_OF_MODULE", "TRACEBACK_VARIABLE", "UserFacingError", "command",
-           "error_message", "missing_extra_message", "require_modules"]
+           "error_message", "missing_extra_message", "parse_env_options", "require_modules"]
 
 EXTRA_OF_MODULE: dict[str, str] = {
     "torch": "world-model",
@@ -89,6 +93,26 @@ def require_modules(*modules: str) -> None:
     for module in modules:
         if importlib.util.find_spec(module) is None:
             raise ModuleNotFoundError(f"No module named {module!r}", name=module)
+
+
+def parse_env_options(pairs: Sequence[str]) -> dict:
+    """``--env-option`` values, ``key=value`` each, → env options (later keys win).
+
+    A value is parsed as JSON when it can be (``max_cycles=200`` an int, ``walls=false`` a
+    bool), else kept as a string (``scenario=rooms``). ValueError for a pair without ``=`` or
+    key; the option names and values themselves are checked by whoever builds the env
+    (`mapf_env.config.NavigationConfig.from_options`: an unknown key, a bad value).
+    """
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env-option must be key=value, got {pair!r}")
+        try:
+            options[key] = json.loads(value)
+        except ValueError:
+            options[key] = value
+    return options
 
 
 def _one_line(text: str) -> str:

@@ -35,28 +35,12 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from mapf_env.command_line import command, require_modules
+from mapf_env.command_line import command, parse_env_options, require_modules
 from mapf_env.folder_lock import folder_lock
 from mapf_experiment.budgets import BUDGETS
 from mapf_experiment.controllers import H_MODES
 from mapf_experiment.executors import Executor, RayExecutor, SerialExecutor
 from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
-
-
-def _env_options(pairs: Sequence[str]) -> dict:
-    """``key=value`` pairs (values parsed as JSON when they can be) → env options."""
-    import json
-
-    options = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--env-option must be key=value, got {pair!r}")
-        try:
-            options[key] = json.loads(value)
-        except ValueError:
-            options[key] = value
-    return options
 
 
 def eval_parser() -> argparse.ArgumentParser:
@@ -116,7 +100,7 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
     from mapf_experiment.stats import summarize
     from mapf_experiment.sweep import evaluate_sweep
 
-    options = _env_options(args.env_option)
+    options = parse_env_options(args.env_option)
     with folder_lock(args.out) as out:
         controllers = [controller_from_spec(args.controller, h_mode=args.h_mode,
                                             name=args.name, env_options=options,

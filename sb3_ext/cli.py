@@ -2,10 +2,13 @@
 
     mapf-train --algo wm-mappo --agents 20 --steps 2000000 --encoder encoder.pt --out runs/wm
     mapf-train --algo mappo --agents 10 20 40 --n-envs 6 --out runs/mix   # a mixed crowd
+    mapf-train --algo ippo --agents 20 --env-option scenario=rooms --out runs/rooms  # a family
 
 ``--preset`` picks the recipe (`sb3_ext.presets`: "thesis", every default of
 `sb3_ext.config.PPOConfig` and the env, or "recommended"); options given on the command line
-override the preset's values. Running
+override the preset's values, and each ``--env-option KEY=VALUE`` (repeatable, parsed as
+``mapf-eval`` parses it: `mapf_env.command_line.parse_env_options`) overrides the preset's
+env option of that name. Running
 the same command again continues the run in ``--out`` up to ``--steps``. Bad options exit with
 status 2 and the config's message, before any training; so does an unusable ``--out`` (a
 file, a device, a read-only location) and one another writer holds (`mapf_env.folder_lock`).
@@ -19,7 +22,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from mapf_env.command_line import command
+from mapf_env.command_line import command, parse_env_options
 from mapf_env.files import check_writable_target
 from sb3_ext.algos import ALGOS, uses_world_model
 from sb3_ext.config import (
@@ -61,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="frozen-encoder inference precision (wm-mappo and wm-local; "
                              f"default {_DEFAULTS.encoder_precision}: bfloat16 where native)")
     parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
+    parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="mapf_env option, e.g. scenario=rooms or max_cycles=200 "
+                             "(repeatable; over the preset's env options)")
     parser.add_argument("--out", required=True, help="run folder (resumed if it holds a run)")
     parser.add_argument("--n-envs", type=int, default=None,
                         help="scenes stepped together (default %(default)s: by the rule of "
@@ -97,8 +103,13 @@ def build_config(args: argparse.Namespace) -> PPOConfig:
     """The `PPOConfig` of parsed ``mapf-train`` arguments: the preset, then what was given.
 
     ``--n-envs`` absent gives None, i.e. `sb3_ext.config.default_n_envs`'s scenes for
-    ``--agents``. ValueError (from `PPOConfig`) for a bad value.
+    ``--agents``. ``--env-option`` pairs are merged over the preset's env options.
+    ValueError (from `parse_env_options` or `PPOConfig`) for a bad value, an unknown env
+    option included.
     """
+    env_options = parse_env_options(args.env_option)
+    if "n_agents" in env_options:
+        raise ValueError("--env-option n_agents=... is not an option of mapf-train: use --agents")
     recipe = {name: getattr(args, option) for option, name in _RECIPE_OPTIONS.items()
               if hasattr(args, option)}  # given on the command line: over the preset
     return preset_config(args.preset, algo=args.algo, n_agents=args.agents,
@@ -106,7 +117,8 @@ def build_config(args: argparse.Namespace) -> PPOConfig:
                          encoder_precision=args.encoder_precision
                          or _DEFAULTS.encoder_precision, seed=args.seed,
                          n_envs=args.n_envs, num_cpus=args.num_cpus,
-                         checkpoint_every=args.checkpoint_every, **recipe)
+                         checkpoint_every=args.checkpoint_every, env_options=env_options,
+                         **recipe)
 
 
 @command("mapf-train", extras=("world-model", "rl"))

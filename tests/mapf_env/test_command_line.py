@@ -110,3 +110,16 @@ def test_traceback_variable_lets_expected_errors_propagate(
     monkeypatch.setenv(TRACEBACK_VARIABLE, "1")
     with pytest.raises(ValueError, match="debug me"):
         run(ValueError("debug me"), capsys)
+
+
+def test_parse_env_options_reads_json_values_and_keeps_other_strings() -> None:
+    from mapf_env.command_line import parse_env_options
+
+    assert parse_env_options(["max_cycles=200", "walls=false", "scenario=rooms",
+                              "lidar_range=0.5", "name=a=b", "empty="]) == {
+        "max_cycles": 200, "walls": False, "scenario": "rooms", "lidar_range": 0.5,
+        "name": "a=b", "empty": ""}
+    assert parse_env_options(["max_cycles=8", "max_cycles=9"]) == {"max_cycles": 9}
+    for bad in ("max_cycles", "=3"):
+        with pytest.raises(ValueError, match=f"--env-option must be key=value, got '{bad}'"):
+            parse_env_options([bad])

@@ -14,7 +14,7 @@ import pytest
 from mapf_env.folder_lock import FolderInUseError
 from sb3_ext import cli
 from sb3_ext.config import PPOConfig
-from sb3_ext.runs import read_run
+from sb3_ext.runs import RESUMABLE_FIELDS, read_run
 from sb3_ext.training import train
 from tests.commands import NO_TORCH, hold_lock, release, run_command
 
@@ -140,3 +140,55 @@ def test_a_finished_run_asked_for_fewer_steps_keeps_its_total_steps(tmp_path: Pa
     assert read_run(run)["config"].total_steps == 16
     assert cli.main([*ARGS, "--out", str(run)]) == 0  # --steps 8: nothing to train
     assert read_run(run)["config"].total_steps == 16  # was rewritten to 8
+
+
+def test_env_options_train_on_a_family_over_the_presets_options(
+        tmp_path: Path) -> None:
+    run = tmp_path / "rooms"
+    assert cli.main([*ARGS, "--env-option", "scenario=rooms", "--env-option", "max_cycles=8",
+                     "--out", str(run)]) == 0
+    assert read_run(run)["config"].env_options == {"scenario": "rooms", "max_cycles": 8}
+
+    def config_of(*argv: str) -> PPOConfig:
+        return cli.build_config(cli.build_parser().parse_args([*argv, "--out", "run"]))
+
+    assert config_of("--preset", "recommended").env_options == {"collision_reward": -0.1}
+    assert config_of("--preset", "recommended", "--env-option", "collision_reward=-0.5",
+                     "--env-option", "walls=false").env_options == {
+        "collision_reward": -0.5, "walls": False}  # JSON values; an explicit one wins
+    assert config_of("--env-option", "max_cycles=8", "--env-option",
+                     "max_cycles=9").env_options == {"max_cycles": 9}
+
+
+@pytest.mark.parametrize(("option", "message"), [
+    ("lidar_rnage=0.1", "unknown option(s) ['lidar_rnage']; valid options are ['agent_mass'"),
+    ("scenario=roomz", "scenario='roomz' is not a scenario family; valid: ['bottleneck'"),
+    ("max_cycles=-3", "max_cycles=-3 is out of range; allowed [1, inf]"),
+    ("max_cycles", "--env-option must be key=value, got 'max_cycles'"),
+    ("n_agents=4", "--env-option n_agents=... is not an option of mapf-train: use --agents"),
+])
+def test_a_bad_env_option_is_refused_before_training(
+        option: str, message: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    def forbidden(*args, **kwargs):
+        raise AssertionError("training started with a bad --env-option")
+
+    monkeypatch.setattr("sb3_ext.training.train", forbidden)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([*ARGS, "--env-option", option, "--out", str(tmp_path / "run")])
+    assert exit_info.value.code == 2
+    last = capsys.readouterr().err.splitlines()[-1]  # argparse's usage line, then the error
+    assert last.startswith(f"mapf-train: error: {message}"), last
+    assert not (tmp_path / "run").exists()
+
+
+def test_resuming_with_other_env_options_is_refused_naming_both(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    assert cli.main([*ARGS, "--env-option", "max_cycles=8", "--out", str(run)]) == 0
+    assert cli.main([*ARGS, "--env-option", "max_cycles=9", "--out", str(run)]) == 2
+    assert _one_error_line(capsys.readouterr().err) == (
+        f"{run}: cannot resume with changed ['env_options'] (stored {{'env_options': "
+        "{'max_cycles': 8}}, given {'env_options': {'max_cycles': 9}}); only "
+        f"{list(RESUMABLE_FIELDS)} may change")
+    assert read_run(run)["config"].env_options == {"max_cycles": 8}
