@@ -2,15 +2,17 @@
 
     mapf-eval runs/wm --agents 20 40 60 80 100 --episodes 128 --out eval/wm
     mapf-eval heuristic --out eval/heuristic
+    mapf-eval heuristic --agents 20 --episodes 4                   # the table only, no files
     mapf-eval orca --out eval/orca                                 # privileged ORCA
     mapf-eval runs/ippo --filter --out eval/ippo                   # + the safety filter
     mapf-eval runs/wm --h-mode zeros --out eval/wm-zeros          # world-model ablation
     mapf-experiment --budget cpu --out experiments/cpu             # resumable
     mapf-experiment --budget cpu --out experiments/cpu --executor ray   # tasks in parallel
 
-``mapf-eval`` writes ``rows.csv`` and ``rows.json`` (one row per episode), ``summary.csv`` /
-``summary.json`` (per N: mean and 95% interval of every metric across episodes) and
-``summary.md`` (the markdown table, also printed). Bad input (an unknown model file, a model
+``mapf-eval`` prints the markdown summary table; with ``--out`` it also writes ``rows.csv`` and
+``rows.json`` (one row per episode), ``summary.csv`` / ``summary.json`` (per N: mean and 95%
+interval of every metric across episodes) and ``summary.md`` (the table). Without ``--out``
+it writes nothing (``--videos`` then is an error). Bad input (an unknown model file, a model
 whose layout does not fit the env options, an N that cannot be spawned, an ``--out`` that is a
 file, a device or not writable, or that another writer holds) is reported before any episode
 runs. Both commands follow the shared error contract (`mapf_env.command_line`): one
@@ -32,6 +34,7 @@ installed it names the "distributed" extra; an unreachable address is an error w
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Sequence
 
@@ -64,7 +67,8 @@ def eval_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch-scenes", type=int, default=8,
                         help="episodes played in lockstep (speed only)")
     parser.add_argument("--videos", type=int, nargs="*", default=[],
-                        help="episode indices to record as videos (for every N)")
+                        help="episode indices to record as videos (for every N; into "
+                             "--out/videos, so they need --out)")
     parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE",
                         help="mapf_env option, e.g. max_cycles=200 (repeatable)")
     parser.add_argument("--encoder", default=None,
@@ -75,7 +79,9 @@ def eval_parser() -> argparse.ArgumentParser:
                              "(mapf_env.safety_filter): rows '<name> + filter' beside the "
                              "raw controller's")
     parser.add_argument("--name", default=None, help="controller name in the results")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", default=None,
+                        help="output folder for the rows, summaries and videos (default: "
+                             "none, only the table is printed)")
     return parser
 
 
@@ -83,12 +89,14 @@ def eval_parser() -> argparse.ArgumentParser:
 def eval_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mapf-eval``; returns the exit status."""
     args = eval_parser().parse_args(argv)
+    if args.videos and args.out is None:
+        raise ValueError("--videos needs --out (the videos are written to --out/videos)")
     print(evaluate_to_folder(args))
     return 0
 
 
 def evaluate_to_folder(args: argparse.Namespace) -> str:
-    """Run the sweep of `args` and write its files; the markdown summary.
+    """Run the sweep of `args` and write its files (none if ``args.out`` is None); the table.
 
     The output folder is checked and locked first, so an unusable or busy ``--out`` is an
     error before the controller is loaded or any episode runs, not after the sweep.
@@ -101,7 +109,8 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
     from mapf_experiment.sweep import evaluate_sweep
 
     options = parse_env_options(args.env_option)
-    with folder_lock(args.out) as out:
+    where = contextlib.nullcontext() if args.out is None else folder_lock(args.out)
+    with where as out:
         controllers = [controller_from_spec(args.controller, h_mode=args.h_mode,
                                             name=args.name, env_options=options,
                                             encoder_path=args.encoder)]
@@ -119,13 +128,15 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
             video_dir=out / "videos" if args.videos else None, video_episodes=args.videos,
             extra=origin)]
         summary = [{**row, **origin} for row in summarize(rows)]
+        table = markdown_table(summary)
+        if out is None:
+            return table
         write_json(out / "provenance.json",
                    origin_record(controllers[0], args.controller, options, record))
         write_csv(out / "rows.csv", rows)
         write_json(out / "rows.json", rows)
         write_csv(out / "summary.csv", summary)
         write_json(out / "summary.json", summary)
-        table = markdown_table(summary)
         write_text(out / "summary.md", table + "\n")
     return table
 

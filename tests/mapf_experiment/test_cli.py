@@ -202,3 +202,24 @@ def test_eval_plays_the_trained_family_and_records_scenario_and_commit(
     assert eval_main(["heuristic", "--agents", "2", "--episodes", "1", "--out", str(heuristic),
                       "--env-option", "max_cycles=8"]) == 0
     assert json.loads((heuristic / "rows.json").read_text())[0]["scenario"] == "open"
+
+
+def test_eval_without_out_prints_the_table_and_writes_nothing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert eval_main(["heuristic", "--agents", "2", "--episodes", "2",
+                      "--env-option", "max_cycles=8"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("| controller | agents |") and "| heuristic | 2 |" in out
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_eval_videos_without_out_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    _no_episodes(monkeypatch)
+    assert eval_main(["heuristic", "--agents", "2", "--episodes", "2", "--videos", "0"]) == 2
+    assert _one_error_line("mapf-eval", capsys.readouterr().err) == (
+        "--videos needs --out (the videos are written to --out/videos)")
+    assert list(tmp_path.iterdir()) == []
