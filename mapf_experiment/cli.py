@@ -11,13 +11,16 @@
 
 ``mapf-eval`` prints the markdown summary table; with ``--out`` it also writes ``rows.csv`` and
 ``rows.json`` (one row per episode), ``summary.csv`` / ``summary.json`` (per N: mean and 95%
-interval of every metric across episodes) and ``summary.md`` (the table). Without ``--out``
-it writes nothing (``--videos`` then is an error). Bad input (an unknown model file, a model
-whose layout does not fit the env options, an N that cannot be spawned, an ``--out`` that is a
-file, a device or not writable, or that another writer holds) is reported before any episode
-runs. Both commands follow the shared error contract (`mapf_env.command_line`): one
-``prog: error: ...`` line on stderr and exit status 2, a missing extra included. Each holds
-its output folder's writer lock (`mapf_env.folder_lock`) while it writes there.
+interval of every metric across episodes) and ``summary.md`` (the table). Without ``--out`` it
+writes nothing (``--videos`` then is an error). While it runs, a progress line per batch of
+episodes goes to stderr (``mapf-eval: heuristic N=20: 8/128 episodes, 1.2 s`` ... ``mapf-eval:
+heuristic N=20 done (128 episodes, 19.0 s)``) unless ``--quiet``; stdout holds only the table.
+Bad input (an unknown model file, a model whose layout does not fit the env options, an N that
+cannot be spawned, an ``--out`` that is a file, a device or not writable, or that another
+writer holds) is reported before any episode runs. Both commands follow the shared error
+contract (`mapf_env.command_line`): one ``prog: error: ...`` line on stderr and exit status 2,
+a missing extra included. Each holds its output folder's writer lock (`mapf_env.folder_lock`)
+while it writes there.
 
 Every row and summary row of ``mapf-eval`` also records the ``scenario`` family played and
 the code's ``commit``, and ``provenance.json`` the whole record (`mapf_experiment.eval_origin`:
@@ -36,7 +39,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from mapf_env.command_line import command, parse_env_options, require_modules
 from mapf_env.folder_lock import folder_lock
@@ -79,10 +82,22 @@ def eval_parser() -> argparse.ArgumentParser:
                              "(mapf_env.safety_filter): rows '<name> + filter' beside the "
                              "raw controller's")
     parser.add_argument("--name", default=None, help="controller name in the results")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress lines on stderr (the table is printed either way)")
     parser.add_argument("--out", default=None,
                         help="output folder for the rows, summaries and videos (default: "
                              "none, only the table is printed)")
     return parser
+
+
+def progress_printer(name: str, episodes: int) -> Callable[[int, int, float], None]:
+    """`evaluate_sweep`'s ``progress`` for `name`: one ``mapf-eval: ...`` line on stderr each."""
+    def show(n_agents: int, done: int, seconds: float) -> None:
+        line = (f"{name} N={n_agents} done ({done} episodes, {seconds:.1f} s)" if done == episodes
+                else f"{name} N={n_agents}: {done}/{episodes} episodes, {seconds:.1f} s")
+        print(f"mapf-eval: {line}", file=sys.stderr, flush=True)
+
+    return show
 
 
 @command("mapf-eval", extras=("world-model", "rl"))
@@ -126,7 +141,8 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
             env_options={**options, **observation_options(controller)},
             batch_scenes=args.batch_scenes,
             video_dir=out / "videos" if args.videos else None, video_episodes=args.videos,
-            extra=origin)]
+            extra=origin,
+            progress=None if args.quiet else progress_printer(controller.name, args.episodes))]
         summary = [{**row, **origin} for row in summarize(rows)]
         table = markdown_table(summary)
         if out is None:

@@ -47,7 +47,8 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -114,7 +115,9 @@ def evaluate_sweep(controller: Controller, agent_counts: Sequence[int] = AGENT_C
                    env_options: dict[str, Any] | None = None, batch_scenes: int = 8,
                    video_dir: str | os.PathLike | None = None,
                    video_episodes: Iterable[int] = (),
-                   extra: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                   extra: dict[str, Any] | None = None,
+                   progress: Callable[[int, int, float], None] | None = None
+                   ) -> list[dict[str, Any]]:
     """Play `episodes` episodes per N in `agent_counts`; one row per episode (module docs).
 
     Args:
@@ -128,6 +131,8 @@ def evaluate_sweep(controller: Controller, agent_counts: Sequence[int] = AGENT_C
         video_episodes: episode indices, each in [0, episodes), to record for every N.
         extra: more columns for every row (e.g. ``{"train_seed": 0, "h_mode": "zeros"}``);
             they may not reuse a row's own keys.
+        progress: called after each batch as ``progress(N, episodes done at N, seconds since
+            N started)`` (the last call of an N has all `episodes` done); None: silent.
 
     Rows come ordered by N (as given), then by episode. Raises ValueError on bad input and,
     before any episode runs, when an N cannot be spawned or the controller does not fit the
@@ -142,8 +147,12 @@ def evaluate_sweep(controller: Controller, agent_counts: Sequence[int] = AGENT_C
     for n_agents in plan.agent_counts:
         envs = [first_envs.pop(n_agents)]
         envs += [_build_env(n_agents, options) for _ in range(plan.slots - 1)]
+        started, done = time.perf_counter(), 0
         for batch in plan.batches:
             rows += _play_batch(controller, envs, n_agents, batch, plan)
+            done += len(batch)
+            if progress is not None:
+                progress(n_agents, done, time.perf_counter() - started)
         for env in envs:
             env.close()
     return rows

@@ -58,7 +58,7 @@ WRITERS: dict[str, tuple[str, Writer]] = {
     "mapf-train": ("mapf-train", lambda out, data, exp: train_cli.main([*TRAIN, "--out",
                                                                        str(out)])),
     "mapf-eval": ("mapf-eval", lambda out, data, exp: eval_main(
-        ["heuristic", "--agents", "2", "--episodes", "1", "--env-option", "max_cycles=5",
+        ["heuristic", "--agents", "2", "--episodes", "1", "--env-option", "max_cycles=5", "--quiet",
          "--out", str(out)])),
     "wm-encoder collect": ("wm-encoder", lambda out, data, exp: wm_cli(
         ["collect", "--out", str(out), *COLLECT])),

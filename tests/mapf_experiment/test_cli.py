@@ -223,3 +223,23 @@ def test_eval_videos_without_out_is_one_line(tmp_path: Path, monkeypatch: pytest
     assert _one_error_line("mapf-eval", capsys.readouterr().err) == (
         "--videos needs --out (the videos are written to --out/videos)")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_eval_shows_progress_on_stderr_unless_quiet(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["heuristic", "--agents", "2", "3", "--episodes", "3", "--batch-scenes", "2",
+            "--env-option", "max_cycles=8"]
+    assert eval_main(argv) == 0
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert [line.split(", ")[0].split(" (")[0] for line in lines] == [
+        "mapf-eval: heuristic N=2: 2/3 episodes", "mapf-eval: heuristic N=2 done",
+        "mapf-eval: heuristic N=3: 2/3 episodes", "mapf-eval: heuristic N=3 done"]
+    assert all(line.endswith(" s") or line.endswith(" s)") for line in lines), lines
+    assert "(3 episodes, " in lines[1]
+    assert captured.out.startswith("| controller | agents |")  # stdout: the table only
+    assert all(line.startswith("|") for line in captured.out.splitlines() if line)
+
+    assert eval_main([*argv, "--quiet"]) == 0
+    quiet = capsys.readouterr()
+    assert quiet.err == "" and quiet.out.startswith("| controller | agents |")
