@@ -33,12 +33,17 @@ import dataclasses
 import importlib.metadata
 import importlib.util
 import json
+import math
 import warnings
 from pathlib import Path
 from typing import Any
 
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CheckpointCallback,
+    ProgressBarCallback,
+)
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from mapf_env.files import (
@@ -159,6 +164,33 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
     return env, base
 
 
+def steps_to_run(remaining: int, rollout: int) -> int:
+    """Agent-steps ``learn(remaining)`` actually runs: whole rollouts of `rollout` steps.
+
+    SB3 collects rollouts while ``num_timesteps`` is below the target, so it rounds
+    `remaining` up to a multiple of `rollout` (``n_steps · num_envs``).
+    """
+    return math.ceil(max(remaining, 0) / rollout) * rollout
+
+
+class RolloutProgressBar(ProgressBarCallback):
+    """SB3's progress bar (tqdm + rich) whose total is the steps that will run.
+
+    SB3's own bar takes ``learn``'s ``total_timesteps`` as its total, while the count goes on
+    to the end of the last rollout: "4,096/1,000". This one's total is `steps_to_run`.
+    """
+
+    def _on_training_start(self) -> None:
+        from tqdm import TqdmExperimentalWarning
+        from tqdm.rich import tqdm
+
+        remaining = self.locals["total_timesteps"] - self.model.num_timesteps
+        total = steps_to_run(remaining, self.model.n_steps * self.training_env.num_envs)
+        with warnings.catch_warnings():  # "rich is experimental", which SB3 silences too
+            warnings.simplefilter("ignore", TqdmExperimentalWarning)
+            self.pbar = tqdm(total=total)
+
+
 class AtomicCheckpointCallback(CheckpointCallback):
     """SB3's CheckpointCallback, saving at multiples of `every` and writing each file atomically.
 
@@ -248,7 +280,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
     Args:
         config: the run.
         out_dir: run folder, created if needed.
-        progress_bar: SB3's progress bar (needs tqdm and rich; a warning and none otherwise).
+        progress_bar: SB3's progress bar (needs tqdm and rich; a warning and none otherwise),
+            its total the steps that will run (`steps_to_run`: whole rollouts).
         resume: continue the run already in `out_dir`; False raises ValueError if there is one.
         verbose: SB3's verbosity (1 prints its log table each rollout).
         callbacks: more SB3 callbacks, run after ours.
@@ -315,11 +348,11 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                                               config.normalize_values, snapshot)
                      ] if config.checkpoint_every else []
             diagnostics = TrainingDiagnostics(out_dir / DIAGNOSTICS_FILE)
+            bar = [RolloutProgressBar()] if progress_bar else []  # SB3's, with the true total
             model.learn(remaining, callback=[MapfMetricsCallback(scene_sizes=venv.scene_sizes),
                                              diagnostics,
-                                             *extra, *(callbacks or [])],
-                        tb_log_name=TB_LOG_NAME, reset_num_timesteps=start is None,
-                        progress_bar=progress_bar)
+                                             *extra, *(callbacks or []), *bar],
+                        tb_log_name=TB_LOG_NAME, reset_num_timesteps=start is None)
         model_path = save_model(model, out_dir / MODEL_FILE, snapshot)
         save_vecnormalize(model, out_dir / VECNORMALIZE_FILE)
     finally:

@@ -192,3 +192,28 @@ def test_resuming_with_other_env_options_is_refused_naming_both(
         "{'max_cycles': 8}}, given {'env_options': {'max_cycles': 9}}); only "
         f"{list(RESUMABLE_FIELDS)} may change")
     assert read_run(run)["config"].env_options == {"max_cycles": 8}
+
+
+def test_the_progress_bars_total_is_the_steps_that_run(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_ext import training
+
+    assert [training.steps_to_run(r, 256) for r in (1, 255, 256, 257, 0)] == [
+        256, 256, 256, 512, 0]
+    bars = []
+    start = training.RolloutProgressBar._on_training_start
+
+    def recorded(self) -> None:
+        start(self)
+        bars.append(self.pbar)
+
+    monkeypatch.setattr(training.RolloutProgressBar, "_on_training_start", recorded)
+    argv = [a for a in ARGS if a != "--no-progress"]
+    run = tmp_path / "run"
+    assert cli.main([*argv, "--out", str(run)]) == 0  # --steps 8: one whole rollout
+    rollout = read_run(run)["config"].rollout_size
+    assert rollout > 8 and [(bar.total, bar.n) for bar in bars] == [(rollout, rollout)]
+    longer = [*argv[:argv.index("--steps")], "--steps", str(rollout + 1),
+              *argv[argv.index("--steps") + 2:]]
+    assert cli.main([*longer, "--out", str(run)]) == 0  # resumed: one more rollout
+    assert [(bar.total, bar.n) for bar in bars[1:]] == [(rollout, rollout)]
