@@ -7,10 +7,15 @@ their forces concatenated (N * 2), the reward is the sum of the robots' rewards.
 the episode metrics are those of the underlying ParallelEnv: the info holds its team entries
 ``metric_<name>`` and ``episode_over`` (0.0 and False until the episode ends;
 `mapf_env.metrics.episode_metrics` reads them) and ``"TimeLimit.truncated"``, from reset on.
+
+``env.spec.max_episode_steps`` is the env's own ``max_cycles`` (it truncates there itself, so
+``gymnasium.make`` adds no ``TimeLimit``); ``spec`` is None for an env built without the
+registry, as for any Gymnasium env.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium
@@ -26,6 +31,19 @@ class NavigationGymEnv(gymnasium.Env):
     """Joint-action Gymnasium wrapper around `NavigationEnv`."""
 
     metadata = NavigationEnv.metadata
+    _spec: gymnasium.envs.registration.EnvSpec | None = None
+
+    @property
+    def spec(self) -> gymnasium.envs.registration.EnvSpec | None:
+        """The registry's spec (``gymnasium.make`` sets it), ``max_episode_steps=max_cycles``."""
+        if self._spec is None:
+            return None
+        return dataclasses.replace(self._spec,
+                                   max_episode_steps=self.parallel.config.max_cycles)
+
+    @spec.setter
+    def spec(self, value: gymnasium.envs.registration.EnvSpec | None) -> None:
+        self._spec = value
 
     def __init__(self, render_mode: str | None = None, **options: Any) -> None:
         self.parallel = NavigationEnv(render_mode=render_mode, **options)

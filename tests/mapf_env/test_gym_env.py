@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mapf_env
+from mapf_env.gym_env import NavigationGymEnv
 
 
 @pytest.mark.parametrize("n_agents", [1, 5])
@@ -44,3 +45,20 @@ def test_joint_view_with_empty_reset_infos() -> None:
     assert joint.reset(seed=0)[1] == {}
     info = joint.step(np.zeros(4, np.float32))[4]
     assert "metric_episode_success" in info and info["episode_over"] is False
+
+
+@pytest.mark.parametrize("gym_id", [mapf_env.GYMNASIUM_ID, "mapf_env/Navigation-rooms-v0"])
+def test_spec_max_episode_steps_is_max_cycles(gym_id: str) -> None:
+    default = gymnasium.make(gym_id, n_agents=2)
+    assert default.spec.max_episode_steps == default.unwrapped.spec.max_episode_steps == 128
+    short = gymnasium.make(gym_id, n_agents=2, max_cycles=5)
+    assert short.spec.max_episode_steps == 5 and short.spec.id == gym_id
+    assert "TimeLimit" not in str(short)  # the env truncates itself
+    short.reset(seed=0)
+    steps = 0
+    while True:
+        steps += 1
+        if any(short.step(np.zeros(4, np.float32))[2:4]):
+            break
+    assert steps <= short.spec.max_episode_steps
+    assert NavigationGymEnv(n_agents=2).spec is None  # built without the registry: no spec
