@@ -2,7 +2,7 @@
 
     python benchmarks/bench_mixed_crowd.py [--rounds 5] [--steps 300] [--encoder encoder.pt]
 
-Mixed: `sb3_ext.vec_env.make_vec_env` with ``n_agents=(10, 20, 40)`` and 6 scenes (10, 20, 40,
+Mixed: `sb3_ext.vec_env.make_mapf_vec_env` with ``n_agents=(10, 20, 40)`` and 6 scenes (10, 20, 40,
 10, 20, 40: 140 robots per step). Single-N: 7 scenes of 20 (140 robots). Both in one process
 (``num_cpus=0``), random actions pre-drawn, SuperSuit's auto-reset included, for "ippo" and for
 "wm-mappo" with the world-model encoder (the trained file given by ``--encoder``, or else an
@@ -30,7 +30,7 @@ import numpy as np
 from bench_vec_env import world_model_encoder
 
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 MIX = (10, 20, 40)
 MIX_SCENES = 6
@@ -41,11 +41,11 @@ def seconds_per_step(builds: dict[str, tuple[Any, int]], algo: str, steps: int,
                      encoder: Any = None, chunk: int = 20) -> dict[str, tuple[float, int]]:
     """{name: (seconds per vec-env step, robots per step)} of the vec envs of `builds`.
 
-    `builds` maps a name to make_vec_env's (n_agents, n_envs). All vec envs are built and
+    `builds` maps a name to make_mapf_vec_env's (n_agents, n_envs). All vec envs are built and
     warmed up (10 steps) first, then stepped in alternating chunks of `chunk` steps until each
     made `steps`, so that a change in the machine's load hits all of them alike.
     """
-    venvs = {name: make_vec_env(algo, n_agents, n_envs, encoder=encoder, seed=0)
+    venvs = {name: make_mapf_vec_env(algo, n_agents, n_envs, encoder=encoder, seed=0)
              for name, (n_agents, n_envs) in builds.items()}
     rng = np.random.default_rng(0)
     actions = {name: rng.uniform(-1, 1, (steps + 10, venv.num_envs, 2)).astype(np.float32)

@@ -42,7 +42,7 @@ from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import policy_kwargs, ppo_kwargs
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.export import resolve_precision
 
 N_STEPS = PPOConfig().n_steps  # the training default (one 128-step episode)
@@ -86,8 +86,8 @@ def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) 
     # Table 5.1 and our defaults; the encoder here is in memory, not a file
     config = PPOConfig(algo=algo, n_agents=n_agents, n_envs=n_envs,
                        encoder_path="(in memory)" if uses_world_model(algo) else None)
-    venv = make_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0,
-                        env_options=config.env_options)  # wm-local: observe_position
+    venv = make_mapf_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0,
+                             env_options=config.env_options)  # wm-local: observe_position
     model = NormalizingPPO(ThesisPolicy, venv, seed=0,
                            policy_kwargs=policy_kwargs(config, venv), device="cpu",
                            **ppo_kwargs(config))

@@ -21,13 +21,13 @@ import numpy as np
 
 import mapf_env
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 
 def measure_vec_env(algo: str, n_agents: int, n_envs: int, steps: int,
                     encoder: Any = None) -> dict[str, float]:
     """Scene steps/s and agent steps/s of `steps` vec-env steps after a short warm-up."""
-    venv = make_vec_env(algo, n_agents, n_envs, encoder=encoder, seed=0)
+    venv = make_mapf_vec_env(algo, n_agents, n_envs, encoder=encoder, seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, venv.num_envs, 2)).astype(
         np.float32)
     venv.reset()

@@ -1,4 +1,4 @@
-"""Train MAPPO with plain SB3: `make_vec_env` + `ThesisPolicy` are all it takes.
+"""Train MAPPO with plain SB3: `make_mapf_vec_env` + `ThesisPolicy` are all it takes.
 
     python examples/train_mappo.py --agents 4 --steps 30000
 
@@ -15,7 +15,7 @@ from stable_baselines3 import PPO
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--agents", type=int, default=4)
@@ -23,7 +23,7 @@ parser.add_argument("--steps", type=int, default=30_000)
 args = parser.parse_args()
 
 c = PPOConfig(algo="mappo", n_agents=args.agents)  # thesis Table 5.1 values
-venv = make_vec_env("mappo", args.agents, c.n_envs, seed=0)
+venv = make_mapf_vec_env("mappo", args.agents, c.n_envs, seed=0)
 model = PPO(ThesisPolicy, venv, n_steps=c.n_steps, batch_size=c.batch_size,
             n_epochs=c.n_epochs, gamma=c.gamma, gae_lambda=c.gae_lambda,
             clip_range=c.clip_range, clip_range_vf=c.clip_range_vf, ent_coef=c.ent_coef,

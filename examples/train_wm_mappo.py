@@ -18,7 +18,7 @@ from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import ppo_kwargs
 from sb3_ext.training import train
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--encoder", default=None, help="frozen-encoder file")
@@ -34,7 +34,7 @@ if args.encoder:  # the full pipeline: run folder, config.json, checkpoints, res
 else:
     print("no --encoder given: h = DownsampledMap (4x4 pooled global map, no learning)")
     config = PPOConfig(n_agents=args.agents, learning_rate=1e-3)  # Table 5.1 values
-    venv = make_vec_env("wm-mappo", args.agents, config.n_envs, encoder=DownsampledMap())
+    venv = make_mapf_vec_env("wm-mappo", args.agents, config.n_envs, encoder=DownsampledMap())
     model = NormalizingPPO(ThesisPolicy, venv, **ppo_kwargs(config), seed=0, device="cpu",
                            policy_kwargs={"obs_dim": venv.obs_dim,
                                           "context_dim": venv.context_dim})

@@ -29,7 +29,7 @@ _HOMES = {
     "preset_config": "sb3_ext.presets",
     "PRESETS": "sb3_ext.presets",
     "TrainingDiagnostics": "sb3_ext.diagnostics",
-    "make_vec_env": "sb3_ext.vec_env",
+    "make_mapf_vec_env": "sb3_ext.vec_env",
     "MapfVecEnv": "sb3_ext.vec_env",
     "LayoutWrapper": "sb3_ext.observations",
     "MapEncoderLike": "sb3_ext.map_to_latent",
@@ -43,13 +43,16 @@ _HOMES = {
     "ActorPolicy": "sb3_ext.evaluate",
 }
 
+_DEPRECATED = {"make_vec_env": "sb3_ext.vec_env"}
+"""Old names, importable for one release; calling one warns (DeprecationWarning)."""
+
 __all__ = sorted(_HOMES)
 
 
 def __getattr__(name: str) -> Any:
     """``from sb3_ext import train`` and the like, imported when first asked for."""
-    if name in _HOMES:
-        value = getattr(importlib.import_module(_HOMES[name]), name)
+    if name in _HOMES or name in _DEPRECATED:
+        value = getattr(importlib.import_module({**_HOMES, **_DEPRECATED}[name]), name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'sb3_ext' has no attribute {name!r}")

@@ -326,7 +326,7 @@ def scene_sizes(agent_counts: Sequence[int], n_envs: int) -> tuple[int, ...]:
     """Robots of each of `n_envs` scenes: scene k gets ``agent_counts[k % len(agent_counts)]``.
 
     The one round-robin rule of a mixed crowd (`PPOConfig.scene_agents`,
-    `sb3_ext.vec_env.make_vec_env`).
+    `sb3_ext.vec_env.make_mapf_vec_env`).
     """
     return tuple(agent_counts[k % len(agent_counts)] for k in range(n_envs))
 

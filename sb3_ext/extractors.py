@@ -21,7 +21,7 @@ never recomputed. This module is the policy side:
 Usage (`sb3_ext.runs.policy_kwargs` builds these kwargs for training and loading)::
 
     map_to_h = MapToLatent(load_encoder("encoder.pt"))
-    venv = make_vec_env("wm-mappo", n_agents, encoder=map_to_h)
+    venv = make_mapf_vec_env("wm-mappo", n_agents, encoder=map_to_h)
     model = PPO(ThesisPolicy, venv, policy_kwargs=dict(
         obs_dim=venv.obs_dim, context_dim=venv.context_dim,
         critic_slice=venv.slices["critic"], **extractor_kwargs(map_to_h)))

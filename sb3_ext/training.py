@@ -89,7 +89,7 @@ from sb3_ext.runs import (
     vecnormalize_path,
     versions,
 )
-from sb3_ext.vec_env import MapfVecEnv, make_vec_env
+from sb3_ext.vec_env import MapfVecEnv, make_mapf_vec_env
 
 
 def _resume_point(config: PPOConfig, out_dir: Path, resume: bool, encoder_sha: str | None
@@ -146,15 +146,15 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
               vecnormalize: Path | None = None) -> tuple[VecEnv, MapfVecEnv]:
     """(the env PPO gets, the `MapfVecEnv` inside it).
 
-    ``make_vec_env`` (the config's ``n_agents``: one count or the scenes of a mixed crowd) →
+    ``make_mapf_vec_env`` (the config's ``n_agents``: one count or the scenes of a mixed crowd) →
     SB3's ``VecMonitor`` (per-agent ``rollout/ep_rew_mean``; per attempt with the env option
     ``contact_response="respawn"``, see `sb3_ext.vec_env`) →
     ``VecNormalize(norm_obs=False, norm_reward=True)`` if ``normalize_values`` (statistics
     loaded from `vecnormalize` when given).
     """
-    base = make_vec_env(config.algo, config.n_agents, config.n_envs,
-                        env_options=config.env_options, encoder=encoder, seed=seed,
-                        num_cpus=config.num_cpus)
+    base = make_mapf_vec_env(config.algo, config.n_agents, config.n_envs,
+                             env_options=config.env_options, encoder=encoder, seed=seed,
+                             num_cpus=config.num_cpus)
     env: VecEnv = VecMonitor(base)
     if config.normalize_values:
         if vecnormalize is not None:

@@ -1,6 +1,8 @@
 """The SB3 VecEnv of the navigation task: SuperSuit's recipe with its seeding fixed.
 
-`make_vec_env` builds, for every scene k of N_k robots::
+`make_mapf_vec_env` (formerly ``make_vec_env``, a name that shadowed SB3's own
+``make_vec_env``; the old name still works, with a DeprecationWarning, for one more release)
+builds, for every scene k of N_k robots::
 
     mapf_env.parallel_env(N_k, **env_options)           # one scene of N_k robots
       → LayoutWrapper(algo, encoder, critic_agents)      # each agent's flat observation
@@ -45,7 +47,7 @@ What SuperSuit 3.11 does, read from its source and checked by ``tests/sb3_ext``:
   layout's observation) to every agent's info at the end of the episode, so nothing needs
   fixing there; the last step's infos also keep the episode metrics (``metric_<name>``,
   ``agent_<name>``). That needs empty reset infos (env option ``reset_infos=False``, which
-  `make_vec_env` sets): ``MarkovVectorEnv`` merges the auto-reset's infos over the last
+  `make_mapf_vec_env` sets): ``MarkovVectorEnv`` merges the auto-reset's infos over the last
   step's, and mapf_env's full reset infos (the same keys, neutral values) would overwrite
   ``TimeLimit.truncated`` and the metrics.
 
@@ -78,6 +80,7 @@ Reset options (e.g. a scripted layout, ``set_options``) reach only the next expl
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -114,7 +117,7 @@ class MapfVecEnv(VecEnvWrapper):
             ``ProcConcatVec``.
         layout_env: a `LayoutWrapper` of the scenes' layout (any scene's: algo, obs_dim,
             context_dim and slices are the same in all).
-        batch_maps: see `make_vec_env`.
+        batch_maps: see `make_mapf_vec_env`.
         scene_sizes: agents of each scene, in sub-env order; None: ``num_envs //
             layout_env.n_agents`` scenes of ``layout_env.n_agents``.
 
@@ -263,10 +266,10 @@ def _reset_scenes(venv: Any, scene_of_env: np.ndarray, seed: int | None, options
                     "ConcatVecEnv or ProcConcatVec (supersuit 3.11)")
 
 
-def make_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
-                 env_options: dict | None = None, encoder: MapEncoderLike | None = None,
-                 seed: int | None = 0, num_cpus: int = 0, batch_maps: bool = True
-                 ) -> MapfVecEnv:
+def make_mapf_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
+                      env_options: dict | None = None, encoder: MapEncoderLike | None = None,
+                      seed: int | None = 0, num_cpus: int = 0, batch_maps: bool = True
+                      ) -> MapfVecEnv:
     """The SB3 VecEnv of `n_envs` navigation scenes in one layout (module docstring).
 
     Args:
@@ -292,7 +295,7 @@ def make_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
                          f"and num_cpus >= 0, got n_envs={n_envs}, num_cpus={num_cpus}")
     options = dict(env_options or {})
     if "n_agents" in options:
-        raise ValueError("give n_agents as make_vec_env's argument, not in env_options")
+        raise ValueError("give n_agents as make_mapf_vec_env's argument, not in env_options")
     if options.get("reset_infos", False):
         raise ValueError("env option reset_infos must be False in a SuperSuit vec env (its "
                          "auto-reset merges reset infos over the last step's); leave it out")
@@ -314,6 +317,14 @@ def make_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1, *,
     venv = MapfVecEnv(SB3VecEnvWrapper(scenes), layouts[counts[0]], batch_maps, sizes)
     venv.seed(seed)
     return venv
+
+
+def make_vec_env(*args: Any, **kwargs: Any) -> MapfVecEnv:
+    """Deprecated name of `make_mapf_vec_env` (it shadowed SB3's ``make_vec_env``)."""
+    warnings.warn("sb3_ext.make_vec_env is renamed make_mapf_vec_env (it shadowed SB3's "
+                  "make_vec_env, which has another signature); the old name goes in the next "
+                  "release", DeprecationWarning, stacklevel=2)
+    return make_mapf_vec_env(*args, **kwargs)
 
 
 class _Copy:

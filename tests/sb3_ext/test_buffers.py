@@ -12,7 +12,7 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import ppo_kwargs
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 OBS = spaces.Box(-np.inf, np.inf, (9,), np.float32)
 ACT = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -44,7 +44,7 @@ def test_samples_equal_sb3s() -> None:
 def test_ppo_learns_the_same_with_it() -> None:
     def trained(with_gather: bool) -> dict[str, th.Tensor]:
         config = PPOConfig(n_agents=3, n_envs=2, n_steps=16, n_epochs=2)
-        venv = make_vec_env("mappo", config.n_agents, config.n_envs, seed=0)
+        venv = make_mapf_vec_env("mappo", config.n_agents, config.n_envs, seed=0)
         kwargs = ppo_kwargs(config)
         if not with_gather:
             kwargs.pop("rollout_buffer_class")

@@ -14,7 +14,7 @@ from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.observations import LayoutWrapper
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 D = 14
 N_TRAIN = 4
@@ -22,7 +22,7 @@ OPTIONS = {"max_cycles": 25}
 
 
 def _trained(layout: str, map_to_h: MapToLatent | None = None) -> PPO:
-    venv = make_vec_env(layout, N_TRAIN, 2, encoder=map_to_h, env_options=OPTIONS)
+    venv = make_mapf_vec_env(layout, N_TRAIN, 2, encoder=map_to_h, env_options=OPTIONS)
     kwargs: dict = {"obs_dim": D}
     if layout == "mappo":
         kwargs["critic_slice"] = venv.slices["critic"]

@@ -15,7 +15,7 @@ from sb3_ext.extractors import FrozenEncoderExtractor, extractor_kwargs
 from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent, freeze
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.vec_env import MapfVecEnv, make_vec_env
+from sb3_ext.vec_env import MapfVecEnv, make_mapf_vec_env
 from wm_encoder.config import ModelConfig
 from wm_encoder.export import ENCODER_FORMAT, ENCODER_VERSION, FrozenEncoder, load_encoder
 from wm_encoder.model import MapEncoder
@@ -95,7 +95,7 @@ def test_encoder_stays_bit_identical_and_frozen_under_ppo(tmp_path: Path) -> Non
     path = _encoder_file(tmp_path / "encoder.pt")
     saved = th.load(path, weights_only=True)["state_dict"]
     map_to_h = MapToLatent(load_encoder(path))
-    venv = make_vec_env("wm-mappo", 4, 2, encoder=map_to_h, env_options={"max_cycles": 30})
+    venv = make_mapf_vec_env("wm-mappo", 4, 2, encoder=map_to_h, env_options={"max_cycles": 30})
     model = _ppo(venv, map_to_h, n_steps=64, n_epochs=3)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     model.learn(total_timesteps=2 * 64 * venv.num_envs)  # two rollouts + updates
@@ -139,8 +139,8 @@ def test_one_encoder_call_per_env_step(n_agents: int, n_envs: int, n_steps: int,
                                        n_epochs: int) -> None:
     ENCODED.clear()
     map_to_h = MapToLatent(CountingMap(cells=2))
-    venv = make_vec_env("wm-mappo", n_agents, n_envs, encoder=map_to_h,
-                        env_options={"max_cycles": 15})
+    venv = make_mapf_vec_env("wm-mappo", n_agents, n_envs, encoder=map_to_h,
+                             env_options={"max_cycles": 15})
     model = _ppo(venv, map_to_h, n_steps=n_steps, n_epochs=n_epochs)
     ends = _EpisodeEnds(n_agents)
     model.learn(total_timesteps=n_steps * venv.num_envs, callback=ends)  # one rollout + update
@@ -157,7 +157,7 @@ def test_one_encoder_call_per_env_step(n_agents: int, n_envs: int, n_steps: int,
 
 def test_downsampled_map_plugs_into_the_same_agent() -> None:
     map_to_h = MapToLatent(DownsampledMap(cells=4))
-    venv = make_vec_env("wm-mappo", 3, 2, encoder=map_to_h, env_options={"max_cycles": 20})
+    venv = make_mapf_vec_env("wm-mappo", 3, 2, encoder=map_to_h, env_options={"max_cycles": 20})
     assert venv.context_dim == 48 and venv.observation_space.shape == (D + 48,)
     model = _ppo(venv, map_to_h, n_steps=32)
     before = [p.clone() for p in model.policy.parameters()]
@@ -172,7 +172,7 @@ def test_downsampled_map_plugs_into_the_same_agent() -> None:
 
 def test_saved_model_keeps_its_encoder(tmp_path: Path) -> None:
     map_to_h = MapToLatent(load_encoder(_encoder_file(tmp_path / "encoder.pt")))
-    venv = make_vec_env("wm-mappo", 2, 1, encoder=map_to_h, env_options={"max_cycles": 10})
+    venv = make_mapf_vec_env("wm-mappo", 2, 1, encoder=map_to_h, env_options={"max_cycles": 10})
     model = _ppo(venv, map_to_h, n_steps=16)
     model.save(tmp_path / "model.zip")
     loaded = PPO.load(tmp_path / "model.zip", device="cpu")

@@ -28,7 +28,7 @@ from sb3_ext.observations import rotation_indices
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import CONFIG_FILE, model_timesteps, read_run
 from sb3_ext.training import train
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 from tests.sb3_ext.conftest import TINY_MAP
 from tests.sb3_ext.rollouts import StepRecorder, random_actions, rollout
 
@@ -101,7 +101,7 @@ def test_a_count_above_a_scenario_familys_capacity_is_refused_before_training() 
 @pytest.mark.parametrize(("algo", "dim"), [("ippo", D), ("mappo", D + 5 * D),
                                            ("wm-mappo", D + 48)])
 def test_scene_sizes_and_shapes(algo: str, dim: int) -> None:
-    venv = make_vec_env(algo, list(MIX), SCENES, encoder=DownsampledMap())
+    venv = make_mapf_vec_env(algo, list(MIX), SCENES, encoder=DownsampledMap())
     assert venv.num_envs == 12 and venv.n_scenes == SCENES
     assert venv.scene_sizes == SIZES and venv.scene_starts == STARTS
     assert venv.scene_of_env.tolist() == [0, 0, 1, 1, 1, 2, 2, 2, 2, 2, 3, 3]
@@ -111,7 +111,7 @@ def test_scene_sizes_and_shapes(algo: str, dim: int) -> None:
     assert observations.shape == (12, dim) and not np.isnan(observations).any()
     assert venv.seed(5) == [5, 5, 6, 6, 6, 7, 7, 7, 7, 7, 8, 8]
     venv.close()
-    single = make_vec_env(algo, 3, 2, encoder=DownsampledMap())
+    single = make_mapf_vec_env(algo, 3, 2, encoder=DownsampledMap())
     assert single.n_agents == 3 and single.scene_sizes == (3, 3)
     assert single.scene_starts == (0, 3) and single.agent_counts == (3,)
     single.close()
@@ -125,9 +125,9 @@ def test_each_scene_starts_as_a_single_n_env_seeded_seed_plus_k(algo: str) -> No
     sub-env sees its own scene's robots.
     """
     encoder = DownsampledMap()
-    observations = make_vec_env(algo, list(MIX), SCENES, seed=11, encoder=encoder).reset()
+    observations = make_mapf_vec_env(algo, list(MIX), SCENES, seed=11, encoder=encoder).reset()
     for k, (start, size) in enumerate(zip(STARTS, SIZES, strict=True)):
-        alone = make_vec_env(algo, size, 1, seed=11 + k, encoder=encoder).reset()
+        alone = make_mapf_vec_env(algo, size, 1, seed=11 + k, encoder=encoder).reset()
         rows = observations[start:start + size]
         np.testing.assert_array_equal(rows[:, :D], alone[:, :D])
         if algo == "wm-mappo":
@@ -137,7 +137,7 @@ def test_each_scene_starts_as_a_single_n_env_seeded_seed_plus_k(algo: str) -> No
 
 
 def test_mappo_critic_block_is_padded_to_the_largest_count() -> None:
-    venv = make_vec_env("mappo", list(MIX), SCENES, env_options={"max_cycles": 5}, seed=2)
+    venv = make_mapf_vec_env("mappo", list(MIX), SCENES, env_options={"max_cycles": 5}, seed=2)
     observations = [venv.reset()]
     terminal = None
     for actions in _actions(5):
@@ -161,8 +161,8 @@ def test_mappo_critic_block_is_padded_to_the_largest_count() -> None:
 @pytest.mark.parametrize("algo", ["ippo", "mappo", "wm-mappo"])
 def test_same_seed_same_trajectories_across_auto_resets(algo: str) -> None:
     def build(seed: int, num_cpus: int = 0):
-        return make_vec_env(algo, list(MIX), SCENES, env_options={"max_cycles": 5}, seed=seed,
-                            encoder=DownsampledMap(), num_cpus=num_cpus)
+        return make_mapf_vec_env(algo, list(MIX), SCENES, env_options={"max_cycles": 5}, seed=seed,
+                                 encoder=DownsampledMap(), num_cpus=num_cpus)
 
     actions = _actions(12)
     first, second = rollout(build(3), actions), rollout(build(3), actions)
@@ -185,10 +185,10 @@ def test_same_seed_same_trajectories_across_auto_resets(algo: str) -> None:
 def test_multiprocess_mix_with_uneven_groups_matches_in_process() -> None:
     """3 scenes over 2 processes: (2, 3) and (5): the sub-env total is not scenes · first N."""
     actions = _actions(8, n=10)
-    in_process = rollout(make_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6},
-                                       seed=9), actions)
-    venv = make_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6}, seed=9,
-                        num_cpus=2)
+    in_process = rollout(make_mapf_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6},
+                                            seed=9), actions)
+    venv = make_mapf_vec_env("ippo", list(MIX), 3, env_options={"max_cycles": 6}, seed=9,
+                             num_cpus=2)
     assert venv.num_envs == 10 and venv.venv.venv.idx_starts == [0, 5, 10]
     multi = rollout(venv, actions)
     assert len(venv.reset_infos) == 10
@@ -205,7 +205,7 @@ DESYNC = {"n_agents": [1, 4], "n_envs": 2, "env_options": {"max_cycles": 5, "goa
 
 
 def test_termination_and_truncation_reach_the_right_sub_envs() -> None:
-    venv = make_vec_env("mappo", **DESYNC)
+    venv = make_mapf_vec_env("mappo", **DESYNC)
     venv.reset()
     steps = [venv.step(np.zeros((5, 2), np.float32)) for _ in range(5)]
     venv.close()
@@ -231,7 +231,7 @@ def test_termination_and_truncation_reach_the_right_sub_envs() -> None:
 def test_ppo_bootstraps_only_the_truncated_scene() -> None:
     """SB3 adds gamma · V(terminal_observation) at the truncated scene's step, not elsewhere."""
     options = {k: v for k, v in DESYNC.items() if k != "seed"}
-    venv = make_vec_env("ippo", **options)
+    venv = make_mapf_vec_env("ippo", **options)
     model = PPO("MlpPolicy", venv, n_steps=6, batch_size=15, n_epochs=1, seed=1,
                       device="cpu")
     recorder = StepRecorder()
@@ -259,8 +259,8 @@ def test_wm_mappo_mix_encodes_all_scenes_in_one_call_per_step(encoder_kind: str,
     options["max_cycles"] = 5
 
     def run(batch_maps: bool) -> tuple[list[np.ndarray], int]:
-        venv = make_vec_env("wm-mappo", list(MIX), SCENES, env_options=options, seed=4,
-                            encoder=encoder, batch_maps=batch_maps)
+        venv = make_mapf_vec_env("wm-mappo", list(MIX), SCENES, env_options=options, seed=4,
+                                 encoder=encoder, batch_maps=batch_maps)
         out = [venv.reset()]
         for actions in _actions(12):
             observations, _, _, infos = venv.step(actions)

@@ -19,7 +19,7 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import policy_kwargs, ppo_kwargs
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 
 N, SCENES, STEPS = 3, 2, 32
 SUB_ENVS = N * SCENES  # SB3's columns: one per agent of each scene
@@ -77,7 +77,7 @@ def _config(**changes) -> PPOConfig:
 def _trained(config: PPOConfig, cls: type[PPO] = NormalizingPPO, scale: float = 1.0,
              **overrides) -> tuple[PPO, _Rollout]:
     """`cls` built as training builds it, after one rollout and one update."""
-    base = make_vec_env("ippo", N, SCENES, seed=0)
+    base = make_mapf_vec_env("ippo", N, SCENES, seed=0)
     venv = _ScaledRewards(base, scale) if scale != 1.0 else base
     kwargs = {**ppo_kwargs(config), **overrides}
     if cls is PPO:
@@ -185,7 +185,7 @@ def test_value_loss_stays_order_one_on_returns_scaled_by_1000() -> None:
 
 
 def test_bad_arguments_are_refused() -> None:
-    venv = make_vec_env("ippo", N, 1, seed=0)
+    venv = make_mapf_vec_env("ippo", N, 1, seed=0)
     with pytest.raises(ValueError, match=r"advantage_normalization must be one of "
                                          r"\['minibatch', 'batch', 'agent', 'none'\]"):
         NormalizingPPO(ThesisPolicy, venv, advantage_normalization="rollout")

@@ -44,7 +44,7 @@ from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, latest_model, model_timesteps, read_run
 from sb3_ext.training import train
 from sb3_ext.value_norm import BETA
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.config import ModelConfig
 
 N, SCENES = 4, 2
@@ -74,7 +74,7 @@ def _obs_batch(algo: str, encoder_file: Path) -> np.ndarray:
     from wm_encoder.export import load_encoder
     encoder = load_encoder(encoder_file) if algo == "wm-mappo" else None
     options = {"map_resolution": SMALL_MAP} if algo == "wm-mappo" else {}
-    venv = make_vec_env(algo, N, 1, env_options=options, encoder=encoder, seed=123)
+    venv = make_mapf_vec_env(algo, N, 1, env_options=options, encoder=encoder, seed=123)
     observations = venv.reset()
     venv.close()
     return observations
@@ -190,8 +190,8 @@ def _sb3_resume(out: Path, config: PPOConfig, vecnormalize: Path | None,
     They load our own files; the run is reseeded and continued like sb3_ext.training does.
     """
     steps = model_timesteps(out / MODEL_FILE)
-    env = VecMonitor(make_vec_env(config.algo, config.n_agents, config.n_envs,
-                                  seed=config.seed + steps))
+    env = VecMonitor(make_mapf_vec_env(config.algo, config.n_agents, config.n_envs,
+                                       seed=config.seed + steps))
     if vecnormalize is not None:
         env = VecNormalize.load(str(vecnormalize), env)
     model = cls.load(out / MODEL_FILE, env=env, device="cpu",

@@ -9,7 +9,7 @@ from stable_baselines3 import PPO
 from mapf_env.metrics import episode_metrics, own_metrics
 from sb3_ext.algos import ALGOS
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 from tests.sb3_ext.rollouts import StepRecorder, random_actions, rollout
 
 D = 14
@@ -19,7 +19,7 @@ D = 14
 @pytest.mark.parametrize(("layout", "dim"), [("ippo", D), ("mappo", D + 3 * D),
                                              ("wm-mappo", D + 48)])
 def test_sizes(layout: str, dim: int) -> None:
-    venv = make_vec_env(layout, 3, 2, encoder=DownsampledMap())
+    venv = make_mapf_vec_env(layout, 3, 2, encoder=DownsampledMap())
     assert venv.num_envs == 6 and (venv.n_agents, venv.n_scenes) == (3, 2)
     assert venv.observation_space.shape == (dim,) and venv.action_space.shape == (2,)
     observations = venv.reset()
@@ -29,7 +29,7 @@ def test_sizes(layout: str, dim: int) -> None:
 
 
 def test_truncation_reaches_sb3_with_terminal_observation_and_metrics() -> None:
-    venv = make_vec_env("mappo", 3, 2, env_options={"max_cycles": 5})
+    venv = make_mapf_vec_env("mappo", 3, 2, env_options={"max_cycles": 5})
     venv.reset()
     actions = random_actions(5, 6)
     for t in range(4):
@@ -53,11 +53,11 @@ def test_full_reset_infos_are_refused_in_a_supersuit_vec_env() -> None:
     # SuperSuit merges an auto-reset's infos over the last step's: full ones would erase
     # TimeLimit.truncated and the metrics
     with pytest.raises(ValueError, match="reset_infos must be False"):
-        make_vec_env("ippo", 2, 1, env_options={"reset_infos": True})
+        make_mapf_vec_env("ippo", 2, 1, env_options={"reset_infos": True})
 
 
 def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
-    venv = make_vec_env("ippo", 2, 1, env_options={"max_cycles": 5})
+    venv = make_mapf_vec_env("ippo", 2, 1, env_options={"max_cycles": 5})
     # First episode scripted with every robot on its goal: it terminates at step 1; the
     # auto-reset then samples a layout that runs into the 5-step limit at rollout step 5.
     on_goal = [[-0.5, 0.0], [0.5, 0.0]]
@@ -80,8 +80,8 @@ def test_ppo_bootstraps_at_truncation_not_at_termination() -> None:
 
 
 def test_termination_by_reaching_goals_is_not_truncation() -> None:
-    venv = make_vec_env("wm-mappo", 2, 2, env_options={"goal_radius": 10.0},
-                        encoder=DownsampledMap())
+    venv = make_mapf_vec_env("wm-mappo", 2, 2, env_options={"goal_radius": 10.0},
+                             encoder=DownsampledMap())
     venv.reset()
     _, _, dones, infos = venv.step(np.zeros((4, 2), np.float32))
     assert dones.all()
@@ -94,8 +94,8 @@ def test_termination_by_reaching_goals_is_not_truncation() -> None:
 def test_same_seed_same_trajectories(layout: str) -> None:
     def build(seed: int):
         position = {"observe_position": True} if layout == "wm-local" else {}
-        return make_vec_env(layout, 3, 2, env_options={"max_cycles": 20, **position},
-                            seed=seed, encoder=DownsampledMap())
+        return make_mapf_vec_env(layout, 3, 2, env_options={"max_cycles": 20, **position},
+                                 seed=seed, encoder=DownsampledMap())
 
     actions = random_actions(60, 6)
     first, second = rollout(build(7), actions), rollout(build(7), actions)
@@ -110,7 +110,7 @@ def test_same_seed_same_trajectories(layout: str) -> None:
 
 
 def test_seed_applies_at_next_reset_and_ppo_seed_works() -> None:
-    venv = make_vec_env("ippo", 2, 2, seed=None)
+    venv = make_mapf_vec_env("ippo", 2, 2, seed=None)
     assert venv.seed(11) == [11, 11, 12, 12]
     seeded = venv.reset()
     venv.seed(11)
@@ -121,8 +121,8 @@ def test_seed_applies_at_next_reset_and_ppo_seed_works() -> None:
 
 def test_multiprocess_matches_in_process() -> None:
     actions = random_actions(25, 8)
-    in_process = rollout(make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}), actions)
-    venv = make_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}, num_cpus=2)
+    in_process = rollout(make_mapf_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}), actions)
+    venv = make_mapf_vec_env("mappo", 2, 4, env_options={"max_cycles": 10}, num_cpus=2)
     multi = rollout(venv, actions)
     assert len(venv.reset_infos) == 8 and all(info == {} for info in venv.reset_infos)
     for a, b in zip(in_process, multi, strict=True):
@@ -134,13 +134,13 @@ def test_multiprocess_matches_in_process() -> None:
 
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match=r"algo must be one of.*'ippo', 'mappo', 'wm-mappo'"):
-        make_vec_env("maddpg", 2)
+        make_mapf_vec_env("maddpg", 2)
     with pytest.raises(ValueError, match="needs an encoder"):
-        make_vec_env("wm-mappo", 2)
+        make_mapf_vec_env("wm-mappo", 2)
     with pytest.raises(ValueError, match="n_agents"):
-        make_vec_env("ippo", 2, env_options={"n_agents": 3})
+        make_mapf_vec_env("ippo", 2, env_options={"n_agents": 3})
     with pytest.raises(ValueError, match="unknown option"):
-        make_vec_env("ippo", 2, env_options={"max_steps": 3})
+        make_mapf_vec_env("ippo", 2, env_options={"max_steps": 3})
 
 
 @pytest.mark.parametrize("encoder_kind", ["downsampled", "frozen"])
@@ -163,8 +163,8 @@ def test_batched_maps_match_per_scene_encoding(encoder_kind: str) -> None:
         encoder = DownsampledMap()
 
     def run(batch_maps: bool) -> tuple[list[np.ndarray], int]:
-        venv = make_vec_env("wm-mappo", 3, 3, env_options={"max_cycles": 5}, seed=4,
-                            encoder=encoder, batch_maps=batch_maps)
+        venv = make_mapf_vec_env("wm-mappo", 3, 3, env_options={"max_cycles": 5}, seed=4,
+                                 encoder=encoder, batch_maps=batch_maps)
         out = [venv.reset()]
         for actions in random_actions(12, 9):
             observations, _, dones, infos = venv.step(actions)
@@ -190,7 +190,7 @@ RESPAWN = {"contact_response": "respawn", "half_size": 0.4}
 
 
 def test_a_respawn_is_done_for_that_sub_env_only_with_its_fresh_observation() -> None:
-    venv = make_vec_env("ippo", 6, 2, env_options=RESPAWN, seed=1)
+    venv = make_mapf_vec_env("ippo", 6, 2, env_options=RESPAWN, seed=1)
     venv.reset()
     scenes = venv.venv.venv.vec_envs  # SuperSuit's MarkovVectorEnvs, one per scene
     rng, seen = np.random.default_rng(0), 0

@@ -24,7 +24,7 @@ from sb3_ext.map_to_latent import (
 )
 from sb3_ext.observations import LayoutWrapper
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.vec_env import make_vec_env
+from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.config import ModelConfig
 from wm_encoder.export import FrozenEncoder
 from wm_encoder.model import MapEncoder, maps_to_tensor
@@ -196,8 +196,8 @@ def test_encode_local_is_one_call_and_normalizes_both() -> None:
 def test_vec_env_one_call_per_step_and_f_at_each_robot() -> None:
     SPATIAL_CALLS.clear()
     options = {"observe_position": True, "max_cycles": 4}
-    venv = make_vec_env("wm-local", 3, 2, env_options=options, encoder=CountingSpatial(),
-                        seed=1)
+    venv = make_mapf_vec_env("wm-local", 3, 2, env_options=options, encoder=CountingSpatial(),
+                             seed=1)
     D, F, L = 16, 3, 48  # noqa: N806
     assert (venv.obs_dim, venv.spatial_dim, venv.context_dim) == (D, F, L)
     assert venv.observation_space.shape == (D + F + L,)
@@ -231,10 +231,10 @@ def test_vec_env_one_call_per_step_and_f_at_each_robot() -> None:
 
 def test_batched_equals_per_scene_encoding() -> None:
     def run(batch_maps: bool) -> list[np.ndarray]:
-        venv = make_vec_env("wm-local", 3, 3, env_options={"observe_position": True,
-                                                           "max_cycles": 5},
-                            encoder=DownsampledMap(cells=4, spatial_cells=8), seed=4,
-                            batch_maps=batch_maps)
+        venv = make_mapf_vec_env("wm-local", 3, 3, env_options={"observe_position": True,
+                                                                "max_cycles": 5},
+                                 encoder=DownsampledMap(cells=4, spatial_cells=8), seed=4,
+                                 batch_maps=batch_maps)
         out = [venv.reset()]
         rng = np.random.default_rng(1)
         for _ in range(8):
