@@ -53,6 +53,9 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "respawn": {"contact_response": "respawn"},
     "3 scans + respawn": {**SENSING, "contact_response": "respawn"},
     "recommended, then respawn": {"contact_response": "respawn"},
+    "3 scans + respawn, Long et al.'s weights": {
+        **SENSING, "contact_response": "respawn", "contact_end_reward": -15.0,
+        "goal_reward": 15.0, "progress_weight": 2.5, "collision_reward": 0.0},
 }
 """Each candidate's env options over the ``recommended`` preset's."""
 
@@ -75,7 +78,7 @@ def held_out(controller: Controller, n_agents: int, episodes: int) -> dict[str, 
 
 def run_folder(root: Path, name: str, n_agents: int, seed: int) -> Path:
     """Where candidate `name` is trained."""
-    slug = name.replace(" ", "").replace("+", "_").replace(",", "")
+    slug = name.replace(" ", "").replace("+", "_").replace(",", "").replace("'", "")
     return root / f"{slug}_n{n_agents}_seed{seed}"
 
 
