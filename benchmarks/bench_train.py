@@ -17,11 +17,12 @@ bfloat16 where the CPU runs it natively) and, for comparison, in float32, and "w
 `DownsampledMap`; "wm-local" (env option ``observe_position``; f = the encoder's enc3 map,
 128 channels, sampled at each robot, from the same one encoder call per step) with the frozen
 encoder at "auto" precision and with `DownsampledMap` (4 × 4 h, 8 × 8 spatial cells).
-``--threads 0`` keeps torch's default thread count. The variants run one after another in
-``--rounds`` interleaved rounds, and the table gives the median and range over the rounds of
-agent-steps/s, of the ratio to IPPO *of the same round* (so a slow spell of a shared machine
-moves both), and of the share of the time spent collecting rollouts (the rest is PPO's
-update).
+"ippo (velocity, 3 scans, near-miss, respawn)" is IPPO with the avoidance candidates' options
+(`VARIANT_OPTIONS`): what the new objective costs. ``--threads 0`` keeps torch's default thread
+count. The variants run one after another in ``--rounds`` interleaved rounds, and the table
+gives the median and range over the rounds of agent-steps/s, of the ratio to IPPO *of the same
+round* (so a slow spell of a shared machine moves both), and of the share of the time spent
+collecting rollouts (the rest is PPO's update).
 """
 
 from __future__ import annotations
@@ -44,6 +45,12 @@ from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import policy_kwargs, ppo_kwargs
 from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.export import resolve_precision
+
+AVOIDANCE = {"observe_velocity": True, "lidar_history": 3, "near_miss_penalty": 0.05,
+             "contact_response": "respawn"}
+"""The objective and observation options of the avoidance candidates (bench_avoidance.py)."""
+VARIANT_OPTIONS = {"ippo (velocity, 3 scans, near-miss, respawn)": AVOIDANCE}
+"""Env options of the variants that are IPPO on another objective (their cost vs plain IPPO)."""
 
 N_STEPS = PPOConfig().n_steps  # the training default (one 128-step episode)
 WIDTH = PPOConfig().width  # the training default (capacity matched: 2·dim(h))
@@ -76,7 +83,8 @@ def world_model_encoder(path: str | None) -> Any:
     return load_encoder(path) if path else FrozenEncoder(MapEncoder(ModelConfig()))
 
 
-def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) -> PPO:
+def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None,
+                    env_options: dict[str, Any] | None = None) -> PPO:
     """NormalizingPPO(ThesisPolicy) as training builds it, after one warm-up rollout + update.
 
     It has the `ppo_kwargs` of the default `PPOConfig` and the training width, on a fresh vec env
@@ -85,7 +93,8 @@ def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) 
     map_to_h = None if encoder is None else MapToLatent.of(encoder)
     # Table 5.1 and our defaults; the encoder here is in memory, not a file
     config = PPOConfig(algo=algo, n_agents=n_agents, n_envs=n_envs,
-                       encoder_path="(in memory)" if uses_world_model(algo) else None)
+                       encoder_path="(in memory)" if uses_world_model(algo) else None,
+                       env_options=env_options or {})
     venv = make_mapf_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0,
                              env_options=config.env_options)  # wm-local: observe_position
     model = NormalizingPPO(ThesisPolicy, venv, seed=0,
@@ -96,9 +105,9 @@ def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None) 
 
 
 def measure(algo: str, n_agents: int, n_envs: int, rollouts: int,
-            encoder: Any = None) -> dict[str, float]:
+            encoder: Any = None, env_options: dict[str, Any] | None = None) -> dict[str, float]:
     """agent-steps/s of `rollouts` PPO rollouts + updates after one warm-up."""
-    model = warmed_up_model(algo, n_agents, n_envs, encoder)
+    model = warmed_up_model(algo, n_agents, n_envs, encoder, env_options)
     per_rollout = N_STEPS * model.env.num_envs
     clock = _RolloutClock()
     start = time.perf_counter()
@@ -128,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
     default_threads = th.get_num_threads()
     encoder = world_model_encoder(args.encoder)
     precision = resolve_precision("auto")
-    variants = [("ippo", None), ("mappo", None),
+    variants = [("ippo", None), *((name, None) for name in VARIANT_OPTIONS), ("mappo", None),
                 (f"wm-mappo (FrozenEncoder, {precision} = auto)",
                  MapToLatent(encoder, precision=precision))]
     if precision != "float32":
@@ -150,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
         th.set_num_threads(threads or default_threads)
         for n_envs in args.envs:
             rounds = [{name: measure(name.split()[0], args.agents, n_envs, args.rollouts,
-                                     map_to_h)
+                                     map_to_h, VARIANT_OPTIONS.get(name))
                        for name, map_to_h in variants} for _ in range(args.rounds)]
             for name, _ in variants:
                 speeds = [r[name]["agent_steps_s"] for r in rounds]
