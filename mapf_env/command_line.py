@@ -1,7 +1,7 @@
 """The error contract shared by every command.
 
-The commands are ``mapf-env-demo``, ``wm-encoder``, ``mapf-train``, ``mapf-eval`` and
-``mapf-experiment``.
+The commands are ``mapf-env-demo``, ``wm-encoder``, ``mapf-train``, ``mapf-eval``,
+``mapf-experiment`` and ``mapf-plot``.
 
 An expected failure (bad input, an unusable or busy path, a missing optional dependency) ends a
 command with **one line on stderr**, ``prog: error: message``, and exit status 2, as argparse
