@@ -59,6 +59,36 @@ CANDIDATES: dict[str, dict[str, Any]] = {
 }
 """Each candidate's env options over the ``recommended`` preset's."""
 
+LONG_IN_RADII = {"contact_response": "respawn", "contact_end_reward": -15.0,
+                 "goal_reward": 15.0, "progress_weight": 15.0, "collision_reward": 0.0}
+"""Long et al.'s weights in robot radii: their 2.5 per metre with 0.12 m robots is 0.3 per
+radius, ours 1 per world unit with 0.02 robots is 0.02 per radius; progress_weight 15 gives
+back their balance of progress against the +-15 (their robots and ours both top out at about
+8-10 radii per second)."""
+
+CANDIDATES.update({
+    "respawn, Long et al.'s weights in radii": LONG_IN_RADII,
+    "respawn, Long et al.'s weights in radii, gamma 0.99": LONG_IN_RADII,
+    "3 scans + respawn, Long et al.'s weights in radii, gamma 0.99": {**SENSING,
+                                                                      **LONG_IN_RADII},
+})
+
+UNIT = {"observation_units": "unit"}
+"""Every observation value divided by its natural scale (the LIDAR by its range)."""
+
+CANDIDATES.update({
+    "unit observations": UNIT,
+    "unit observations + respawn in radii": {**UNIT, **LONG_IN_RADII},
+    "unit observations + 3 scans + respawn in radii": {**UNIT, **SENSING, **LONG_IN_RADII},
+})
+
+PPO_OVERRIDES: dict[str, dict[str, Any]] = {
+    "respawn, Long et al.'s weights in radii, gamma 0.99": {"gamma": 0.99, "gae_lambda": 0.95},
+    "3 scans + respawn, Long et al.'s weights in radii, gamma 0.99": {"gamma": 0.99,
+                                                                      "gae_lambda": 0.95},
+}
+"""Candidates that change `PPOConfig` fields besides the env options (Long et al.: 0.99, 0.95)."""
+
 FINE_TUNED = {"recommended, then respawn": "recommended"}
 """Candidates that start from another candidate's trained policy (same N, steps and seed)."""
 
@@ -94,7 +124,8 @@ def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int)
         train_candidate(root, base, n_agents, steps, seed)
         callbacks = [StartFrom(run_folder(root, base, n_agents, seed) / MODEL_FILE)]
     config = preset_config("recommended", algo="ippo", n_agents=n_agents, total_steps=steps,
-                           checkpoint_every=0, seed=seed, env_options=CANDIDATES[name])
+                           checkpoint_every=0, seed=seed, env_options=CANDIDATES[name],
+                           **PPO_OVERRIDES.get(name, {}))
     run = run_folder(root, name, n_agents, seed)
     start = time.perf_counter()
     if not (run / MODEL_FILE).exists():

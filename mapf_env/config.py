@@ -133,6 +133,19 @@ class NavigationConfig:
         "where it is on the global map (sb3_ext's 'wm-local' reads its map features there).",
         "ours")
 
+    observation_units: str = _option(
+        "world", "'world': every observation value in world units (the goal displacement, "
+        "LIDAR distances, own velocity), as the thesis gives them. 'unit': each part divided "
+        "by its natural scale so that it spans about [-1, 1]: the goal displacement by "
+        "2 half_size, the LIDAR distances by lidar_range (1: nothing hit), the velocity by the "
+        "terminal speed of a full action along an axis (0.187 at the default physics); the "
+        "position is already divided by half_size. In world units a LIDAR reading moves by "
+        "at most 0.1 while the goal displacement spans 4, so a freshly initialised network "
+        "barely sees the LIDAR and PPO does not grow those weights within a few million "
+        "steps (docs/avoidance). Controllers that read the observation "
+        "(`mapf_env.observation_units.in_world_units`) undo it.", "ours",
+        choices=("world", "unit"))
+
     # --- task --------------------------------------------------------------------------
     goal_radius: float = _option(
         0.05, "A robot is on its goal when its centre is within this distance of the goal.",

@@ -15,6 +15,7 @@ import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.lidar import ray_directions
+from mapf_env.observation_units import in_world_units
 
 
 class HeuristicController:
@@ -22,6 +23,7 @@ class HeuristicController:
 
     def __init__(self, config: NavigationConfig, gain: float = 8.0,
                  repulsion: float = 1.0) -> None:
+        self.config = config
         self.n_rays = config.n_lidar_rays
         self.lidar_range = config.lidar_range
         self.directions = ray_directions(config.n_lidar_rays)
@@ -30,7 +32,7 @@ class HeuristicController:
 
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """(N, 2) float32 actions in [-1, 1] for (N, obs_dim) observations."""
-        observations = np.asarray(observations, dtype=np.float64)
+        observations = in_world_units(self.config, observations)
         goal = self.gain * observations[:, :2]
         norm = np.linalg.norm(goal, axis=1, keepdims=True)
         goal = goal / np.maximum(norm, 1.0)

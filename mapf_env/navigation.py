@@ -19,6 +19,7 @@ from mapf_env.global_map import GlobalMapRenderer
 from mapf_env.lidar import cast_lidar, ray_directions
 from mapf_env.metrics import PENDING, EpisodeTracker
 from mapf_env.neighbors import self_pairs
+from mapf_env.observation_units import observation_divisors
 from mapf_env.orca.dynamics import VelocityModel
 from mapf_env.rewards import RewardTerms, collision_flags, near_miss_flags, reward_terms
 from mapf_env.scenarios import Episode, check_capacity, draw_episode, draw_respawn, scenario_of
@@ -234,6 +235,9 @@ class NavigationEnv(ParallelEnv):
         check_capacity(cfg)  # and above a generated scenario family's capacity
         self._scenario = scenario_of(cfg)
         self._observation_space = _observation_space(cfg)
+        # observation_units='unit': each value divided by its scale (None: world units)
+        self._divisors = (observation_divisors(cfg).astype(np.float32)
+                          if cfg.observation_units == "unit" else None)
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.state_space = gymnasium.spaces.Box(
             0, 255, (cfg.map_resolution, cfg.map_resolution, 3), np.uint8)
@@ -588,7 +592,10 @@ class NavigationEnv(ParallelEnv):
             parts.append(self._world.velocities)
         if self.config.observe_position:
             parts.append(self._world.positions / self.config.half_size)
-        return np.concatenate(parts, axis=1, dtype=np.float32)
+        observations = np.concatenate(parts, axis=1, dtype=np.float32)
+        if self._divisors is not None:
+            observations /= self._divisors
+        return observations
 
     def _observation_dict(self) -> dict[AgentID, np.ndarray]:
         return dict(zip(self.possible_agents, self._observation_array(), strict=True))
@@ -826,7 +833,7 @@ def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:
     """The per-robot observation Box described in the env docstring."""
     reach = 2.0 * cfg.half_size if cfg.walls else np.inf  # without walls robots may wander
     scans = cfg.lidar_history * cfg.n_lidar_rays
-    low = [-reach, -reach] + [0.0] * scans
+    low: list[float] = [-reach, -reach] + [0.0] * scans
     high = [reach, reach] + [cfg.lidar_range] * scans
     if cfg.observe_velocity:
         low += [-np.inf, -np.inf]
@@ -835,8 +842,9 @@ def _observation_space(cfg: NavigationConfig) -> gymnasium.spaces.Box:
         edge = 1.0 if cfg.walls else np.inf
         low += [-edge, -edge]
         high += [edge, edge]
-    return gymnasium.spaces.Box(np.array(low, np.float32), np.array(high, np.float32),
-                                dtype=np.float32)
+    divisors = observation_divisors(cfg)  # all 1 in world units
+    return gymnasium.spaces.Box((np.array(low) / divisors).astype(np.float32),
+                                (np.array(high) / divisors).astype(np.float32), dtype=np.float32)
 
 
 def _shortest_times(cfg: NavigationConfig, starts: np.ndarray, goals: np.ndarray,

@@ -353,8 +353,9 @@ def default_trained_name(algo: str, h_mode: str = "real") -> str:
     return algo if h_mode == "real" else f"{algo}-{h_mode}"
 
 
-OBSERVATION_OPTIONS = ("n_lidar_rays", "lidar_history", "observe_velocity", "observe_position")
-"""The env options that shape a robot's local observation (`NavigationConfig.obs_dim`)."""
+OBSERVATION_OPTIONS = ("n_lidar_rays", "lidar_history", "observe_velocity", "observe_position",
+                       "observation_units")
+"""The env options that shape a robot's local observation (`NavigationConfig.obs_dim`, units)."""
 
 
 def observation_options(controller: Controller) -> dict[str, Any]:

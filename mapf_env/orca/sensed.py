@@ -29,6 +29,7 @@ import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.lidar import ray_directions
+from mapf_env.observation_units import in_world_units
 from mapf_env.orca.config import SENSOR_ORCA, OrcaConfig, params_or
 from mapf_env.orca.dynamics import VelocityModel
 from mapf_env.orca.solver import Neighbours, OrcaStep, orca_actions, preferred_velocities
@@ -63,6 +64,7 @@ class LidarTracker:
             raise ValueError(f"observations must be (N, {cfg.obs_dim}) rows of the env (goal "
                              f"vector, {cfg.n_lidar_rays} LIDAR distances, then the optional "
                              f"velocity and position), got shape {observations.shape}")
+        observations = in_world_units(cfg, observations)
         if self._goal_vectors is not None and len(self._goal_vectors) != len(observations):
             self.reset()
         goal_vectors = observations[:, :2]
@@ -134,7 +136,7 @@ class SensorOrcaController:
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """(N, 2) float32 actions in [-1, 1] for one scene's (N, obs_dim) observations."""
         own, neighbours = self.tracker.observe(observations)
-        goal_vectors = np.asarray(observations, np.float64)[:, :2]
+        goal_vectors = in_world_units(self.config, observations)[:, :2]
         preferred = preferred_velocities(goal_vectors, np.zeros_like(goal_vectors),
                                          np.linalg.norm(goal_vectors, axis=1), self.params,
                                          self.max_speed)

@@ -229,9 +229,11 @@ def test_an_evaluation_gets_the_observation_options_a_run_was_trained_with() -> 
     from mapf_experiment.controllers import observation_options
 
     run = SimpleNamespace(run_config=SimpleNamespace(env_options={
-        "lidar_history": 3, "observe_velocity": True, "collision_reward": -0.1}))
+        "lidar_history": 3, "observe_velocity": True, "observation_units": "unit",
+        "collision_reward": -0.1}))
     # the observation's shape comes along (a stacked LIDAR included); the objective does not
-    assert observation_options(run) == {"lidar_history": 3, "observe_velocity": True}
+    assert observation_options(run) == {"lidar_history": 3, "observe_velocity": True,
+                                        "observation_units": "unit"}
     assert observation_options(HeuristicBatchController({"n_agents": 2})) == {}
 
 
