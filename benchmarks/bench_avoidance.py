@@ -82,6 +82,21 @@ CANDIDATES.update({
     "unit observations + 3 scans + respawn in radii": {**UNIT, **SENSING, **LONG_IN_RADII},
 })
 
+NEAR_MISS_IN_RADII = {"near_miss_penalty": 0.3, "near_miss_distance": 0.06}
+"""A near miss (a gap under two radii) costs about one step of full progress at weight 15."""
+
+CANDIDATES.update({
+    "unit observations + respawn in radii + near-miss": {**UNIT, **LONG_IN_RADII,
+                                                         **NEAR_MISS_IN_RADII},
+    "unit observations + 3 scans + respawn in radii + near-miss": {
+        **UNIT, **SENSING, **LONG_IN_RADII, **NEAR_MISS_IN_RADII},
+})
+
+CANDIDATES.update({
+    "unit observations + respawn in radii + near-miss, contact -30": {
+        **UNIT, **LONG_IN_RADII, **NEAR_MISS_IN_RADII, "contact_end_reward": -30.0},
+})
+
 PPO_OVERRIDES: dict[str, dict[str, Any]] = {
     "respawn, Long et al.'s weights in radii, gamma 0.99": {"gamma": 0.99, "gae_lambda": 0.95},
     "3 scans + respawn, Long et al.'s weights in radii, gamma 0.99": {"gamma": 0.99,
@@ -91,6 +106,9 @@ PPO_OVERRIDES: dict[str, dict[str, Any]] = {
 
 FINE_TUNED = {"recommended, then respawn": "recommended"}
 """Candidates that start from another candidate's trained policy (same N, steps and seed)."""
+
+DEFAULT_STEPS = 1_500_000
+"""Agent-steps each candidate trains by default."""
 
 COLUMNS = ("cf. agent success", "agent success", "safe rate", "contact steps/robot")
 REFERENCES = ("heuristic", "orca-sensor")
@@ -106,10 +124,12 @@ def held_out(controller: Controller, n_agents: int, episodes: int) -> dict[str, 
             for column, key in zip(COLUMNS, keys, strict=True)}
 
 
-def run_folder(root: Path, name: str, n_agents: int, seed: int) -> Path:
-    """Where candidate `name` is trained."""
+def run_folder(root: Path, name: str, n_agents: int, seed: int,
+               steps: int = DEFAULT_STEPS) -> Path:
+    """Where candidate `name` is trained (the step count named unless it is the default)."""
     slug = name.replace(" ", "").replace("+", "_").replace(",", "").replace("'", "")
-    return root / f"{slug}_n{n_agents}_seed{seed}"
+    budget = "" if steps == DEFAULT_STEPS else f"_{steps}steps"
+    return root / f"{slug}_n{n_agents}_seed{seed}{budget}"
 
 
 def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int) -> float:
@@ -122,11 +142,11 @@ def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int)
     if name in FINE_TUNED:
         base = FINE_TUNED[name]
         train_candidate(root, base, n_agents, steps, seed)
-        callbacks = [StartFrom(run_folder(root, base, n_agents, seed) / MODEL_FILE)]
+        callbacks = [StartFrom(run_folder(root, base, n_agents, seed, steps) / MODEL_FILE)]
     config = preset_config("recommended", algo="ippo", n_agents=n_agents, total_steps=steps,
                            checkpoint_every=0, seed=seed, env_options=CANDIDATES[name],
                            **PPO_OVERRIDES.get(name, {}))
-    run = run_folder(root, name, n_agents, seed)
+    run = run_folder(root, name, n_agents, seed, steps)
     start = time.perf_counter()
     if not (run / MODEL_FILE).exists():
         train(config, run, progress_bar=False, callbacks=callbacks)
@@ -142,7 +162,9 @@ def main() -> None:
     """Play the references, train and play every candidate asked for; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=1_500_000)
+    parser.add_argument("--eval-agents", type=int, nargs="+", default=None,
+                        help="robot counts of the held-out episodes (default: --agents)")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS)
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES),
@@ -154,21 +176,25 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
+    counts = args.eval_agents or [args.agents]
     print(f"IPPO from scratch at N={args.agents} on open, {args.steps:,} agent-steps; "
-          f"held-out: {args.episodes} episodes")
-    print("controller | " + " | ".join(COLUMNS) + " | training seconds")
+          f"held-out: {args.episodes} episodes at N = {', '.join(map(str, counts))}")
+    print("controller | N | " + " | ".join(COLUMNS) + " | training seconds")
     for spec in REFERENCES:
-        print(_line(spec, held_out(controller_from_spec(spec), args.agents, args.episodes)),
-              flush=True)
+        for n in counts:
+            values = held_out(controller_from_spec(spec), n, args.episodes)
+            print(_line(f"{spec} | {n}", values), flush=True)
     with tempfile.TemporaryDirectory() as temporary:
         root = Path(args.out or temporary)
         for name in args.candidates:
             for seed in args.seeds:
                 seconds = train_candidate(root, name, args.agents, args.steps, seed)
-                run = run_folder(root, name, args.agents, seed)
-                values = held_out(controller_from_spec(str(run), name=name), args.agents,
-                                  args.episodes)
-                print(_line(f"{name} (seed {seed})", values, f"{seconds:.0f}"), flush=True)
+                run = run_folder(root, name, args.agents, seed, args.steps)
+                for n in counts:
+                    values = held_out(controller_from_spec(str(run), name=name), n,
+                                      args.episodes)
+                    print(_line(f"{name} (seed {seed}) | {n}", values, f"{seconds:.0f}"),
+                          flush=True)
 
 
 if __name__ == "__main__":

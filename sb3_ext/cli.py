@@ -48,8 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--algo", choices=ALGOS, default=_DEFAULTS.algo)
     parser.add_argument("--preset", choices=list(PRESETS), default=_DEFAULTS.preset,
-                        help="training recipe (sb3_ext.presets): thesis values, or the "
-                             "recommended deviations that learn at large N")
+                        help="training recipe (sb3_ext.presets): thesis values, the "
+                             "recommended deviations that learn at large N, or avoidance "
+                             "(a contact ends the robot's attempt; robots that avoid each "
+                             "other)")
     parser.add_argument("--agents", type=int, nargs="+", default=_DEFAULTS.n_agents,
                         metavar="N",
                         help="robots per scene (thesis §5.3: 20); several distinct counts "

@@ -1,4 +1,4 @@
-"""Named training recipes: the thesis' values, and the recommended setting that learns at any N.
+"""Named training recipes: the thesis' values, the setting that learns at any N, avoidance.
 
 A preset is a set of `PPOConfig` values and environment options (``env_options``, the reward
 weights of `mapf_env.config.NavigationConfig`) applied together; `preset_config` builds a
@@ -12,6 +12,8 @@ chooses weights.
 - ``recommended``: the thesis' values except for the deviations listed in its
   ``deviations``, each with the reason and the measurement behind it (README, "Training at
   large N").
+- ``avoidance``: robots that avoid each other: Long et al. 2018's objective (a contact ends
+  the robot's attempt) scaled to our world, unit-scale observations and a near-miss cost.
 
 Every deviation names the field, the thesis value and the new one, so a report can print them.
 """
@@ -81,6 +83,56 @@ PRESETS: dict[str, Preset] = {
             "full progress. Value normalization, VecNormalize, per-agent advantages, an "
             "entropy bonus of 0.01 and VMAS-style shared progress do not learn at N=100 with "
             "-1."),),
+    ),
+    "avoidance": Preset(
+        "avoidance",
+        "Long et al. 2018's objective (a contact ends the robot's attempt; arrival and "
+        "contact worth +-15 against dense progress) in our world's units, with every "
+        "observation value on a unit scale and a near-miss cost (README, 'Training robots "
+        "that avoid each other').",
+        (Deviation(
+            "env_options.observation_units", "world", "unit",
+            "In world units a LIDAR reading moves within [0, 0.1] while the goal displacement "
+            "spans [-2, 2]: a freshly initialised network hardly sees a neighbour and PPO "
+            "does not grow those weights within a few million steps. Measured "
+            "(benchmarks/bench_avoidance.py, IPPO from scratch at N=20 on open, 1.5 M "
+            "agent-steps, seed 0, 64 held-out episodes): with the contact that ends the "
+            "attempt, collision-free agent success 0.61 in world units and 0.68 in unit "
+            "ones (contact steps per robot 1.66 and 0.66); alone, 0.62 and 0.64."),
+         Deviation(
+            "env_options.contact_response", "none", "respawn",
+            "A contact that costs a little per step and ends nothing teaches pushing: every "
+            "policy trained on the thesis' objective reaches its goal by pushing (0.62 "
+            "collision-free agent success at N=20). Long et al. (ICRA 2018) end a robot's "
+            "attempt at its first contact, and so does this preset in training (evaluation "
+            "keeps 'none')."),
+         Deviation(
+            "env_options.contact_end_reward", -10.0, -15.0,
+            "Long et al.'s -15 for the contact that ends the attempt, against their +15 "
+            "arrival."),
+         Deviation(
+            "env_options.goal_reward", 10.0, 15.0, "Long et al.'s +15 for arriving."),
+         Deviation(
+            "env_options.progress_weight", 1.0, 15.0,
+            "Long et al.'s 2.5 per metre of progress with 0.12 m robots is 0.3 per robot "
+            "radius; ours is 1 per world unit with 0.02 robots, 0.02 per radius (both robots "
+            "top out at 8-10 radii per second). At weight 1 a step of full progress earns "
+            "0.019 against a -15 contact, and PPO learns to stand still: collision-free "
+            "agent success 0.04 with Long et al.'s raw weights, 0.61 with the progress "
+            "scaled (same measurement as above)."),
+         Deviation(
+            "env_options.collision_reward", -1.0, 0.0,
+            "Long et al. have no per-step contact cost: the contact ends the attempt and "
+            "costs contact_end_reward once."),
+         Deviation(
+            "env_options.near_miss_penalty", 0.0, 0.3,
+            "About one step of full progress at weight 15 for each step a ray reads a gap "
+            "under two radii (near_miss_distance 0.06; JaxNav and GA3C-CADRL shape near "
+            "misses too): 0.71 against 0.68 without (same measurement as above)."),
+         Deviation(
+            "env_options.near_miss_distance", None, 0.06,
+            "A LIDAR reading of 0.06 from the centre is a gap of two radii (0.04)."),
+         ),
     ),
 }
 """Every preset by name."""

@@ -21,20 +21,31 @@ def test_thesis_is_every_default() -> None:
     assert PRESETS["thesis"].deviations == ()
 
 
-def test_recommended_applies_its_deviations_and_overrides_win() -> None:
-    recommended = PRESETS["recommended"]
-    config = preset_config("recommended")
-    assert config.preset == "recommended" and recommended.deviations
-    for deviation in recommended.deviations:
+@pytest.mark.parametrize("name", ["recommended", "avoidance"])
+def test_a_preset_applies_its_deviations_from_the_thesis(name: str) -> None:
+    preset = PRESETS[name]
+    config = preset_config(name)
+    assert config.preset == name and preset.deviations
+    for deviation in preset.deviations:
         assert deviation.value != deviation.thesis and deviation.reason
         if deviation.option.startswith("env_options."):
-            name = deviation.option.removeprefix("env_options.")
-            assert config.env_options[name] == deviation.value
-            assert getattr(PPOConfig().navigation, name) == deviation.thesis
+            option = deviation.option.removeprefix("env_options.")
+            assert config.env_options[option] == deviation.value
+            assert getattr(PPOConfig().navigation, option) == deviation.thesis
         else:
             assert getattr(config, deviation.option) == deviation.value
             assert getattr(PPOConfig(), deviation.option) == deviation.thesis
     assert preset_deviations(config) == {}
+
+
+def test_avoidance_trains_with_respawn_and_unit_observations() -> None:
+    navigation = preset_config("avoidance").navigation
+    assert navigation.contact_response == "respawn"
+    assert navigation.observation_units == "unit"
+    assert navigation.progress_weight == 15.0 and navigation.contact_end_reward == -15.0
+
+
+def test_recommended_overrides_win() -> None:
     mine = preset_config("recommended", ent_coef=0.01,
                          env_options={"collision_reward": -0.5, "max_cycles": 64})
     assert mine.env_options == {"collision_reward": -0.5, "max_cycles": 64}
@@ -45,7 +56,7 @@ def test_recommended_applies_its_deviations_and_overrides_win() -> None:
 
 def test_unknown_preset_is_refused_naming_the_presets() -> None:
     with pytest.raises(ValueError, match=r"unknown preset 'fast'; choose one of \['thesis', "
-                                         r"'recommended'\]"):
+                                         r"'recommended', 'avoidance'\]"):
         preset_config("fast")
     with pytest.raises(ValueError, match="unknown preset"):
         PPOConfig(preset="fast")
