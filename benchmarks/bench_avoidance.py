@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 from bench_large_n import StartFrom  # the script's folder is on sys.path
 
-from mapf_experiment.controllers import Controller, controller_from_spec, observation_options
+from mapf_experiment.batch_controller import Controller
+from mapf_experiment.controllers import controller_from_spec, observation_options
 from mapf_experiment.sweep import evaluate_sweep
 from sb3_ext.presets import preset_config
 from sb3_ext.runs import MODEL_FILE

@@ -43,8 +43,8 @@ from collections.abc import Callable, Sequence
 
 from mapf_env.command_line import command, parse_env_options, require_modules
 from mapf_env.folder_lock import folder_lock
+from mapf_experiment.batch_controller import H_MODES
 from mapf_experiment.budgets import BUDGETS
-from mapf_experiment.controllers import H_MODES
 from mapf_experiment.executors import Executor, RayExecutor, SerialExecutor
 from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
 

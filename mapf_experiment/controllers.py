@@ -1,8 +1,8 @@
 """Who acts in an evaluation: random forces, the heuristic, or a trained actor, for B scenes.
 
 `mapf_experiment.sweep` plays B scenes (episodes) in lockstep so that a trained actor and the
-world model's encoder run once per step for all of them. A `Controller` therefore acts for a
-whole batch of scenes at once:
+world model's encoder run once per step for all of them. A `Controller`
+(`mapf_experiment.batch_controller`) therefore acts for a whole batch of scenes at once:
 
 - ``start(episode_seeds)`` announces a new batch of B = ``len(episode_seeds)`` episodes
   (scene k plays the episode of ``episode_seeds[k]``);
@@ -30,43 +30,25 @@ import contextlib
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.heuristic import HeuristicController
 from mapf_env.navigation import NavigationEnv
+from mapf_experiment import reference_controllers as references
+from mapf_experiment.batch_controller import (
+    H_MODES,
+    Actions,
+    Controller,
+    check_batch,
+    checked_name,
+)
 
 if TYPE_CHECKING:  # trained actors need the rl extra; random and heuristic need mapf_env only
     from sb3_ext.config import PPOConfig
     from sb3_ext.evaluate import ActorPolicy
-
-H_MODES = ("real", "zeros", "shuffled")
-
-Actions = list[np.ndarray | None]
-
-
-@runtime_checkable
-class Controller(Protocol):
-    """Acts for every robot of B scenes at once (see the module docstring)."""
-
-    name: str
-    needs_maps: bool  # True: act() needs the scenes' global maps
-
-    def check_env(self, env: NavigationEnv) -> None:
-        """ValueError if this controller cannot act in `env` (called before any episode)."""
-        ...
-
-    def start(self, episode_seeds: Sequence[int]) -> None:
-        """A new batch of B = len(episode_seeds) episodes; scene k plays episode_seeds[k]."""
-        ...
-
-    def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None
-            ) -> Actions:
-        """One (N, 2) action array per scene (None where the observation is None)."""
-        ...
-
 
 def _active(observations: Sequence[np.ndarray | None]) -> list[int]:
     """Indices of the scenes still playing (observation not None)."""
@@ -86,21 +68,6 @@ def _split_rows(rows: np.ndarray, counts: Sequence[int]) -> list[np.ndarray]:
     return np.split(rows, np.cumsum(counts)[:-1])
 
 
-def _checked_name(name: str) -> str:
-    """`name` if it is a non-empty str (it labels rows and video files)."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"name must be a non-empty str, got {name!r}")
-    return name
-
-
-def _check_batch(name: str, observations: Sequence[np.ndarray | None], n_scenes: int) -> None:
-    if n_scenes == 0:
-        raise RuntimeError(f"controller {name!r}: call start(episode_seeds) before act()")
-    if len(observations) != n_scenes:
-        raise ValueError(f"controller {name!r}: observations must hold one entry per scene "
-                         f"of the batch ({n_scenes}), got {len(observations)}")
-
-
 class RandomBatchController:
     """Uniform random forces in [-1, 1]^2, one generator per episode.
 
@@ -114,7 +81,7 @@ class RandomBatchController:
     needs_maps = False
 
     def __init__(self, name: str = "random") -> None:
-        self.name = _checked_name(name)
+        self.name = checked_name(name)
         self._rngs: list[np.random.Generator] = []
 
     def check_env(self, env: NavigationEnv) -> None:
@@ -127,7 +94,7 @@ class RandomBatchController:
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
             ) -> Actions:
         """(N, 2) float64 uniform forces for every playing scene."""
-        _check_batch(self.name, observations, len(self._rngs))
+        check_batch(self.name, observations, len(self._rngs))
         return [None if obs is None else rng.uniform(-1.0, 1.0, size=(len(obs), 2))
                 for rng, obs in zip(self._rngs, observations, strict=True)]
 
@@ -152,7 +119,7 @@ class HeuristicBatchController:
     def __init__(self, config_or_options: NavigationConfig | Mapping[str, Any] | None = None,
                  name: str = "heuristic", *, gain: float = 8.0, repulsion: float = 1.0) -> None:
         self.config = _navigation_config(config_or_options)
-        self.name = _checked_name(name)
+        self.name = checked_name(name)
         self.heuristic = HeuristicController(self.config, gain=gain, repulsion=repulsion)
         self._n_scenes = 0
 
@@ -171,7 +138,7 @@ class HeuristicBatchController:
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
             ) -> Actions:
         """(N, 2) float32 heuristic forces for every playing scene (one act_batch call)."""
-        _check_batch(self.name, observations, self._n_scenes)
+        check_batch(self.name, observations, self._n_scenes)
         active = _active(observations)
         if not active:
             return [None] * len(observations)
@@ -246,7 +213,7 @@ class TrainedBatchController:
                              f"'wm-mappo' or 'wm-local' actor; this one is {actor.algo!r} "
                              "(use 'real')")
         self.actor = actor
-        self.name = _checked_name(name)
+        self.name = checked_name(name)
         self.h_mode = h_mode
         self.run_config = run_config
         self.resumed_steps = tuple(int(steps) for steps in resumed_steps)
@@ -292,7 +259,7 @@ class TrainedBatchController:
 
         One encoder call (when h is needed), one actor forward for all of them.
         """
-        _check_batch(self.name, observations, self._n_scenes)
+        check_batch(self.name, observations, self._n_scenes)
         active = _active(observations)
         if not active:
             return [None] * len(observations)
@@ -398,16 +365,12 @@ def controller_from_spec(spec: str | os.PathLike, *, h_mode: str = "real",
         device: passed to `load_actor`.
     """
     if filtered:
-        from mapf_experiment.reference_controllers import FilteredBatchController
-
         inner = controller_from_spec(spec, h_mode=h_mode, env_options=env_options,
                                      encoder_path=encoder_path, device=device)
-        return FilteredBatchController(inner, name)
+        return references.FilteredBatchController(inner, name)
     if h_mode not in H_MODES:
         raise ValueError(f"h_mode must be one of {list(H_MODES)}, got {h_mode!r}")
     if spec in ("orca", "orca-sensor"):
-        from mapf_experiment import reference_controllers as references
-
         if h_mode != "real":
             raise ValueError(f"h_mode={h_mode!r} applies to 'wm-mappo' and 'wm-local' runs "
                              f"only, not to {spec!r}")

@@ -1,6 +1,6 @@
 """The classical references of a sweep: ORCA (privileged and sensor-only) and the safety filter.
 
-Batch forms (`mapf_experiment.controllers.Controller`) of `mapf_env.orca` and
+Batch forms (`mapf_experiment.batch_controller.Controller`) of `mapf_env.orca` and
 `mapf_env.safety_filter`, one controller instance per scene of a batch (each keeps its own
 episode state: a layout's free-space guide, the previous LIDAR scan):
 
@@ -27,22 +27,14 @@ from mapf_env.config import NavigationConfig
 from mapf_env.orca import OrcaConfig, OrcaController
 from mapf_env.orca.sensed import SensorOrcaController
 from mapf_env.safety_filter import SafetyFilter
+from mapf_experiment.batch_controller import Actions, Controller, check_batch, checked_name
 
 if TYPE_CHECKING:
     from mapf_env.navigation import NavigationEnv
-    from mapf_experiment.controllers import Actions, Controller
 
 PRIVILEGED_NAME = "orca (privileged)"
 SENSOR_NAME = "orca (sensor-only)"
 FILTER_SUFFIX = " + filter"
-
-
-def _check_batch(name: str, observations: Sequence[Any], scenes: Sequence[Any]) -> None:
-    if not scenes:
-        raise RuntimeError(f"controller {name!r}: call start(episode_seeds) before act()")
-    if len(observations) != len(scenes):
-        raise ValueError(f"controller {name!r}: observations must hold one entry per scene "
-                         f"of the batch ({len(scenes)}), got {len(observations)}")
 
 
 class _PerScene:
@@ -52,11 +44,9 @@ class _PerScene:
     needs_envs = False
 
     def __init__(self, name: str, params: OrcaConfig | None) -> None:
-        if not isinstance(name, str) or not name:
-            raise ValueError(f"name must be a non-empty str, got {name!r}")
+        self.name = checked_name(name)
         if params is not None and not isinstance(params, OrcaConfig):
             raise ValueError(f"params must be an OrcaConfig, got {type(params).__name__}")
-        self.name = name
         self.params = params
         self._config: NavigationConfig | None = None
         self._scenes: list[Any] = []
@@ -94,7 +84,7 @@ class OrcaBatchController(_PerScene):
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None,
             envs: Sequence[NavigationEnv | None] | None = None) -> Actions:
         """(N, 2) float32 ORCA forces for every playing scene, from its env's true state."""
-        _check_batch(self.name, observations, self._scenes)
+        check_batch(self.name, observations, len(self._scenes))
         if envs is None or len(envs) != len(self._scenes):
             raise ValueError(f"controller {self.name!r} reads the true state: act() needs "
                              f"envs=, one env per scene of the batch ({len(self._scenes)})")
@@ -126,7 +116,7 @@ class SensorOrcaBatchController(_PerScene):
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None
             ) -> Actions:
         """(N, 2) float32 ORCA forces for every playing scene, from its observations."""
-        _check_batch(self.name, observations, self._scenes)
+        check_batch(self.name, observations, len(self._scenes))
         return [None if obs is None else orca.act_batch(obs)
                 for obs, orca in zip(observations, self._scenes, strict=True)]
 
@@ -166,7 +156,7 @@ class FilteredBatchController(_PerScene):
     def act(self, observations: Sequence[np.ndarray | None], maps: np.ndarray | None = None,
             envs: Sequence[NavigationEnv | None] | None = None) -> Actions:
         """The inner controller's actions, filtered scene by scene."""
-        _check_batch(self.name, observations, self._scenes)
+        check_batch(self.name, observations, len(self._scenes))
         raw = (self.inner.act(observations, maps, envs=envs) if self.needs_envs
                else self.inner.act(observations, maps))
         return [None if obs is None or actions is None else safety.filter(obs, actions)

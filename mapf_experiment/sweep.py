@@ -59,7 +59,7 @@ import mapf_env
 from mapf_env.metrics import SUMMARY_METRICS
 from mapf_env.navigation import NavigationEnv
 from mapf_env.video import write_video
-from mapf_experiment.controllers import Controller
+from mapf_experiment.batch_controller import Controller
 
 if TYPE_CHECKING:
     from sb3_ext.config import PPOConfig

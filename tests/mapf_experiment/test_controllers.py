@@ -9,8 +9,8 @@ import pytest
 
 import mapf_env
 from mapf_env.rollout import random_policy
+from mapf_experiment.batch_controller import Controller
 from mapf_experiment.controllers import (
-    Controller,
     HeuristicBatchController,
     RandomBatchController,
     TrainedBatchController,
