@@ -67,7 +67,7 @@ class Budget:
     return_seeds: tuple[int, ...] = field(metadata={"doc": "Training seeds of Fig 5.3."})
     n_envs: int = field(default=8, metadata={
         "doc": "Scenes per PPO vec env at train_agents; fewer at larger N "
-               "(mapf_experiment.pipeline.scenes_for: the same agents per update)."})
+               "(mapf_experiment.stages.scenes_for: the same agents per update)."})
     ablations: bool = field(
         default=True, metadata={"doc": "Evaluate WM-MAPPO with h = 0, with a shuffled scene's "
                                        "h, and trained on the no-skip encoder."})
@@ -130,14 +130,14 @@ class Budget:
             raise ValueError(f"mixed_agents must hold >= 2 robot counts >= 1 (or none), got "
                              f"{self.mixed_agents!r}")
         check_preset(self.preset)
-        if not self.algos or len(set(self.algos)) != len(self.algos) or \
-                not set(self.algos) <= set(ALGOS):
+        if (not self.algos or len(set(self.algos)) != len(self.algos)
+                or not set(self.algos) <= set(ALGOS)):
             raise ValueError(f"algos must be distinct names of {list(ALGOS)}, got "
                              f"{self.algos!r}")
         if self.ablations and "wm-mappo" not in self.algos:
             raise ValueError("ablations need 'wm-mappo' in algos (its h is ablated)")
-        if len(set(self.filtered_algos)) != len(self.filtered_algos) or \
-                not set(self.filtered_algos) <= set(ALGOS):
+        if (len(set(self.filtered_algos)) != len(self.filtered_algos)
+                or not set(self.filtered_algos) <= set(ALGOS)):
             raise ValueError(f"filtered_algos must be distinct names of {list(ALGOS)}, got "
                              f"{self.filtered_algos!r}")
         if self.mixed_algos and (not self.mixed_agents or not set(self.mixed_algos)
@@ -145,8 +145,8 @@ class Budget:
                                  or len(set(self.mixed_algos)) != len(self.mixed_algos)):
             raise ValueError(f"mixed_algos must be distinct names of algos {list(self.algos)} "
                              f"and needs mixed_agents, got {self.mixed_algos!r}")
-        if not set(self.context_ablations) <= set(self.algos) & set(WORLD_MODEL_ALGOS) or \
-                len(set(self.context_ablations)) != len(self.context_ablations):
+        if (not set(self.context_ablations) <= set(self.algos) & set(WORLD_MODEL_ALGOS)
+                or len(set(self.context_ablations)) != len(self.context_ablations)):
             raise ValueError(f"context_ablations must be distinct world-model variants of algos "
                              f"{[a for a in self.algos if a in WORLD_MODEL_ALGOS]}, got "
                              f"{self.context_ablations!r}")

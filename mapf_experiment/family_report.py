@@ -1,7 +1,7 @@
 """The cross-family results of a budget with scenario families: where global context helps.
 
 Each family of such a budget has its own results folder (``out/<family>/results.md``, written
-by `mapf_experiment.pipeline.write_results`). This module writes the summary above them,
+by `mapf_experiment.results.write_results`). This module writes the summary above them,
 ``out/results.md`` with ``out/results/``:
 
 - per family, the collision-free agent success and the collision rate of every controller
@@ -9,7 +9,7 @@ by `mapf_experiment.pipeline.write_results`). This module writes the summary abo
 - the **effect of global context**: for each comparison (`comparisons`: a world-model
   variant minus the variant it extends, or minus itself with its context ablated), family
   and N, the difference of the seeds' means
-  with Welch's 95% interval (`mapf_experiment.stats.difference_interval`), in a table and one
+  with Welch's 95% interval (`mapf_experiment.intervals.difference_interval`), in a table and one
   figure per family (``results/context_<family>.png``); an interval that excludes 0 is the
   only thing this file calls an effect.
 """
@@ -23,9 +23,8 @@ from typing import Any
 
 from mapf_experiment.budgets import Budget, family_budget
 from mapf_experiment.figures import plot_vs_agents
-from mapf_experiment.readme_tables import pivot_table
-from mapf_experiment.report import format_interval, write_csv, write_json, write_text
-from mapf_experiment.stats import clip_interval, difference_interval
+from mapf_experiment.intervals import clip_interval, difference_interval
+from mapf_experiment.report import format_interval, pivot_table, write_csv, write_json, write_text
 
 EFFECT_METRICS = ("agent_success_collision_free", "agent_success", "collision_rate")
 """The metrics whose context effect is reported, the first one in the figures."""

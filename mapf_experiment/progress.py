@@ -46,8 +46,8 @@ class Progress:
     def line(self) -> str:
         """The current line (see the module docs)."""
         left = self.total - self.done - len(self.running)
-        text = f"[{self.tag}] {self.done}/{self.total} done, {len(self.running)} running, " \
-               f"{left} left"
+        text = (f"[{self.tag}] {self.done}/{self.total} done, {len(self.running)} running, "
+                f"{left} left")
         if self.running:
             shown = ", ".join(self.running[:SHOWN_NAMES])
             more = len(self.running) - SHOWN_NAMES

@@ -5,8 +5,8 @@ r"""An experiment's evaluation rows rebuilt from its published ``sweep_rows.csv`
 The published results of an experiment (``mapf_experiment.readme_tables.publish``: its
 results/ files, per family for a budget with families) hold every evaluation row in
 ``sweep_rows.csv``. This writes them back as the experiment's per-controller row files
-``eval/sweep/<controller>[_seed<s>].json`` (the names `mapf_experiment.pipeline` gives them),
-so that ``mapf-experiment --out EXPERIMENT`` over a snapshot (`mapf_experiment.snapshot`, which
+``eval/sweep/<controller>[_seed<s>].json`` (named by `mapf_experiment.labels.rows_name`), so
+that ``mapf-experiment --out EXPERIMENT`` over a snapshot (`mapf_experiment.snapshot`, which
 holds the policies) evaluates only what the published results lack (e.g. controllers added to
 the sweep since) instead of every controller again. A row file that exists is never
 overwritten; values are read back with their types (counts and seeds as ints, metrics as
@@ -24,6 +24,7 @@ from typing import Any
 
 from mapf_env.command_line import command
 from mapf_env.files import write_atomic
+from mapf_experiment.labels import rows_name
 
 INTEGER_COLUMNS = frozenset({"n_agents", "episode", "seed", "train_seed"})
 TEXT_COLUMNS = frozenset({"controller", "h_mode"})
@@ -55,8 +56,6 @@ def restore_rows(published: str | Path, experiment: str | Path) -> list[Path]:
     Returns the files written. ValueError when `experiment` is no experiment folder (no
     budget.json) or `published` holds no ``sweep_rows.csv``.
     """
-    from mapf_experiment.pipeline import _seed_suffix, _slug
-
     published, experiment = Path(published), Path(experiment)
     if not (experiment / "budget.json").is_file():
         raise ValueError(f"{experiment}: not an experiment folder (no budget.json; "
@@ -73,7 +72,7 @@ def restore_rows(published: str | Path, experiment: str | Path) -> list[Path]:
             groups.setdefault((row["controller"], row.get("train_seed")), []).append(row)
         folder = experiment / family / "eval" / "sweep"
         for (label, seed), rows in groups.items():
-            target = folder / f"{_slug(label)}{_seed_suffix(seed)}.json"
+            target = folder / f"{rows_name(label, seed)}.json"
             if target.exists():
                 continue
             folder.mkdir(parents=True, exist_ok=True)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mapf_env.files import write_atomic
+from mapf_experiment.labels import controller_order
 from mapf_experiment.stats import OPTIONAL_METRICS, table_metrics
 
 # readable column headers of the metrics and of the usual key columns
@@ -113,8 +114,8 @@ def markdown_table(summaries: Iterable[Mapping[str, Any]],
     The `columns` come first (left-aligned), then one right-aligned column per metric holding
     ``mean [low, high]``. `digits` is None for the per-metric defaults (`METRIC_DIGITS`), one
     int for every metric, or a mapping overriding some metrics. `metrics` None means
-    `mapf_experiment.stats.table_metrics` of the summaries (all of `stats.METRICS` but the
-    optional ones that no summary has). The text ends with a newline. A summary missing an
+    `mapf_experiment.stats.table_metrics` of the summaries (all of `mapf_env.metrics.METRICS`
+    but the optional ones that no summary has). The text ends with a newline. A summary missing an
     optional metric (`stats.OPTIONAL_METRICS`: rows from before it existed) shows "–"; one
     missing another metric's mean raises ValueError naming it; missing or None bounds print
     as the mean alone.
@@ -143,6 +144,32 @@ def markdown_table(summaries: Iterable[Mapping[str, Any]],
                                          _bound(summary, f"{metric}_high"), chosen[metric]))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def pivot_table(summaries: Sequence[Mapping[str, Any]], metric: str) -> str:
+    """One row per controller, one column per N: ``mean [low, high]`` of `metric`.
+
+    Rows in `mapf_experiment.labels.controller_order`; cells have the digits of
+    `METRIC_DIGITS`; "–" where a cell is missing.
+    """
+    cells = {(s["controller"], s["n_agents"]): s for s in summaries}
+    agents = sorted({s["n_agents"] for s in summaries})
+    digits = METRIC_DIGITS.get(metric, 2)
+    lines = ["| controller | " + " | ".join(f"N={n}" for n in agents) + " |",
+             "|" + "---|" * (len(agents) + 1)]
+    for controller in controller_order(s["controller"] for s in summaries):
+        row = []
+        for n in agents:
+            summary = cells.get((controller, n))
+            if summary is None:
+                row.append("–")
+                continue
+            low, high = (summary.get(f"{metric}_{side}") for side in ("low", "high"))
+            row.append(format_interval(float(summary[metric]),
+                                       float("nan") if low is None else float(low),
+                                       float("nan") if high is None else float(high), digits))
+        lines.append(f"| {controller} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
 
 
 def write_text(path: str | os.PathLike, text: str) -> Path:

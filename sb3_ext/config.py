@@ -308,7 +308,7 @@ def default_n_envs(n_agents: int | Sequence[int], agents_per_step: int = AGENTS_
     """Scenes per vec env so that one step has about `agents_per_step` robots, whatever N.
 
     The one rule of rollout size (`PPOConfig.n_envs` None, ``mapf-train`` without
-    ``--n-envs``, `mapf_experiment.pipeline.scenes_for`): a PPO update then sees about
+    ``--n-envs``, `mapf_experiment.stages.scenes_for`): a PPO update then sees about
     ``n_steps · agents_per_step`` agent-steps at every N, and a fixed agent-step budget gives
     about the same number of updates. One count N gets ``max(1, round(agents_per_step / N))``
     scenes (8 at N = 20, 2 at N = 100); a mixed crowd (several counts, one scene of each in

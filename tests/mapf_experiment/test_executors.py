@@ -27,7 +27,8 @@ from mapf_experiment.executors import (
     TaskFailedError,
     check_address,
 )
-from mapf_experiment.pipeline import plan_experiment, run_experiment
+from mapf_experiment.pipeline import run_experiment
+from mapf_experiment.plan import plan_experiment
 from mapf_experiment.progress import Progress
 from tests.mapf_experiment import executor_tasks
 
@@ -255,8 +256,9 @@ def test_ray_executor_without_ray_names_the_extra(monkeypatch: pytest.MonkeyPatc
     out = tmp_path / "out"
     assert experiment_main(["--budget", "smoke", "--out", str(out), "--executor", "ray"]) == 2
     line = _one_error_line(capsys.readouterr().err)
-    assert line.startswith("No module named 'ray': this command needs the ") and \
-        '"distributed"' in line and 'pip install "mapf-env[world-model,rl,distributed]"' in line
+    assert (line.startswith("No module named 'ray': this command needs the ")
+            and '"distributed"' in line
+            and 'pip install "mapf-env[world-model,rl,distributed]"' in line)
     assert not out.exists()
 
 

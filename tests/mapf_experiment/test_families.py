@@ -11,8 +11,9 @@ import pytest
 import mapf_env
 from mapf_experiment.budgets import BUDGETS, family_budget, family_capacity
 from mapf_experiment.family_report import context_effects, seed_means, verdict
-from mapf_experiment.pipeline import plan_experiment, run_experiment
-from mapf_experiment.stats import difference_interval
+from mapf_experiment.intervals import difference_interval
+from mapf_experiment.pipeline import run_experiment
+from mapf_experiment.plan import plan_experiment
 
 SMOKE = BUDGETS["families-smoke"]
 
@@ -175,8 +176,8 @@ def test_a_snapshot_resumes_elsewhere_without_redoing_finished_work(
                                                     "encoder_skip.pt").is_file()
     assert not (copy / "world_model" / "data").exists() and not (copy / run / "checkpoints"
                                                                   ).exists()
-    with zipfile.ZipFile(copy / run / "model.zip") as slim, \
-            zipfile.ZipFile(families / run / "model.zip") as full:
+    with (zipfile.ZipFile(copy / run / "model.zip") as slim,
+          zipfile.ZipFile(families / run / "model.zip") as full):
         assert set(slim.namelist()) == set(full.namelist()) - {OPTIMIZER_ENTRY}
     assert snapshot(families, copy) == []  # nothing changed: nothing rewritten
     stale = copy / "open" / "eval" / "sweep" / "parts" / "ippo_seed0_n4.json"

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from mapf_experiment.budgets import BUDGETS, Budget, get_budget
-from mapf_experiment.pipeline import NO_SKIP, SHUFFLED, ZEROS, _slug, run_experiment
+from mapf_experiment.labels import NO_SKIP, SHUFFLED, ZEROS, ControllerId, slug
+from mapf_experiment.pipeline import run_experiment
 
 SMOKE = BUDGETS["smoke"]
 REFERENCES = {"orca (privileged)", "orca (sensor-only)", "heuristic", "heuristic + filter",
@@ -34,8 +35,8 @@ def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path)
     assert {(row["controller"], row["n_agents"]) for row in summary} == {
         (c, n) for c in CONTROLLERS for n in SMOKE.eval_agents}
     for row in summary:  # trained controllers: one sample per training seed
-        units = len(SMOKE.seeds) if row["controller"] not in REFERENCES \
-            else SMOKE.eval_episodes
+        units = (len(SMOKE.seeds) if row["controller"] not in REFERENCES
+                 else SMOKE.eval_episodes)
         assert row["n_units"] == units and row["n_episodes"] == SMOKE.eval_episodes
         assert 0.0 <= row["agent_success"] <= 1.0
     returns = json.loads((smoke / "results" / "return_summary.json").read_text())
@@ -48,7 +49,7 @@ def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path)
     assert json.loads((smoke / "budget.json").read_text()) == json.loads(
         json.dumps(SMOKE.to_dict()))
     for algo in ("ippo", "mappo", "wm-mappo", NO_SKIP):
-        assert (smoke / "runs" / f"{_slug(algo)}_n4_seed0" / "model.zip").is_file()
+        assert (smoke / "runs" / f"{slug(algo)}_n4_seed0" / "model.zip").is_file()
 
 
 def test_results_record_the_code_that_made_them(smoke: Path, tmp_path: Path) -> None:
@@ -60,7 +61,7 @@ def test_results_record_the_code_that_made_them(smoke: Path, tmp_path: Path) -> 
     record = json.loads((smoke / "results" / "provenance.json").read_text())
     assert record["results"] == here
     runs = {entry["run"] for entry in record["runs"]}
-    assert f"runs/{_slug(NO_SKIP)}_n4_seed0" in runs and "return_runs/ippo_n6_seed0" in runs
+    assert f"runs/{slug(NO_SKIP)}_n4_seed0" in runs and "return_runs/ippo_n6_seed0" in runs
     assert all(entry["provenance"] == here and entry["resumes"] == []
                for entry in record["runs"])
     results = (smoke / "results.md").read_text(encoding="utf-8")
@@ -141,18 +142,21 @@ def test_budget_presets_and_mixes_are_validated() -> None:
 
 
 def test_scenes_and_names_of_single_and_mixed_crowds() -> None:
-    from mapf_experiment.pipeline import run_name, scenes_for
+    from mapf_experiment.stages import run_name, scenes_for
 
     cpu = get_budget("cpu")  # 8 scenes of 20: 160 robots per step
     assert scenes_for(cpu, 20) == 8 and scenes_for(cpu, 40) == 4 and scenes_for(cpu, 100) == 2
     assert scenes_for(cpu, (10, 20, 40)) == 6  # two rounds of 10 + 20 + 40 = 140 robots
-    assert run_name("ippo", (10, 20, 40), 1) == "ippo_mix10-20-40_seed1"
-    assert run_name("wm-mappo", 40, 0, "thesis") == "wm-mappo_n40_seed0_thesis"
+    mixed = ControllerId("ippo", crowd=(10, 20, 40))
+    assert run_name(mixed, (10, 20, 40), 1) == "ippo_mix10-20-40_seed1"
+    assert run_name(ControllerId("wm-mappo", preset="thesis"), 40, 0) == "wm-mappo_n40_seed0_thesis"
+    no_skip = ControllerId("wm-mappo", encoder="noskip")
+    assert run_name(no_skip, 4, 0) == "wm-mappo_no-skip_encoder_n4_seed0"  # committed runs
 
 
 def test_scenes_for_is_unchanged_for_every_budget() -> None:
     """scenes_for (now sb3_ext's rule) gives its old formula's scenes: no budget changes."""
-    from mapf_experiment.pipeline import scenes_for
+    from mapf_experiment.stages import scenes_for
 
     def before(budget: Budget, n_agents: int | tuple[int, ...]) -> int:  # the old body
         if isinstance(n_agents, tuple):
@@ -217,8 +221,9 @@ def _sweep_rows(metrics: tuple[str, ...]) -> list[dict]:
 def test_results_show_the_collision_aware_metrics_when_the_rows_have_them(tmp_path: Path
                                                                           ) -> None:
     """Tables and figures of the collision-aware metrics; left out for rows of older code."""
-    from mapf_experiment.pipeline import write_results
-    from mapf_experiment.stats import COLLISION_METRICS, METRICS
+    from mapf_env.metrics import METRICS
+    from mapf_experiment.results import write_results
+    from mapf_experiment.stats import COLLISION_METRICS
 
     figures = ("collision_free_success_vs_agents.png",
                "collision_free_agent_success_vs_agents.png", "collision_rate_vs_agents.png")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from mapf_experiment.budgets import BUDGETS
-from mapf_experiment.pipeline import plan_experiment
+from mapf_experiment.plan import plan_experiment
 from mapf_experiment.published_rows import main, restore_rows
 
 

@@ -80,3 +80,24 @@ def test_the_collision_free_table_appears_when_the_sweep_has_the_metric(tmp_path
     table = pivot_table(summaries, "agent_success_collision_free")
     assert "**Collision-free agent success**" in new and table in new
     assert "| 0.25 [0.12, 0.50] |" in table
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                          ) -> None:
+    """The error contract of every command (`mapf_env.command_line.command`), before writing."""
+    prog = "python -m mapf_experiment.readme_tables: error: "
+    assert main([str(tmp_path)]) == 2  # no budget.json
+    err = capsys.readouterr().err
+    assert err == f"{prog}{tmp_path}: no budget.json (looked in the folder and its results/)\n"
+    readme = tmp_path / "README.md"
+    readme.write_text("no markers here\n")
+    assert main([str(DOCS), "--write", str(readme)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{prog}no generated block for budget 'cpu'") and err.count("\n") == 1
+    assert readme.read_text() == "no markers here\n"
+    assert main([str(DOCS), "--write", str(tmp_path / "missing.md")]) == 2
+    assert capsys.readouterr().err == (f"{prog}{tmp_path / 'missing.md'}: "
+                                       "No such file or directory\n")
+    assert main([str(tmp_path / "copy"), "--from", str(tmp_path)]) == 2  # not an experiment
+    assert capsys.readouterr().err.startswith(f"{prog}{tmp_path}: not an experiment folder")
+    assert not (tmp_path / "copy").exists()

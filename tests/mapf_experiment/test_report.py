@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mapf_experiment.intervals import Interval
 from mapf_experiment.report import (
     format_interval,
     markdown_table,
@@ -17,7 +18,6 @@ from mapf_experiment.report import (
     write_json,
     write_text,
 )
-from mapf_experiment.stats import Interval
 
 
 def test_format_interval_with_and_without_bounds():
@@ -155,14 +155,15 @@ def test_write_text_writes_utf8_atomically(tmp_path):
 
 
 def test_default_table_shows_the_collision_metrics_where_the_summaries_have_them():
-    from mapf_experiment.stats import METRICS, summarize
+    from mapf_env.metrics import METRICS
+    from mapf_experiment.stats import summarize
 
     rows = [{"controller": "heuristic", "n_agents": 20, **dict.fromkeys(METRICS, 0.0),
              "collision_rate": 0.0123} for _ in range(3)]
     header, _, row = markdown_table(summarize(rows)).splitlines()
     assert header.count("|") == len(METRICS) + 3  # controller, agents and every metric
-    assert "collision-free episode success | agent success | collision-free agent success" \
-        in header
+    assert ("collision-free episode success | agent success | collision-free agent success"
+            in header)
     assert "| 0.012 [0.012, 0.012] |" in row  # the collision rate to 3 decimals
     old = [{key: value for key, value in r.items() if "collision_" not in key} for r in rows]
     header = markdown_table(summarize(old)).splitlines()[0]

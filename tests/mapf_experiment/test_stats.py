@@ -1,4 +1,4 @@
-"""Tests of mapf_experiment.stats.
+"""Tests of mapf_experiment.intervals and mapf_experiment.stats.
 
 Quantiles, intervals and summaries against hand-computed values.
 """
@@ -9,16 +9,16 @@ import math
 
 import pytest
 
-from mapf_experiment import stats
-from mapf_experiment.stats import (
-    METRICS,
+from mapf_env.metrics import METRICS
+from mapf_experiment import intervals, stats
+from mapf_experiment.intervals import (
     Interval,
     mean_interval,
     normal_quantile,
-    summarize,
     t_quantile,
     wilson_interval,
 )
+from mapf_experiment.stats import summarize
 
 # --------------------------------------------------------------------------------------------
 # quantiles
@@ -64,9 +64,9 @@ def test_t_quantile_approaches_the_normal_quantile_for_large_df():
 
 @pytest.mark.parametrize("p", [0.6, 0.975, 0.995, 1 - 1e-6])
 def test_t_quantile_series_and_expansion_agree_where_they_meet(p):
-    df = stats._SERIES_MAX_DF
-    series = stats._t_quantile_series(1 - p, df)
-    expansion = stats._t_quantile_expansion(normal_quantile(p), df)
+    df = intervals._SERIES_MAX_DF
+    series = intervals._t_quantile_series(1 - p, df)
+    expansion = intervals._t_quantile_expansion(normal_quantile(p), df)
     assert series == pytest.approx(expansion, rel=1e-12)
 
 
@@ -337,8 +337,8 @@ def test_mapf_eval_heuristic_reports_no_negative_interval(tmp_path):
     (summary,) = json.loads((tmp_path / "summary.json").read_text())
     for metric, (low, high) in stats.METRIC_RANGES.items():
         if metric in summary:
-            assert low <= summary[f"{metric}_low"] <= summary[metric] \
-                <= summary[f"{metric}_high"] <= high, metric
+            assert (low <= summary[f"{metric}_low"] <= summary[metric]
+                    <= summary[f"{metric}_high"] <= high), metric
 
 
 @pytest.mark.parametrize("unit", [None, "train_seed"])
@@ -447,23 +447,23 @@ def test_collision_free_episode_success_is_a_proportion_with_a_wilson_interval()
 
 def test_difference_interval_is_welchs():
     # s1² = 0.01, s2² = 0.0025, n = 3: se² = 0.01/3 + 0.0025/3, Welch df = 2.94 → 2
-    interval = stats.difference_interval([0.5, 0.6, 0.7], [0.3, 0.35, 0.4])
+    interval = intervals.difference_interval([0.5, 0.6, 0.7], [0.3, 0.35, 0.4])
     se = math.sqrt(0.01 / 3 + 0.0025 / 3)
     assert interval.mean == pytest.approx(0.25) and interval.method == "welch"
-    assert interval.high - interval.mean == pytest.approx(stats.t_quantile(0.975, 2) * se)
+    assert interval.high - interval.mean == pytest.approx(intervals.t_quantile(0.975, 2) * se)
     assert interval.n == 3
-    swapped = stats.difference_interval([0.3, 0.35, 0.4], [0.5, 0.6, 0.7])
+    swapped = intervals.difference_interval([0.3, 0.35, 0.4], [0.5, 0.6, 0.7])
     assert (swapped.low, swapped.high) == pytest.approx((-interval.high, -interval.low))
     # equal variances and sizes: Welch df = 2(n - 1), the pooled t interval
-    equal = stats.difference_interval([1.0, 2.0, 3.0], [0.0, 1.0, 2.0])
-    assert equal.high - equal.mean == pytest.approx(stats.t_quantile(0.975, 4)
+    equal = intervals.difference_interval([1.0, 2.0, 3.0], [0.0, 1.0, 2.0])
+    assert equal.high - equal.mean == pytest.approx(intervals.t_quantile(0.975, 4)
                                                     * math.sqrt(2 / 3))
 
 
 def test_difference_interval_of_constant_or_single_samples():
-    constant = stats.difference_interval([0.5, 0.5], [0.25, 0.25])
+    constant = intervals.difference_interval([0.5, 0.5], [0.25, 0.25])
     assert (constant.low, constant.mean, constant.high) == (0.25, 0.25, 0.25)
-    single = stats.difference_interval([0.5], [0.25, 0.5])
+    single = intervals.difference_interval([0.5], [0.25, 0.5])
     assert single.method == "none" and math.isnan(single.low) and single.mean == 0.125
     with pytest.raises(ValueError, match="non-empty"):
-        stats.difference_interval([], [1.0])
+        intervals.difference_interval([], [1.0])
