@@ -45,6 +45,7 @@ from mapf_experiment.batch_controller import (
     check_batch,
     checked_name,
 )
+from mapf_experiment.labels import default_trained_name
 
 if TYPE_CHECKING:  # trained actors need the rl extra; random and heuristic need mapf_env only
     from sb3_ext.config import PPOConfig
@@ -313,11 +314,6 @@ def torch_threads(threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def default_trained_name(algo: str, h_mode: str = "real") -> str:
-    """The name `controller_from_spec` gives a trained actor: its algo (+ "-<h_mode>")."""
-    return algo if h_mode == "real" else f"{algo}-{h_mode}"
 
 
 OBSERVATION_OPTIONS = ("n_lidar_rays", "lidar_history", "observe_velocity", "observe_position")

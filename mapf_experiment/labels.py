@@ -22,7 +22,7 @@ ControllerId                        label
 ==================================  ================================================
 
 File names are made from labels by `slug`; `controller_order` is the row order of the
-tables.
+tables; `default_trained_name` is the name of a trained actor evaluated alone (``mapf-eval``).
 """
 
 from __future__ import annotations
@@ -127,6 +127,15 @@ def controller_order(controllers: Iterable[str]) -> list[str]:
         return position, 1, label
 
     return sorted(set(controllers), key=rank)
+
+
+def default_trained_name(algo: str, h_mode: str = "real") -> str:
+    """The name ``mapf-eval`` gives a trained actor (no ``--name``): its algo (+ "-<h_mode>").
+
+    `mapf_experiment.controllers.controller_from_spec` without ``name=``; the experiment
+    names its controllers by `ControllerId.label` instead.
+    """
+    return algo if h_mode == "real" else f"{algo}-{h_mode}"
 
 
 def slug(label: str) -> str:

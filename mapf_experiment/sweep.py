@@ -121,7 +121,7 @@ def evaluate_sweep(controller: Controller, agent_counts: Sequence[int] = AGENT_C
     """Play `episodes` episodes per N in `agent_counts`; one row per episode (module docs).
 
     Args:
-        controller: a `mapf_experiment.controllers.Controller`.
+        controller: a `mapf_experiment.batch_controller.Controller`.
         agent_counts: the numbers of robots, distinct ints >= 1.
         episodes: episodes per N, in [1, 10⁶).
         seed: base seed (see `episode_seed`); keep the default to stay clear of training.
@@ -252,7 +252,7 @@ def _check_before_running(controller: Controller, plan: _SweepPlan, options: dic
                           ) -> dict[int, NavigationEnv]:
     """Every check that can fail before an episode; the first env of every N (reset once)."""
     if not isinstance(controller, Controller):
-        raise ValueError(f"controller must be a mapf_experiment.controllers.Controller (name, "
+        raise ValueError(f"controller must be a mapf_experiment.batch_controller.Controller (name, "
                          f"needs_maps, check_env, start, act), got {type(controller).__name__}")
     run_config = getattr(controller, "run_config", None)
     if run_config is not None:

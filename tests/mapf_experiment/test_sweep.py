@@ -172,7 +172,8 @@ def test_layout_mismatch_and_bad_input_are_refused(tmp_path: Path) -> None:
         arguments = {"agent_counts": (2,), "episodes": 2, **changes}
         with pytest.raises(ValueError, match=message):
             evaluate_sweep(random, **arguments)
-    with pytest.raises(ValueError, match=r"must be a mapf_experiment\.controllers\.Controller"):
+    not_a_controller = r"must be a mapf_experiment\.batch_controller\.Controller"
+    with pytest.raises(ValueError, match=not_a_controller):
         evaluate_sweep(lambda obs: obs, (2,), 1)  # type: ignore[arg-type]
     rows = evaluate_sweep(random, np.array([2]), np.int64(1), env_options=SHORT)
     assert json.loads(json.dumps(rows)) == rows  # numpy ints in, plain JSON rows out
