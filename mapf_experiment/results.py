@@ -35,6 +35,8 @@ from mapf_experiment.results_provenance import (
 )
 from mapf_experiment.stats import summarize
 from mapf_experiment.sweep import EVAL_SEED, SEED_STRIDE
+from mapf_experiment.training_curves import Curve, plot_training_curves
+from sb3_ext.diagnostics_file import DIAGNOSTICS_FILE
 
 
 def write_results(budget: Budget, out: Path, sweep_rows: list[dict[str, Any]],
@@ -124,9 +126,6 @@ def learning_figures(budget: Budget, results: Path,
     preset's runs next to the budget preset's at the same N. Runs without a diagnostics.csv
     (trained before it existed) are left out.
     """
-    from mapf_experiment.training_curves import plot_training_curves
-    from sb3_ext.diagnostics_file import DIAGNOSTICS_FILE
-
     seed = budget.return_seeds[0] if budget.return_seeds else None
     figures: dict[str, Path] = {}
     for algo in budget.algos:
@@ -157,10 +156,8 @@ def learning_figures(budget: Budget, results: Path,
     return figures
 
 
-def _curve(n_agents: int, path: Path, thesis: bool) -> Any:
+def _curve(n_agents: int, path: Path, thesis: bool) -> Curve:
     """One line of a learning figure: "N=40", dashed and marked for a thesis-preset run."""
-    from mapf_experiment.training_curves import Curve
-
     return Curve(f"N={n_agents}" + (" (thesis preset)" if thesis else ""), path, dashed=thesis)
 
 
@@ -172,7 +169,7 @@ def results_markdown(budget: Budget, out: Path, sweep: list[dict[str, Any]],
     What was run is the budget, seeds, source revisions and versions. `source` is
     `experiment_provenance`'s record.
     """
-    from sb3_ext.runs import versions
+    from sb3_ext.runs import versions  # its module loads SB3 and torch
 
     top, _, family = budget.name.partition("/")  # a family's budget: "<budget>/<family>"
     command = f"`mapf-experiment --budget {top} --out {out.parent if family else out}`" + (
