@@ -97,10 +97,6 @@ class ControllerId:
         """Whether training it needs a frozen encoder (a world-model variant)."""
         return uses_world_model(self.algo)
 
-    def with_h_mode(self, h_mode: str) -> ControllerId:
-        """This controller with its context fed as `h_mode` (an ablation)."""
-        return dataclasses.replace(self, h_mode=h_mode)
-
 
 NO_SKIP = ControllerId("wm-mappo", encoder="noskip").label
 ZEROS = ControllerId("wm-mappo", h_mode="zeros").label
