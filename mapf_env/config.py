@@ -191,7 +191,7 @@ class NavigationConfig:
         "mapf_env.free_space, so that driving around a wall toward a door is progress and "
         "driving into it is not). Without obstacles the two are the same (the walls are "
         "convex). Costs one Dijkstra search per robot at reset (about 1 ms each on the "
-        "default 100 x 100 grid).", "ours (issue 23: the globally guided reward)",
+        "default 100 x 100 grid).", "ours (a globally guided reward)",
         choices=("euclidean", "geodesic"))
     max_cycles: int = _option(128, "Step limit; reaching it truncates the episode.",
                               "thesis §3.2 (128-step episodes)", low=1)
@@ -295,9 +295,10 @@ class NavigationConfig:
         return self.dt / self.substeps
 
     def describe(self) -> dict[str, dict[str, Any]]:
-        """Each option's value, description and source, e.g. for a README table or a log."""
+        """Each option's value, description and source, e.g. for a log."""
         return {f.name: {"value": getattr(self, f.name), "doc": f.metadata["doc"],
                          "source": f.metadata["source"]} for f in dataclasses.fields(self)}
+
 
     def _check_geometry(self) -> None:
         if self.spawn_half_size <= 0:
@@ -380,3 +381,16 @@ def _as_shapes(value: Any, width: int, name: str) -> tuple[tuple[float, ...], ..
         if len(item) != width or not all(math.isfinite(v) for v in item):
             raise ValueError(f"{name}: each entry must be {width} finite numbers, got {item}")
     return shapes
+
+
+def options_table() -> str:
+    """The Markdown table of every option: name, default, source and meaning.
+
+    docs/environment.md holds exactly this table (tests/test_docs.py), so the page cannot drift
+    from the fields; after changing a field, paste ``python -c "import mapf_env.config as c;
+    print(c.options_table())"`` over it.
+    """
+    lines = ["| option | default | source | meaning |", "|---|---|---|---|"]
+    lines += [f"| `{name}` | {entry['value']!r} | {entry['source']} | {entry['doc']} |"
+              for name, entry in NavigationConfig().describe().items()]
+    return "\n".join(lines)

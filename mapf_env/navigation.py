@@ -145,6 +145,7 @@ class NavigationEnv(ParallelEnv):
     Every agent's info holds the same keys from ``reset`` to the last step (TorchRL builds
     its info spec from the reset infos; option ``reset_infos=False`` gives empty reset infos,
     which SuperSuit's vector env needs, see `NavigationConfig`):
+
     - the step's reward terms ``reward_progress``, ``reward_collision``, ``reward_goal``,
       ``reward_team``, ``reward_near_miss`` (0 at reset), the flags ``on_goal`` and
       ``in_collision``, and ``"TimeLimit.truncated"`` (see below);
@@ -155,12 +156,14 @@ class NavigationEnv(ParallelEnv):
       ``own_metrics(info)`` read them back as dicts (None before the end).
 
     ## Episode end
+
     - All robots on their goals at the same step: ``terminations`` all True. (With
       ``contact_response="respawn"`` a single robot's entry is True at the step a contact
       ends its attempt; the episode goes on.)
     - ``max_cycles`` steps (default 128): ``truncations`` all True and every agent's info has
       ``"TimeLimit.truncated": True`` (False at every other step, so SB3 bootstraps through
       SuperSuit only at the step limit).
+
     After the last step ``agents`` is empty.
 
     ## Scenario families

@@ -1,10 +1,12 @@
 """The thesis' reward terms (Table 3.1) as pure functions on per-robot arrays.
 
-reward_i = progress_weight * (d_i(t-1) - d_i(t))           progress toward the goal
-         + collision_reward * [robot i in collision]       per step in collision
-         + goal_reward * [robot i arrives for the first time]
-         + team_reward * [all robots on their goals]       the team event, which terminates
-         - near_miss_penalty * [a LIDAR ray of robot i reads < near_miss_distance]
+The reward of robot i at step t::
+
+    reward_i = progress_weight * (d_i(t-1) - d_i(t))           progress toward the goal
+             + collision_reward * [robot i in collision]       per step in collision
+             + goal_reward * [robot i arrives for the first time]
+             + team_reward * [all robots on their goals]       the team event, which terminates
+             - near_miss_penalty * [a LIDAR ray of robot i reads < near_miss_distance]
 
 d_i is the distance from robot i's centre to its goal: the straight line, or with
 ``progress_metric="geodesic"`` the free-space path (`mapf_env.geodesic`). With

@@ -3,9 +3,9 @@
 A family is a registered, seeded variant of the navigation task, chosen by the option
 ``scenario`` (or its own PettingZoo id, see `mapf_env.registration`):
 
-=============  =============================================================================
+============== =============================================================================
 family         layout
-=============  =============================================================================
+============== =============================================================================
 ``open``       the thesis map: the empty square (plus any static ``disc_obstacles`` /
                ``box_obstacles``); today's default, bit-identical to the env before families
 ``dense``      the open map filled to its spawn capacity: without an explicit ``n_agents``
@@ -17,7 +17,7 @@ family         layout
                goal on the other, so all must pass a door
 ``rooms``      3 × 3 rooms; every wall between two neighbouring rooms has one door of
                ``door_width`` at a random place; goals are mostly in another room
-=============  =============================================================================
+============== =============================================================================
 
 In ``bottleneck`` and ``rooms`` the LIDAR (range 0.1) cannot see the door a robot needs: local
 sensing is not enough, the global map (``state()``, which draws every obstacle) is.

@@ -9,11 +9,11 @@ metric                   meaning
 =======================  ==================================================================
 episode_success          1 if all robots were on their goals at the same step, else 0
                          (POGEMA's CSR, cooperative success rate)
-episode_success_         1 if that happened with no robot in collision at any step up to
+``episode_success_``     1 if that happened with no robot in collision at any step up to
 collision_free           then (a collision-free plan, as grid MAPF requires), else 0
 agent_success            fraction of the robots that reached their goal (POGEMA's ISR,
                          individual success rate)
-agent_success_           fraction of the robots that reached their goal without being in
+``agent_success_``       fraction of the robots that reached their goal without being in
 collision_free           collision at any step up to their first arrival
 safe_rate                fraction of the robots never in collision in the episode (GCBF+)
 finish_rate              fraction of the robots on their goal when the episode ends

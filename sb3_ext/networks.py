@@ -108,6 +108,7 @@ class ThesisMlpExtractor(nn.Module):
     :param obs_dim: size of the actor's local obs.
     :param context_dim: size of ``h``, right after the obs in the actor slice; 0 for none.
     :param width: trunk width when there is no ``h`` (see :class:`ThesisTrunk`).
+
     Slices are ``(start, stop)`` pairs or step-1 ``slice`` objects.
 
     :param actor_slice: ``(start, stop)`` the actor reads, laid out ``[obs | h]``; default

@@ -1,4 +1,4 @@
-"""The README and docstrings stay true to the code."""
+"""The documentation pages and docstrings stay true to the code."""
 
 from __future__ import annotations
 
@@ -10,19 +10,24 @@ import re
 import pytest
 
 import mapf_env
-from mapf_env.config import NavigationConfig
+from mapf_env.config import NavigationConfig, options_table
 
-README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+ENVIRONMENT_PAGE = ROOT / "docs" / "environment.md"
+RESULTS_PAGE = ROOT / "docs" / "results.md"
+FILES_PAGE = ROOT / "docs" / "files.md"
 
 
-def test_readme_options_table_matches_the_config() -> None:
-    text = README.read_text()
+def test_options_table_matches_the_config() -> None:
+    """docs/environment.md's options table: one row per field, its default, source, meaning."""
+    text = ENVIRONMENT_PAGE.read_text()
     defaults = NavigationConfig()
     for f in dataclasses.fields(NavigationConfig):
         row = re.search(rf"^\| `{f.name}` \| (.+?) \| (.+?) \|", text, flags=re.MULTILINE)
-        assert row, f"README has no row for option {f.name}"
+        assert row, f"docs/environment.md has no row for option {f.name}"
         assert row.group(1) == repr(getattr(defaults, f.name)), f.name
         assert row.group(2) == f.metadata["source"], f.name
+    assert options_table() in text, "paste mapf_env.config.options_table() over the table"
 
 
 def test_package_docstring_example_runs() -> None:
@@ -30,9 +35,14 @@ def test_package_docstring_example_runs() -> None:
     assert attempted > 0 and failures == 0
 
 
+def _layout_block() -> str:
+    """The code block of docs/files.md's Layout section."""
+    return FILES_PAGE.read_text().split("\n# Layout\n", 1)[1].split("```", 2)[1]
+
+
 def _readme_layout() -> dict[str, set[str]]:
-    """The README's Layout block as {package folder: the modules it lists, one per line}."""
-    block = README.read_text().split("\n## Layout\n", 1)[1].split("```", 2)[1]
+    """The Layout block as {package folder: the modules it lists, one per line}."""
+    block = _layout_block()
     listed: dict[str, set[str]] = {}
     folder = None
     for line in block.splitlines():
@@ -46,12 +56,9 @@ def _readme_layout() -> dict[str, set[str]]:
     return listed
 
 
-def test_readme_layout_lists_every_module() -> None:
-    """Every module of the four packages has its line in the README's Layout.
-
-    Every listed module exists, too (issue #11).
-    """
-    root = README.parent
+def test_layout_lists_every_module() -> None:
+    """Every module of the four packages has its line in docs/files.md's Layout."""
+    root = ROOT
     listed = _readme_layout()
     for package in ("mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
         present = {p.name for p in (root / package).glob("*.py") if p.name != "__init__.py"}
@@ -60,14 +67,13 @@ def test_readme_layout_lists_every_module() -> None:
             "stale:", sorted(listed.get(package, set()) - present))
 
 
-def test_readme_layout_lists_only_existing_modules() -> None:
-    """Every ``name.py`` in the README's Layout block exists in the folder it is listed under.
+def test_layout_lists_only_existing_modules() -> None:
+    """Every ``name.py`` in the Layout block exists in the folder it is listed under.
 
     A module moved or deleted must leave the list too.
     """
-    text = README.read_text()
-    block = text.split("\n## Layout\n", 1)[1].split("```", 2)[1]
-    root, folder, missing = README.parent, None, []
+    block = _layout_block()
+    root, folder, missing = ROOT, None, []
     for line in block.splitlines():
         heading = re.match(r"^(\S+)/", line)
         if heading:
@@ -78,8 +84,8 @@ def test_readme_layout_lists_only_existing_modules() -> None:
     assert not missing, missing
 
 
-EXPERIMENTS = sorted((README.parent / "docs" / "experiment").iterdir())
-"""The committed experiments, docs/experiment/<budget>: each has its block in the README."""
+EXPERIMENTS = sorted((ROOT / "docs" / "experiment").iterdir())
+"""The committed experiments, docs/experiment/<budget>: each has its block in docs/results.md."""
 
 
 def test_every_budget_in_docs_is_committed() -> None:
@@ -87,17 +93,17 @@ def test_every_budget_in_docs_is_committed() -> None:
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS, ids=lambda path: path.name)
-def test_readme_result_tables_are_the_committed_experiment_files(
+def test_result_tables_are_the_committed_experiment_files(
         experiment: pathlib.Path) -> None:
     """The tables under "Results of the `<budget>` budget" come from docs/experiment/<budget>.
 
     After a rerun: ``python -m mapf_experiment.readme_tables docs/experiment/<budget> --from
-    <experiment folder> --write README.md``.
+    <experiment folder> --write docs/results.md``.
     """
     from mapf_experiment.readme_tables import readme_section, section_in
 
-    text = README.read_text()
-    results = text.index(f"### Results of the `{experiment.name}` budget")
+    text = RESULTS_PAGE.read_text()
+    results = text.index(f"## Results of the `{experiment.name}` budget")
     block = section_in(text, experiment.name)
     assert text.index(block) > results, "the generated block is not in its results section"
     assert block == readme_section(experiment)
@@ -117,7 +123,7 @@ RESULT_FOLDERS = [folder for experiment in EXPERIMENTS
 
 
 def _folder_id(path: pathlib.Path) -> str:
-    return path.relative_to(README.parent / "docs" / "experiment").as_posix()
+    return path.relative_to(ROOT / "docs" / "experiment").as_posix()
 
 
 @pytest.mark.parametrize("experiment", RESULT_FOLDERS, ids=_folder_id)

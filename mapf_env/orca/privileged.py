@@ -9,7 +9,7 @@ Per step, vectorized over robots: the `max_neighbors` nearest robots within
 the nearest walls and obstacles, one static half-plane each; the preferred velocity toward the
 goal at `max_speed`, slowing near it, or, where the layout has obstacles, toward the next
 waypoint of the free-space shortest path (`mapf_env.geodesic`), so a robot is not stuck
-behind the first wall; then `mapf_env.orca.solver.orca_actions`.
+behind the first wall; then `mapf_env.orca.solver.orca_actions`. For example::
 
     controller = OrcaController(env.config)
     observations, _ = env.reset(seed=0)

@@ -1,4 +1,4 @@
-"""mapf_experiment.readme_tables: the README's result block from an experiment's files."""
+"""mapf_experiment.readme_tables: the results page's block from an experiment's files."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ def test_the_block_drifts_with_the_files(tmp_path: Path) -> None:
     """What tests/test_docs.py relies on: a changed number in the files changes the block."""
     copy = tmp_path / "cpu"
     shutil.copytree(DOCS, copy)
-    readme = section_in((ROOT / "README.md").read_text(), "cpu")
+    readme = section_in((ROOT / "docs" / "results.md").read_text(), "cpu")
     assert readme_section(copy) == readme
     summaries = json.loads((copy / "sweep_summary.json").read_text())
     summaries[0]["agent_success_low"] -= 0.1
