@@ -1,6 +1,8 @@
 """Sphinx configuration of the mapf-env documentation (MyST Markdown, autodoc, furo).
 
-Build: ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (the ``docs`` extra).
+Build: ``python -m sphinx -W --keep-going -b html docs docs/_build/html`` (the ``docs`` extra;
+the API reference imports every module, so with the ``world-model``, ``rl`` and
+``distributed`` extras too, as CI installs them).
 The committed result folders under docs/ (experiment files, reports, summaries) are data that
 the pages link to and that tests compare with the code; only the pages listed in index.md's
 table of contents are documents.

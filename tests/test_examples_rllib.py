@@ -1,4 +1,7 @@
-"""examples/rllib_ppo.py: the mapf metrics callback, RLlib's render call, one PPO iteration.
+"""mapf_env.integrations.rllib: the mapf metrics callback, RLlib's render call, one PPO iteration.
+
+Also: ``import mapf_env`` leaves Ray unimported, and examples/rllib_ppo.py (the script on the
+module) parses its command line.
 
 Skipped without RLlib (the ``distributed`` extra). Only `test_one_training_iteration` starts
 Ray (about 15 s, mostly Ray's start-up).
@@ -6,11 +9,10 @@ Ray (about 15 s, mostly Ray's start-up).
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import pathlib
+import subprocess
 import sys
-from collections.abc import Iterator
 from types import ModuleType
 
 import numpy as np
@@ -30,14 +32,18 @@ EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "rllib_ppo.
 
 
 @pytest.fixture(scope="module")
-def example() -> Iterator[ModuleType]:
-    """examples/rllib_ppo.py as a module (examples/ is no package)."""
-    spec = importlib.util.spec_from_file_location("rllib_ppo_example", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses and pickling look classes up there
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+def example() -> ModuleType:
+    """The installed module (what examples/rllib_ppo.py and the docs import)."""
+    from mapf_env.integrations import rllib
+
+    return rllib
+
+
+def test_the_example_script_imports_the_module_and_parses_its_options() -> None:
+    result = subprocess.run([sys.executable, str(EXAMPLE), "--help"], capture_output=True,
+                            text=True, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr
+    assert "--iterations" in result.stdout
 
 
 def _episode(seed: int, max_cycles: int, steps: int) -> tuple[MultiAgentEpisode, dict]:

@@ -1,4 +1,4 @@
-"""TorchRL as a way in: `PettingZooWrapper` on the navigation env and examples/torchrl_ppo.py.
+"""TorchRL as a way in: `PettingZooWrapper` on the navigation env and mapf_env.integrations.torchrl.
 
 TorchRL builds its info spec from the reset infos, so these tests check that every info key of
 the env reaches the TorchRL tensordict and that the episode metrics at a done step are the
@@ -7,7 +7,6 @@ env's own. Skipped without torchrl (it is no extra of the package).
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import warnings
 from pathlib import Path
@@ -36,10 +35,20 @@ def _wrapped() -> PettingZooWrapper:
 
 
 def _example():
-    spec = importlib.util.spec_from_file_location("torchrl_ppo", EXAMPLE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The installed module that examples/torchrl_ppo.py and the docs import."""
+    from mapf_env.integrations import torchrl as integration
+
+    return integration
+
+
+def test_the_example_script_parses_its_options() -> None:
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, str(EXAMPLE), "--help"], capture_output=True,
+                            text=True, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr
+    assert "--centralised-critic" in result.stdout
 
 
 def test_wrapper_passes_check_env_specs() -> None:

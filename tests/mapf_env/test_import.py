@@ -26,3 +26,17 @@ def test_rollout_and_video_are_package_attributes() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.split() == ["False", "True", "True"]
+
+
+def test_integrations_load_their_library_only_when_imported() -> None:
+    """``import mapf_env`` and ``mapf_env.integrations`` load neither Ray, TorchRL nor torch.
+
+    The routes into RLlib and TorchRL are their own modules, imported by name.
+    """
+    code = ("import sys, mapf_env, mapf_env.integrations; "
+            "print(sorted(m for m in ('torch', 'ray', 'torchrl', 'tensordict', "
+            "'mapf_env.integrations.rllib', 'mapf_env.integrations.torchrl') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
