@@ -179,9 +179,12 @@ class NavigationEnv(ParallelEnv):
     id ``mapf_env/navigation-<family>-v0`` (`mapf_env.registration`).
 
     ## Arguments
-    ``render_mode``: None or ``"rgb_array"`` (``render()`` returns a ``render_resolution``
+    ``render_mode``: None, ``"rgb_array"`` (``render()`` returns a ``render_resolution``
     square RGB frame with robots, goals, LIDAR rays, walls and obstacles; it also accepts
-    RLlib's ``ParallelPettingZooEnv.render()`` argument, see `render`). Every other keyword
+    RLlib's ``ParallelPettingZooEnv.render()`` argument, see `render`) or ``"human"`` (the
+    same frames in a window, `mapf_env.window`, shown at every ``reset`` and ``step`` at
+    ``render_fps``; ``render()`` returns None; needs the ``human`` extra, pygame, and a
+    display). Every other keyword
     is a field of ``mapf_env.config.NavigationConfig`` (defaults, ranges and sources there);
     unknown keys and out-of-range values raise ``ValueError``.
 
@@ -211,7 +214,7 @@ class NavigationEnv(ParallelEnv):
     """
 
     metadata = {  # noqa: RUF012 (PettingZoo reads a plain class attribute)
-        "render_modes": ["rgb_array"],
+        "render_modes": ["human", "rgb_array"],
         "name": "navigation_v0",
         "is_parallelizable": True,
         "render_fps": 10,
@@ -224,6 +227,11 @@ class NavigationEnv(ParallelEnv):
                              "mapf_env.video.write_video)")
         self.config = NavigationConfig.from_options(**options)
         self.render_mode = render_mode
+        self._window = None
+        if render_mode == "human":  # the extra is checked now, the display at the first frame
+            from mapf_env.window import HumanWindow
+
+            self._window = HumanWindow("mapf_env navigation_v0", self.metadata["render_fps"])
         cfg = self.config
         self.possible_agents = [f"agent_{i}" for i in range(cfg.n_agents)]
         self.agents: list[AgentID] = []
@@ -321,6 +329,8 @@ class NavigationEnv(ParallelEnv):
         self._map: np.ndarray | None = None
         infos = self._infos(None, False, episode_over=False) if cfg.reset_infos else \
             {agent: {} for agent in self.agents}
+        if self._window is not None:
+            self.render()
         return self._observation_dict(), infos
 
     def step(self, actions: dict[AgentID, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -340,6 +350,8 @@ class NavigationEnv(ParallelEnv):
         truncations = dict.fromkeys(agents, truncated)
         if all_on_goal or truncated:
             self.agents = []
+        if self._window is not None:
+            self.render()
         return observations, reward_dict, terminations, truncations, infos
 
     def step_arrays(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, bool]:
@@ -366,6 +378,8 @@ class NavigationEnv(ParallelEnv):
         terms, all_on_goal, truncated = self._advance(self._array_to_forces(actions))
         if all_on_goal or truncated:
             self.agents = []
+        if self._window is not None:
+            self.render()
         return self._observation_array(), terms.total, all_on_goal, truncated
 
     @property
@@ -451,6 +465,8 @@ class NavigationEnv(ParallelEnv):
     def render(self, mode: str | None = None) -> np.ndarray | None:
         """An RGB frame for people in ``rgb_array`` mode; None when ``render_mode`` is None.
 
+        In ``human`` mode the frame goes to the window and the result is None.
+
         `mode` accepts RLlib's ``ParallelPettingZooEnv.render()``, which passes its own
         ``render_mode`` (None unless set on the wrapper) positionally, although PettingZoo's
         ``render()`` takes no argument. None means the env's ``render_mode``; anything else
@@ -471,15 +487,21 @@ class NavigationEnv(ParallelEnv):
         from mapf_env.frame import draw_frame
 
         cfg = self.config
-        return draw_frame(
+        frame = draw_frame(
             resolution=cfg.render_resolution, half_size=cfg.half_size,
             positions=self._world.positions, goals=self.goals, agent_radius=cfg.agent_radius,
             goal_radius=cfg.goal_radius, lidar=self._lidar,
             lidar_directions=self._lidar_directions, on_goal=self._on_goal, walls=cfg.walls,
             disc_obstacles=self._discs, box_obstacles=self._boxes, lidar_range=cfg.lidar_range)
+        if self._window is not None:
+            self._window.show(frame)
+            return None
+        return frame
 
     def close(self) -> None:
-        """Nothing to release: no window, no files."""
+        """Close the ``human`` mode's window, if open (nothing else to release)."""
+        if self._window is not None:
+            self._window.close()
 
     @property
     def positions(self) -> np.ndarray:

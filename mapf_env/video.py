@@ -8,11 +8,15 @@ disk, a codec that silently drops frames) is an error rather than a "wrote 83 fr
 unreadable file. A symlink destination is written through; a device, FIFO or folder there is
 refused before any frame is encoded.
 
-- .mp4 uses OpenCV's ``cv2.VideoWriter`` with the 'mp4v' codec (part of the core
-  dependency opencv-python-headless). It picks its container from the file's suffix, so the
-  temporary file keeps the real suffix (``.name.XXXX.tmp.mp4``). The codec stores even
-  sizes only: an odd height or width comes back one pixel smaller. Read back with
-  ``cv2.VideoCapture``.
+- .mp4 is H.264 (``codec="h264"``: yuv420p, ``+faststart``), the codec browsers and GitHub
+  play, when imageio-ffmpeg (the ``video`` extra, which ships its own ffmpeg binary) is
+  installed; read back with that ffmpeg. Without it, .mp4 falls back to OpenCV's
+  ``cv2.VideoWriter`` with the 'mp4v' codec (MPEG-4 Part 2, part of the core dependency
+  opencv-python-headless), which desktop players play but browsers do not, and says so once
+  per process in a `VideoCodecWarning` naming the extra; ``codec="mp4v"`` asks for it without
+  the warning. Read back with ``cv2.VideoCapture``. The writer picks its container from the
+  file's suffix, so the temporary file keeps the real suffix (``.name.XXXX.tmp.mp4``). Both
+  codecs store even sizes only: an odd height or width comes back one pixel smaller.
 - .gif uses imageio, which is not a core dependency (the ``video`` extra): it is imported only
   when a .gif is asked for, and its absence raises ModuleNotFoundError with an install hint.
   Read back with imageio.
@@ -23,6 +27,7 @@ from __future__ import annotations
 import os
 import pathlib
 import types
+import warnings
 from collections.abc import Iterable, Iterator
 
 import numpy as np
@@ -30,20 +35,54 @@ import numpy as np
 from mapf_env.files import check_writable_target, replace_atomically, write_target
 from mapf_env.opencv import import_cv2
 
-__all__ = ["SUFFIXES", "check_video_path", "write_video"]
+__all__ = ["CODECS", "SUFFIXES", "VideoCodecWarning", "check_video_path", "mp4_codec",
+           "write_video"]
 
 SUFFIXES = (".mp4", ".gif")
+CODECS = ("h264", "mp4v")
+"""The .mp4 codecs: H.264 through imageio-ffmpeg, MPEG-4 Part 2 through OpenCV."""
+VIDEO_EXTRA_HINT = 'pip install "mapf-env[video]" (imageio-ffmpeg)'
+
+
+class VideoCodecWarning(UserWarning):
+    """An .mp4 was written with the 'mp4v' fallback, which browsers do not play."""
+
+
+_warned_fallback = False
+
+
+def mp4_codec(codec: str | None = None) -> str:
+    """The codec an .mp4 gets: `codec`, or None for the best one installed.
+
+    Raises ValueError for a codec not in `CODECS` and ModuleNotFoundError naming the extra for
+    "h264" without imageio-ffmpeg. None without imageio-ffmpeg is "mp4v", with a
+    `VideoCodecWarning` (once per process).
+    """
+    global _warned_fallback
+    if codec is not None and codec not in CODECS:
+        raise ValueError(f"codec must be one of {', '.join(CODECS)} or None, got {codec!r}")
+    if codec == "mp4v":
+        return codec
+    if _import_imageio_ffmpeg(required=codec == "h264") is not None:
+        return "h264"
+    if not _warned_fallback:
+        _warned_fallback = True
+        warnings.warn("writing .mp4 with the 'mp4v' codec, which browsers and GitHub do not "
+                      f"play; for H.264: {VIDEO_EXTRA_HINT}", VideoCodecWarning, stacklevel=3)
+    return "mp4v"
 
 
 def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike,
-                fps: float = 10.0) -> pathlib.Path:
-    """Write RGB uint8 frames to .mp4 (cv2.VideoWriter, 'mp4v') or .gif (imageio).
+                fps: float = 10.0, codec: str | None = None) -> pathlib.Path:
+    """Write RGB uint8 frames to .mp4 (H.264, or the 'mp4v' fallback) or .gif (imageio).
 
     Args:
         frames: (H, W, 3) uint8 RGB frames, all of one shape; any iterable (consumed once).
         path: destination; its suffix (.mp4 or .gif, any case) picks the format. An existing
             file there is replaced, but only once the new video is complete.
         fps: frames per second, > 0.
+        codec: .mp4 only: "h264" (needs the ``video`` extra), "mp4v", or None for H.264 when
+            installed and else "mp4v" with a `VideoCodecWarning` (module docstring).
 
     Returns:
         The destination path.
@@ -53,7 +92,8 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike,
             (H, W, 3) uint8 array, or frames of differing shapes. Nothing is left behind.
         mapf_env.files.UnsafeTargetError: `path` is a device, FIFO, socket or folder (a
             ValueError, raised before any frame is encoded).
-        ModuleNotFoundError: a .gif was asked for and imageio is not installed.
+        ModuleNotFoundError: a .gif was asked for and imageio is not installed, or
+            ``codec="h264"`` and imageio-ffmpeg is not.
         FileNotFoundError: the destination's folder does not exist.
         OSError: the encoder could not open the file, or the file it wrote does not read back
             with every frame (a full disk, for one). Any existing video is left as it was.
@@ -62,7 +102,12 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike,
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
     suffix = check_video_path(path)  # before touching the disk or encoding anything
-    writer, reader = (_write_gif, _count_gif) if suffix == ".gif" else (_write_mp4, _count_mp4)
+    if suffix == ".gif":
+        writer, reader = _write_gif, _count_gif
+    elif mp4_codec(codec) == "h264":
+        writer, reader = _write_h264, _count_h264
+    else:
+        writer, reader = _write_mp4, _count_mp4
     target = write_target(path)
     if not target.parent.is_dir():
         raise FileNotFoundError(f"folder {str(path.parent)!r} for {str(path)!r} does not exist")
@@ -139,6 +184,59 @@ def _write_mp4(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> i
     return count
 
 
+def _write_h264(frames: Iterator[np.ndarray], tmp: pathlib.Path, fps: float) -> int:
+    """Stream frames through imageio-ffmpeg's ffmpeg (libx264, yuv420p); their number.
+
+    yuv420p needs even sizes, so an odd last row or column is dropped, as 'mp4v' does.
+    """
+    ffmpeg = _import_imageio_ffmpeg(required=True)
+    writer, count = None, 0
+    try:
+        for frame in frames:
+            height, width = frame.shape[0] // 2 * 2, frame.shape[1] // 2 * 2
+            if writer is None:
+                writer = ffmpeg.write_frames(
+                    str(tmp), (width, height), fps=fps, codec="libx264", pix_fmt_in="rgb24",
+                    pix_fmt_out="yuv420p", macro_block_size=1, ffmpeg_log_level="error",
+                    output_params=["-movflags", "+faststart"])
+                writer.send(None)  # starts ffmpeg
+            writer.send(np.ascontiguousarray(frame[:height, :width]).tobytes())
+            count += 1
+    except (OSError, RuntimeError) as error:  # ffmpeg died (a full disk, a bad path)
+        raise OSError(f"ffmpeg could not write the H.264 video {tmp}: {error}") from error
+    finally:
+        if writer is not None:
+            try:
+                writer.close()
+            except (OSError, RuntimeError):
+                count = -1  # the read-back comparison reports it
+    return count
+
+
+def _count_h264(tmp: pathlib.Path) -> int:
+    """Frames that decode from the file with imageio-ffmpeg's ffmpeg (0 when unreadable)."""
+    ffmpeg = _import_imageio_ffmpeg(required=True)
+    try:
+        return ffmpeg.count_frames_and_secs(str(tmp))[0]
+    except (OSError, RuntimeError):
+        return 0
+
+
+def _import_imageio_ffmpeg(required: bool) -> types.ModuleType | None:
+    """imageio_ffmpeg; None when missing and not `required`, else ModuleNotFoundError."""
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()  # raises when the package has no usable binary
+    except (ImportError, RuntimeError) as error:
+        if not required:
+            return None
+        raise ModuleNotFoundError(f"H.264 videos need imageio-ffmpeg: {VIDEO_EXTRA_HINT} "
+                                  "(or codec='mp4v', which needs only OpenCV)",
+                                  name="imageio_ffmpeg") from error
+    return imageio_ffmpeg
+
+
 def _count_mp4(tmp: pathlib.Path) -> int:
     """Frames that decode from the video file (0 when OpenCV cannot open it)."""
     capture = import_cv2().VideoCapture(str(tmp))
@@ -178,6 +276,7 @@ def _import_imageio() -> types.ModuleType:
         import imageio.v3 as iio
     except ImportError as error:
         raise ModuleNotFoundError("writing .gif videos needs imageio: pip install imageio "
-                                  "(or write an .mp4, which needs only OpenCV)",
+                                  f"or {VIDEO_EXTRA_HINT} (or write an .mp4, which needs "
+                                  "only OpenCV)",
                                   name="imageio") from error
     return iio

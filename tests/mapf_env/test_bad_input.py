@@ -32,7 +32,7 @@ import mapf_env
     ({"disc_obstacles": [(0, 0, -0.1)]}, "radius must be > 0"),
     ({"box_obstacles": [(0, 0, 0.1)]}, "box_obstacles"),
     ({"box_obstacles": [(0.2, 0, 0.1, 0.1)]}, "x_max > x_min"),
-    ({"render_mode": "human"}, "render_mode='human' is not supported"),
+    ({"render_mode": "ansi"}, "render_mode=.ansi. is not supported"),
 ])
 def test_invalid_options_raise_value_error_naming_the_option(options, match) -> None:
     with pytest.raises(ValueError, match=match):

@@ -39,13 +39,15 @@ def test_max_cycles() -> None:
     max_cycles_test(navigation_v0)
 
 
-def test_render() -> None:
-    # render_test first builds a "human" env only to read metadata; we have no display, so
-    # that one call gets our only mode while every mode in metadata is checked for real.
-    def make(render_mode: str) -> pettingzoo.AECEnv:
-        mode = "rgb_array" if render_mode == "human" else render_mode
-        return mapf_env.env(n_agents=4, render_mode=mode, render_resolution=128)
+def test_render(monkeypatch: pytest.MonkeyPatch) -> None:
+    """PettingZoo's render test over every mode, "human" included (SDL's dummy display)."""
+    pytest.importorskip("pygame", reason="render_mode='human' needs the human extra (pygame)")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
 
+    def make(render_mode: str) -> pettingzoo.AECEnv:
+        return mapf_env.env(n_agents=4, render_mode=render_mode, render_resolution=128)
+
+    assert mapf_env.env().metadata["render_modes"] == ["human", "rgb_array"]
     render_test(make)
 
 

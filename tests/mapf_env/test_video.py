@@ -6,6 +6,7 @@ import os
 import pathlib
 import stat
 import sys
+import warnings
 from collections.abc import Iterator
 
 import cv2
@@ -174,13 +175,14 @@ _REAL_WRITER = cv2.VideoWriter
 @pytest.mark.parametrize("writer", [_DroppingWriter, _GarbageWriter])
 def test_failed_encoder_write_raises_and_keeps_the_old_video(
         tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, writer: type) -> None:
+    """The 'mp4v' path (OpenCV's writer); the H.264 path has its own test below."""
     path = tmp_path / "run.mp4"
-    write_video(frames(4), path)
+    write_video(frames(4), path, codec="mp4v")
     before = path.read_bytes()
     monkeypatch.setattr(cv2, "VideoWriter", writer)
     with pytest.raises(OSError, match=r"writing video .*run\.mp4 failed: 5 frames were "
                                       r"encoded but the file reads back [02].*unchanged"):
-        write_video(frames(5), path)
+        write_video(frames(5), path, codec="mp4v")
     assert path.read_bytes() == before and len(read_mp4(path)) == 4
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
 
@@ -273,3 +275,101 @@ def test_a_full_disk_is_one_error_without_a_second_traceback(tmp_path: pathlib.P
     assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, \
         result.stderr
     assert not path.exists() and list(tmp_path.iterdir()) == []
+
+
+MP4V_TAGS = ("mp4v", "FMP4")
+"""How OpenCV reads the codec tag of an MPEG-4 Part 2 file back."""
+
+
+def _fourcc(path: pathlib.Path) -> str:
+    """The codec tag OpenCV reads from a video file."""
+    capture = cv2.VideoCapture(str(path))
+    try:
+        return int(capture.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode()
+    finally:
+        capture.release()
+
+
+def test_mp4_is_h264_with_the_video_extra(tmp_path: pathlib.Path) -> None:
+    """With imageio-ffmpeg an .mp4 is H.264 in yuv420p, which browsers play; it reads back."""
+    ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    path = write_video(frames(), tmp_path / "run.mp4", fps=5)
+    reader = ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    decoded = list(reader)
+    assert meta["codec"] == "h264" and meta["pix_fmt"].startswith("yuv420p")
+    assert meta["size"] == (W, H) and len(decoded) == 5
+    assert _fourcc(path) in ("h264", "avc1")
+    back = read_mp4(path)  # OpenCV decodes it too: frames, order and colours survive
+    assert len(back) == 5 and back[0][:, : W // 4, 0].mean() > 200
+    assert back[0][:, : W // 4, 2].mean() < 50
+    brightness = [frame[:, W // 2 :].mean() for frame in back]
+    assert brightness == sorted(brightness)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
+
+
+def test_h264_drops_an_odd_row_and_column_as_mp4v_does(tmp_path: pathlib.Path) -> None:
+    pytest.importorskip("imageio_ffmpeg")
+    odd = [np.zeros((H + 1, W + 1, 3), np.uint8)] * 3
+    back = read_mp4(write_video(odd, tmp_path / "odd.mp4"))
+    assert len(back) == 3 and back[0].shape == (H, W, 3)
+
+
+def test_mp4_without_imageio_ffmpeg_falls_back_to_mp4v_and_says_so_once(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mapf_env import video
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    monkeypatch.setattr(video, "_warned_fallback", False)
+    with pytest.warns(video.VideoCodecWarning, match=r"'mp4v' codec, which browsers .* do not "
+                                                     r"play; for H\.264: pip install "
+                                                     r'"mapf-env\[video\]"') as caught:
+        write_video(frames(), tmp_path / "run.mp4")
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
+    assert _fourcc(tmp_path / "run.mp4") in MP4V_TAGS and len(read_mp4(tmp_path / "run.mp4")) == 5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per process
+        write_video(frames(2), tmp_path / "again.mp4")
+        write_video(frames(2), tmp_path / "asked.mp4", codec="mp4v")  # asked for: no note
+    assert _fourcc(tmp_path / "asked.mp4") in MP4V_TAGS
+
+
+def test_h264_asked_for_without_the_extra_names_it(tmp_path: pathlib.Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)
+    with pytest.raises(ModuleNotFoundError, match=r'H\.264 videos need imageio-ffmpeg: pip '
+                                                  r'install "mapf-env\[video\]"'):
+        write_video(frames(), tmp_path / "run.mp4", codec="h264")
+    with pytest.raises(ValueError, match=r"codec must be one of h264, mp4v or None, got 'avi'"):
+        write_video(frames(), tmp_path / "run.mp4", codec="avi")
+    assert not any(tmp_path.iterdir())
+
+
+def test_failed_h264_write_raises_and_keeps_the_old_video(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ffmpeg storing fewer frames than it was given (a full disk) is an error, old file kept."""
+    ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    path = tmp_path / "run.mp4"
+    write_video(frames(4), path)
+    before = path.read_bytes()
+    real = ffmpeg.write_frames
+
+    def dropping(*args, **kwargs):  # passes on only the first two frames
+        writer = real(*args, **kwargs)
+        writer.send(None)
+        sent = 0
+        try:
+            while True:
+                data = yield
+                sent += 1
+                if sent <= 2:
+                    writer.send(data)
+        finally:
+            writer.close()
+
+    monkeypatch.setattr(ffmpeg, "write_frames", dropping)
+    with pytest.raises(OSError, match=r"run\.mp4 failed: 5 frames were encoded but the file "
+                                      r"reads back 2 .*unchanged"):
+        write_video(frames(5), path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]
