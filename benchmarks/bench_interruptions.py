@@ -3,7 +3,7 @@
     python benchmarks/bench_interruptions.py [--budget smoke] [--kills 3]
         [--executors serial ray] [--work DIR]
 
-The promise of the README ("Files, folders and errors"): a run's results are a function of
+The promise of docs/files.md ("Reproducibility"): a run's results are a function of
 its budget and seeds, not of the executor, the number of workers or where it was interrupted.
 This script checks it end to end, byte for byte (`mapf_experiment.reproducibility`), at one
 path so that recorded paths agree:

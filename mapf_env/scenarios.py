@@ -115,7 +115,7 @@ class Scenario:
 
     Attributes:
         name: the value of the ``scenario`` option.
-        tests: what the family tests (the README's scenario table).
+        tests: what the family tests (the scenario table of docs/environment.md).
     """
 
     name: str

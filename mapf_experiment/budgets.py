@@ -16,7 +16,7 @@ Thesis references: policies are trained on 20 agents and tested on 20…100 agen
 unseen episodes (§5.3); the Fig 5.3 analogue trains on 20/40/60/80/100 agents
 (``return_agents``); the world-model data are random-policy rollouts of N = 2..64 (§3.2);
 the autoencoder trains for about 100 k steps (§4.3). The ``cpu`` numbers are ours, sized so
-that the whole pipeline fits an hour here (measured stage times are in the README).
+that the whole pipeline fits an hour here (measured stage times are in docs/experiment.md).
 
 ``large-n`` is the Fig 5.3 experiment of training at large N: every policy uses the
 ``recommended`` preset (`sb3_ext.presets`); each variant is trained from scratch at N = 20 …

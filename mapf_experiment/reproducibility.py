@@ -1,6 +1,6 @@
 """What must be identical between two runs of one budget, however they were run.
 
-The promise (README, "Files, folders and errors"): an experiment's results are a function of
+The promise (docs/files.md, "Reproducibility"): an experiment's results are a function of
 its budget and seeds, and of the code and the machine, not of the executor, the number of
 workers or where it was killed and resumed. `differences` checks it for two experiment
 folders, file by file:

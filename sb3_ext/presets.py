@@ -10,7 +10,7 @@ chooses weights.
 - ``thesis``: Table 3.1 rewards and Table 5.1 PPO values, i.e. every default of `PPOConfig`
   and `NavigationConfig` (nothing overridden).
 - ``recommended``: the thesis' values except for the deviations listed in its
-  ``deviations``, each with the reason and the measurement behind it (README, "Training at
+  ``deviations``, each with the reason and the measurement behind it (docs/training.md, "Training at
   large N").
 
 Every deviation names the field, the thesis value and the new one, so a report can print them.
@@ -63,14 +63,14 @@ PRESETS: dict[str, Preset] = {
     "recommended": Preset(
         "recommended",
         "The thesis' values with the collision penalty scaled to the progress term, so that "
-        "PPO learns from scratch at 20-140 robots (README, 'Training at large N').",
+        "PPO learns from scratch at 20-140 robots (docs/training.md, 'Training at large N').",
         (Deviation(
             "env_options.collision_reward", -1.0, -0.1,
             "The thesis' -1 per step in contact is 50x the largest progress a step can earn "
             "(terminal speed 0.19 x dt 0.1 = 0.019), and a robot's whole episode of progress is "
             "about its start distance (~1), while a random policy already spends 1.4 (N=40) "
             "to 5.1 (N=100) steps per episode in contact: PPO does not learn to cross the "
-            "crowd and drifts to moving less. Measured (README 'Training at large N', "
+            "crowd and drifts to moving less. Measured (docs/training.md 'Training at large N', "
             "benchmarks/bench_large_n.py; IPPO from scratch, 1 M agent-steps, seed 0, 32 "
             "held-out episodes): held-out agent success with the thesis' -1 is 0.74 at N=40 "
             "(training episodes at 0.33 after 1 M; 0.13 in a run that differed only in "

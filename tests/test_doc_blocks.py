@@ -2,7 +2,8 @@
 
 Each ```python block is run on its own (a fresh interpreter, an empty temporary folder as the
 working directory), so a block must be self-contained: one that needs a file makes a small one
-first. A block whose library is not installed (an extra) is skipped, naming it. A block that
+first. A block whose library is not installed (an extra), directly or through our packages,
+is skipped, naming it. A block that
 cannot run in a test carries the line ``<!-- doc-test: skip (reason) -->`` right above it in
 the Markdown, where readers of the source see it; ```bash blocks run only when marked
 ``<!-- doc-test: run -->`` (the cheap ones), each line a command, in the same kind of folder.
@@ -115,6 +116,9 @@ def test_python_block_runs(block: Block, tmp_path: pathlib.Path) -> None:
     result = subprocess.run([sys.executable, "-c", block.code], cwd=tmp_path,
                             env=_environment(), capture_output=True, text=True,
                             timeout=TIMEOUT_S, check=False)
+    absent = re.search(r"ModuleNotFoundError: No module named '(\w+)", result.stderr)
+    if result.returncode and absent and importlib.util.find_spec(absent.group(1)) is None:
+        pytest.skip(f"needs {absent.group(1)} (an extra that is not installed)")
     assert result.returncode == 0, f"{block.id} failed:\n{result.stderr[-3000:]}"
 
 

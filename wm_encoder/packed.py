@@ -19,7 +19,7 @@ with three changes that only move work out of every call:
   `wm_encoder.model.maps_to_tensor` is folded into the first convolution's weights (scaled in
   float32, then rounded to bfloat16 like every other weight).
 
-Measured on our 2-core CPU at batch 8 (``benchmarks/bench_model.py``): see the README. The
+Measured on our 2-core CPU at batch 8 (``benchmarks/bench_model.py``): see docs/speed.md. The
 result is bfloat16-accurate (within about 0.1% of the float32 h, against 0.5% for the eager
 copy, whose last layer rounds h to bfloat16), not bit identical to either.
 

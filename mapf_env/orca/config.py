@@ -92,7 +92,7 @@ class OrcaConfig:
                              f"seen before contact; allowed [{diameter:g}, inf)")
 
     def describe(self) -> dict[str, dict[str, Any]]:
-        """Each parameter's value and description (for logs and the README)."""
+        """Each parameter's value and description (for logs and the documentation)."""
         return {f.name: {"value": getattr(self, f.name), "doc": f.metadata["doc"]}
                 for f in dataclasses.fields(self)}
 

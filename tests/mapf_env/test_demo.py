@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import os
 import stat
+import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from mapf_env import video
 from mapf_env.demo import main
 
 ARGS = ["--agents", "2", "--episodes", "1"]
@@ -25,9 +27,11 @@ def test_demo_writes_its_video(tmp_path: Path, capsys: pytest.CaptureFixture[str
     capture.release()
 
 
+@pytest.mark.parametrize("codec", ["h264", "mp4v"])
 def test_failed_video_write_exits_2_and_keeps_the_old_video(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture[str]) -> None:
+        capsys: pytest.CaptureFixture[str], codec: str) -> None:
+    """A full disk under either encoder: imageio-ffmpeg's (H.264) or OpenCV's fallback."""
     path = tmp_path / "demo.mp4"
     path.write_bytes(b"a good old video")
 
@@ -46,7 +50,20 @@ def test_failed_video_write_exits_2_and_keeps_the_old_video(
         def release(self) -> None:
             pass
 
-    monkeypatch.setattr(cv2, "VideoWriter", FullDisk)
+    if codec == "h264":
+        ffmpeg = pytest.importorskip("imageio_ffmpeg")
+
+        def full_disk(filename: str, *args: object, **kwargs: object):
+            """imageio-ffmpeg's frame writer on a full disk: takes every frame, stores none."""
+            Path(filename).write_bytes(b"\0" * 48)
+            while True:
+                yield
+
+        monkeypatch.setattr(ffmpeg, "write_frames", full_disk)
+    else:
+        monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # the fallback codec
+        monkeypatch.setattr(video, "_warned_fallback", True)  # its one-time note already shown
+        monkeypatch.setattr(cv2, "VideoWriter", FullDisk)
     assert main([*ARGS, "--video", str(path)]) == 2
     captured = capsys.readouterr()
     assert "wrote" not in captured.out
