@@ -5,7 +5,7 @@ what was evaluated (``controller``, ``train_seed``, ``n_agents``, ``episode``, `
 one value per metric. The metrics, their order and their definitions are those of
 `mapf_env.metrics` (`METRICS` is that module's list, the one list: the team metrics of an
 episode; `mapf_env.metrics.SUMMARY_METRICS` adds the episode length and the diagnostic
-returns and counts). Rows written before the collision-aware metrics existed (issue 13: e.g.
+returns and counts). Rows written before the collision-aware metrics existed (e.g.
 the committed ``docs/experiment`` files) or before the classical references' safety metrics
 lack those (`OPTIONAL_METRICS`), and `default_metrics` leaves them out of the default set for
 such rows, so that old results can still be summarized and tabulated as they were.
@@ -44,7 +44,7 @@ from mapf_experiment.intervals import (
 
 COLLISION_METRICS: tuple[str, ...] = ("episode_success_collision_free",
                                       "agent_success_collision_free", "collision_rate")
-"""The metrics of `METRICS` that rows written before issue 13 lack (see `default_metrics`)."""
+"""The metrics of `METRICS` that rows written before the collision-aware metrics lack (see `default_metrics`)."""
 
 SAFETY_METRICS: tuple[str, ...] = ("safe_rate", "finish_rate", "extra_time")
 """The metrics of `METRICS` that rows written before the classical references lack."""
