@@ -44,7 +44,10 @@ from mapf_experiment.intervals import (
 
 COLLISION_METRICS: tuple[str, ...] = ("episode_success_collision_free",
                                       "agent_success_collision_free", "collision_rate")
-"""The metrics of `METRICS` that rows written before the collision-aware metrics lack (see `default_metrics`)."""
+"""The metrics of `METRICS` that rows written before the collision-aware metrics lack.
+
+See `default_metrics`.
+"""
 
 SAFETY_METRICS: tuple[str, ...] = ("safe_rate", "finish_rate", "extra_time")
 """The metrics of `METRICS` that rows written before the classical references lack."""
