@@ -104,6 +104,11 @@ PPO_OVERRIDES: dict[str, dict[str, Any]] = {
 }
 """Candidates that change `PPOConfig` fields besides the env options (Long et al.: 0.99, 0.95)."""
 
+CANDIDATES["avoidance preset"] = {}
+
+PRESET_OF = {"avoidance preset": "avoidance"}
+"""Candidates trained from another preset than ``recommended`` (`sb3_ext.presets`)."""
+
 FINE_TUNED = {"recommended, then respawn": "recommended"}
 """Candidates that start from another candidate's trained policy (same N, steps and seed)."""
 
@@ -114,10 +119,11 @@ COLUMNS = ("cf. agent success", "agent success", "safe rate", "contact steps/rob
 REFERENCES = ("heuristic", "orca-sensor")
 
 
-def held_out(controller: Controller, n_agents: int, episodes: int) -> dict[str, float]:
+def held_out(controller: Controller, n_agents: int, episodes: int,
+             scenario: str = "open") -> dict[str, float]:
     """The means of `COLUMNS` over `episodes` held-out episodes of `n_agents` robots."""
     rows = evaluate_sweep(controller, (n_agents,), episodes,
-                          env_options=observation_options(controller))
+                          env_options={"scenario": scenario, **observation_options(controller)})
     keys = ("agent_success_collision_free", "agent_success", "safe_rate",
             "collisions_per_agent")
     return {column: float(np.mean([row[key] for row in rows]))
@@ -125,14 +131,16 @@ def held_out(controller: Controller, n_agents: int, episodes: int) -> dict[str, 
 
 
 def run_folder(root: Path, name: str, n_agents: int, seed: int,
-               steps: int = DEFAULT_STEPS) -> Path:
-    """Where candidate `name` is trained (the step count named unless it is the default)."""
+               steps: int = DEFAULT_STEPS, scenario: str = "open") -> Path:
+    """Where candidate `name` is trained (steps and family named unless the defaults)."""
     slug = name.replace(" ", "").replace("+", "_").replace(",", "").replace("'", "")
     budget = "" if steps == DEFAULT_STEPS else f"_{steps}steps"
-    return root / f"{slug}_n{n_agents}_seed{seed}{budget}"
+    family = "" if scenario == "open" else f"_{scenario}"
+    return root / f"{slug}_n{n_agents}_seed{seed}{budget}{family}"
 
 
-def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int) -> float:
+def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int,
+                    scenario: str = "open") -> float:
     """Train candidate `name` (kept if already there); the seconds it took.
 
     A `FINE_TUNED` candidate first trains the one it starts from, then `steps` more from its
@@ -141,12 +149,15 @@ def train_candidate(root: Path, name: str, n_agents: int, steps: int, seed: int)
     callbacks = None
     if name in FINE_TUNED:
         base = FINE_TUNED[name]
-        train_candidate(root, base, n_agents, steps, seed)
-        callbacks = [StartFrom(run_folder(root, base, n_agents, seed, steps) / MODEL_FILE)]
-    config = preset_config("recommended", algo="ippo", n_agents=n_agents, total_steps=steps,
-                           checkpoint_every=0, seed=seed, env_options=CANDIDATES[name],
+        train_candidate(root, base, n_agents, steps, seed, scenario)
+        callbacks = [StartFrom(run_folder(root, base, n_agents, seed, steps, scenario)
+                               / MODEL_FILE)]
+    config = preset_config(PRESET_OF.get(name, "recommended"), algo="ippo", n_agents=n_agents,
+                           total_steps=steps, checkpoint_every=0, seed=seed,
+                           env_options={**({} if scenario == "open" else {"scenario": scenario}),
+                                        **CANDIDATES[name]},
                            **PPO_OVERRIDES.get(name, {}))
-    run = run_folder(root, name, n_agents, seed, steps)
+    run = run_folder(root, name, n_agents, seed, steps, scenario)
     start = time.perf_counter()
     if not (run / MODEL_FILE).exists():
         train(config, run, progress_bar=False, callbacks=callbacks)
@@ -167,6 +178,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS)
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--scenario", default="open",
+                        help="scenario family of training and held-out episodes")
     parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES),
                         choices=list(CANDIDATES), metavar="NAME")
     parser.add_argument("--out", default=None, help="folder for the runs (default: a temp one)")
@@ -177,22 +190,23 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     counts = args.eval_agents or [args.agents]
-    print(f"IPPO from scratch at N={args.agents} on open, {args.steps:,} agent-steps; "
+    print(f"IPPO from scratch at N={args.agents} on {args.scenario}, {args.steps:,} agent-steps; "
           f"held-out: {args.episodes} episodes at N = {', '.join(map(str, counts))}")
     print("controller | N | " + " | ".join(COLUMNS) + " | training seconds")
     for spec in REFERENCES:
         for n in counts:
-            values = held_out(controller_from_spec(spec), n, args.episodes)
+            values = held_out(controller_from_spec(spec), n, args.episodes, args.scenario)
             print(_line(f"{spec} | {n}", values), flush=True)
     with tempfile.TemporaryDirectory() as temporary:
         root = Path(args.out or temporary)
         for name in args.candidates:
             for seed in args.seeds:
-                seconds = train_candidate(root, name, args.agents, args.steps, seed)
-                run = run_folder(root, name, args.agents, seed, args.steps)
+                seconds = train_candidate(root, name, args.agents, args.steps, seed,
+                                          args.scenario)
+                run = run_folder(root, name, args.agents, seed, args.steps, args.scenario)
                 for n in counts:
                     values = held_out(controller_from_spec(str(run), name=name), n,
-                                      args.episodes)
+                                      args.episodes, args.scenario)
                     print(_line(f"{name} (seed {seed}) | {n}", values, f"{seconds:.0f}"),
                           flush=True)
 

@@ -17,8 +17,9 @@ bfloat16 where the CPU runs it natively) and, for comparison, in float32, and "w
 `DownsampledMap`; "wm-local" (env option ``observe_position``; f = the encoder's enc3 map,
 128 channels, sampled at each robot, from the same one encoder call per step) with the frozen
 encoder at "auto" precision and with `DownsampledMap` (4 × 4 h, 8 × 8 spatial cells).
-"ippo (velocity, 3 scans, near-miss, respawn)" is IPPO with the avoidance candidates' options
-(`VARIANT_OPTIONS`): what the new objective costs. ``--threads 0`` keeps torch's default thread
+"ippo (avoidance preset)" is IPPO with the env options of the ``avoidance`` preset
+(`sb3_ext.presets`: a contact ends the attempt, unit observations, near-miss cost;
+`VARIANT_OPTIONS`): what the new objective costs. ``--threads 0`` keeps torch's default thread
 count. The variants run one after another in ``--rounds`` interleaved rounds, and the table
 gives the median and range over the rounds of agent-steps/s, of the ratio to IPPO *of the same
 round* (so a slow spell of a shared machine moves both), and of the share of the time spent
@@ -41,15 +42,13 @@ from sb3_ext.config import PPOConfig
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
+from sb3_ext.presets import preset_config
 from sb3_ext.representations import DownsampledMap
 from sb3_ext.runs import policy_kwargs, ppo_kwargs
 from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.export import resolve_precision
 
-AVOIDANCE = {"observe_velocity": True, "lidar_history": 3, "near_miss_penalty": 0.05,
-             "contact_response": "respawn"}
-"""The objective and observation options of the avoidance candidates (bench_avoidance.py)."""
-VARIANT_OPTIONS = {"ippo (velocity, 3 scans, near-miss, respawn)": AVOIDANCE}
+VARIANT_OPTIONS = {"ippo (avoidance preset)": preset_config("avoidance").env_options}
 """Env options of the variants that are IPPO on another objective (their cost vs plain IPPO)."""
 
 N_STEPS = PPOConfig().n_steps  # the training default (one 128-step episode)
