@@ -30,7 +30,7 @@ from bench_large_n import StartFrom  # the script's folder is on sys.path
 
 from mapf_experiment.controllers import Controller, controller_from_spec, observation_options
 from mapf_experiment.sweep import evaluate_sweep
-from sb3_ext.presets import preset_config
+from sb3_ext.config import preset_config
 from sb3_ext.runs import MODEL_FILE
 from sb3_ext.training import train
 

@@ -31,9 +31,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from mapf_experiment.controllers import controller_from_spec
 from mapf_experiment.sweep import evaluate_sweep
+from sb3_ext.config import preset_config
 from sb3_ext.diagnostics_file import DIAGNOSTICS_FILE, read_diagnostics
 from sb3_ext.model_files import read_policy_state
-from sb3_ext.presets import preset_config
 from sb3_ext.runs import MODEL_FILE
 from sb3_ext.training import train
 

@@ -16,7 +16,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from sb3_ext.presets import preset_config
+from sb3_ext.config import preset_config
 from sb3_ext.training import train
 
 VARIANTS = {  # name: (algo, env options beyond the family, encoder precision)

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from mapf_env.scenarios import check_scenario, with_defaults
+
 Disc = tuple[float, float, float]
 Box = tuple[float, float, float, float]
 
@@ -245,8 +247,6 @@ class NavigationConfig:
         object.__setattr__(self, "box_obstacles", _as_shapes(self.box_obstacles, 4,
                                                              "box_obstacles"))
         self._check_geometry()
-        from mapf_env.scenarios import check_scenario  # scenarios reads configs: import here
-
         check_scenario(self)
 
     @classmethod
@@ -260,8 +260,6 @@ class NavigationConfig:
         unknown = sorted(set(options) - known)
         if unknown:
             raise ValueError(f"unknown option(s) {unknown}; valid options are {sorted(known)}")
-        from mapf_env.scenarios import with_defaults
-
         return with_defaults(cls(**options), set(options))  # 'dense' fills n_agents
 
     @property

@@ -52,15 +52,31 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol, TypeVar
 
 import numpy as np
 
 from mapf_env.free_space import FreeSpace, cell_size
-from mapf_env.spawn import spawn_in_region, spawn_points
+from mapf_env.spawn import SpawnOptions, spawn_in_region, spawn_points
 
-if TYPE_CHECKING:
-    from mapf_env.config import NavigationConfig
+
+class FamilyOptions(SpawnOptions, Protocol):
+    """The options of a `mapf_env.config.NavigationConfig` the scenario families read.
+
+    The config checks its family on construction (`check_scenario`), so this module must not
+    import it back: it reads the config through this protocol.
+    """
+
+    scenario: str
+    walls: bool
+    disc_obstacles: tuple[tuple[float, float, float], ...]
+    box_obstacles: tuple[tuple[float, float, float, float], ...]
+    obstacle_fraction: float
+    n_doors: int
+    door_width: float
+
+
+Options = TypeVar("Options", bound=FamilyOptions)
 
 SPAWN_DENSITY = 0.5
 """Spawn points per free area, as a fraction covered by discs of diameter spawn separation."""
@@ -130,14 +146,14 @@ class Scenario:
     needs_walls = False
     """Whether interior walls need the boundary walls (``walls=True``) to close the map."""
 
-    def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
+    def draw(self, config: FamilyOptions, rng: np.random.Generator) -> Layout:
         """One layout, from `rng`."""
         raise NotImplementedError
 
-    def check(self, config: NavigationConfig) -> None:
+    def check(self, config: FamilyOptions) -> None:
         """ValueError when the family's options cannot make a layout (none by default)."""
 
-    def max_agents(self, config: NavigationConfig) -> int:
+    def max_agents(self, config: FamilyOptions) -> int:
         """The largest robot count that spawns reliably (module docstring)."""
         raise NotImplementedError
 
@@ -153,7 +169,7 @@ class OpenMap(Scenario):
     fills_to_capacity: bool = False
     generated = False
 
-    def max_agents(self, config: NavigationConfig) -> int:
+    def max_agents(self, config: FamilyOptions) -> int:
         """Spawn capacity of the square, less the static obstacles."""
         free = _free_space(config, _static_discs(config), _static_boxes(config))
         return _robots(config, free.area(_spawn_square(config), main_only=False), 2)
@@ -173,7 +189,7 @@ class RandomObstacles(Scenario):
     coverage_cells: int = 64
     options = ("obstacle_fraction",)
 
-    def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
+    def draw(self, config: FamilyOptions, rng: np.random.Generator) -> Layout:
         """Shapes until the union covers ``obstacle_fraction`` (the first prefix that does)."""
         h, fraction = config.half_size, config.obstacle_fraction
         discs, boxes = np.empty((0, 3)), np.empty((0, 4))
@@ -209,7 +225,7 @@ class RandomObstacles(Scenario):
                     break
         return Layout(discs, boxes, _spawn_square(config))
 
-    def max_agents(self, config: NavigationConfig) -> int:
+    def max_agents(self, config: FamilyOptions) -> int:
         """Capacity of a roomy-enough layout: the 2nd smallest reachable area of 20 layouts.
 
         The layouts come from a fixed seed (`CAPACITY_SEED`), so the count depends on the
@@ -230,7 +246,7 @@ class Bottleneck(Scenario):
     options = ("n_doors", "door_width")
     needs_walls = True
 
-    def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
+    def draw(self, config: FamilyOptions, rng: np.random.Generator) -> Layout:
         """Wall boxes between the doors and the two side regions, turned by k * 90 degrees."""
         h, n, width = config.half_size, config.n_doors, config.door_width
         stretch = 2.0 * h / n
@@ -248,7 +264,7 @@ class Bottleneck(Scenario):
         return Layout(np.empty((0, 3)), _turn_boxes(boxes, turns),
                       _turn_boxes(starts[None], turns)[0], _turn_boxes(goals[None], turns)[0])
 
-    def check(self, config: NavigationConfig) -> None:
+    def check(self, config: FamilyOptions) -> None:
         """The doors must fit the wall, and be wide enough to pass and to be seen as open."""
         _check_door_width(config)
         if config.n_doors * config.door_width > config.half_size:
@@ -257,7 +273,7 @@ class Bottleneck(Scenario):
                 f"{config.door_width:g} must be at most half_size = {config.half_size:g} (at "
                 "most a quarter of the wall open); lower n_doors or door_width")
 
-    def max_agents(self, config: NavigationConfig) -> int:
+    def max_agents(self, config: FamilyOptions) -> int:
         """Spawn capacity of the smaller side (each side holds one point per robot)."""
         layout = self.draw(config, np.random.default_rng(0))
         free = _free_space(config, _static_discs(config),
@@ -279,11 +295,11 @@ class Rooms(Scenario):
     options = ("door_width",)
     needs_walls = True
 
-    def draw(self, config: NavigationConfig, rng: np.random.Generator) -> Layout:
+    def draw(self, config: FamilyOptions, rng: np.random.Generator) -> Layout:
         """Two wall boxes around each door, for the vertical and the horizontal lines."""
         return Layout(np.empty((0, 3)), self._walls(config, rng), _spawn_square(config))
 
-    def _walls(self, config: NavigationConfig, rng: np.random.Generator | None) -> np.ndarray:
+    def _walls(self, config: FamilyOptions, rng: np.random.Generator | None) -> np.ndarray:
         """Wall boxes; with `rng` None the walls have no doors (a capacity lower bound)."""
         h, p, width = config.half_size, self.per_side, config.door_width
         room, t = 2.0 * h / p, WALL_THICKNESS * h / 2
@@ -303,7 +319,7 @@ class Rooms(Scenario):
                 boxes.append(across if vertical else across[:, [1, 0, 3, 2]])
         return np.concatenate(boxes)
 
-    def check(self, config: NavigationConfig) -> None:
+    def check(self, config: FamilyOptions) -> None:
         """A door and the walls' thickness must fit a room's side, doors wide enough."""
         _check_door_width(config)
         room = 2.0 * config.half_size / self.per_side
@@ -312,7 +328,7 @@ class Rooms(Scenario):
                 f"scenario 'rooms': door_width={config.door_width:g} does not fit a room's "
                 f"wall of {room:g}; at most {room / 2 - WALL_THICKNESS * config.half_size:g}")
 
-    def max_agents(self, config: NavigationConfig) -> int:
+    def max_agents(self, config: FamilyOptions) -> int:
         """Spawn capacity of the square less the walls (closed doors: a lower bound)."""
         boxes = np.concatenate([_static_boxes(config), self._walls(config, None)])
         free = _free_space(config, _static_discs(config), boxes)
@@ -334,7 +350,7 @@ SCENARIOS: dict[str, Scenario] = {scenario.name: scenario for scenario in (
 """Every family by name, the valid values of the ``scenario`` option."""
 
 
-def scenario_of(config: NavigationConfig) -> Scenario:
+def scenario_of(config: FamilyOptions) -> Scenario:
     """The config's family; ValueError listing the valid names for an unknown one."""
     scenario = SCENARIOS.get(config.scenario) if isinstance(config.scenario, str) else None
     if scenario is None:
@@ -343,7 +359,7 @@ def scenario_of(config: NavigationConfig) -> Scenario:
     return scenario
 
 
-def check_scenario(config: NavigationConfig) -> None:
+def check_scenario(config: FamilyOptions) -> None:
     """ValueError for an unknown family or family options that cannot make a layout.
 
     ``bottleneck`` and ``rooms`` need ``walls=True``: their walls end at the square's edges,
@@ -371,7 +387,7 @@ def _warn_foreign_options(scenario: Scenario, given: set[str]) -> None:
                       UserWarning, stacklevel=4)
 
 
-def max_agents(config: NavigationConfig) -> int:
+def max_agents(config: FamilyOptions) -> int:
     """The config's family's largest robot count that spawns reliably (module docstring).
 
     Depends on the geometry options (half_size, agent_radius, spawn separation, static
@@ -380,7 +396,7 @@ def max_agents(config: NavigationConfig) -> int:
     return scenario_of(config).max_agents(config)
 
 
-def check_capacity(config: NavigationConfig) -> None:
+def check_capacity(config: FamilyOptions) -> None:
     """ValueError when a generated family cannot hold ``n_agents`` (called when an env is built)."""
     scenario = scenario_of(config)
     if scenario.generated and config.n_agents > (limit := scenario.max_agents(config)):
@@ -392,7 +408,7 @@ def check_capacity(config: NavigationConfig) -> None:
             + "; lower n_agents, obstacle_fraction or spawn_separation, or raise half_size")
 
 
-def with_defaults(config: NavigationConfig, given: set[str]) -> NavigationConfig:
+def with_defaults(config: Options, given: set[str]) -> Options:
     """`config` with the family's default robot count where ``n_agents`` was not `given`.
 
     ``dense`` fills the map: its n_agents defaults to `max_agents`. Options of other
@@ -405,7 +421,7 @@ def with_defaults(config: NavigationConfig, given: set[str]) -> NavigationConfig
     return dataclasses.replace(config, n_agents=scenario.max_agents(config))
 
 
-def draw_episode(config: NavigationConfig, rng: np.random.Generator) -> Episode:
+def draw_episode(config: FamilyOptions, rng: np.random.Generator) -> Episode:
     """This episode's obstacles (static and generated) and spawned starts and goals."""
     scenario = scenario_of(config)
     n = config.n_agents
@@ -457,7 +473,7 @@ def draw_episode(config: NavigationConfig, rng: np.random.Generator) -> Episode:
         + ", or keep static obstacles off the doors and spawn regions")
 
 
-def draw_respawn(config: NavigationConfig, episode: Episode, rng: np.random.Generator,
+def draw_respawn(config: FamilyOptions, episode: Episode, rng: np.random.Generator,
                  count: int, avoid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """New starts and goals for `count` robots whose attempts ended (``contact_response``).
 
@@ -491,14 +507,14 @@ def draw_respawn(config: NavigationConfig, episode: Episode, rng: np.random.Gene
     return starts, goals
 
 
-def _robots(config: NavigationConfig, area: float, points_per_robot: int) -> int:
+def _robots(config: FamilyOptions, area: float, points_per_robot: int) -> int:
     """Robots whose spawn points fit `area` at `SPAWN_DENSITY`."""
     d = config.min_spawn_separation
     return int(SPAWN_DENSITY * area / (math.pi * d * d / 4.0)) // points_per_robot
 
 
 @functools.lru_cache(maxsize=64)
-def _sampled_capacity(config: NavigationConfig) -> int:
+def _sampled_capacity(config: FamilyOptions) -> int:
     """`RandomObstacles.max_agents` for a config (n_agents normalised away: it is a cache key)."""
     scenario, rng = scenario_of(config), np.random.default_rng(CAPACITY_SEED)
     areas = []
@@ -510,21 +526,21 @@ def _sampled_capacity(config: NavigationConfig) -> int:
     return _robots(config, sorted(areas)[1], 2)
 
 
-def _free_space(config: NavigationConfig, discs: np.ndarray, boxes: np.ndarray) -> FreeSpace:
+def _free_space(config: FamilyOptions, discs: np.ndarray, boxes: np.ndarray) -> FreeSpace:
     return FreeSpace(half_size=config.half_size, agent_radius=config.agent_radius,
                      walls=config.walls, disc_obstacles=discs, box_obstacles=boxes)
 
 
-def _spawn_square(config: NavigationConfig) -> np.ndarray:
+def _spawn_square(config: FamilyOptions) -> np.ndarray:
     s = config.spawn_half_size
     return np.array([-s, -s, s, s])
 
 
-def _static_discs(config: NavigationConfig) -> np.ndarray:
+def _static_discs(config: FamilyOptions) -> np.ndarray:
     return np.array(config.disc_obstacles, dtype=np.float64).reshape(-1, 3)
 
 
-def _static_boxes(config: NavigationConfig) -> np.ndarray:
+def _static_boxes(config: FamilyOptions) -> np.ndarray:
     return np.array(config.box_obstacles, dtype=np.float64).reshape(-1, 4)
 
 
@@ -538,7 +554,7 @@ def _turn_boxes(boxes: np.ndarray, turns: int) -> np.ndarray:
     return boxes
 
 
-def _check_door_width(config: NavigationConfig) -> None:
+def _check_door_width(config: FamilyOptions) -> None:
     """Doors at least 3 robot diameters wide (and seen as open by `mapf_env.free_space`)."""
     least = max(6.0 * config.agent_radius,
                 2.0 * config.agent_radius + 3.0 * cell_size(config.half_size, config.agent_radius))

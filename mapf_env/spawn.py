@@ -28,14 +28,31 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from mapf_env.neighbors import radius_pairs, self_pairs
 
-if TYPE_CHECKING:
-    from mapf_env.config import NavigationConfig
+
+class SpawnOptions(Protocol):
+    """The options of a `mapf_env.config.NavigationConfig` that spawning reads.
+
+    A protocol rather than the config class itself, so that the config (which checks its
+    scenario family, `mapf_env.scenarios`, on construction) can import the modules that
+    draw layouts without those importing it back.
+    """
+
+    n_agents: int
+    half_size: float
+    agent_radius: float
+    collision_margin: float
+
+    @property
+    def min_spawn_separation(self) -> float: ...  # noqa: D102 (the config's property)
+
+    @property
+    def spawn_half_size(self) -> float: ...  # noqa: D102
 
 
 def packing_capacity(half_extent: float, min_separation: float) -> int:
@@ -49,7 +66,7 @@ def packing_capacity(half_extent: float, min_separation: float) -> int:
     return int(side * side * 2.0 / (math.sqrt(3.0) * min_separation * min_separation)) + 1
 
 
-def check_spawnable(config: NavigationConfig) -> None:
+def check_spawnable(config: SpawnOptions) -> None:
     """ValueError naming n_agents when its robots and goals exceed `packing_capacity`.
 
     The env calls it when it is built; a trainer can call it on a config alone, to refuse a

@@ -26,7 +26,7 @@ from typing import Any
 _HOMES = {
     "ALGOS": "sb3_ext.algos",
     "PPOConfig": "sb3_ext.config",
-    "preset_config": "sb3_ext.presets",
+    "preset_config": "sb3_ext.config",
     "PRESETS": "sb3_ext.presets",
     "TrainingDiagnostics": "sb3_ext.diagnostics",
     "make_mapf_vec_env": "sb3_ext.vec_env",

@@ -31,8 +31,9 @@ from sb3_ext.config import (
     ENCODER_PRECISIONS,
     PPOConfig,
     default_n_envs,
+    preset_config,
 )
-from sb3_ext.presets import PRESETS, preset_config
+from sb3_ext.presets import PRESETS
 
 _DEFAULTS = PPOConfig()
 _FROM_PRESET = "(default: the preset's; thesis: %s)"

@@ -30,6 +30,7 @@ from mapf_env.config import NavigationConfig
 from mapf_env.scenarios import check_capacity
 from mapf_env.spawn import check_spawnable
 from sb3_ext.algos import check_algo, uses_world_model
+from sb3_ext.presets import check_preset
 
 ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
 ADVANTAGE_NORMALIZATIONS = ("minibatch", "batch", "agent", "none")
@@ -80,7 +81,7 @@ class PPOConfig:
         "same episodes, stored beside h's).", "ours (the thesis concatenates h as it is)")
     preset: str = _field(
         "thesis", "The named training recipe the values come from (sb3_ext.presets: 'thesis' "
-        "or 'recommended'); set by sb3_ext.presets.preset_config and mapf-train --preset, "
+        "or 'recommended'); set by sb3_ext.config.preset_config and mapf-train --preset, "
         "which apply its values. The fields hold what is run; the name is a record, checked "
         "on resume.", "ours")
     env_options: dict = field(default_factory=dict, metadata={
@@ -172,8 +173,6 @@ class PPOConfig:
             object.__setattr__(self, "n_envs", default_n_envs(self.n_agents))
         _validate_types(self)
         check_algo(self.algo)
-        from sb3_ext.presets import check_preset  # presets builds PPOConfigs: import here
-
         check_preset(self.preset)
         self._check_normalization()
         if self.n_envs < len(self.agent_counts):
@@ -380,3 +379,45 @@ def _validate_types(config: PPOConfig) -> None:
             if below:
                 bound = "(" if f.metadata.get("low_open") else "["
                 raise ValueError(f"{f.name}={value!r} is out of range; allowed {bound}{low}, inf)")
+
+
+def preset_config(preset: str = "thesis", **overrides: Any) -> PPOConfig:
+    """A `PPOConfig` of `preset`, then `overrides` (PPOConfig fields) on top.
+
+    ``env_options`` in `overrides` are merged over the preset's env options (a key given there
+    wins); every other override replaces the preset's value. ValueError for an unknown preset
+    or, from `PPOConfig`, a bad value.
+    """
+    recipe = check_preset(preset)
+    env_options = {**recipe.env_options, **dict(overrides.pop("env_options", None) or {})}
+    values = {**recipe.ppo_values, **overrides}
+    return PPOConfig(preset=preset, env_options=env_options, **values)
+
+
+def preset_deviations(config: PPOConfig) -> dict[str, tuple[Any, Any]]:
+    """Where `config` differs from its own preset: ``{option: (preset value, config value)}``.
+
+    Options are named as in `Deviation.option`; empty when the config is its preset exactly
+    (`SCALE_FIELDS` are not compared: what is trained and at what scale is not the recipe).
+    """
+    recipe = preset_config(config.preset)
+    ours, theirs = config.to_dict(), recipe.to_dict()
+    differences: dict[str, tuple[Any, Any]] = {}
+    env_defaults = NavigationConfig().describe()
+    for name in sorted(set(ours["env_options"]) | set(theirs["env_options"])):
+        default = env_defaults.get(name, {}).get("value")  # render_mode: no default, None
+        mine = ours["env_options"].get(name, default)
+        wanted = theirs["env_options"].get(name, default)
+        if mine != wanted:
+            differences[f"env_options.{name}"] = (wanted, mine)
+    for name in sorted(set(ours) - SCALE_FIELDS):
+        if ours[name] != theirs[name]:
+            differences[name] = (theirs[name], ours[name])
+    return differences
+
+
+SCALE_FIELDS: frozenset[str] = frozenset({
+    "algo", "n_agents", "encoder_path", "encoder_precision", "env_options", "total_steps",
+    "n_envs", "num_cpus", "seed", "checkpoint_every", "device", "preset"})
+"""`PPOConfig` fields that say what is trained and at what scale, not how: every other field
+(and every env option) is part of the recipe that `preset_deviations` compares."""

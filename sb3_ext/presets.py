@@ -1,11 +1,12 @@
 """Named training recipes: the thesis' values, and the recommended setting that learns at any N.
 
 A preset is a set of `PPOConfig` values and environment options (``env_options``, the reward
-weights of `mapf_env.config.NavigationConfig`) applied together; `preset_config` builds a
-`PPOConfig` from one, with explicit arguments on top, and records the preset's name in
+weights of `mapf_env.config.NavigationConfig`) applied together; `sb3_ext.config.preset_config`
+builds a `PPOConfig` from one, with explicit arguments on top, and records the preset's name in
 ``PPOConfig.preset`` (so config.json says which recipe a run started from, and a resume with
-another preset is refused). The reward *definition* stays in `mapf_env.rewards`; a preset only
-chooses weights.
+another preset is refused). This module holds the recipes as data and imports no config, so
+that `PPOConfig` can check its ``preset`` against them. The reward *definition* stays in
+`mapf_env.rewards`; a preset only chooses weights.
 
 - ``thesis``: Table 3.1 rewards and Table 5.1 PPO values, i.e. every default of `PPOConfig`
   and `NavigationConfig` (nothing overridden).
@@ -20,9 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
-
-from mapf_env.config import NavigationConfig
-from sb3_ext.config import PPOConfig
 
 
 @dataclass(frozen=True)
@@ -91,45 +89,3 @@ def check_preset(name: str) -> Preset:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {list(PRESETS)}")
     return PRESETS[name]
-
-
-def preset_config(preset: str = "thesis", **overrides: Any) -> PPOConfig:
-    """A `PPOConfig` of `preset`, then `overrides` (PPOConfig fields) on top.
-
-    ``env_options`` in `overrides` are merged over the preset's env options (a key given there
-    wins); every other override replaces the preset's value. ValueError for an unknown preset
-    or, from `PPOConfig`, a bad value.
-    """
-    recipe = check_preset(preset)
-    env_options = {**recipe.env_options, **dict(overrides.pop("env_options", None) or {})}
-    values = {**recipe.ppo_values, **overrides}
-    return PPOConfig(preset=preset, env_options=env_options, **values)
-
-
-def preset_deviations(config: PPOConfig) -> dict[str, tuple[Any, Any]]:
-    """Where `config` differs from its own preset: ``{option: (preset value, config value)}``.
-
-    Options are named as in `Deviation.option`; empty when the config is its preset exactly
-    (`SCALE_FIELDS` are not compared: what is trained and at what scale is not the recipe).
-    """
-    recipe = preset_config(config.preset)
-    ours, theirs = config.to_dict(), recipe.to_dict()
-    differences: dict[str, tuple[Any, Any]] = {}
-    env_defaults = NavigationConfig().describe()
-    for name in sorted(set(ours["env_options"]) | set(theirs["env_options"])):
-        default = env_defaults.get(name, {}).get("value")  # render_mode: no default, None
-        mine = ours["env_options"].get(name, default)
-        wanted = theirs["env_options"].get(name, default)
-        if mine != wanted:
-            differences[f"env_options.{name}"] = (wanted, mine)
-    for name in sorted(set(ours) - SCALE_FIELDS):
-        if ours[name] != theirs[name]:
-            differences[name] = (theirs[name], ours[name])
-    return differences
-
-
-SCALE_FIELDS: frozenset[str] = frozenset({
-    "algo", "n_agents", "encoder_path", "encoder_precision", "env_options", "total_steps",
-    "n_envs", "num_cpus", "seed", "checkpoint_every", "device", "preset"})
-"""`PPOConfig` fields that say what is trained and at what scale, not how: every other field
-(and every env option) is part of the recipe that `preset_deviations` compares."""

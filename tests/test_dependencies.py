@@ -15,6 +15,7 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 OURS = ("mapf_env", "wm_encoder", "sb3_ext")
+PACKAGES = (*OURS, "mapf_experiment")
 SHARED_HELPERS = ("mapf_env.files", "mapf_env.folder_lock", "mapf_env.command_line",
                   "mapf_env.provenance")
 
@@ -87,31 +88,78 @@ def _top_level_imports(path: pathlib.Path) -> set[str]:
     return {name for name in names if name.split(".")[0] in (*OURS, "mapf_experiment")}
 
 
-def test_no_import_cycles() -> None:
-    """No module of ours refers (outside functions) to a module that refers back to it."""
-    paths = [p for package in (*OURS, "mapf_experiment") for p in (ROOT / package).rglob("*.py")]
-    modules = {_module_name(p): p for p in paths}
-    graph = {name: {m for m in _top_level_imports(path) if m in modules and m != name}
-             for name, path in modules.items()}
-    # a package's __init__ is imported before its submodules; ignore edges into packages
-    packages = {name for name, path in modules.items() if path.name == "__init__.py"}
-    graph = {name: deps - packages for name, deps in graph.items()}
+def _every_import(path: pathlib.Path, modules: set[str]) -> set[str]:
+    """Our modules `path` imports anywhere: module level, ``if TYPE_CHECKING:``, functions.
+
+    An import inside a function still ties the two modules into one unit (it only hides the
+    circle from the interpreter until the call). Relative imports are resolved against the
+    module's package; ``from pkg import name`` is an edge to ``pkg.name`` when that is one of
+    our modules, else to ``pkg``.
+    """
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                source = ".".join([*base, *([node.module] if node.module else [])])
+            else:
+                source = node.module or ""
+            for alias in node.names:
+                child = f"{source}.{alias.name}"
+                names.add(child if child in modules else source)
+    return {m for m in names if m in modules}
+
+
+def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One circle of `graph` (a path that ends where it began), or None."""
     state: dict[str, int] = {}  # 1: on the current path, 2: done
 
     def visit(name: str, path: list[str]) -> list[str] | None:
         state[name] = 1
         for dep in sorted(graph[name]):
             if state.get(dep) == 1:
-                return [*path, name, dep]
+                return [*path[path.index(dep):], name, dep] if dep in path else [name, dep]
             if dep not in state and (cycle := visit(dep, [*path, name])):
                 return cycle
         state[name] = 2
         return None
 
     for name in sorted(graph):
-        if name not in state:
-            cycle = visit(name, [])
-            assert cycle is None, " -> ".join(cycle)
+        if name not in state and (cycle := visit(name, [])):
+            return cycle
+    return None
+
+
+def _our_modules() -> dict[str, pathlib.Path]:
+    paths = [p for package in PACKAGES for p in (ROOT / package).rglob("*.py")]
+    return {_module_name(p): p for p in paths}
+
+
+def test_no_import_cycles() -> None:
+    """No module of ours refers (outside functions) to a module that refers back to it."""
+    modules = _our_modules()
+    graph = {name: {m for m in _top_level_imports(path) if m in modules and m != name}
+             for name, path in modules.items()}
+    # a package's __init__ is imported before its submodules; ignore edges into packages
+    packages = {name for name, path in modules.items() if path.name == "__init__.py"}
+    cycle = _find_cycle({name: deps - packages for name, deps in graph.items()})
+    assert cycle is None, " -> ".join(cycle)
+
+
+def test_no_import_cycles_through_imports_inside_functions() -> None:
+    """No circle of modules either when every import counts, inside functions too.
+
+    Edges into a package's ``__init__`` count as well: a module that imports its own package
+    for a name closes a circle through the package face, which imports the module.
+    """
+    modules = _our_modules()
+    graph = {name: _every_import(path, set(modules)) - {name} for name, path in modules.items()}
+    cycle = _find_cycle(graph)
+    assert cycle is None, " -> ".join(cycle)
 
 
 def test_loading_an_encoder_imports_no_training_code() -> None:

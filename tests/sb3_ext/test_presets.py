@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from sb3_ext import cli
-from sb3_ext.config import PPOConfig
-from sb3_ext.presets import PRESETS, preset_config, preset_deviations
+from sb3_ext.config import PPOConfig, preset_config, preset_deviations
+from sb3_ext.presets import PRESETS
 from sb3_ext.runs import CONFIG_FILE, read_run
 from sb3_ext.training import train
 

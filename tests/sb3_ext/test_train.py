@@ -531,7 +531,7 @@ def test_recommended_preset_learns_at_8_agents(tmp_path: Path) -> None:
 
     Its own defaults (learning rate 3e-4, Table 5.1), 8 held-out seeds, deterministic actions.
     """
-    from sb3_ext.presets import preset_config
+    from sb3_ext.config import preset_config
 
     config = preset_config("recommended", algo="ippo", n_agents=8, n_envs=2,
                            total_steps=RECOMMENDED_STEPS, seed=0, checkpoint_every=0)
