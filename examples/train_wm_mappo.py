@@ -11,12 +11,12 @@ trained with SB3 directly (`NormalizingPPO` is SB3's PPO with the options of
 
 import argparse
 
+from sb3_ext.builder import ppo_kwargs
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.runs import ppo_kwargs
 from sb3_ext.training import train
 from sb3_ext.vec_env import make_mapf_vec_env
 

@@ -15,7 +15,7 @@ never reads "data" at all; it rebuilds the policy from our own plain files:
 
 - ``config.json`` (`sb3_ext.runs.read_run`): the `PPOConfig` and the "layout" block that
   `sb3_ext.training` writes before training (observation size, obs_dim, context_dim, slices);
-  the `ThesisPolicy` is rebuilt with the same kwargs as `sb3_ext.runs.policy_kwargs`, on the
+  the `ThesisPolicy` is rebuilt by `sb3_ext.builder.build_policy` (the kwargs training uses), on the
   action space ``Box(-1, 1, (2,), float32)`` of ``mapf_env`` and an unbounded float32
   observation ``Box`` of the stored size (the bounds play no part in the actor's forward);
 - the zip's "policy.pth" entry: SB3 writes ``policy.state_dict()`` there with ``torch.save``;
@@ -33,29 +33,24 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch as th
-from gymnasium import spaces
 
-from mapf_env.files import file_sha256
+from mapf_common.files import file_sha256
 from sb3_ext.algos import uses_world_model
+from sb3_ext.builder import build_policy, run_map_to_latent
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
-from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import check_training_config, read_policy_state
 from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import (
     CHECKPOINT_DIR,
     CONFIG_FILE,
     MODEL_FILE,
-    policy_kwargs,
+    StoredLayout,
     read_run,
-    run_map_to_latent,
     training_snapshot,
 )
 from wm_encoder.export import FrozenEncoder, load_encoder
-
-ACTION_SPACE = spaces.Box(-1.0, 1.0, (2,), np.float32)  # mapf_env's per-agent action space
 
 
 @dataclass(frozen=True)
@@ -76,46 +71,6 @@ class LoadedActor:
     model_path: Path
     run_dir: Path
     encoder_path: Path | None = None
-
-
-@dataclass(frozen=True)
-class StoredLayout:
-    """The observation layout of a run as config.json's "layout" block records it.
-
-    It has the attributes `sb3_ext.runs.policy_kwargs` reads from a `MapfVecEnv`
-    (``obs_dim``, ``context_dim``, ``spatial_dim``, ``slices``), so the policy is rebuilt with
-    exactly the kwargs it was trained with. ``spatial_dim`` is recorded by "wm-local" runs
-    only (0 when absent).
-    """
-
-    observation_size: int
-    obs_dim: int
-    context_dim: int
-    slices: dict[str, slice]
-    spatial_dim: int = 0
-
-    @classmethod
-    def from_run(cls, run: dict[str, Any], config_path: Path) -> StoredLayout:
-        """The layout block of a parsed config.json; ValueError naming the file if bad."""
-        block = run.get("layout")
-        try:
-            sizes = [block[key] for key in ("observation_size", "obs_dim", "context_dim")]
-            spatial_dim = block.get("spatial_dim", 0)
-            slices = {name: slice(int(pair[0]), int(pair[1]))
-                      for name, pair in block["slices"].items()}
-        except (KeyError, TypeError, ValueError, IndexError) as error:
-            raise ValueError(f"{config_path}: missing or malformed 'layout' block "
-                             f"({error!r})") from error
-        if not all(isinstance(v, int) and not isinstance(v, bool)
-                   for v in (*sizes, spatial_dim)) or not (
-                sizes[0] >= sizes[1] + sizes[2] + spatial_dim and sizes[1] >= 1
-                and sizes[2] >= 0 and spatial_dim >= 0):
-            raise ValueError(f"{config_path}: bad layout sizes observation_size, obs_dim, "
-                             f"context_dim, spatial_dim = {[*sizes, spatial_dim]}")
-        if block.get("algo") != run["config"].algo:
-            raise ValueError(f"{config_path}: layout algo {block.get('algo')!r} differs from "
-                             f"the config's algo {run['config'].algo!r}")
-        return cls(*sizes, slices=slices, spatial_dim=spatial_dim)
 
 
 def run_dir_of(model_path: Path) -> Path:
@@ -163,20 +118,6 @@ def load_actor(path: str | os.PathLike, *, encoder_path: str | os.PathLike | Non
     policy.set_training_mode(False)
     actor = ActorPolicy(policy, config.algo, map_to_h)
     return LoadedActor(actor, config.algo, config, run, model_path, run_dir, encoder_file)
-
-
-def build_policy(config: PPOConfig, layout: StoredLayout,
-                 map_to_h: MapToLatent | None = None) -> ThesisPolicy:
-    """An untrained `ThesisPolicy` of the run's architecture (``sb3_ext.runs.policy_kwargs``).
-
-    For "wm-mappo" and "wm-local" its extractor is a `FrozenEncoderExtractor` holding
-    `map_to_h`; it has no parameters, like the ``FlattenExtractor`` training uses, so the
-    state dicts agree.
-    """
-    kwargs = policy_kwargs(config, layout, map_to_h)  # type: ignore[arg-type]  # a stored layout
-    space = spaces.Box(-np.inf, np.inf, (layout.observation_size,), np.float32)
-    learning_rate = config.learning_rate
-    return ThesisPolicy(space, ACTION_SPACE, lambda _: learning_rate, use_sde=False, **kwargs)
 
 
 def _device(device: str | th.device) -> th.device:

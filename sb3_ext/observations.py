@@ -50,6 +50,8 @@ unless it is given one). This module needs neither Stable-Baselines3 nor torch.
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium
@@ -68,20 +70,78 @@ from sb3_ext.map_to_latent import (
 AgentID = str
 
 
+@dataclass(frozen=True)
+class ObservationLayout:
+    """The flat per-agent observation of one variant, resolved (and checked) once.
+
+    Attributes:
+        algo: one of `sb3_ext.algos.ALGOS`.
+        obs_dim: D, the env's local observation size.
+        critic_agents: agents in MAPPO's critic block (``critic_agents`` when padded; N
+            otherwise, where it is not used).
+        context_dim: ``latent_dim`` for "wm-mappo" and "wm-local" (>= 1); ignored otherwise.
+        spatial_dim: the encoder's ``spatial_dim`` for "wm-local" (>= 1); ignored otherwise.
+
+    ValueError on construction for an unknown algo or sizes the algo cannot use; `width` and
+    `slices` are then computed once, so an env build checks its layout once.
+    """
+
+    algo: str
+    obs_dim: int
+    critic_agents: int
+    context_dim: int = 0
+    spatial_dim: int = 0
+
+    def __post_init__(self) -> None:
+        check_algo(self.algo)
+        if self.obs_dim < 1 or self.critic_agents < 1:
+            raise ValueError(f"obs_dim and n_agents must be >= 1, got {self.obs_dim}, "
+                             f"{self.critic_agents}")
+        if self.world_model and self.context_dim < 1:
+            raise ValueError(f"algo {self.algo!r} needs context_dim = latent_dim >= 1, "
+                             f"got {self.context_dim}")
+        if self.algo == "wm-local" and self.spatial_dim < 1:
+            raise ValueError(f"algo 'wm-local' needs spatial_dim >= 1, got {self.spatial_dim}")
+
+    @functools.cached_property
+    def world_model(self) -> bool:
+        """Whether the layout carries the frozen encoder's output (h, and f for "wm-local")."""
+        return uses_world_model(self.algo)
+
+    @functools.cached_property
+    def width(self) -> int:
+        """Length of the flat per-agent observation."""
+        if self.algo == "mappo":
+            return self.obs_dim + self.obs_dim * self.critic_agents
+        if self.algo == "wm-mappo":
+            return self.obs_dim + self.context_dim
+        if self.algo == "wm-local":
+            return self.obs_dim + self.spatial_dim + self.context_dim
+        return self.obs_dim
+
+    @functools.cached_property
+    def slices(self) -> dict[str, slice]:
+        """Which features of the flat observation each part of a policy reads (`layout_slices`)."""
+        end = self.width
+        local = slice(0, self.obs_dim)
+        context = slice(self.obs_dim, end)
+        if self.algo == "mappo":
+            return {"actor": local, "critic": context, "local": local, "context": context}
+        everything = slice(0, end)
+        slices = {"actor": everything, "critic": everything, "local": local, "context": context}
+        if self.algo == "wm-local":
+            slices["spatial"] = slice(self.obs_dim, self.obs_dim + self.spatial_dim)
+            slices["h"] = slice(self.obs_dim + self.spatial_dim, end)
+        return slices
+
+
 def layout_dim(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0,
                spatial_dim: int = 0) -> int:
-    """Length of the flat per-agent observation of `algo`.
+    """Length of the flat per-agent observation of `algo` (`ObservationLayout.width`).
 
     `n_agents` is the number of agents in MAPPO's critic block (``critic_agents`` when padded).
     """
-    check_algo(algo)
-    if algo == "mappo":
-        return obs_dim + obs_dim * n_agents
-    if algo == "wm-mappo":
-        return obs_dim + context_dim
-    if algo == "wm-local":
-        return obs_dim + spatial_dim + context_dim
-    return obs_dim
+    return ObservationLayout(algo, obs_dim, n_agents, context_dim, spatial_dim).width
 
 
 def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0,
@@ -104,25 +164,7 @@ def layout_slices(algo: str, obs_dim: int, n_agents: int, context_dim: int = 0,
     `spatial_dim` the encoder's ``spatial_dim`` for "wm-local" (≥ 1); both are ignored
     otherwise.
     """
-    check_algo(algo)
-    if obs_dim < 1 or n_agents < 1:
-        raise ValueError(f"obs_dim and n_agents must be >= 1, got {obs_dim}, {n_agents}")
-    if uses_world_model(algo) and context_dim < 1:
-        raise ValueError(f"algo {algo!r} needs context_dim = latent_dim >= 1, "
-                         f"got {context_dim}")
-    if algo == "wm-local" and spatial_dim < 1:
-        raise ValueError(f"algo 'wm-local' needs spatial_dim >= 1, got {spatial_dim}")
-    end = layout_dim(algo, obs_dim, n_agents, context_dim, spatial_dim)
-    local = slice(0, obs_dim)
-    context = slice(obs_dim, end)
-    if algo == "mappo":
-        return {"actor": local, "critic": context, "local": local, "context": context}
-    everything = slice(0, end)
-    slices = {"actor": everything, "critic": everything, "local": local, "context": context}
-    if algo == "wm-local":
-        slices["spatial"] = slice(obs_dim, obs_dim + spatial_dim)
-        slices["h"] = slice(obs_dim + spatial_dim, end)
-    return slices
+    return dict(ObservationLayout(algo, obs_dim, n_agents, context_dim, spatial_dim).slices)
 
 
 def rotation_indices(n_agents: int) -> np.ndarray:
@@ -157,7 +199,7 @@ class LayoutWrapper(BaseParallelWrapper):
     def __init__(self, par_env: ParallelEnv, algo: str, encoder: MapEncoderLike | None = None,
                  critic_agents: int | None = None) -> None:
         super().__init__(par_env)
-        self.algo = check_algo(algo)
+        self.algo = algo  # checked once, by the ObservationLayout below
         agents = list(par_env.possible_agents)
         base = par_env.observation_space(agents[0])
         if not isinstance(base, gymnasium.spaces.Box) or len(base.shape) != 1:
@@ -171,12 +213,12 @@ class LayoutWrapper(BaseParallelWrapper):
         self.encoder = encoder if world_model else None
         self.context_dim = self._check_encoder(par_env, encoder) if world_model else 0
         self.spatial_dim = self._check_local(par_env, encoder) if algo == "wm-local" else 0
+        self.layout = ObservationLayout(algo, self.obs_dim, self.critic_agents,
+                                        self.context_dim, self.spatial_dim)
         # the one home of "map -> h" (sb3_ext.map_to_latent): every encoding goes through it
         self.map_to_h = MapToLatent.of(encoder) if world_model else None
-        self.slices = layout_slices(algo, self.obs_dim, self.critic_agents, self.context_dim,
-                                    self.spatial_dim)
-        self.width = layout_dim(algo, self.obs_dim, self.critic_agents, self.context_dim,
-                                self.spatial_dim)
+        self.slices = self.layout.slices
+        self.width = self.layout.width
         self._agents = agents
         # "mappo": the agents whose observations make up each row, own first, then the critic
         # block (row i: i, then i, i+1, ..., i-1), then index N (an all-zero row) as padding
@@ -229,7 +271,7 @@ class LayoutWrapper(BaseParallelWrapper):
         low, high = base.low.astype(np.float32), base.high.astype(np.float32)
         if self.algo == "mappo":
             low, high = np.tile(low, self.critic_agents + 1), np.tile(high, self.critic_agents + 1)
-        elif uses_world_model(self.algo):
+        elif self.layout.world_model:
             unbounded = np.full(self.width - self.obs_dim, np.inf, np.float32)
             low, high = np.concatenate([low, -unbounded]), np.concatenate([high, unbounded])
         return gymnasium.spaces.Box(low, high, dtype=np.float32)

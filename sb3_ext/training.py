@@ -46,14 +46,15 @@ from stable_baselines3.common.callbacks import (
 )
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
-from mapf_env.files import (
+from mapf_common.files import (
     check_writable_target,
     file_sha256,
     remove_temporaries,
     write_atomic,
 )
-from mapf_env.folder_lock import holds_folder_lock
-from mapf_env.provenance import provenance
+from mapf_common.folder_lock import holds_folder_lock
+from mapf_common.provenance import provenance
+from sb3_ext.builder import build_ppo, load_run_encoder, run_map_to_latent
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.diagnostics import DIAGNOSTICS_FILE, TrainingDiagnostics
@@ -66,8 +67,6 @@ from sb3_ext.model_files import (
     save_model_zip,
     write_vecnormalize,
 )
-from sb3_ext.normalizing_ppo import NormalizingPPO
-from sb3_ext.policies import ThesisPolicy
 from sb3_ext.runs import (
     CHECKPOINT_DIR,
     CHECKPOINT_PREFIX,
@@ -80,11 +79,7 @@ from sb3_ext.runs import (
     TB_LOG_NAME,
     VECNORMALIZE_FILE,
     latest_model,
-    load_run_encoder,
-    policy_kwargs,
-    ppo_kwargs,
     read_run,
-    run_map_to_latent,
     training_snapshot,
     vecnormalize_path,
     versions,
@@ -323,15 +318,13 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
             raise ValueError(f"cannot resume {start}: its VecNormalize statistics "
                              f"{vecnormalize} are missing")
     map_to_h = run_map_to_latent(config, encoder, stored_encoder)
-    # TensorBoard writes its own files: its folder obeys the symlink rule (mapf_env.files)
+    # TensorBoard writes its own files: its folder obeys the symlink rule (mapf_common.files)
     check_writable_target(out_dir / "tensorboard", kind="folder")
     env, venv = build_env(config, map_to_h, config.seed + start_steps, vecnormalize)
     try:
         # as a fresh run builds it; a resumed run then gets the zip's state (no PPO.load)
-        model = NormalizingPPO(ThesisPolicy, env, **ppo_kwargs(config),
-                    policy_kwargs=policy_kwargs(config, venv),
-                    tensorboard_log=str(out_dir / "tensorboard"), seed=config.seed,
-                    device=config.device, verbose=verbose)
+        model = build_ppo(config, env, venv, tensorboard_log=str(out_dir / "tensorboard"),
+                          verbose=verbose)
         if start is None:
             source = provenance()
         else:
@@ -372,7 +365,7 @@ def restart_run(out_dir: str | Path) -> list[Path]:
     """
     import shutil
 
-    from mapf_env.folder_lock import LOCK_NAME
+    from mapf_common.folder_lock import LOCK_NAME
 
     removed = []
     for entry in sorted(Path(out_dir).iterdir()):

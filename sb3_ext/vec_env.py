@@ -98,7 +98,6 @@ from supersuit.vector.constructors import call_wrap
 from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
 import mapf_env
-from sb3_ext.algos import check_algo, uses_world_model
 from sb3_ext.config import check_agent_mix, scene_sizes
 from sb3_ext.map_to_latent import MapEncoderLike
 from sb3_ext.observations import LayoutWrapper
@@ -127,7 +126,8 @@ class MapfVecEnv(VecEnvWrapper):
     (the int N when all scenes have N agents; for a mixed crowd the tuple ``agent_counts``),
     ``n_scenes``, ``obs_dim`` (the env's local observation), ``context_dim`` (latent_dim for
     "wm-mappo" and "wm-local", else 0), ``spatial_dim`` (F of "wm-local", else 0), ``slices``
-    (`sb3_ext.observations.layout_slices`).
+    (`sb3_ext.observations.layout_slices`), ``layout`` (the scenes'
+    `sb3_ext.observations.ObservationLayout`, of which the last four are copies).
     """
 
     def __init__(self, venv: VecEnv, layout_env: LayoutWrapper, batch_maps: bool = True,
@@ -147,15 +147,16 @@ class MapfVecEnv(VecEnvWrapper):
         self.agent_counts = tuple(dict.fromkeys(self.scene_sizes))
         self.n_agents: int | tuple[int, ...] = (
             self.agent_counts[0] if len(self.agent_counts) == 1 else self.agent_counts)
-        self.obs_dim = layout_env.obs_dim
-        self.context_dim = layout_env.context_dim
-        self.spatial_dim = layout_env.spatial_dim
-        self.slices = dict(layout_env.slices)
+        self.layout = layout_env.layout  # the scenes' layout, resolved when they were built
+        self.obs_dim = self.layout.obs_dim
+        self.context_dim = self.layout.context_dim
+        self.spatial_dim = self.layout.spatial_dim
+        self.slices = dict(self.layout.slices)
         self._next_seed: int | None = None
         self._next_options: dict[str, Any] | None = None
         # in-process world model: the scenes' LayoutWrappers, whose maps are encoded together
         self._scenes: list[LayoutWrapper] = []
-        if uses_world_model(self.algo) and batch_maps and isinstance(venv.venv, ConcatVecEnv):
+        if self.layout.world_model and batch_maps and isinstance(venv.venv, ConcatVecEnv):
             self._scenes = [markov.par_env for markov in venv.venv.vec_envs]
             for scene in self._scenes:
                 scene.defer_h = True
@@ -287,8 +288,7 @@ def make_mapf_vec_env(algo: str, n_agents: int | Sequence[int], n_envs: int = 1,
         batch_maps: "wm-mappo" in-process: encode the maps of all scenes in one call per
             step (the default); False lets each scene encode its own map (batch 1).
     """
-    check_algo(algo)
-    counts = check_agent_mix(n_agents)
+    counts = check_agent_mix(n_agents)  # algo: checked by the scenes' ObservationLayout
     counts = (counts,) if isinstance(counts, int) else counts
     if n_envs < len(counts) or num_cpus < 0:
         raise ValueError(f"n_envs must be at least the number of agent counts ({len(counts)}) "

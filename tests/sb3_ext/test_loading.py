@@ -20,11 +20,12 @@ import torch
 from stable_baselines3 import PPO
 
 import mapf_env
+from sb3_ext.builder import run_map_to_latent
 from sb3_ext.config import PPOConfig
 from sb3_ext.evaluate import ActorPolicy
 from sb3_ext.loading import LoadedActor, load_actor, run_dir_of
 from sb3_ext.model_files import RECORD_ENTRY, TRUST_UNRECORDED_VARIABLE
-from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, read_run, run_map_to_latent
+from sb3_ext.runs import CONFIG_FILE, MODEL_FILE, read_run
 from sb3_ext.training import train
 from wm_encoder.config import ModelConfig
 from wm_encoder.export import export_encoder, load_encoder
@@ -78,7 +79,7 @@ def _scene(layout: str, n_agents: int, seed: int) -> tuple[np.ndarray, np.ndarra
 def _reference(zip_path: Path, layout: str, encoder_file: Path) -> ActorPolicy:
     """The actor of the same zip through SB3's own (unpickling) PPO.load.
 
-    It uses the map → h training built (`sb3_ext.runs.run_map_to_latent`: precision and h
+    It uses the map → h training built (`sb3_ext.builder.run_map_to_latent`: precision and h
     normalization).
     """
     map_to_h = None

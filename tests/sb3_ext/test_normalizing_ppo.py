@@ -15,10 +15,10 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from sb3_ext.builder import policy_kwargs, ppo_kwargs
 from sb3_ext.config import PPOConfig
 from sb3_ext.normalizing_ppo import NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.runs import policy_kwargs, ppo_kwargs
 from sb3_ext.vec_env import make_mapf_vec_env
 
 N, SCENES, STEPS = 3, 2, 32
