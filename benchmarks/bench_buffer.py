@@ -1,4 +1,4 @@
-"""Minibatch sampling of PPO's update: SB3's RolloutBuffer vs `sb3_ext.buffers.GatherRolloutBuffer`.
+"""Minibatch sampling of PPO's update: SB3's RolloutBuffer vs our `GatherRolloutBuffer`.
 
     python benchmarks/bench_buffer.py [--rounds 7]
 
@@ -21,8 +21,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 
-from sb3_ext.buffers import GatherRolloutBuffer
 from sb3_ext.config import PPOConfig
+from sb3_ext.normalizing_ppo import GatherRolloutBuffer
 
 LAYOUT_SIZES = {"ippo": 14, "wm-mappo": 78, "mappo": 294}
 

@@ -4,12 +4,13 @@
                                      [--rounds 3] [--encoder encoder.pt]
 
 PPO(ThesisPolicy) with the training defaults (``PPOConfig`` through
-``sb3_ext.runs.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
+``sb3_ext.builder.ppo_kwargs``: width 128 for IPPO/MAPPO, i.e. the hidden width of WM-MAPPO's
 2·dim(h) layers; the Table 5.1 settings n_epochs 5, 2 minibatches, γ 0.9, λ 0.9, clip 0.2,
-entropy 1e-4; value clipping 0.2; ``n_steps`` 128; `sb3_ext.buffers.GatherRolloutBuffer`), in
-one process (``num_cpus=0``). Each variant first runs one rollout + update as warm-up, then
-``--rollouts`` timed rollouts + updates; agent-steps/s = timed agent steps / wall time, so it
-includes the env, the policy forward in the rollout, the encoder (WM-MAPPO) and the PPO
+entropy 1e-4; value clipping 0.2; ``n_steps`` 128;
+`sb3_ext.normalizing_ppo.GatherRolloutBuffer`), in one process (``num_cpus=0``). Each variant
+first runs one rollout + update as warm-up, then ``--rollouts`` timed rollouts + updates;
+agent-steps/s = timed agent steps / wall time, so it includes the env, the policy forward in the
+rollout, the encoder (WM-MAPPO) and the PPO
 updates. Variants: "ippo", "mappo", "wm-mappo" with the world-model encoder (the file given by
 ``--encoder``, else an untrained ``FrozenEncoder`` of the default ``ModelConfig``: same cost,
 meaningless h) at the precision training uses by default (``encoder_precision="auto"``:
@@ -37,12 +38,10 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_ext.algos import uses_world_model
+from sb3_ext.builder import build_ppo
 from sb3_ext.config import PPOConfig
 from sb3_ext.map_to_latent import MapToLatent
-from sb3_ext.normalizing_ppo import NormalizingPPO
-from sb3_ext.policies import ThesisPolicy
 from sb3_ext.representations import DownsampledMap
-from sb3_ext.runs import policy_kwargs, ppo_kwargs
 from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.export import resolve_precision
 
@@ -97,9 +96,7 @@ def warmed_up_model(algo: str, n_agents: int, n_envs: int, encoder: Any = None,
                        env_options=env_options or {})
     venv = make_mapf_vec_env(algo, n_agents, n_envs, encoder=map_to_h, seed=0,
                              env_options=config.env_options)  # wm-local: observe_position
-    model = NormalizingPPO(ThesisPolicy, venv, seed=0,
-                           policy_kwargs=policy_kwargs(config, venv), device="cpu",
-                           **ppo_kwargs(config))
+    model = build_ppo(config, venv, venv)  # seed 0 and device "cpu": the config's defaults
     model.learn(total_timesteps=config.rollout_size)
     return model
 

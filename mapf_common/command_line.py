@@ -7,11 +7,13 @@ An expected failure (bad input, an unusable or busy path, a missing optional dep
 command with **one line on stderr**, ``prog: error: message``, and exit status 2, as argparse
 does for bad options; no traceback. Expected failures are:
 
-- `ValueError` (bad input; `mapf_env.files.UnsafeTargetError` is one),
+- `ValueError` (bad input; `mapf_common.files.UnsafeTargetError` is one),
 - `OSError` (missing files, permissions, a full disk, ...),
-- `mapf_env.folder_lock.FolderInUseError` (another writer holds the output folder),
-- `ModuleNotFoundError` of a module that an optional extra provides (torch, tqdm, SB3, ...):
-  the line names the extras the command needs and the pip command that installs them.
+- `mapf_common.folder_lock.FolderInUseError` (another writer holds the output folder),
+- `ModuleNotFoundError` of a module that an optional extra of the command provides: the line
+  names the extras the command needs and the pip command that installs them. Each command
+  declares its extras (`Extra`: name, modules, install hint) where it is defined, so that this
+  module knows nothing of the packages above it.
 
 Anything else (TypeError, AssertionError, an ImportError of a broken install, ...) is a bug or
 an environment problem worth a traceback and propagates. Setting ``MAPF_TRACEBACK=1`` makes
@@ -32,27 +34,29 @@ import json
 import os
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
-from mapf_env.folder_lock import FolderInUseError
+from mapf_common.folder_lock import FolderInUseError
 
-__all__ = ["EXTRA_OF_MODULE", "TRACEBACK_VARIABLE", "UserFacingError", "command",
-           "error_message", "missing_extra_message", "parse_env_options", "require_modules"]
+__all__ = ["TRACEBACK_VARIABLE", "Extra", "UserFacingError", "command", "error_message",
+           "missing_extra_message", "parse_env_options", "require_modules"]
 
-EXTRA_OF_MODULE: dict[str, str] = {
-    "torch": "world-model",
-    "tqdm": "world-model",
-    "tensorboard": "world-model",
-    "matplotlib": "world-model",
-    "stable_baselines3": "rl",
-    "supersuit": "rl",
-    "rich": "rl",
-    "imageio": "video",
-    "ray": "distributed",
-}
-"""Top-level modules of the optional extras (pyproject.toml) and the extra providing each."""
 
-TORCH_HINT = ("install the CPU build of torch first: pip install torch --index-url "
-              "https://download.pytorch.org/whl/cpu")
+@dataclass(frozen=True)
+class Extra:
+    """An optional extra of the distribution (pyproject.toml), as a command names it.
+
+    Attributes:
+        name: the extra's name, as in ``pip install "mapf-env[name]"``.
+        modules: the top-level modules it provides.
+        hint: what else to do when it is installed (appended in parentheses), or "".
+    """
+
+    name: str
+    modules: tuple[str, ...]
+    hint: str = ""
+
+
 TRACEBACK_VARIABLE = "MAPF_TRACEBACK"
 
 Main = Callable[[Sequence[str] | None], "int | None"]
@@ -66,20 +70,28 @@ class UserFacingError(Exception):
     """
 
 
-def missing_extra_message(module: str, extras: Sequence[str]) -> str:
+def provider(module: str, extras: Sequence[Extra]) -> Extra | None:
+    """The first of `extras` that provides `module` (by its top-level name), or None."""
+    top = module.split(".")[0]
+    return next((extra for extra in extras if top in extra.modules), None)
+
+
+def missing_extra_message(module: str, extras: Sequence[Extra],
+                          optional: Sequence[Extra] = ()) -> str:
     """What to install when `module` is missing, for a command needing `extras`.
 
-    The extra providing `module` is added to `extras` if it is not among them.
+    The extra providing `module` (among `extras`, else among the command's `optional`
+    extras, which only some of its options need) is added to `extras` if not among them.
     """
-    needed = list(dict.fromkeys([*extras, EXTRA_OF_MODULE.get(module, extras[-1]
-                                                               if extras else "")]))
-    needed = [extra for extra in needed if extra]
-    names = " and ".join(f'"{extra}"' for extra in needed)
+    found = provider(module, [*extras, *optional])
+    needed = list(dict.fromkeys([*extras, *([found] if found else [])]))
+    names = " and ".join(f'"{extra.name}"' for extra in needed)
     message = (f"No module named {module!r}: this command needs the {names} "
                f"extra{'s' if len(needed) > 1 else ''}: pip install "
-               f'"mapf-env[{",".join(needed)}]"')
-    if "world-model" in needed:
-        message += f" ({TORCH_HINT})"
+               f'"mapf-env[{",".join(extra.name for extra in needed)}]"')
+    hints = [extra.hint for extra in needed if extra.hint]
+    if hints:
+        message += f" ({'; '.join(hints)})"
     return message
 
 
@@ -119,11 +131,18 @@ def _one_line(text: str) -> str:
     return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
-def error_message(error: BaseException, extras: Sequence[str] = ()) -> str | None:
-    """The one-line message of an expected failure; None for anything else (a bug)."""
+def error_message(error: BaseException, extras: Sequence[Extra] = (),
+                  optional: Sequence[Extra] = ()) -> str | None:
+    """The one-line message of an expected failure; None for anything else (a bug).
+
+    A missing module is expected when one of the command's `extras` or `optional` extras
+    provides it.
+    """
     if isinstance(error, ModuleNotFoundError):
         module = (error.name or "").split(".")[0]
-        return missing_extra_message(module, extras) if module in EXTRA_OF_MODULE else None
+        if provider(module, [*extras, *optional]) is None:
+            return None
+        return missing_extra_message(module, extras, optional)
     if isinstance(error, OSError) and error.strerror and error.filename is not None:
         where = str(error.filename) + (f" -> {error.filename2}" if error.filename2 else "")
         return _one_line(f"{where}: {error.strerror}")
@@ -132,13 +151,16 @@ def error_message(error: BaseException, extras: Sequence[str] = ()) -> str | Non
     return None
 
 
-def command(prog: str, extras: Sequence[str] = ()) -> Callable[[Main], Callable[..., int]]:
+def command(prog: str, extras: Sequence[Extra] = (), optional: Sequence[Extra] = ()
+            ) -> Callable[[Main], Callable[..., int]]:
     """Decorator for a command's ``main(argv=None)``: the shared error contract.
 
     The decorated function returns the exit status: `main`'s (None counts as 0), or 2 after
     printing ``prog: error: message`` to stderr for an expected failure (`error_message`).
-    `extras` are the optional extras the command needs, named when a module is missing.
-    argparse's own exits (``--help``, bad options) pass through as ``SystemExit``.
+    `extras` are the optional extras the command needs, named when a module is missing;
+    `optional` those that only some of its options need (named only when they are the
+    missing module's). argparse's own exits (``--help``, bad options) pass through as
+    ``SystemExit``.
     """
     def decorate(main: Main) -> Callable[..., int]:
         @functools.wraps(main)
@@ -146,7 +168,7 @@ def command(prog: str, extras: Sequence[str] = ()) -> Callable[[Main], Callable[
             try:
                 status = main(argv)
             except Exception as error:
-                message = error_message(error, extras)
+                message = error_message(error, extras, optional)
                 if message is None or os.environ.get(TRACEBACK_VARIABLE, "") not in ("", "0"):
                     raise
                 print(f"{prog}: error: {message}", file=sys.stderr)

@@ -19,12 +19,12 @@ target, and a failed write leaves the old file as it was.
   over ``/dev/full`` would otherwise silently turn the device into a regular file.
 
 **The symlink rule for output folders.** A folder a writer works in (every folder held with
-`mapf_env.folder_lock.folder_lock`, which calls `confine_writes`) may have come from
+`mapf_common.folder_lock.folder_lock`, which calls `confine_writes`) may have come from
 elsewhere: git, a snapshot, a colleague. Inside such a folder a symlink whose target leaves
 the folder is refused, with one line naming the link, before anything is written; a link
 that stays inside it is followed. A symlink the user names (``--video link.mp4`` outside any
 output folder) is written through as above. The folder's own path may be a symlink (it is
-resolved first). The lock file itself is never followed (`mapf_env.folder_lock`).
+resolved first). The lock file itself is never followed (`mapf_common.folder_lock`).
 
 Commands call `check_writable_target` on their output paths **before doing any work**, so that
 an unusable ``--out`` (a device, a file where a folder is expected, a folder that cannot be
@@ -254,7 +254,7 @@ _TEMPORARY = re.compile(r"^\..+\.\d+\.[0-9a-f]{8}\.tmp")
 def remove_temporaries(folder: str | os.PathLike) -> list[Path]:
     """Remove the temporary files an interrupted write left in `folder`; return them.
 
-    For a writer holding `folder`'s lock (`mapf_env.folder_lock`), before it resumes: no
+    For a writer holding `folder`'s lock (`mapf_common.folder_lock`), before it resumes: no
     other writer of ours can be writing there, so every temporary file is stale (a killed
     ``wm-encoder train`` leaves a 48 MB ``.checkpoint.pt.<pid>.<hex>.tmp``). Sub-folders are
     searched too, except those holding a ``.lock`` (another writer's folder, nested) and

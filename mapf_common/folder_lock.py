@@ -15,9 +15,9 @@ refused or failed writer leaves nothing behind).
 **The lock file is never followed.** A folder from git or a snapshot may hold a planted
 ``.lock``: a symlink to ``~/.bashrc`` (writing our pid would destroy it), a dangling link (it
 would create its target), a FIFO or a device, or a hard link to another file. Each is refused
-with `mapf_env.files.UnsafeTargetError` naming it, before anything is written: the lock file
+with `mapf_common.files.UnsafeTargetError` naming it, before anything is written: the lock file
 is opened with ``O_NOFOLLOW`` and used only if it is a regular file with one link. While the
-lock is held, writes inside the folder obey the symlink rule (`mapf_env.files.confine_writes`):
+lock is held, writes inside the folder obey the symlink rule (`mapf_common.files.confine_writes`):
 a symlink leading out of the folder is refused.
 
 - Nested locks on different folders (an experiment folder, then a run folder inside it) are
@@ -45,7 +45,12 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mapf_env.files import UnsafeTargetError, check_writable_target, confine_writes, describe_mode
+from mapf_common.files import (
+    UnsafeTargetError,
+    check_writable_target,
+    confine_writes,
+    describe_mode,
+)
 
 try:
     import fcntl
@@ -197,9 +202,9 @@ def _release(descriptor: int, folder: Path) -> None:
 def folder_lock(folder: str | os.PathLike) -> Iterator[Path]:
     """Hold the exclusive writer lock of `folder` (created if needed) while the body runs.
 
-    Checks the folder first (`mapf_env.files.check_writable_target`), so an unusable path is
+    Checks the folder first (`mapf_common.files.check_writable_target`), so an unusable path is
     an error before anything is created. Yields `folder` as a Path. While held, writes inside
-    `folder` must not leave it through a symlink (`mapf_env.files.confine_writes`).
+    `folder` must not leave it through a symlink (`mapf_common.files.confine_writes`).
 
     Raises:
         FolderInUseError: another writer holds it (its pid is in the message and ``.pid``).

@@ -7,13 +7,13 @@ checkpoint (``wm_encoder.training``) and in the experiment's results (``mapf-exp
 that a result can be traced to the code that made it, and a table made by older code can be
 told from one made by the current code.
 
-It asks git about the folder that holds the four packages (``mapf_env``, ``wm_encoder``,
-``sb3_ext``, ``mapf_experiment``), and only when that folder is itself the top of a git
-working tree (a clone or a worktree). An installed wheel lives in ``site-packages``, which may
-sit inside some other repository (a virtual environment in a project): git is not asked
-there, and neither when git is missing, fails or takes longer than a few seconds. Then
+It asks git about the folder that holds the five packages (``mapf_common``, ``mapf_env``,
+``wm_encoder``, ``sb3_ext``, ``mapf_experiment``), and only when that folder is itself the top
+of a git working tree (a clone or a worktree). An installed wheel lives in ``site-packages``,
+which may sit inside some other repository (a virtual environment in a project): git is not
+asked there, and neither when git is missing, fails or takes longer than a few seconds. Then
 ``commit`` and ``dirty`` are ``"unknown"``; ``version`` (the installed distribution's, else
-``mapf_env.__version__``) is always there.
+`SOURCE_VERSION`) is always there.
 
 ``dirty`` is True when a tracked file under one of the package folders differs from the
 commit (staged or not); untracked files, and changes outside the packages (tests, docs,
@@ -28,8 +28,11 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-PACKAGES = ("mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment")
+PACKAGES = ("mapf_common", "mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment")
 """The package folders whose tracked files decide ``dirty``."""
+SOURCE_VERSION = "0.1.0"
+"""The version of this source tree, as pyproject.toml gives it (tested): what
+`package_version` reports where the distribution is not installed, and ``mapf_env.__version__``."""
 UNKNOWN = "unknown"
 _GIT_TIMEOUT_S = 10.0
 
@@ -40,13 +43,11 @@ def source_root() -> Path:
 
 
 def package_version() -> str:
-    """The installed ``mapf-env`` distribution's version, else ``mapf_env.__version__``."""
+    """The installed ``mapf-env`` distribution's version, else `SOURCE_VERSION`."""
     try:
         return importlib.metadata.version("mapf-env")
     except importlib.metadata.PackageNotFoundError:
-        from mapf_env import __version__
-
-        return __version__
+        return SOURCE_VERSION
 
 
 def _git(root: Path, *args: str) -> str | None:

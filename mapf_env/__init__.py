@@ -12,9 +12,8 @@ The submodules `mapf_env.rollout` (whole episodes with a batch policy) and `mapf
 (mp4/gif writing, which loads OpenCV) are attributes of the package, imported on first use.
 """
 
-import importlib
-from types import ModuleType
-
+from mapf_common.lazy import lazy_attributes
+from mapf_common.provenance import SOURCE_VERSION
 from mapf_env.config import NavigationConfig
 from mapf_env.heuristic import HeuristicController
 from mapf_env.navigation import NavigationEnv
@@ -24,19 +23,11 @@ from mapf_env.scenarios import SCENARIOS, max_agents
 
 register_all()
 
-__version__ = "0.1.0"
+__version__ = SOURCE_VERSION
 
-_LAZY_SUBMODULES = ("rollout", "video")
-
-
-def __getattr__(name: str) -> ModuleType:
-    """Import `mapf_env.rollout` and `mapf_env.video` on first access (PEP 562).
-
-    This keeps ``import mapf_env`` light (video loads OpenCV).
-    """
-    if name in _LAZY_SUBMODULES:
-        return importlib.import_module(f"mapf_env.{name}")
-    raise AttributeError(f"module 'mapf_env' has no attribute {name!r}")
+# `mapf_env.rollout` and `mapf_env.video` are imported on first access (PEP 562), which keeps
+# ``import mapf_env`` light (video loads OpenCV)
+__getattr__, __dir__ = lazy_attributes(__name__, submodules=("rollout", "video"))
 
 
 __all__ = [

@@ -17,31 +17,15 @@ what `mapf_env.parallel_env(**options)` calls.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
+from mapf_common.fields import check_fields, check_known_keys, describe, option
 from mapf_env.scenarios import check_scenario, with_defaults
 
 Disc = tuple[float, float, float]
 Box = tuple[float, float, float, float]
-
-
-def _option(default: Any, doc: str, source: str, *, low: float | None = None,
-            low_open: bool = False, high: float | None = None,
-            choices: tuple[str, ...] | None = None) -> Any:
-    """A dataclass field with its description, source and allowed values kept beside it.
-
-    `low`, `low_open` and `high` bound a number; `choices` lists the values a str option
-    accepts.
-    """
-    return field(default=default, metadata={
-        "doc": doc, "source": source, "low": low, "low_open": low_open, "high": high,
-        "choices": choices,
-    })
 
 
 @dataclass(frozen=True)
@@ -49,38 +33,38 @@ class NavigationConfig:
     """Options of `mapf_env.navigation_v0`; see each field's metadata for doc and source."""
 
     # --- world -------------------------------------------------------------------------
-    n_agents: int = _option(20, "Number of disc robots.", "thesis §5.3 (trained with 20)",
+    n_agents: int = option(20, "Number of disc robots.", "thesis §5.3 (trained with 20)",
                             low=1)
-    half_size: float = _option(
+    half_size: float = option(
         1.0, "The world is the square [-half_size, half_size]^2.", "thesis §3.1 ([-1,1]^2)",
         low=0.0, low_open=True)
-    walls: bool = _option(
+    walls: bool = option(
         True, "Rigid boundary walls on the square's edges. Deviation: the thesis map had no "
         "walls; we keep agents inside so that the global map sees every agent.", "ours")
-    disc_obstacles: tuple[Disc, ...] = _option(
+    disc_obstacles: tuple[Disc, ...] = option(
         (), "Static disc obstacles as (x, y, radius) in world units.", "ours")
-    box_obstacles: tuple[Box, ...] = _option(
+    box_obstacles: tuple[Box, ...] = option(
         (), "Static axis-aligned box obstacles as (x_min, y_min, x_max, y_max).", "ours")
-    agent_radius: float = _option(0.02, "Radius of every robot.", "thesis Table 3.1",
+    agent_radius: float = option(0.02, "Radius of every robot.", "thesis Table 3.1",
                                   low=0.0, low_open=True)
-    agent_mass: float = _option(1.0, "Mass of every robot.", "VMAS", low=0.0, low_open=True)
-    force_multiplier: float = _option(
+    agent_mass: float = option(1.0, "Mass of every robot.", "VMAS", low=0.0, low_open=True)
+    force_multiplier: float = option(
         1.0, "An action component of 1 applies this force (world units).", "VMAS",
         low=0.0, low_open=True)
-    drag: float = _option(
+    drag: float = option(
         0.25, "Fraction of velocity lost per 0.05 s (VMAS: 0.25 per substep of its dt=0.1 "
         "with 2 substeps), applied as pymunk's Space.damping = (1 - drag)^20 per second so "
         "that it does not change with `substeps`.", "VMAS", low=0.0, high=0.999)
-    dt: float = _option(0.1, "Seconds of simulated time per environment step.", "VMAS",
+    dt: float = option(0.1, "Seconds of simulated time per environment step.", "VMAS",
                         low=0.0, low_open=True)
-    substeps: int = _option(
+    substeps: int = option(
         4, "Physics substeps per environment step. VMAS uses 2 with soft contacts; pymunk's "
         "discrete impulse contacts let robots overlap by up to one substep's relative motion "
         "on first contact, and 4 keep that below 0.4 radius under maximal forces with 100 "
         "robots (measured; 2 gave 1 radius).", "ours", low=1)
-    elasticity: float = _option(1.0, "Restitution of every contact (1 = elastic).",
+    elasticity: float = option(1.0, "Restitution of every contact (1 = elastic).",
                                 "thesis §3.1 (elastic collisions)", low=0.0, high=1.0)
-    penetration_tolerance: float = _option(
+    penetration_tolerance: float = option(
         0.5, "Containment backstop: after every step a robot whose surface has entered a wall "
         "or an obstacle deeper than this many agent radii is put back to that depth, its "
         "velocity into the surface removed, so every centre stays >= (1 - this) * "
@@ -89,37 +73,37 @@ class NavigationConfig:
         "pushed through an obstacle within a step is put back on its side too); ordinary "
         "contacts overlap by < 0.3 radius (measured), which this leaves untouched.",
         "ours", low=0.0, high=1.0)
-    spawn_separation: float | None = _option(
+    spawn_separation: float | None = option(
         None, "Minimum distance between any two spawn points (agents and goals together). "
         "None means 2 * agent_radius + 0.05.", "VMAS", low=0.0, low_open=True)
 
     # --- scenario family (mapf_env.scenarios) -----------------------------------------
-    scenario: str = _option(
+    scenario: str = option(
         "open", "Scenario family, the map of every episode: 'open' (the thesis map), 'dense' "
         "(open, n_agents defaults to its spawn capacity), 'obstacles' (random discs and boxes "
         "per episode), 'bottleneck' (a wall with doors between starts and goals), 'rooms' "
         "(3 x 3 rooms joined by doors). Generated layouts keep every goal reachable; see "
         "mapf_env.scenarios (max_agents gives each family's capacity).", "ours")
-    obstacle_fraction: float = _option(
+    obstacle_fraction: float = option(
         0.2, "Scenario 'obstacles': fraction of the world's area covered by the random discs "
         "and boxes redrawn every episode. Above 0.3 the obstacles start to cut the free "
         "space into pieces (the reachable area falls from 67 % of the open map's at 0.2 to "
         "29 % at 0.4, measured), so max_agents falls fast.", "ours", low=0.0,
         high=0.4)
-    n_doors: int = _option(1, "Scenario 'bottleneck': doors in the wall.", "ours", low=1)
-    door_width: float = _option(
+    n_doors: int = option(1, "Scenario 'bottleneck': doors in the wall.", "ours", low=1)
+    door_width: float = option(
         0.2, "Scenarios 'bottleneck' and 'rooms': width of each door (at least 3 robot "
         "diameters).", "ours", low=0.0, low_open=True)
 
     # --- sensing -----------------------------------------------------------------------
-    n_lidar_rays: int = _option(12, "LIDAR rays, evenly spaced, ray 0 along +x.",
+    n_lidar_rays: int = option(12, "LIDAR rays, evenly spaced, ray 0 along +x.",
                                 "thesis §3.1", low=1)
-    lidar_range: float = _option(0.1, "LIDAR range from the robot's centre.", "thesis §3.1",
+    lidar_range: float = option(0.1, "LIDAR range from the robot's centre.", "thesis §3.1",
                                  low=0.0, low_open=True)
-    lidar_noise_std: float = _option(
+    lidar_noise_std: float = option(
         0.0, "Std of Gaussian noise added to each LIDAR distance (then clipped to range).",
         "ours", low=0.0)
-    lidar_history: int = _option(
+    lidar_history: int = option(
         1, "LIDAR scans in the observation: the current one and the k - 1 before it, newest "
         "first, each n_lidar_rays long, right after the goal vector (so the current scan "
         "keeps its place 2 .. 1+R whatever k). One scan shows where the neighbours are, not "
@@ -127,22 +111,22 @@ class NavigationConfig:
         "missing past scans are copies of the first one (copy-padded: a robot at rest; zeros "
         "would read as obstacles touching every ray).", "ours (Long et al. 2018: 3)", low=1,
         high=16)
-    observe_velocity: bool = _option(
+    observe_velocity: bool = option(
         False, "Append the robot's own velocity (vx, vy) to its observation.", "ours")
-    observe_position: bool = _option(
+    observe_position: bool = option(
         False, "Append the robot's own position (x, y) / half_size (in [-1, 1] with walls) "
         "as the last two values of its observation, after the velocity, so a policy knows "
         "where it is on the global map (sb3_ext's 'wm-local' reads its map features there).",
         "ours")
 
     # --- task --------------------------------------------------------------------------
-    goal_radius: float = _option(
+    goal_radius: float = option(
         0.05, "A robot is on its goal when its centre is within this distance of the goal.",
         "VMAS (goal landmark radius)", low=0.0, low_open=True)
-    collision_margin: float = _option(
+    collision_margin: float = option(
         0.005, "Two robots are in collision when their surfaces are closer than this.",
         "VMAS", low=0.0)
-    on_collision: str = _option(
+    on_collision: str = option(
         "none", "What a contact does to the robots in it. 'none': nothing beyond the elastic "
         "impulse and collision_reward, so a robot can push through a crowd (pymunk, as the "
         "thesis). 'stop': a hard contact, as in grid MAPF where a move into an occupied cell "
@@ -151,7 +135,7 @@ class NavigationConfig:
         "starts the next step at rest; positions are untouched (the containment guarantee "
         "holds) and the observation's velocity is then 0.",
         "ours", choices=("none", "stop"))
-    contact_response: str = _option(
+    contact_response: str = option(
         "none", "What a contact does to a robot's attempt (a training mode; evaluation keeps "
         "'none'). 'none': nothing, the episode goes on for every robot (the thesis). "
         "'respawn': a robot in collision (the flag of collision_reward) ends its attempt, as "
@@ -167,13 +151,13 @@ class NavigationConfig:
         "attempt (see NavigationEnv). A scripted layout in reset options is refused.",
         "ours (Long et al., ICRA 2018: a collision ends that robot's episode, others go on)",
         choices=("none", "respawn"))
-    contact_end_reward: float = _option(
+    contact_end_reward: float = option(
         -10.0, "contact_response='respawn': the one-time reward of a robot whose attempt a "
         "contact ends, on top of collision_reward (in the info's reward_collision). About "
         "minus the arrival reward goal_reward = +10, as Long et al. 2018 pair -15 for a "
         "collision with +15 for an arrival. Must be <= 0; unused with 'none'.",
         "ours (Long et al., ICRA 2018: -15 / +15)", high=0.0)
-    near_miss_penalty: float = _option(
+    near_miss_penalty: float = option(
         0.0, "Near-miss shaping: a robot pays this much (reward -near_miss_penalty) at every "
         "step where one of its LIDAR rays reads less than near_miss_distance, i.e. where it "
         "senses another robot, a wall or an obstacle that close (the noise-free reading: the "
@@ -181,12 +165,12 @@ class NavigationConfig:
         "contact reads about agent_radius, so it is a near miss too. Info key "
         "reward_near_miss. 0: off (the thesis).", "ours (JaxNav: -0.1 when a ray reads below "
         "r + 0.1; GA3C-CADRL: within 0.2 m)", low=0.0)
-    near_miss_distance: float | None = _option(
+    near_miss_distance: float | None = option(
         None, "The LIDAR reading (from the robot's centre, world units) below which a ray is "
         "a near miss of near_miss_penalty; at most lidar_range. None: 2 * agent_radius, a "
         "surface gap of one radius, about the distance a robot covers in one step at top "
         "speed (0.027).", "ours (JaxNav's r + 0.1 in its units)", low=0.0, low_open=True)
-    progress_metric: str = _option(
+    progress_metric: str = option(
         "euclidean", "The distance d of the progress term: 'euclidean' (the straight line, "
         "thesis Table 3.1) or 'geodesic' (the free-space shortest path around this "
         "episode's walls and obstacles, mapf_env.geodesic on the grid of "
@@ -195,38 +179,38 @@ class NavigationConfig:
         "convex). Costs one Dijkstra search per robot at reset (about 1 ms each on the "
         "default 100 x 100 grid).", "ours (issue 23: the globally guided reward)",
         choices=("euclidean", "geodesic"))
-    max_cycles: int = _option(128, "Step limit; reaching it truncates the episode.",
+    max_cycles: int = option(128, "Step limit; reaching it truncates the episode.",
                               "thesis §3.2 (128-step episodes)", low=1)
-    progress_weight: float = _option(
+    progress_weight: float = option(
         1.0, "Weight of the progress term d(t-1) - d(t) (distance to goal).",
         "thesis Table 3.1")
-    shared_progress: bool = _option(
+    shared_progress: bool = option(
         False, "Every robot receives the SUM of all robots' progress terms instead of its own, "
         "as VMAS's navigation scenario does by default (shared_rew=True), so the progress "
         "term grows with N while the collision term stays per robot. The thesis' Table 3.1 "
         "defines progress per robot; whether its VMAS runs shared it is not stated.",
         "VMAS navigation (shared_rew); default ours (Table 3.1 as written)")
-    collision_reward: float = _option(-1.0, "Reward per step in collision, per robot.",
+    collision_reward: float = option(-1.0, "Reward per step in collision, per robot.",
                                       "thesis Table 3.1")
-    goal_reward: float = _option(10.0, "Reward once, on a robot's first arrival at its goal.",
+    goal_reward: float = option(10.0, "Reward once, on a robot's first arrival at its goal.",
                                  "thesis Table 3.1")
-    team_reward: float = _option(
+    team_reward: float = option(
         10.0, "Reward to every robot when all robots are on their goals at once (the episode "
         "then terminates).", "thesis Table 3.1")
 
     # --- rendering ---------------------------------------------------------------------
-    map_resolution: int = _option(
+    map_resolution: int = option(
         64, "Side in pixels of the global map returned by state() (at most 4096: a larger map "
         "would take GiBs of memory).", "thesis §3.1", low=8, high=4096)
-    min_map_radius_px: float = _option(
+    min_map_radius_px: float = option(
         1.0, "Robots and goals are drawn at least this large on the global map so that each "
         "is visible even when smaller than a pixel (>= 0.75 keeps the pixel nearest each "
         "centre at >= 128 of 255).", "ours", low=0.75)
-    render_resolution: int = _option(512, "Side in pixels of the frames render() returns.",
+    render_resolution: int = option(512, "Side in pixels of the frames render() returns.",
                                      "ours", low=64)
 
     # --- API ---------------------------------------------------------------------------
-    reset_infos: bool = _option(
+    reset_infos: bool = option(
         True, "reset() returns every step info key with a neutral value, so the info keys "
         "are the same from reset on (TorchRL builds its info spec from the reset infos). "
         "False: empty reset infos, as SuperSuit's vector env needs: it merges each auto-reset's "
@@ -234,14 +218,7 @@ class NavigationConfig:
         "that step's TimeLimit.truncated and metrics (sb3_ext.vec_env sets False).", "ours")
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, np.generic):  # np.int64(20) means 20, np.float32(...) a float
-                value = value.item()
-                object.__setattr__(self, f.name, value)
-            _check_type(f, value)
-            _check_range(f, getattr(self, f.name))
-            _check_choice(f, value)
+        check_fields(self)  # types, ranges, choices; numpy scalars become Python's
         object.__setattr__(self, "disc_obstacles", _as_shapes(self.disc_obstacles, 3,
                                                               "disc_obstacles"))
         object.__setattr__(self, "box_obstacles", _as_shapes(self.box_obstacles, 4,
@@ -256,10 +233,7 @@ class NavigationConfig:
         The scenario family's defaults fill options that are not given: with
         ``scenario="dense"`` and no ``n_agents``, n_agents is the family's spawn capacity.
         """
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(options) - known)
-        if unknown:
-            raise ValueError(f"unknown option(s) {unknown}; valid options are {sorted(known)}")
+        check_known_keys(cls, options, "option(s)")
         return with_defaults(cls(**options), set(options))  # 'dense' fills n_agents
 
     @property
@@ -293,9 +267,8 @@ class NavigationConfig:
         return self.dt / self.substeps
 
     def describe(self) -> dict[str, dict[str, Any]]:
-        """Each option's value, description and source, e.g. for a README table or a log."""
-        return {f.name: {"value": getattr(self, f.name), "doc": f.metadata["doc"],
-                         "source": f.metadata["source"]} for f in dataclasses.fields(self)}
+        """Each option's value, description and source (`mapf_common.fields.describe`)."""
+        return describe(self)
 
     def _check_geometry(self) -> None:
         if self.spawn_half_size <= 0:
@@ -316,55 +289,6 @@ class NavigationConfig:
             if not (x1 > x0 and y1 > y0):
                 raise ValueError("box_obstacles: each box must have x_max > x_min and "
                                  f"y_max > y_min, got {(x0, y0, x1, y1)}")
-
-
-def _check_type(f: dataclasses.Field, value: Any) -> None:
-    """Reject values whose type does not match the field's annotation."""
-    annotation = str(f.type)
-    name = f.name
-    if annotation == "int":
-        ok = isinstance(value, int) and not isinstance(value, bool)
-        expected = "an int"
-    elif annotation == "float":
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        expected = "a number"
-    elif annotation == "float | None":
-        ok = value is None or (isinstance(value, (int, float)) and not isinstance(value, bool))
-        expected = "a number or None"
-    elif annotation == "bool":
-        ok = isinstance(value, bool)
-        expected = "a bool"
-    elif annotation == "str":
-        ok = isinstance(value, str)
-        choices = f.metadata.get("choices")
-        expected = f"one of {list(choices)}" if choices else "a str"
-    else:  # obstacle tuples, checked by _as_shapes
-        return
-    if not ok:
-        raise ValueError(f"{name} must be {expected}, got {value!r} ({type(value).__name__})")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-
-
-def _check_range(f: dataclasses.Field, value: Any) -> None:
-    """Reject numeric values outside the field's declared range."""
-    low, low_open, high = f.metadata["low"], f.metadata["low_open"], f.metadata["high"]
-    if value is None or isinstance(value, (bool, tuple, str)):
-        return
-    below = low is not None and (value <= low if low_open else value < low)
-    above = high is not None and value > high
-    if below or above:
-        lo = "-inf" if low is None else f"{low}"
-        hi = "inf" if high is None else f"{high}"
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{f.name}={value!r} is out of range; allowed {bracket}{lo}, {hi}]")
-
-
-def _check_choice(f: dataclasses.Field, value: Any) -> None:
-    """Reject a str option's value that is not one of the field's declared choices."""
-    choices = f.metadata["choices"]
-    if choices is not None and value not in choices:
-        raise ValueError(f"{f.name}={value!r} is not allowed; choose one of {list(choices)}")
 
 
 def _as_shapes(value: Any, width: int, name: str) -> tuple[tuple[float, ...], ...]:

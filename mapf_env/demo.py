@@ -3,7 +3,7 @@
     python -m mapf_env.demo [--agents 20] [--episodes 3] [--seed 0] [--video outputs/demo.mp4]
 
 The video path is checked before any episode runs; errors follow the shared contract
-(`mapf_env.command_line`: one line on stderr, exit status 2).
+(`mapf_common.command_line`: one line on stderr, exit status 2).
 """
 
 from __future__ import annotations
@@ -15,15 +15,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mapf_env.command_line import command
+from mapf_common.command_line import command
 from mapf_env.heuristic import HeuristicController
 from mapf_env.metrics import METRICS
 from mapf_env.navigation_v0 import parallel_env
 from mapf_env.rollout import random_policy, run_episode
-from mapf_env.video import check_video_path, write_video
+from mapf_env.video import VIDEO, check_video_path, write_video
 
 
-@command("mapf-env-demo", extras=("video",))
+@command("mapf-env-demo", extras=(VIDEO,))
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the demo; see ``--help``. Returns the exit status (see `command`)."""
     parser = argparse.ArgumentParser(prog="mapf-env-demo", description=__doc__.splitlines()[0])

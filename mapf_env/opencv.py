@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import types
 
-from mapf_env.command_line import UserFacingError
+from mapf_common.command_line import UserFacingError
 
 __all__ = ["OpenCVUnavailableError", "import_cv2"]
 

@@ -1,6 +1,6 @@
 """Headless video writing: RGB frames (e.g. from ``render()``) to an .mp4 or a .gif file.
 
-Writing is atomic and checked (`mapf_env.files.replace_atomically`): frames go to a temporary
+Writing is atomic and checked (`mapf_common.files.replace_atomically`): frames go to a temporary
 file beside the destination, which is read back and must hold every frame; only then is it
 moved onto the destination with ``os.replace``. So the destination is never a half-written
 file, an existing video survives a failed write, and a write the encoder got wrong (a full
@@ -27,8 +27,12 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
-from mapf_env.files import check_writable_target, replace_atomically, write_target
+from mapf_common.command_line import Extra
+from mapf_common.files import check_writable_target, replace_atomically, write_target
 from mapf_env.opencv import import_cv2
+
+VIDEO = Extra("video", ("imageio",))
+"""The ``video`` extra (pyproject.toml): what writing a video needs."""
 
 __all__ = ["SUFFIXES", "check_video_path", "write_video"]
 
@@ -51,7 +55,7 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike,
     Raises:
         ValueError: an unsupported suffix, fps <= 0, no frames, a frame that is not an
             (H, W, 3) uint8 array, or frames of differing shapes. Nothing is left behind.
-        mapf_env.files.UnsafeTargetError: `path` is a device, FIFO, socket or folder (a
+        mapf_common.files.UnsafeTargetError: `path` is a device, FIFO, socket or folder (a
             ValueError, raised before any frame is encoded).
         ModuleNotFoundError: a .gif was asked for and imageio is not installed.
         FileNotFoundError: the destination's folder does not exist.
@@ -80,7 +84,7 @@ def check_video_path(path: str | os.PathLike) -> str:
     """Check, writing nothing, that a video can be written to `path`; its lower-case suffix.
 
     For commands to call before the episodes whose video they will write. Raises ValueError
-    for a suffix other than .mp4/.gif, `mapf_env.files.UnsafeTargetError` for a device, FIFO,
+    for a suffix other than .mp4/.gif, `mapf_common.files.UnsafeTargetError` for a device, FIFO,
     socket or folder at `path`, PermissionError for a folder that cannot be written,
     ModuleNotFoundError for a .gif without imageio and `mapf_env.opencv.OpenCVUnavailableError`
     for an .mp4 when OpenCV cannot be imported.

@@ -18,8 +18,8 @@ heuristic N=20 done (128 episodes, 19.0 s)``) unless ``--quiet``; stdout holds o
 Bad input (an unknown model file, a model whose layout does not fit the env options, an N that
 cannot be spawned, an ``--out`` that is a file, a device or not writable, or that another
 writer holds) is reported before any episode runs. Both commands follow the shared error
-contract (`mapf_env.command_line`): one ``prog: error: ...`` line on stderr and exit status 2,
-a missing extra included. Each holds its output folder's writer lock (`mapf_env.folder_lock`)
+contract (`mapf_common.command_line`): one ``prog: error: ...`` line on stderr and exit status 2,
+a missing extra included. Each holds its output folder's writer lock (`mapf_common.folder_lock`)
 while it writes there.
 
 Every row and summary row of ``mapf-eval`` also records the ``scenario`` family played and
@@ -41,12 +41,17 @@ import contextlib
 import sys
 from collections.abc import Callable, Sequence
 
-from mapf_env.command_line import command, parse_env_options, require_modules
-from mapf_env.folder_lock import folder_lock
+from mapf_common.command_line import Extra, command, parse_env_options, require_modules
+from mapf_common.folder_lock import folder_lock
 from mapf_experiment.budgets import BUDGETS
 from mapf_experiment.controllers import H_MODES
 from mapf_experiment.executors import Executor, RayExecutor, SerialExecutor
 from mapf_experiment.sweep import AGENT_COUNTS, EVAL_SEED
+from sb3_ext.cli import RL
+from wm_encoder.cli import WORLD_MODEL
+
+DISTRIBUTED = Extra("distributed", ("ray",))
+"""The ``distributed`` extra (pyproject.toml): Ray, for ``--executor ray``."""
 
 
 def eval_parser() -> argparse.ArgumentParser:
@@ -100,7 +105,7 @@ def progress_printer(name: str, episodes: int) -> Callable[[int, int, float], No
     return show
 
 
-@command("mapf-eval", extras=("world-model", "rl"))
+@command("mapf-eval", extras=(WORLD_MODEL, RL), optional=(DISTRIBUTED,))
 def eval_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mapf-eval``; returns the exit status."""
     args = eval_parser().parse_args(argv)
@@ -116,7 +121,7 @@ def evaluate_to_folder(args: argparse.Namespace) -> str:
     The output folder is checked and locked first, so an unusable or busy ``--out`` is an
     error before the controller is loaded or any episode runs, not after the sweep.
     """
-    from mapf_env.provenance import provenance
+    from mapf_common.provenance import provenance
     from mapf_experiment.controllers import controller_from_spec, observation_options
     from mapf_experiment.eval_origin import evaluation_options, origin_columns, origin_record
     from mapf_experiment.report import markdown_table, write_csv, write_json, write_text
@@ -215,7 +220,7 @@ EXPERIMENT_MODULES = ("torch", "tqdm", "tensorboard", "matplotlib", "stable_base
 """What the pipeline's stages import; checked before the first stage starts."""
 
 
-@command("mapf-experiment", extras=("world-model", "rl"))
+@command("mapf-experiment", extras=(WORLD_MODEL, RL), optional=(DISTRIBUTED,))
 def experiment_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mapf-experiment``; returns the exit status."""
     args = experiment_parser().parse_args(argv)

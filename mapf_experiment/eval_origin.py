@@ -8,7 +8,7 @@ which map they came from. So:
   ``--env-option scenario=...`` says otherwise; then one warning names both families (a
   generalization test is a legitimate choice, but never a silent one);
 - `origin_columns`: every row and every summary row gets ``scenario`` (the family played)
-  and ``commit`` (the git commit of the code, `mapf_env.provenance`), so that rows from
+  and ``commit`` (the git commit of the code, `mapf_common.provenance`), so that rows from
   different maps or code versions cannot be mixed up once copied elsewhere;
 - `origin_record`: ``provenance.json`` beside them holds the whole record (commit, dirty
   state, version, the controller, the trained and evaluated families, the env options).
@@ -20,8 +20,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from mapf_common.provenance import provenance
 from mapf_env.config import NavigationConfig
-from mapf_env.provenance import provenance
 
 DEFAULT_SCENARIO = NavigationConfig().scenario
 """The family an evaluation plays when no scenario option is given ("open")."""

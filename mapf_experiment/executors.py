@@ -20,7 +20,7 @@ ended too.
 up to ``retries`` times. The pipeline's tasks are resumable (finished files are never redone;
 an autoencoder continues from its last checkpoint, a policy trains again from its start so
 that its results do not depend on the interruption), so a retry loses at most one policy's
-training. A killed attempt's folder locks (`mapf_env.folder_lock`) go with its process:
+training. A killed attempt's folder locks (`mapf_common.folder_lock`) go with its process:
 the kernel releases a flock when the holder dies. A task that still fails raises
 `TaskFailedError` naming it and its log file, after the wave's other tasks are cancelled. The
 serial executor does not retry: an error propagates as it is, as before.
@@ -44,8 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from mapf_env.command_line import UserFacingError
-from mapf_env.files import Root, confine_writes, confinement_roots, open_append
+from mapf_common.command_line import UserFacingError
+from mapf_common.files import Root, confine_writes, confinement_roots, open_append
 from mapf_experiment.controllers import torch_threads
 from mapf_experiment.progress import Progress
 
@@ -106,7 +106,7 @@ def run_task(function: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[s
     Returns (its return value, wall seconds). The thread settings and the output streams are
     restored afterwards (this may be the driver process: `SerialExecutor`). An exception is
     written to the log, then propagates. `roots` are the driver's output folders
-    (`mapf_env.files.confinement_roots`): the task's writes there, its log included, obey
+    (`mapf_common.files.confinement_roots`): the task's writes there, its log included, obey
     the same symlink rule as the driver's, also in a Ray worker.
     """
     with confine_writes(*roots), _output_to(Path(log_file)) as stream, _threads(threads):

@@ -4,7 +4,7 @@
 rate vs N (the Fig 5.4 analogue) and mean episode return per agent vs N (Fig 5.3). Figures
 are drawn on a bare `matplotlib.figure.Figure` (the Agg renderer), never through pyplot, so
 that neither a display is needed nor the caller's matplotlib backend changed; the PNG is
-rendered into memory and written with `mapf_env.files.write_atomic`.
+rendered into memory and written with `mapf_common.files.write_atomic`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
 
 FIGSIZE = (7.0, 4.5)  # inches
 DPI = 120  # so the PNG is 840 x 540 pixels

@@ -57,7 +57,7 @@ have no training seed, across episodes.
 
 **Provenance.** A resumed experiment may hold policies trained by older code: results.md's
 "Source" section and ``results/provenance.json`` say which commit wrote the results and which
-commits trained the policies (`mapf_env.provenance`, read from each run's config.json), with
+commits trained the policies (`mapf_common.provenance`, read from each run's config.json), with
 the dirty flag of each.
 
 **Figures.** ``success_vs_agents.png`` (episode success, Fig 5.4 analogue),
@@ -80,9 +80,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mapf_env.files import check_confined, remove_temporaries
-from mapf_env.folder_lock import holds_folder_lock
-from mapf_env.provenance import describe, provenance
+from mapf_common.files import check_confined, remove_temporaries
+from mapf_common.folder_lock import holds_folder_lock
+from mapf_common.provenance import describe, provenance
 from mapf_experiment.budgets import Budget, budget_field_defaults, family_budget, get_budget
 from mapf_experiment.executors import Executor, SerialExecutor, Task
 from mapf_experiment.figures import plot_vs_agents

@@ -16,8 +16,8 @@ CSV, and a bare name (``agent_success``) means its ``mapf/`` column.
 Every input is checked before anything is drawn or written: a folder that does not exist, one
 without its ``summary.json`` / ``diagnostics.csv``, an unknown metric (the line lists the
 allowed ones) or an ``--out`` whose folder does not exist is one ``mapf-plot: error: ...`` line
-on stderr and exit status 2 (`mapf_env.command_line`). The PNG is written atomically
-(`mapf_env.files.write_atomic`).
+on stderr and exit status 2 (`mapf_common.command_line`). The PNG is written atomically
+(`mapf_common.files.write_atomic`).
 """
 
 from __future__ import annotations
@@ -28,8 +28,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mapf_env.command_line import command
-from mapf_env.files import check_writable_target
+from mapf_common.command_line import command
+from mapf_common.files import check_writable_target
+from wm_encoder.cli import WORLD_MODEL
 
 SUMMARY_FILE = "summary.json"
 """The file of a ``mapf-eval --out`` folder that ``mapf-plot eval`` reads."""
@@ -70,7 +71,7 @@ def plot_parser() -> argparse.ArgumentParser:
     return parser
 
 
-@command("mapf-plot", extras=("world-model",))
+@command("mapf-plot", extras=(WORLD_MODEL,))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mapf-plot``; returns the exit status."""
     args = plot_parser().parse_args(argv)

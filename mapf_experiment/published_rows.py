@@ -22,8 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mapf_env.command_line import command
-from mapf_env.files import write_atomic
+from mapf_common.command_line import command
+from mapf_common.files import write_atomic
 
 INTEGER_COLUMNS = frozenset({"n_agents", "episode", "seed", "train_seed"})
 TEXT_COLUMNS = frozenset({"controller", "h_mode"})

@@ -35,8 +35,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mapf_env.files import write_atomic
-from mapf_env.provenance import describe
+from mapf_common.files import write_atomic
+from mapf_common.provenance import describe
 from mapf_experiment.pipeline import NO_SKIP, PROVENANCE_FILE, SHUFFLED, ZEROS
 from mapf_experiment.reference_controllers import FILTER_SUFFIX, PRIVILEGED_NAME, SENSOR_NAME
 from mapf_experiment.report import METRIC_DIGITS, format_interval, write_text

@@ -1,6 +1,6 @@
 """Result tables and files: markdown tables of the summaries, atomic CSV, JSON and text writers.
 
-Every file goes through `mapf_env.files.write_atomic`, and the content is fully built in
+Every file goes through `mapf_common.files.write_atomic`, and the content is fully built in
 memory first, so a write that fails (an unserializable value, a full disk, an interruption)
 leaves any previous file at the path as it was.
 """
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
 from mapf_experiment.stats import OPTIONAL_METRICS, table_metrics
 
 # readable column headers of the metrics and of the usual key columns

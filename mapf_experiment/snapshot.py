@@ -20,7 +20,7 @@ Left out: the world-model data (collected again in seconds from its seed), the a
 checkpoints, training checkpoints, TensorBoard logs, videos, task logs and results (written
 again from the rows). An unfinished run is left out too, so it trains again from scratch.
 Copies are atomic; files already identical in the copy are not rewritten. The copy is
-written like any output folder (`mapf_env.files`, `mapf_env.folder_lock`): it is locked while
+written like any output folder (`mapf_common.files`, `mapf_common.folder_lock`): it is locked while
 written, a device, FIFO or folder where a file goes is refused, and so is a symlink inside
 it that leads out of it (a copy checked out from git may hold one).
 """
@@ -33,9 +33,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mapf_env.command_line import command, require_modules
-from mapf_env.files import check_confined, check_writable_target, write_atomic
-from mapf_env.folder_lock import folder_lock
+from mapf_common.command_line import command, require_modules
+from mapf_common.files import check_confined, check_writable_target, write_atomic
+from mapf_common.folder_lock import folder_lock
+from sb3_ext.cli import RL
+from wm_encoder.cli import WORLD_MODEL
 
 RUN_FOLDERS = ("runs", "return_runs")
 
@@ -74,7 +76,7 @@ def snapshot(experiment: str | Path, target: str | Path) -> list[Path]:
     """Copy the resumable small outputs of `experiment` into `target` (module docstring).
 
     Returns the files written. ValueError when `experiment` has no budget.json (not an
-    experiment folder) or `target` is inside it; `mapf_env.files.UnsafeTargetError` when
+    experiment folder) or `target` is inside it; `mapf_common.files.UnsafeTargetError` when
     `target` is not a folder or something in it must not be written (module docstring).
     """
     check_writable_target(target, kind="folder")  # '' included: Path('') is the current folder
@@ -115,7 +117,7 @@ def _snapshot(experiment: Path, target: Path) -> list[Path]:
     return [path for path in written if path is not None]
 
 
-@command("snapshot", extras=("world-model", "rl"))
+@command("snapshot", extras=(WORLD_MODEL, RL))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (2 with one line on stderr for an error)."""
     parser = argparse.ArgumentParser(prog="python -m mapf_experiment.snapshot",

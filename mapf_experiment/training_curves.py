@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
 from sb3_ext.diagnostics_file import read_diagnostics
 
 DPI = 120

@@ -20,8 +20,7 @@ as one line rather than a traceback.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from mapf_common.lazy import lazy_attributes
 
 _HOMES = {
     "ALGOS": "sb3_ext.algos",
@@ -48,15 +47,5 @@ _DEPRECATED = {"make_vec_env": "sb3_ext.vec_env"}
 
 __all__ = sorted(_HOMES)
 
-
-def __getattr__(name: str) -> Any:
-    """``from sb3_ext import train`` and the like, imported when first asked for."""
-    if name in _HOMES or name in _DEPRECATED:
-        value = getattr(importlib.import_module({**_HOMES, **_DEPRECATED}[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'sb3_ext' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_HOMES])
+__getattr__, __dir__ = lazy_attributes(__name__, {**_HOMES, **_DEPRECATED})
+"""``from sb3_ext import train`` and the like, imported when first asked for (PEP 562)."""

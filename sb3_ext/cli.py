@@ -7,12 +7,12 @@
 ``--preset`` picks the recipe (`sb3_ext.presets`: "thesis", every default of
 `sb3_ext.config.PPOConfig` and the env, or "recommended"); options given on the command line
 override the preset's values, and each ``--env-option KEY=VALUE`` (repeatable, parsed as
-``mapf-eval`` parses it: `mapf_env.command_line.parse_env_options`) overrides the preset's
+``mapf-eval`` parses it: `mapf_common.command_line.parse_env_options`) overrides the preset's
 env option of that name. Running
 the same command again continues the run in ``--out`` up to ``--steps``. Bad options exit with
 status 2 and the config's message, before any training; so does an unusable ``--out`` (a
-file, a device, a read-only location) and one another writer holds (`mapf_env.folder_lock`).
-Every error is one ``mapf-train: error: ...`` line (`mapf_env.command_line`), a missing torch
+file, a device, a read-only location) and one another writer holds (`mapf_common.folder_lock`).
+Every error is one ``mapf-train: error: ...`` line (`mapf_common.command_line`), a missing torch
 or SB3 included. This module imports neither, so ``--help`` works without them.
 """
 
@@ -22,8 +22,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from mapf_env.command_line import command, parse_env_options
-from mapf_env.files import check_writable_target
+from mapf_common.command_line import Extra, command, parse_env_options
+from mapf_common.files import check_writable_target
 from sb3_ext.algos import ALGOS, uses_world_model
 from sb3_ext.config import (
     ADVANTAGE_NORMALIZATIONS,
@@ -34,6 +34,10 @@ from sb3_ext.config import (
     preset_config,
 )
 from sb3_ext.presets import PRESETS
+from wm_encoder.cli import WORLD_MODEL
+
+RL = Extra("rl", ("stable_baselines3", "supersuit", "rich", "tqdm"))
+"""The ``rl`` extra (pyproject.toml): Stable-Baselines3, SuperSuit and SB3's progress bar."""
 
 _DEFAULTS = PPOConfig()
 _FROM_PRESET = "(default: the preset's; thesis: %s)"
@@ -122,7 +126,7 @@ def build_config(args: argparse.Namespace) -> PPOConfig:
                          **recipe)
 
 
-@command("mapf-train", extras=("world-model", "rl"))
+@command("mapf-train", extras=(WORLD_MODEL, RL))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()

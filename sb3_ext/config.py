@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
+from mapf_common.fields import check_fields, check_known_keys, describe, option
 from mapf_env.config import NavigationConfig
 from mapf_env.scenarios import check_capacity
 from mapf_env.spawn import check_spawnable
@@ -36,13 +36,6 @@ ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
 ADVANTAGE_NORMALIZATIONS = ("minibatch", "batch", "agent", "none")
 
 
-def _field(default: Any, doc: str, source: str, low: float | None = None,
-           low_open: bool = False) -> Any:
-    """A dataclass field with its description, source and lower bound beside it."""
-    return field(default=default,
-                 metadata={"doc": doc, "source": source, "low": low, "low_open": low_open})
-
-
 @dataclass(frozen=True)
 class PPOConfig:
     """One PPO run: algorithm, scale, Table 5.1 hyper-parameters and bookkeeping.
@@ -51,49 +44,49 @@ class PPOConfig:
     """
 
     # --- what is trained ---------------------------------------------------------------
-    algo: str = _field(
+    algo: str = option(
         "ippo", "'ippo' (local observation only), 'mappo' (centralized critic over all agents' "
         "observations), 'wm-mappo' (actor and critic read local obs + the frozen encoder's "
         "h) or 'wm-local' (local obs with the robot's position + f, the encoder's spatial "
         "feature map at that position, + h, from the same one encoder call per step; it turns "
         "on env option observe_position); see sb3_ext.observations. Default 'ippo': the one "
         "that needs no extra file.", "thesis §5.1; 'wm-local' ours (issue 13)")
-    n_agents: int | tuple[int, ...] = _field(
+    n_agents: int | tuple[int, ...] = option(
         20, "Robots per scene during training: an int, or a list of distinct counts (a mixed "
         "crowd) given round-robin to the scenes, scene k getting the (k mod len)-th count; "
         "n_envs must be at least the number of counts. Every count must fit the arena "
         "(mapf_env's packing bound). Stored as a tuple, a JSON list in config.json.",
         "thesis §5.3 (policies trained on 20 agents); mixed crowds ours")
-    encoder_path: str | None = _field(
+    encoder_path: str | None = option(
         None, "Frozen-encoder file (wm_encoder.export) for 'wm-mappo' and 'wm-local'; required "
         "there and ignored by the others.", "thesis §4 (pretrained world model)")
-    encoder_precision: str = _field(
+    encoder_precision: str = option(
         "auto", "Inference precision of the frozen encoder: 'auto' (bfloat16 where the CPU "
         "runs it natively, AVX512-BF16/AMX; float32 elsewhere), 'float32' or 'bfloat16'. "
         "bfloat16 h is within about 0.5% of float32 h and 1.6-2.5x faster to compute; the "
         "precision used is stored in config.json.", "ours (speed; the thesis trains on a GPU)")
-    normalize_h: bool = _field(
+    normalize_h: bool = option(
         True, "WM-MAPPO: feed the policy (h - mean h) * scale, with the mean and scale fitted "
         "on a few random-policy episodes of the training env so that h and the local "
         "observation carry the same total variance (sb3_ext.latent_normalization; stored in "
         "config.json). Raw h is about 50x larger than the observation and WM-MAPPO does not "
         "learn on it. 'wm-local' normalizes its local vector f the same way (fitted on the "
         "same episodes, stored beside h's).", "ours (the thesis concatenates h as it is)")
-    preset: str = _field(
+    preset: str = option(
         "thesis", "The named training recipe the values come from (sb3_ext.presets: 'thesis' "
         "or 'recommended'); set by sb3_ext.config.preset_config and mapf-train --preset, "
         "which apply its values. The fields hold what is run; the name is a record, checked "
         "on resume.", "ours")
-    env_options: dict = field(default_factory=dict, metadata={
-        "doc": "Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
-               "must be JSON data (stored in config.json).", "source": "ours"})
+    env_options: dict = option(
+        doc="Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
+        "must be JSON data (stored in config.json).", source="ours", default_factory=dict)
 
     # --- scale -------------------------------------------------------------------------
-    total_steps: int = _field(
+    total_steps: int = option(
         2_000_000, "Agent-steps to train for. SB3 collects whole rollouts, so a run stops at "
         "the first multiple of rollout_size = n_steps·sum(scene_agents) (n_steps·n_envs·"
         "n_agents for one count) at or above it.", "ours", 1)
-    n_envs: int | None = _field(
+    n_envs: int | None = option(
         None, "Independent scenes stepped together (SB3 sees sum(scene_agents) = "
         "n_envs·n_agents sub-envs). None: by the rule of `default_n_envs`, about "
         "AGENTS_PER_STEP = 160 robots per vec-env step whatever N (8 scenes at N=20, 2 at "
@@ -103,46 +96,46 @@ class PPOConfig:
         "ours (8 scenes at N=20: one policy forward and one encoder call per step serve 160 "
         "robots; at N=100, 8 scenes made 1 M agent-steps 10 updates and held-out agent "
         "success 0.20, 2 scenes 1.00: issue 23)", 1)
-    num_cpus: int = _field(0, "Worker processes for the scenes (0: all in this process).",
+    num_cpus: int = option(0, "Worker processes for the scenes (0: all in this process).",
                            "ours", 0)
-    n_steps: int = _field(
+    n_steps: int = option(
         128, "Rollout length per sub-env before each update: one whole 128-step episode.",
         "ours (= the 128-step episodes of thesis §3.2)", 1)
 
     # --- PPO, thesis Table 5.1 ---------------------------------------------------------
-    clip_range: float = _field(0.2, "PPO ratio clip epsilon.", "thesis Table 5.1", 0.0, True)
-    gamma: float = _field(0.9, "Discount factor.", "thesis Table 5.1", 0.0)
-    gae_lambda: float = _field(0.9, "GAE lambda.", "thesis Table 5.1", 0.0)
-    ent_coef: float = _field(1e-4, "Entropy bonus coefficient.", "thesis Table 5.1", 0.0)
-    n_epochs: int = _field(5, "Epochs over each rollout.", "thesis Table 5.1", 1)
-    n_minibatches: int = _field(
+    clip_range: float = option(0.2, "PPO ratio clip epsilon.", "thesis Table 5.1", 0.0, True)
+    gamma: float = option(0.9, "Discount factor.", "thesis Table 5.1", 0.0)
+    gae_lambda: float = option(0.9, "GAE lambda.", "thesis Table 5.1", 0.0)
+    ent_coef: float = option(1e-4, "Entropy bonus coefficient.", "thesis Table 5.1", 0.0)
+    n_epochs: int = option(5, "Epochs over each rollout.", "thesis Table 5.1", 1)
+    n_minibatches: int = option(
         2, "Minibatches per epoch: batch_size = rollout_size / n_minibatches.",
         "thesis Table 5.1", 1)
-    clip_range_vf: float | None = _field(
+    clip_range_vf: float | None = option(
         0.2, "Value clipping (thesis Eq 5.12: the value loss is clipped): a new value estimate "
         "counts at most this far from the rollout's. The thesis gives no value; 0.2, the "
         "policy clip, is what MAPPO (Yu et al. 2022) uses. It is in return units, so with "
         "normalize_values it acts on normalized returns as in MAPPO. None: no value clipping.",
         "thesis Eq 5.12; value ours (MAPPO's)", 0.0, True)
     # --- ours --------------------------------------------------------------------------
-    learning_rate: float = _field(
+    learning_rate: float = option(
         3e-4, "Adam learning rate (actor and critic share one optimizer in SB3).",
         "ours (SB3's default; the thesis gives none; Adam per thesis Table 5.1)", 0.0, True)
-    vf_coef: float = _field(0.5, "Weight of the value loss.", "SB3", 0.0)
-    max_grad_norm: float = _field(0.5, "Gradient-norm clip.", "SB3", 0.0, True)
-    width: int = _field(
+    vf_coef: float = option(0.5, "Weight of the value loss.", "SB3", 0.0)
+    max_grad_norm: float = option(0.5, "Gradient-norm clip.", "SB3", 0.0, True)
+    width: int = option(
         128, "Hidden width of the Fig 5.2 trunk when there is no h (IPPO, MAPPO): fc1 maps "
         "obs to it and fc2/fc3 keep it. With h (WM-MAPPO) fc1 maps obs to dim(h) and fc2/fc3 "
         "are 2·dim(h) wide, so the default 128 = 2·64 gives all three variants the same hidden "
         "width and almost the same parameter count (34,944 vs 33,984 per trunk).",
         "ours (capacity matching; thesis: 'the same network without h')", 1)
-    log_std_init: float = _field(0.0, "Initial log-std of the pre-tanh Gaussian.", "ours")
-    normalize_values: bool = _field(
+    log_std_init: float = option(0.0, "Initial log-std of the pre-tanh Gaussian.", "ours")
+    normalize_values: bool = option(
         False, "Wrap the env in SB3's VecNormalize(norm_obs=False, norm_reward=True): rewards "
         "divided by a running std of the discounted return. A documented stand-in for "
         "MAPPO's ValueNorm (which normalizes value targets instead); not in the thesis.",
         "ours")
-    value_norm: bool = _field(
+    value_norm: bool = option(
         False, "MAPPO's ValueNorm: the critic learns value targets normalized by running "
         "statistics of the returns (mean and mean square, decay 0.99999 per sample, "
         "debiased), and its outputs are denormalized wherever values enter GAE and "
@@ -150,28 +143,28 @@ class PPOConfig:
         "The statistics are part of the policy's weights (policy.pth). Excludes "
         "normalize_values, which scales the rewards instead.",
         "MAPPO (Yu et al. 2022) ValueNorm; not in the thesis")
-    advantage_normalization: str = _field(
+    advantage_normalization: str = option(
         "minibatch", "How advantages are standardized (mean 0, std 1, epsilon 1e-8) before "
         "the PPO loss: 'minibatch' (SB3: within each minibatch), 'batch' (MAPPO: over the "
         "whole rollout, once before the epochs), 'agent' (per agent, i.e. per SB3 sub-env, "
         "over its n_steps time steps, so that agents in penalty-heavy spots do not dominate "
-        "the gradient; needs n_steps >= 2) or 'none' (sb3_ext.advantages).",
+        "the gradient; needs n_steps >= 2) or 'none' (sb3_ext.normalizing_ppo).",
         "SB3 default 'minibatch'; 'batch' MAPPO (Yu et al. 2022); 'agent' ours")
 
     # --- bookkeeping -------------------------------------------------------------------
-    seed: int = _field(0, "Seed of SB3 (torch, numpy) and of the scenes: scene k starts "
+    seed: int = option(0, "Seed of SB3 (torch, numpy) and of the scenes: scene k starts "
                        "from seed + k.", "ours", 0)
-    checkpoint_every: int = _field(
+    checkpoint_every: int = option(
         100_000, "Agent-steps between checkpoints in out_dir/checkpoints (0: none). Checked "
         "once per vec-env step, i.e. at a multiple of sum(scene_agents).", "ours", 0)
-    device: str = _field("cpu", "Torch device of the policy. SB3 runs MLP policies fastest "
+    device: str = option("cpu", "Torch device of the policy. SB3 runs MLP policies fastest "
                          "on the CPU.", "ours")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_agents", check_agent_mix(self.n_agents))
         if self.n_envs is None:  # the one rule (default_n_envs); an explicit value wins
             object.__setattr__(self, "n_envs", default_n_envs(self.n_agents))
-        _validate_types(self)
+        check_fields(self)
         check_algo(self.algo)
         check_preset(self.preset)
         self._check_normalization()
@@ -282,20 +275,12 @@ class PPOConfig:
         """Inverse of `to_dict`; unknown keys raise `ValueError` listing the known ones."""
         if not isinstance(data, dict):
             raise ValueError(f"a PPOConfig dict is needed, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown PPOConfig keys {unknown}; known keys: {sorted(known)}")
+        check_known_keys(cls, data, "PPOConfig keys")
         return cls(**data)
 
-    @classmethod
-    def describe(cls) -> list[tuple[str, Any, str, str]]:
-        """(name, default, doc, source) of every field, for docs and ``--help``."""
-        out = []
-        for f in dataclasses.fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            out.append((f.name, default, f.metadata["doc"], f.metadata["source"]))
-        return out
+    def describe(self) -> dict[str, dict[str, Any]]:
+        """Each field's value, description and source (`mapf_common.fields.describe`)."""
+        return describe(self)
 
 
 AGENTS_PER_STEP = 160
@@ -354,31 +339,6 @@ def check_agent_mix(value: Any) -> int | tuple[int, ...]:
     if repeated:
         raise ValueError(f"{allowed}, got {list(counts)}: {repeated} repeated")
     return counts[0] if len(counts) == 1 else counts
-
-
-def _validate_types(config: PPOConfig) -> None:
-    """Type and lower-bound checks of every field that declares them."""
-    for f in dataclasses.fields(config):
-        value, kind = getattr(config, f.name), str(f.type)
-        is_int = isinstance(value, int) and not isinstance(value, bool)
-        is_number = (is_int or isinstance(value, float)) and math.isfinite(value)
-        if kind == "int" and not is_int:
-            raise ValueError(f"{f.name} must be an int, got {value!r}")
-        if kind == "int | None" and not (is_int or value is None):
-            raise ValueError(f"{f.name} must be an int or None, got {value!r}")
-        if kind.startswith("float") and not (is_number or (kind.endswith("None")
-                                                          and value is None)):
-            raise ValueError(f"{f.name} must be a finite number, got {value!r}")
-        if kind == "bool" and not isinstance(value, bool):
-            raise ValueError(f"{f.name} must be a bool, got {value!r}")
-        if kind in ("str",) and not isinstance(value, str):
-            raise ValueError(f"{f.name} must be a str, got {value!r}")
-        low = f.metadata.get("low")
-        if low is not None and value is not None and kind not in ("str", "bool"):
-            below = value <= low if f.metadata.get("low_open") else value < low
-            if below:
-                bound = "(" if f.metadata.get("low_open") else "["
-                raise ValueError(f"{f.name}={value!r} is out of range; allowed {bound}{low}, inf)")
 
 
 def preset_config(preset: str = "thesis", **overrides: Any) -> PPOConfig:

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
 
 DIAGNOSTICS_FILE = "diagnostics.csv"
 """The CSV in a run folder, one row per rollout."""

@@ -44,7 +44,7 @@ class ActorPolicy:
             trained with (for "wm-local" with a spatial feature map);
             None takes the policy's `FrozenEncoderExtractor`'s. Ignored otherwise. For a run
             of `sb3_ext.training` this is the run's `MapToLatent` with its precision and h
-            normalization (`sb3_ext.runs.run_map_to_latent`); `sb3_ext.loading.load_actor`
+            normalization (`sb3_ext.builder.run_map_to_latent`); `sb3_ext.loading.load_actor`
             builds exactly that from config.json, so prefer it to passing a bare encoder.
 
     Calling it with the (N, D) local observations of one scene (D = the env's local size; a

@@ -18,7 +18,7 @@ never recomputed. This module is the policy side:
   the extractor is the identity on it just the same (f too is written by the env, from the
   same single encoder call).
 
-Usage (`sb3_ext.runs.policy_kwargs` builds these kwargs for training and loading)::
+Usage (`sb3_ext.builder.policy_kwargs` builds these kwargs for training and loading)::
 
     map_to_h = MapToLatent(load_encoder("encoder.pt"))
     venv = make_mapf_vec_env("wm-mappo", n_agents, encoder=map_to_h)

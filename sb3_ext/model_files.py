@@ -51,7 +51,8 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
+from mapf_common.headers import check_header
 
 POLICY_ENTRY = "policy.pth"  # SB3's th.save(policy.state_dict())
 OPTIMIZER_ENTRY = "policy.optimizer.pth"  # SB3's th.save(policy.optimizer.state_dict())
@@ -255,12 +256,9 @@ def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
         record = json.loads(raw)
     except ValueError as error:
         raise ValueError(f"{path}: {RECORD_ENTRY} is not JSON ({error})") from error
-    if not isinstance(record, dict) or record.get("format") != RECORD_FORMAT \
-            or not isinstance(record.get("training_config"), dict):
-        raise ValueError(f"{path}: {RECORD_ENTRY} is not a {RECORD_FORMAT!r} record")
-    if record.get("version") != RECORD_VERSION:
-        raise ValueError(f"{path}: unsupported {RECORD_ENTRY} version "
-                         f"{record.get('version')!r} (supported: {RECORD_VERSION})")
+    check_header(record, path, f"{RECORD_ENTRY} record", RECORD_FORMAT, RECORD_VERSION)
+    if not isinstance(record.get("training_config"), dict):
+        raise ValueError(f"{path}: {RECORD_ENTRY} has no training_config")
     if record.get("config_sha256") != canonical_sha256(record["training_config"]):
         raise ValueError(f"{path}: {RECORD_ENTRY}'s config_sha256 does not match its "
                          "training_config (a damaged or hand-edited record)")
@@ -371,11 +369,8 @@ def load_vecnormalize(path: str | os.PathLike, venv: VecEnv) -> VecNormalize:
     except (OSError, ValueError) as error:
         raise ValueError(f"{path}: not a readable VecNormalize statistics file "
                          f"({error!r})") from error
-    if not isinstance(data, dict) or data.get("format") != VECNORMALIZE_FORMAT:
-        raise ValueError(f"{path}: not a {VECNORMALIZE_FORMAT!r} file")
-    if data.get("version") != VECNORMALIZE_VERSION:
-        raise ValueError(f"{path}: unsupported version {data.get('version')!r} (supported: "
-                         f"{VECNORMALIZE_VERSION})")
+    check_header(data, path, "VecNormalize statistics file", VECNORMALIZE_FORMAT,
+                 VECNORMALIZE_VERSION)
     if data.get("norm_obs") is not False or not isinstance(data.get("norm_reward"), bool) \
             or not isinstance(data.get("training"), bool):
         raise ValueError(f"{path}: norm_obs must be false, norm_reward and training booleans")

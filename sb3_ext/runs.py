@@ -6,7 +6,7 @@ What a run folder holds::
 
     out_dir/config.json                 # written atomically BEFORE training: the PPOConfig,
                                         # package versions, observation layout, encoder hash,
-                                        # source provenance (mapf_env.provenance)
+                                        # source provenance (mapf_common.provenance)
     out_dir/tensorboard/PPO_1/          # SB3's scalars + mapf/* (sb3_ext.callbacks)
     out_dir/diagnostics.csv             # one row per PPO rollout (sb3_ext.diagnostics)
     out_dir/checkpoints/ppo_<n>_steps.zip   # every checkpoint_every agent-steps
@@ -15,7 +15,7 @@ What a run folder holds::
     out_dir/vecnormalize.json           # only with normalize_values (and one per checkpoint,
                                         # checkpoints/ppo_vecnormalize_<n>_steps.json)
 
-Every file is written atomically (`mapf_env.files.write_atomic`). config.json and the
+Every file is written atomically (`mapf_common.files.write_atomic`). config.json and the
 VecNormalize statistics are plain JSON. The ``.zip`` models are SB3's format plus our plain
 JSON entry ``mapf_run.json``, the training-relevant part of config.json (`training_snapshot`)
 and its sha256, so that a config.json edited after training is refused (here on resume, and by
@@ -24,10 +24,9 @@ Nothing in a run folder is ever unpickled, here or in ``load_actor``
 (`sb3_ext.model_files`): ``PPO.load`` would unpickle the zip's "data" entry, so resuming does
 not use it.
 
-This module is the one home of that format and of what a run's config decides: the
-`ThesisPolicy` arguments (`policy_kwargs`), the `sb3_ext.normalizing_ppo.NormalizingPPO`
-arguments (`ppo_kwargs`) and the run's "map → h" (`load_run_encoder`, `run_map_to_latent`).
-`sb3_ext.loading.load_actor` reads a run with it without importing the training loop.
+This module is the one home of that format; what a run's config builds (the policy, the PPO
+object, the run's encoder and "map → h") is `sb3_ext.builder`. `sb3_ext.loading.load_actor`
+reads a run with both without importing the training loop.
 """
 
 from __future__ import annotations
@@ -37,24 +36,13 @@ import json
 import platform
 import re
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from sb3_ext.algos import uses_world_model
-from sb3_ext.buffers import GatherRolloutBuffer
+from mapf_common.headers import check_header
 from sb3_ext.config import PPOConfig
-from sb3_ext.extractors import extractor_kwargs
-from sb3_ext.latent_normalization import (
-    LatentNormalization,
-    fit_latent_normalization,
-    fit_spatial_normalization,
-)
-from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import data_count, read_data_json
-from wm_encoder.export import FrozenEncoder, load_encoder
-
-if TYPE_CHECKING:
-    from sb3_ext.vec_env import MapfVecEnv
 
 RUN_FORMAT = "mapf-sb3-run"
 RUN_VERSION = 1
@@ -84,63 +72,6 @@ def versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             out[name] = "missing"
     return out
-
-
-def load_run_encoder(config: PPOConfig) -> FrozenEncoder | None:
-    """The frozen encoder of a "wm-mappo" / "wm-local" config (None otherwise), map size checked.
-
-    It computes in the config's ``encoder_precision`` ("auto" resolved on this machine).
-
-    Raises ValueError when the file is not a valid encoder (`wm_encoder.export.load_encoder`)
-    or when its ``map_size`` differs from the env's ``map_resolution``.
-    """
-    if not uses_world_model(config.algo):
-        return None
-    encoder = load_encoder(config.encoder_path)
-    resolution = config.navigation.map_resolution
-    if encoder.map_size != resolution:
-        raise ValueError(f"encoder {config.encoder_path} has map_size={encoder.map_size} but "
-                         f"the env's map_resolution={resolution}; set env_options"
-                         f"['map_resolution']={encoder.map_size} or use an encoder trained "
-                         f"on {resolution}x{resolution} maps")
-    return encoder.with_precision(config.encoder_precision)
-
-
-def run_map_to_latent(config: PPOConfig, encoder: FrozenEncoder | None,
-                      stored: dict[str, Any] | None = None) -> MapToLatent | None:
-    """The run's "map → h" (None without an encoder): `encoder` at its precision.
-
-    It comes with an h normalization. `stored` is config.json's "encoder" block of an existing run
-    (resumed or evaluated): its normalization is used as stored (none in it: raw h, as in runs
-    from before ``normalize_h``). Without `stored`, ``normalize_h`` fits one on the training env
-    (`sb3_ext.latent_normalization.fit_latent_normalization`, seeded with ``config.seed``; on
-    every count of a mixed crowd). A "wm-local" run gets the normalization of its local vector f
-    beside it the same way (``spatial_normalization``;
-    `sb3_ext.latent_normalization.fit_spatial_normalization`).
-    """
-    if encoder is None:
-        return None
-    raw = MapToLatent(encoder, precision=encoder.precision)
-    local = config.algo == "wm-local"
-    if stored is not None:
-        normalization = _stored_normalization(stored, "h_normalization")
-        spatial = _stored_normalization(stored, "spatial_normalization") if local else None
-    elif config.normalize_h:
-        normalization = fit_latent_normalization(raw, config.agent_counts, config.env_options,
-                                                 seed=config.seed)
-        spatial = fit_spatial_normalization(raw, config.agent_counts, config.env_options,
-                                            seed=config.seed) if local else None
-    else:
-        return raw
-    if normalization is None and spatial is None:
-        return raw
-    return MapToLatent(encoder, precision=encoder.precision, normalization=normalization,
-                       spatial_normalization=spatial)
-
-
-def _stored_normalization(stored: dict[str, Any], key: str) -> LatentNormalization | None:
-    """The normalization config.json's "encoder" block holds under `key` (None: none)."""
-    return LatentNormalization.from_dict(stored[key]) if stored.get(key) else None
 
 
 def model_timesteps(path: str | Path) -> int:
@@ -211,6 +142,46 @@ def training_snapshot(run: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(snapshot))
 
 
+@dataclass(frozen=True)
+class StoredLayout:
+    """The observation layout of a run as config.json's "layout" block records it.
+
+    It has the attributes `sb3_ext.builder.policy_kwargs` reads from a `MapfVecEnv`
+    (``obs_dim``, ``context_dim``, ``spatial_dim``, ``slices``), so the policy is rebuilt with
+    exactly the kwargs it was trained with. ``spatial_dim`` is recorded by "wm-local" runs
+    only (0 when absent).
+    """
+
+    observation_size: int
+    obs_dim: int
+    context_dim: int
+    slices: dict[str, slice]
+    spatial_dim: int = 0
+
+    @classmethod
+    def from_run(cls, run: dict[str, Any], config_path: Path) -> StoredLayout:
+        """The layout block of a parsed config.json; ValueError naming the file if bad."""
+        block = run.get("layout")
+        try:
+            sizes = [block[key] for key in ("observation_size", "obs_dim", "context_dim")]
+            spatial_dim = block.get("spatial_dim", 0)
+            slices = {name: slice(int(pair[0]), int(pair[1]))
+                      for name, pair in block["slices"].items()}
+        except (KeyError, TypeError, ValueError, IndexError) as error:
+            raise ValueError(f"{config_path}: missing or malformed 'layout' block "
+                             f"({error!r})") from error
+        if not all(isinstance(v, int) and not isinstance(v, bool)
+                   for v in (*sizes, spatial_dim)) or not (
+                sizes[0] >= sizes[1] + sizes[2] + spatial_dim and sizes[1] >= 1
+                and sizes[2] >= 0 and spatial_dim >= 0):
+            raise ValueError(f"{config_path}: bad layout sizes observation_size, obs_dim, "
+                             f"context_dim, spatial_dim = {[*sizes, spatial_dim]}")
+        if block.get("algo") != run["config"].algo:
+            raise ValueError(f"{config_path}: layout algo {block.get('algo')!r} differs from "
+                             f"the config's algo {run['config'].algo!r}")
+        return cls(*sizes, slices=slices, spatial_dim=spatial_dim)
+
+
 def read_run(out_dir: str | Path) -> dict[str, Any]:
     """The parsed config.json of a run folder; ValueError if it is not one of ours."""
     path = Path(out_dir) / CONFIG_FILE
@@ -218,54 +189,6 @@ def read_run(out_dir: str | Path) -> dict[str, Any]:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as error:
         raise ValueError(f"{path}: not a readable run config ({error!r})") from error
-    if not isinstance(data, dict) or data.get("format") != RUN_FORMAT:
-        raise ValueError(f"{path}: not an sb3_ext run config (expected format {RUN_FORMAT!r})")
-    if data.get("version") != RUN_VERSION:
-        raise ValueError(f"{path}: unsupported run config version {data.get('version')!r} "
-                         f"(supported: {RUN_VERSION})")
+    check_header(data, path, "sb3_ext run config", RUN_FORMAT, RUN_VERSION)
     data["config"] = PPOConfig.from_dict(data.get("config", {}))
     return data
-
-
-def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
-                  map_to_h: MapToLatent | None = None) -> dict[str, Any]:
-    """The `ThesisPolicy` arguments of `config`'s variant on `venv`'s layout.
-
-    They hold the actor/critic slices, dim(h), the trunk width and whether the value layer
-    carries MAPPO's ValueNorm (``value_norm``): this is the one place a policy's architecture
-    is decided.
-
-    `venv` is the `sb3_ext.vec_env.MapfVecEnv` (or anything with its ``obs_dim``,
-    ``context_dim``, ``spatial_dim`` and ``slices``, as a stored layout). For "wm-local" the
-    trunk's "obs" part is ``[local | f]`` (``obs_dim + spatial_dim``; `sb3_ext.observations`)
-    and its context h. With `map_to_h` the features
-    extractor is a `sb3_ext.extractors.FrozenEncoderExtractor` holding it (the actor-only
-    evaluation path); training leaves SB3's parameter-free flatten extractor, because its env
-    already wrote h into the observations, and both give the same state dict.
-    """
-    kwargs: dict[str, Any] = {"obs_dim": venv.obs_dim + getattr(venv, "spatial_dim", 0),
-                              "context_dim": venv.context_dim,
-                              "width": config.width, "log_std_init": config.log_std_init,
-                              "value_norm": config.value_norm}
-    if config.algo == "mappo":
-        kwargs["critic_slice"] = venv.slices["critic"]
-    if map_to_h is not None:
-        kwargs.update(extractor_kwargs(map_to_h))
-    return kwargs
-
-
-def ppo_kwargs(config: PPOConfig) -> dict[str, Any]:
-    """The `sb3_ext.normalizing_ppo.NormalizingPPO` arguments of `config`.
-
-    They are SB3's PPO arguments (Table 5.1 values, batch size, rate) plus
-    ``advantage_normalization``, and select `sb3_ext.buffers.GatherRolloutBuffer` as the
-    rollout buffer (same samples, fewer copies).
-    """
-    return {"rollout_buffer_class": GatherRolloutBuffer,
-            "advantage_normalization": config.advantage_normalization,
-            "n_steps": config.n_steps, "batch_size": config.batch_size,
-            "n_epochs": config.n_epochs, "gamma": config.gamma,
-            "gae_lambda": config.gae_lambda, "clip_range": config.clip_range,
-            "clip_range_vf": config.clip_range_vf, "ent_coef": config.ent_coef,
-            "vf_coef": config.vf_coef, "max_grad_norm": config.max_grad_norm,
-            "learning_rate": config.learning_rate}

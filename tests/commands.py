@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NO_TORCH = ("torch", "tqdm", "tensorboard", "matplotlib", "stable_baselines3", "supersuit")
 """The modules of the world-model and rl extras: `pip install mapf-env` without extras."""
 
-_HOLDER = ("import sys, time\nfrom mapf_env.folder_lock import folder_lock\n"
+_HOLDER = ("import sys, time\nfrom mapf_common.folder_lock import folder_lock\n"
            "with folder_lock(sys.argv[1]):\n    print('locked', flush=True)\n    time.sleep(300)\n")
 
 

@@ -1,9 +1,10 @@
 """The dependency direction between our packages, checked on the import statements.
 
-mapf_env → nothing of ours; wm_encoder → the environment only in collect.py (data
-collection), and everywhere to mapf_env's generic helpers (`SHARED_HELPERS`: atomic files, the
-folder lock, the command-line contract, provenance); sb3_ext may import both. The helpers
-never load torch.
+mapf_common (the generic helpers: atomic files, the folder lock, the command-line contract,
+provenance, the config-field validator, the file-header check, the lazy package face) →
+nothing of ours, and every package may import it; mapf_env → only mapf_common; wm_encoder →
+the environment only in collect.py (data collection); sb3_ext may import both; mapf_experiment
+sits on top. The helpers load neither torch nor pymunk.
 """
 
 from __future__ import annotations
@@ -14,10 +15,9 @@ import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-OURS = ("mapf_env", "wm_encoder", "sb3_ext")
+COMMON = "mapf_common"
+OURS = (COMMON, "mapf_env", "wm_encoder", "sb3_ext")
 PACKAGES = (*OURS, "mapf_experiment")
-SHARED_HELPERS = ("mapf_env.files", "mapf_env.folder_lock", "mapf_env.command_line",
-                  "mapf_env.provenance")
 
 
 def _imported_modules(path: pathlib.Path) -> set[str]:
@@ -41,13 +41,32 @@ def _imports_by_file(package: str, ignore: tuple[str, ...] = ()) -> dict[str, se
             for p in sorted((ROOT / package).rglob("*.py"))}
 
 
-def test_mapf_env_imports_nothing_of_ours() -> None:
-    assert all(not deps for deps in _imports_by_file("mapf_env").values())
+def test_the_common_helpers_import_nothing_of_ours() -> None:
+    offenders = {f: deps for f, deps in _imports_by_file(COMMON).items() if deps}
+    assert not offenders, offenders
+
+
+def test_mapf_env_imports_only_the_common_helpers() -> None:
+    offenders = {f: deps for f, deps in _imports_by_file("mapf_env").items()
+                 if deps - {COMMON}}
+    assert not offenders, offenders
 
 
 def test_wm_encoder_imports_mapf_env_only_to_collect() -> None:
-    offenders = {f: deps for f, deps in _imports_by_file("wm_encoder", SHARED_HELPERS).items()
-                 if deps and (f != "wm_encoder/collect.py" or deps != {"mapf_env"})}
+    offenders = {f: deps - {COMMON} for f, deps in _imports_by_file("wm_encoder").items()
+                 if deps - {COMMON} and (f != "wm_encoder/collect.py"
+                                         or deps - {COMMON} != {"mapf_env"})}
+    assert not offenders, offenders
+
+
+def test_nothing_of_ours_is_above_its_floor() -> None:
+    """sb3_ext imports no experiment code, and nothing imports sb3_ext but the experiment."""
+    floors = {COMMON: 0, "mapf_env": 1, "wm_encoder": 2, "sb3_ext": 3}
+    offenders = {f: sorted(deps) for package, floor in floors.items()
+                 for f, deps in _imports_by_file(package).items()
+                 if any(floors[dep] > floor for dep in deps if dep in floors)
+                 or "mapf_experiment" in {m.split(".")[0] for m in _imported_modules(
+                     ROOT / f)}}
     assert not offenders, offenders
 
 
@@ -85,7 +104,7 @@ def _top_level_imports(path: pathlib.Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             names.add(node.module)
             names.update(f"{node.module}.{alias.name}" for alias in node.names)
-    return {name for name in names if name.split(".")[0] in (*OURS, "mapf_experiment")}
+    return {name for name in names if name.split(".")[0] in PACKAGES}
 
 
 def _every_import(path: pathlib.Path, modules: set[str]) -> set[str]:
@@ -180,9 +199,11 @@ def test_loading_an_encoder_imports_no_training_code() -> None:
     assert out.stdout.strip() == "[]"
 
 
-def test_shared_helpers_do_not_import_torch() -> None:
-    code = (f"import sys; import {', '.join(SHARED_HELPERS)}; "
-            "print(sorted(m for m in ('torch', 'tqdm', 'stable_baselines3') if m in sys.modules))")
+def test_the_common_helpers_load_neither_torch_nor_pymunk() -> None:
+    modules = sorted(_module_name(p) for p in (ROOT / COMMON).rglob("*.py"))
+    code = (f"import sys; import {', '.join(modules)}; "
+            "print(sorted(m for m in ('torch', 'tqdm', 'stable_baselines3', 'pymunk', 'mapf_env') "
+            "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
@@ -195,7 +216,7 @@ TRAINERS = {"wm_encoder.training", "sb3_ext.training"}
 def test_only_commands_and_the_pipeline_import_a_trainer() -> None:
     allowed = {"wm_encoder.cli", "sb3_ext.cli", "mapf_experiment.pipeline",
                "sb3_ext", "wm_encoder"}  # the package faces resolve names lazily, on use
-    paths = [p for package in (*OURS, "mapf_experiment") for p in (ROOT / package).rglob("*.py")]
+    paths = [p for package in PACKAGES for p in (ROOT / package).rglob("*.py")]
     offenders = {}
     for path in paths:
         name = _module_name(path)

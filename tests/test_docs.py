@@ -47,13 +47,13 @@ def _readme_layout() -> dict[str, set[str]]:
 
 
 def test_readme_layout_lists_every_module() -> None:
-    """Every module of the four packages has its line in the README's Layout.
+    """Every module of the five packages has its line in the README's Layout.
 
     Every listed module exists, too (issue #11).
     """
     root = README.parent
     listed = _readme_layout()
-    for package in ("mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
+    for package in ("mapf_common", "mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
         present = {p.name for p in (root / package).glob("*.py") if p.name != "__init__.py"}
         assert listed.get(package) == present, (
             package, "missing:", sorted(present - listed.get(package, set())),

@@ -2,8 +2,8 @@
 
 An output folder may come from elsewhere (git, a snapshot, a colleague) holding ``.lock ->
 ~/.bashrc`` or ``results.md -> <victim>``. Every command that writes a folder must refuse
-both with one line naming the file, and leave the victim as it was (`mapf_env.files`,
-`mapf_env.folder_lock`). A device, FIFO or symlink where the snapshot writes a model is
+both with one line naming the file, and leave the victim as it was (`mapf_common.files`,
+`mapf_common.folder_lock`). A device, FIFO or symlink where the snapshot writes a model is
 refused too.
 """
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env.folder_lock import LOCK_NAME
+from mapf_common.folder_lock import LOCK_NAME
 from mapf_experiment import snapshot
 from mapf_experiment.cli import eval_main, experiment_main
 from sb3_ext import cli as train_cli

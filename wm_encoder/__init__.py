@@ -15,8 +15,7 @@ These names are resolved on first use (PEP 562), so ``import wm_encoder`` loads 
 nor `mapf_env`; only `wm_encoder.collect` imports `mapf_env`.
 """
 
-import importlib
-from typing import Any
+from mapf_common.lazy import lazy_attributes
 
 _PUBLIC = {
     "CollectConfig": "wm_encoder.config",
@@ -32,17 +31,6 @@ _PUBLIC = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    """The public names above, imported from their modules on first access."""
-    if name in _PUBLIC:
-        value = getattr(importlib.import_module(_PUBLIC[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'wm_encoder' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_PUBLIC])
-
+__getattr__, __dir__ = lazy_attributes(__name__, _PUBLIC)
 
 __all__ = sorted(_PUBLIC)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mapf_common.headers import check_header
 from wm_encoder.config import ModelConfig
 
 CHECKPOINT_FORMAT = "mapf-wm-checkpoint"
@@ -102,13 +103,7 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """
     path = Path(path)
     data = safe_torch_load(path, "checkpoint")
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise ValueError(f"{path}: not a wm_encoder checkpoint (expected format "
-                         f"{CHECKPOINT_FORMAT!r}, found {found!r})")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')!r} "
-                         f"(supported: {CHECKPOINT_VERSION})")
+    check_header(data, path, "wm_encoder checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION)
     missing = [key for key in CHECKPOINT_KEYS if key not in data]
     if missing:
         raise ValueError(f"{path}: checkpoint lacks {missing}")

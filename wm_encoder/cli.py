@@ -11,7 +11,7 @@
 
 Every command is a thin layer over an importable function (`collect`, `train_on_dataset`,
 `export_encoder`, `probe_report`, `verify_collection`); see ``wm-encoder COMMAND --help``.
-Errors follow the shared contract (`mapf_env.command_line`): one ``wm-encoder: error: ...``
+Errors follow the shared contract (`mapf_common.command_line`): one ``wm-encoder: error: ...``
 line on stderr and exit status 2, before any work where the input allows it. The torch-based
 modules are imported inside the commands, so ``--help`` works without the world-model extra.
 """
@@ -24,9 +24,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mapf_env.command_line import command
-from mapf_env.files import check_writable_target
+from mapf_common.command_line import Extra, command
+from mapf_common.files import check_writable_target
 from wm_encoder.config import COLLECT_PRESETS, ModelConfig, TrainConfig
+
+WORLD_MODEL = Extra(
+    "world-model", ("torch", "tqdm", "tensorboard", "matplotlib"),
+    hint="install the CPU build of torch first: pip install torch --index-url "
+         "https://download.pytorch.org/whl/cpu")
+"""The ``world-model`` extra (pyproject.toml), named by every command that needs torch."""
 
 
 def _path(text: str) -> Path:
@@ -37,7 +43,7 @@ def _path(text: str) -> Path:
     return Path(text)
 
 
-@command("wm-encoder", extras=("world-model",))
+@command("wm-encoder", extras=(WORLD_MODEL,))
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wm-encoder``; returns the exit status."""
     parser = argparse.ArgumentParser(prog="wm-encoder", description=__doc__.splitlines()[0])

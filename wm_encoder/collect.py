@@ -29,7 +29,7 @@ size and sha256 (hashing the whole collection: about 0.11 s per 100 MB here, und
 for the thesis' 0.8 GB once cached), and recollects the rest, saying which and why: a
 recollected shard has exactly the content it should have had, since every episode is a
 function of (seed, N, episode). A different config raises ``ValueError``. The folder is
-locked for the whole collection (`mapf_env.folder_lock`): a second collector is refused.
+locked for the whole collection (`mapf_common.folder_lock`): a second collector is refused.
 
 This is the only module of `wm_encoder` that imports `mapf_env`.
 """
@@ -47,7 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 import mapf_env
-from mapf_env.folder_lock import holds_folder_lock
+from mapf_common.folder_lock import holds_folder_lock
 from wm_encoder.config import COLLECT_PRESETS, CollectConfig
 from wm_encoder.shards import (
     FORMAT_NAME,
@@ -246,7 +246,7 @@ def collect(config: CollectConfig, root: str | Path, progress: bool = True,
     per shard: file name, scenario family, N, episode ids, frames per episode, frames, byte
     size and sha256.
     `log` receives a line for every listed shard found missing or corrupted (collected again).
-    Holds `root`'s writer lock throughout: `mapf_env.folder_lock.FolderInUseError` if another
+    Holds `root`'s writer lock throughout: `mapf_common.folder_lock.FolderInUseError` if another
     writer has it.
     """
     if not isinstance(config, CollectConfig):
@@ -256,7 +256,7 @@ def collect(config: CollectConfig, root: str | Path, progress: bool = True,
     root.mkdir(parents=True, exist_ok=True)
     done = _resume(config, root, log)
     for stale in [*root.glob(".shard-*.tmp"), *root.glob(f".{MANIFEST_NAME}.*.tmp")]:
-        stale.unlink()  # temporary files of an interrupted write (see mapf_env.files.write_atomic)
+        stale.unlink()  # an interrupted write's temporary files (mapf_common.files.write_atomic)
     env_config = mapf_env.NavigationConfig.from_options(
         n_agents=config.agent_counts[0], max_cycles=config.steps_per_episode,
         **config.env_options)

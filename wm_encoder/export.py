@@ -60,7 +60,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mapf_env.files import check_writable_target, write_atomic
+from mapf_common.files import check_writable_target, write_atomic
+from mapf_common.headers import check_header
 from wm_encoder.checkpoints import load_checkpoint, plain_data, safe_torch_load, torch_bytes
 from wm_encoder.config import ModelConfig
 from wm_encoder.model import MapEncoder, check_maps, maps_to_tensor
@@ -282,7 +283,7 @@ def export_encoder(checkpoint_path: str | os.PathLike, out_path: str | os.PathLi
 
     `data_summary` None keeps the checkpoint's. Returns `out_path` as a Path. An `out_path`
     that cannot be written (a device, a FIFO, a folder, an unwritable location) is refused
-    before the checkpoint is read; a symlink is written through (`mapf_env.files`).
+    before the checkpoint is read; a symlink is written through (`mapf_common.files`).
     """
     checkpoint_path, out_path = Path(checkpoint_path), Path(out_path)
     check_writable_target(out_path)
@@ -334,14 +335,7 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     """
     path = Path(path)
     data = safe_torch_load(path, "encoder")
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: an encoder file holds a dict, found {type(data).__name__}")
-    if data.get("format") != ENCODER_FORMAT:
-        raise ValueError(f"{path}: not a wm_encoder encoder file (expected format "
-                         f"{ENCODER_FORMAT!r}, found {data.get('format')!r})")
-    if data.get("version") != ENCODER_VERSION:
-        raise ValueError(f"{path}: unsupported encoder file version {data.get('version')!r} "
-                         f"(supported: {ENCODER_VERSION})")
+    check_header(data, path, "wm_encoder encoder file", ENCODER_FORMAT, ENCODER_VERSION)
     try:
         config = ModelConfig.from_dict(data["model_config"])
     except (KeyError, ValueError, TypeError, AttributeError) as error:

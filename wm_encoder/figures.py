@@ -5,7 +5,7 @@ The reconstructions figure shows validation originals vs their reconstructions.
 Figures are drawn on a bare `matplotlib.figure.Figure` (the Agg renderer), never through
 pyplot, so the library neither needs a display nor changes the caller's matplotlib backend.
 They are returned as bytes so that the caller writes them atomically
-(`mapf_env.files.write_atomic`).
+(`mapf_common.files.write_atomic`).
 """
 
 from __future__ import annotations

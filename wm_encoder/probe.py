@@ -44,7 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
 from wm_encoder.checkpoints import load_checkpoint
 from wm_encoder.config import ModelConfig
 from wm_encoder.dataset import MapDataset, MapSubset

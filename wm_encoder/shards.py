@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from mapf_env.files import file_sha256, write_atomic
+from mapf_common.files import file_sha256, write_atomic
+from mapf_common.headers import check_header
 
 __all__ = [
     "COMPRESS_LEVEL",
@@ -236,13 +237,7 @@ def _validate_manifest(manifest: Any, path: Path) -> None:
     def bad(reason: str) -> ValueError:
         return ValueError(f"{path}: {reason}")
 
-    if not isinstance(manifest, dict):
-        raise bad("not a JSON object")
-    if manifest.get("format") != FORMAT_NAME:
-        raise bad(f"format is {manifest.get('format')!r}, expected {FORMAT_NAME!r}")
-    if manifest.get("version") != FORMAT_VERSION:
-        raise bad(f"version is {manifest.get('version')!r}; this code reads version "
-                  f"{FORMAT_VERSION}")
+    check_header(manifest, path, "wm_encoder shard manifest", FORMAT_NAME, FORMAT_VERSION)
     try:
         config = CollectConfig.from_dict(manifest["config"])
     except (KeyError, TypeError, ValueError) as error:

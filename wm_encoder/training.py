@@ -26,7 +26,7 @@ Everything a run writes lives under ``out_dir``:
   ``checkpoint.pt``, the latest. Each is a plain dict (the format of
   `wm_encoder.checkpoints`) loaded with ``weights_only=True``: nothing is ever unpickled. Its
   "provenance" lists the code of every training segment: ``{"from_step": s, "version",
-  "commit", "dirty"}`` (`mapf_env.provenance`; the first segment from step 0, one more per
+  "commit", "dirty"}`` (`mapf_common.provenance`; the first segment from step 0, one more per
   resume; checkpoints of older versions have none).
 - ``figures/reconstructions_step_{t:07d}.png`` at ``figure_steps`` and at the end (8 fixed
   validation maps above their reconstructions, thesis Fig 4.2) and ``figures/loss_curves.png``
@@ -34,7 +34,7 @@ Everything a run writes lives under ``out_dir``:
 
 Every file is written to a temporary name and renamed into place, so a crash never leaves a
 half-written file behind. The run folder is locked while `train` runs
-(`mapf_env.folder_lock`): a second writer of the same ``out_dir`` is refused at once.
+(`mapf_common.folder_lock`): a second writer of the same ``out_dir`` is refused at once.
 """
 
 from __future__ import annotations
@@ -57,9 +57,9 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from mapf_env.files import check_writable_target, remove_temporaries, write_atomic
-from mapf_env.folder_lock import holds_folder_lock
-from mapf_env.provenance import provenance
+from mapf_common.files import check_writable_target, remove_temporaries, write_atomic
+from mapf_common.folder_lock import holds_folder_lock
+from mapf_common.provenance import provenance
 from wm_encoder.checkpoints import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -178,8 +178,8 @@ def train(model_config: ModelConfig, train_config: TrainConfig, train_source: Ma
     a checkpoint of a different model config raises `ValueError` naming the file and keys.
     `data_summary` (plain data describing the training set) is stored in every checkpoint;
     None on resume keeps the checkpoint's. Holds `out_dir`'s writer lock throughout
-    (`mapf_env.folder_lock.FolderInUseError` if another writer has it); the temporary files of
-    a killed run there are removed first (`mapf_env.files.remove_temporaries`).
+    (`mapf_common.folder_lock.FolderInUseError` if another writer has it); the temporary files of
+    a killed run there are removed first (`mapf_common.files.remove_temporaries`).
     """
     out_dir = Path(out_dir)
     remove_temporaries(out_dir)  # a killed run's half-written checkpoint, figure or log
@@ -495,7 +495,7 @@ def _run(*, model_config: ModelConfig, train_config: TrainConfig, train_source: 
                              train_source=train_source, val_source=val_source,
                              out_dir=out_dir, device=device, data_summary=data_summary)
     _write_log(setup.log_path, state.history)  # drops rows written after the checkpoint
-    # TensorBoard writes its own files: its folder obeys the symlink rule (mapf_env.files)
+    # TensorBoard writes its own files: its folder obeys the symlink rule (mapf_common.files)
     writer = SummaryWriter(str(check_writable_target(out_dir / "tensorboard", kind="folder")),
                            purge_step=state.step + 1 if state.step else 0)
     state.clock_start = time.perf_counter()

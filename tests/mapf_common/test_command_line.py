@@ -10,18 +10,23 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env.command_line import (
+from mapf_common.command_line import (
     TRACEBACK_VARIABLE,
+    Extra,
     UserFacingError,
     command,
     missing_extra_message,
 )
-from mapf_env.folder_lock import FolderInUseError
+from mapf_common.folder_lock import FolderInUseError
+from mapf_env.video import VIDEO
+from mapf_experiment.cli import DISTRIBUTED
+from sb3_ext.cli import RL
+from wm_encoder.cli import WORLD_MODEL
 
 
 def run(error: BaseException | None, capsys: pytest.CaptureFixture[str],
-        extras: tuple[str, ...] = ("world-model", "rl")) -> tuple[int, str]:
-    @command("prog", extras=extras)
+        extras: tuple[Extra, ...] = (WORLD_MODEL, RL)) -> tuple[int, str]:
+    @command("prog", extras=extras, optional=(DISTRIBUTED,))
     def main(argv: list[str] | None = None) -> int | None:
         if error is not None:
             raise error
@@ -72,15 +77,33 @@ def test_missing_extra_names_the_extras_and_the_pip_command(
                    'and "rl" extras: pip install "mapf-env[world-model,rl]" (install the CPU '
                    "build of torch first: pip install torch --index-url "
                    "https://download.pytorch.org/whl/cpu)\n")
-    assert missing_extra_message("imageio", ()) == (
+    assert missing_extra_message("imageio", (VIDEO,)) == (
         'No module named \'imageio\': this command needs the "video" extra: '
         'pip install "mapf-env[video]"')
-    assert '"world-model" extra: pip install "mapf-env[world-model]"' in \
-        missing_extra_message("tqdm.auto", ("world-model",))
+    assert '"world-model" extra: pip install "mapf-env[world-model]"' in (
+        missing_extra_message("tqdm.auto", (WORLD_MODEL,)))
+    # an extra only some options need is named when its module is the missing one
+    status, err = run(ModuleNotFoundError("No module named 'ray'", name="ray"), capsys)
+    assert status == 2 and 'pip install "mapf-env[world-model,rl,distributed]"' in err
+
+
+def test_the_extras_are_pyprojects() -> None:
+    """Every declared extra names modules its pyproject.toml requirements provide."""
+    import re
+
+    text = (Path(__file__).resolve().parents[2] / "pyproject.toml").read_text()
+    for extra in (VIDEO, WORLD_MODEL, RL, DISTRIBUTED):
+        line = re.search(rf'^{extra.name} = \[(.*)\]', text, re.M)
+        assert line is not None, extra.name
+        requirements = {re.split(r"[\[<>=]", item.strip().strip('"'))[0].replace("-", "_")
+                        for item in line[1].split(",")}
+        assert set(extra.modules) <= requirements, (extra.name, requirements)
 
 
 @pytest.mark.parametrize("error", [TypeError("a bug"), AssertionError("a bug"),
                                    ModuleNotFoundError("No module named 'nosuch'", name="nosuch"),
+                                   ModuleNotFoundError("No module named 'imageio'",
+                                                       name="imageio"),  # not this command's
                                    ImportError("broken binary")])
 def test_bugs_keep_their_traceback(error: BaseException,
                                    capsys: pytest.CaptureFixture[str]) -> None:
@@ -113,7 +136,7 @@ def test_traceback_variable_lets_expected_errors_propagate(
 
 
 def test_parse_env_options_reads_json_values_and_keeps_other_strings() -> None:
-    from mapf_env.command_line import parse_env_options
+    from mapf_common.command_line import parse_env_options
 
     assert parse_env_options(["max_cycles=200", "walls=false", "scenario=rooms",
                               "lidar_range=0.5", "name=a=b", "empty="]) == {

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env import files
-from mapf_env.files import (
+from mapf_common import files
+from mapf_common.files import (
     UnsafeTargetError,
     check_writable_target,
     file_sha256,

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env.files import UnsafeTargetError
-from mapf_env.folder_lock import LOCK_NAME, FolderInUseError, folder_lock, holds_folder_lock
+from mapf_common.files import UnsafeTargetError
+from mapf_common.folder_lock import LOCK_NAME, FolderInUseError, folder_lock, holds_folder_lock
 from tests.commands import hold_lock, release
 
 
@@ -155,7 +155,7 @@ def test_a_planted_lock_file_is_refused_and_left_as_it_is(tmp_path: Path, kind: 
 
 
 def test_a_symlink_leading_out_is_refused_while_the_lock_is_held(tmp_path: Path) -> None:
-    from mapf_env.files import write_atomic
+    from mapf_common.files import write_atomic
 
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")

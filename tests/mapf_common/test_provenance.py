@@ -1,4 +1,4 @@
-"""mapf_env.provenance: the commit and dirty flag recorded with runs and results."""
+"""mapf_common.provenance: the commit and dirty flag recorded with runs and results."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env import provenance as prov
+from mapf_common import provenance as prov
 
 needs_git = pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
 
@@ -21,7 +21,7 @@ def _git(root: Path, *args: str) -> str:
 
 @pytest.fixture
 def repo(tmp_path: Path) -> Path:
-    """A repository with the four package folders and a README, all committed."""
+    """A repository with the package folders and a README, all committed."""
     root = tmp_path / "repo"
     for package in prov.PACKAGES:
         (root / package).mkdir(parents=True)
@@ -81,3 +81,14 @@ def test_this_checkout(monkeypatch: pytest.MonkeyPatch) -> None:
     assert commit == _git(root, "rev-parse", "HEAD") and isinstance(dirty, bool)
     monkeypatch.setenv("GIT_DIR", "/nonexistent")  # ignored: git is asked about the root
     assert prov.source_revision()[0] == commit
+
+
+def test_source_version_is_the_distributions() -> None:
+    """`SOURCE_VERSION` (``mapf_env.__version__``) is pyproject.toml's version."""
+    import re
+
+    import mapf_env
+
+    text = (prov.source_root() / "pyproject.toml").read_text()
+    assert re.search(r'^version = "([^"]+)"', text, re.M)[1] == prov.SOURCE_VERSION
+    assert mapf_env.__version__ == prov.SOURCE_VERSION

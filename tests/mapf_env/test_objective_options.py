@@ -19,9 +19,9 @@ from tests.mapf_env.scripted import scripted_scene, step_forces
 
 
 @pytest.mark.parametrize(("options", "match"), [
-    ({"near_miss_penalty": -0.1}, r"near_miss_penalty=-0.1 is out of range; allowed \[0.0, inf\]"),
+    ({"near_miss_penalty": -0.1}, r"near_miss_penalty=-0.1 is out of range; allowed \[0.0, inf\)"),
     ({"near_miss_penalty": "big"}, "near_miss_penalty must be a number"),
-    ({"near_miss_distance": 0.0}, r"near_miss_distance=0.0 is out of range; allowed \(0.0, inf\]"),
+    ({"near_miss_distance": 0.0}, r"near_miss_distance=0.0 is out of range; allowed \(0.0, inf\)"),
     ({"near_miss_distance": 0.2}, r"near_miss_distance=0.2 is out of range; allowed "
                                   r"\(0, lidar_range=0.1\]"),
     ({"near_miss_penalty": 0.1, "lidar_range": 0.03},

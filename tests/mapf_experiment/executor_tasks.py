@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-from mapf_env.folder_lock import folder_lock
+from mapf_common.folder_lock import folder_lock
 
 
 def die_once(marker: Path, folder: Path) -> str:

@@ -173,7 +173,7 @@ def test_eval_refuses_a_run_whose_config_json_was_edited(
 def test_eval_plays_the_trained_family_and_records_scenario_and_commit(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Issue 22, item 9: no silent evaluation on the open map; rows say map and code."""
-    from mapf_env.provenance import provenance
+    from mapf_common.provenance import provenance
 
     config = PPOConfig(algo="ippo", n_agents=2, n_envs=1, n_steps=16, total_steps=16,
                        checkpoint_every=0, env_options={"max_cycles": 8, "scenario": "rooms"})

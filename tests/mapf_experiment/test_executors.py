@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mapf_env.folder_lock import FolderInUseError, folder_lock
+from mapf_common.folder_lock import FolderInUseError, folder_lock
 from mapf_experiment.budgets import BUDGETS
 from mapf_experiment.cli import experiment_main
 from mapf_experiment.executors import (
@@ -273,7 +273,7 @@ def test_a_planted_results_symlink_is_refused_on_resume(smoke_experiment: Path,
     """A copy of a finished experiment holding ``results.md -> <victim>`` (issue 22, item 2)."""
     import shutil
 
-    from mapf_env.files import UnsafeTargetError
+    from mapf_common.files import UnsafeTargetError
 
     copy = tmp_path / "copy"
     shutil.copytree(smoke_experiment, copy, symlinks=True)

@@ -52,7 +52,7 @@ def test_smoke_budget_produces_tables_figures_and_the_configuration(smoke: Path)
 
 
 def test_results_record_the_code_that_made_them(smoke: Path, tmp_path: Path) -> None:
-    from mapf_env.provenance import describe, provenance
+    from mapf_common.provenance import describe, provenance
     from mapf_experiment.readme_tables import publish, readme_section
     from mapf_experiment.report import markdown_table
 

@@ -1,11 +1,11 @@
-"""Advantage standardization over the rollout or per agent (sb3_ext.advantages)."""
+"""Advantage standardization over the rollout or per agent (sb3_ext.normalizing_ppo)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sb3_ext.advantages import normalize_advantages
+from sb3_ext.normalizing_ppo import normalize_advantages
 
 
 def _rollout() -> np.ndarray:

@@ -7,11 +7,10 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 
-from sb3_ext.buffers import GatherRolloutBuffer
+from sb3_ext.builder import ppo_kwargs
 from sb3_ext.config import PPOConfig
-from sb3_ext.normalizing_ppo import NormalizingPPO
+from sb3_ext.normalizing_ppo import GatherRolloutBuffer, NormalizingPPO
 from sb3_ext.policies import ThesisPolicy
-from sb3_ext.runs import ppo_kwargs
 from sb3_ext.vec_env import make_mapf_vec_env
 
 OBS = spaces.Box(-np.inf, np.inf, (9,), np.float32)

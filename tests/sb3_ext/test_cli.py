@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env.folder_lock import FolderInUseError
+from mapf_common.folder_lock import FolderInUseError
 from sb3_ext import cli
 from sb3_ext.config import PPOConfig
 from sb3_ext.runs import RESUMABLE_FIELDS, read_run

@@ -26,9 +26,9 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import mapf_env
-from mapf_env.provenance import provenance
+from mapf_common.provenance import provenance
 from mapf_env.rollout import random_policy, run_episode
-from sb3_ext import cli
+from sb3_ext import builder, cli
 from sb3_ext import runs as runs_module
 from sb3_ext.callbacks import METRICS, MapfMetricsCallback
 from sb3_ext.config import PPOConfig
@@ -128,7 +128,7 @@ def test_resume_continues_to_total_steps(tmp_path: Path) -> None:
     run = read_run(out)
     assert [{k: r[k] for k in ("from", "num_timesteps")} for r in run["resumes"]] == [
         {"from": MODEL_FILE, "num_timesteps": ROLLOUT}]
-    # the code of the first segment and of the resume (mapf_env.provenance)
+    # the code of the first segment and of the resume (mapf_common.provenance)
     assert run["provenance"] == run["resumes"][0]["provenance"] == provenance()
     assert [p.name for p in (out / "tensorboard").iterdir()] == ["PPO_1"]  # same TB run
     # a newer checkpoint than model.zip wins (as after an interrupted run)
@@ -146,7 +146,7 @@ def test_resumed_wm_mappo_keeps_its_h_normalization(tmp_path: Path, encoder_file
     def refit(*args, **kwargs):
         raise AssertionError("a resumed run refitted its h normalization")
 
-    monkeypatch.setattr(runs_module, "fit_latent_normalization", refit)
+    monkeypatch.setattr(builder, "fit_latent_normalization", refit)
     train(_config("wm-mappo", encoder_path=str(encoder_file), total_steps=2 * ROLLOUT), out,
           progress_bar=False)
     assert read_run(out)["encoder"]["h_normalization"] == stored
@@ -458,7 +458,7 @@ def test_config_round_trips_and_cites_its_sources() -> None:
     assert (defaults.clip_range, defaults.gamma, defaults.gae_lambda, defaults.ent_coef,
             defaults.n_epochs, defaults.n_minibatches) == (0.2, 0.9, 0.9, 1e-4, 5, 2)
     assert defaults.batch_size == 128 * 8 * 20 // 2
-    assert all(source for *_, source in PPOConfig.describe())
+    assert all(entry["source"] for entry in PPOConfig().describe().values())
     with pytest.raises(ValueError, match="unknown PPOConfig keys"):
         PPOConfig.from_dict({"algo": "ippo", "lr": 1.0})
 

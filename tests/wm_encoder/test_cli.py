@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from mapf_env import files
+from mapf_common import files
 from tests.commands import NO_TORCH, hold_lock, release, run_command
 from wm_encoder.cli import main as cli
 from wm_encoder.shards import read_manifest

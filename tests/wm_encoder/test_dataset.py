@@ -140,8 +140,9 @@ def test_shard_not_matching_its_entry(copy: Path) -> None:
 
 @pytest.mark.parametrize("text, message", [
     ("{not json", "not valid JSON"),
-    ('{"format": "something else"}', "format is 'something else'"),
-    ("[1, 2]", "not a JSON object"),
+    ('{"format": "something else"}', r"not a wm_encoder shard manifest \(expected format "
+                                     r"'wm_encoder\.map_shards', found 'something else'\)"),
+    ("[1, 2]", r"not a wm_encoder shard manifest \(.*found list\)"),
 ])
 def test_bad_manifest(copy: Path, text: str, message: str) -> None:
     (copy / "manifest.json").write_text(text)

@@ -179,10 +179,11 @@ def test_load_encoder_rejects_bad_files(trained: tuple[Path, Path], tmp_path: Pa
     cases = {
         noise: "not a readable encoder file",
         tmp_path / "absent.pt": "not a readable encoder file",
-        tensor: "holds a dict, found Tensor",
+        tensor: "not a wm_encoder encoder file .*found Tensor",
         _rewrite(good, tmp_path / "format.pt", format="mapf-wm-checkpoint"): "expected format",
         _rewrite(good, tmp_path / "noformat.pt", format=None): "expected format",
-        _rewrite(good, tmp_path / "version.pt", version=2): "unsupported encoder file version",
+        _rewrite(good, tmp_path / "version.pt", version=2):
+            "unsupported wm_encoder encoder file version",
         _rewrite(good, tmp_path / "noconfig.pt", model_config=None): "model_config",
         _rewrite(good, tmp_path / "badconfig.pt",
                  model_config=dict(config32, colour=True)): "model_config",

@@ -152,7 +152,7 @@ def test_k_steps_then_resume_to_2k_equals_2k_straight(tmp_path: Path) -> None:
 
 
 def test_checkpoints_record_the_code_of_every_segment(tmp_path: Path) -> None:
-    from mapf_env.provenance import provenance
+    from mapf_common.provenance import provenance
     from wm_encoder.export import export_encoder, load_encoder
 
     train(SMALL, _config(steps=10), TRAIN, VAL, tmp_path, progress=False)
