@@ -42,8 +42,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"{'controller':<10} {'episode':>7} " + " ".join(f"{c:>20}" for c in METRICS))
     for name, policy in controllers.items():
         for episode in range(args.episodes):
-            frames: list[np.ndarray] | None = [] if (name == "heuristic" and episode == 0) \
-                else None
+            frames: list[np.ndarray] | None = ([] if (name == "heuristic" and episode == 0)
+                else None)
             metrics = run_episode(env, policy, seed=args.seed + episode, frames=frames)
             print(f"{name:<10} {episode:>7} " + " ".join(f"{metrics[c]:>20.3f}"
                                                           for c in METRICS))

@@ -195,8 +195,8 @@ class EpisodeTracker:
         arrived = on_goal & ~self.on_goal
         self.last_arrival[arrived] = self.steps
         # collision_steps already holds this step: a contact at the arrival step counts
-        clean = self.collision_steps == 0 if not self.respawns.any() else \
-            self.collision_steps == self._collisions_at_start
+        clean = (self.collision_steps == 0 if not self.respawns.any() else
+            self.collision_steps == self._collisions_at_start)
         self.reached_clean |= on_goal & ~self.reached & clean
         self.first_arrival[on_goal & ~self.reached] = self.steps
         self.reached |= on_goal

@@ -316,8 +316,8 @@ class NavigationEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self._sense()
         self._map: np.ndarray | None = None
-        infos = self._infos(None, False, episode_over=False) if cfg.reset_infos else \
-            {agent: {} for agent in self.agents}
+        infos = (self._infos(None, False, episode_over=False) if cfg.reset_infos else
+            {agent: {} for agent in self.agents})
         return self._observation_dict(), infos
 
     def step(self, actions: dict[AgentID, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -520,8 +520,8 @@ class NavigationEnv(ParallelEnv):
             half_size=cfg.half_size if cfg.walls else None, disc_obstacles=self._discs,
             box_obstacles=self._boxes, pairs=(pair_i, pair_j))
         # near misses from the noise-free readings (the world as it is, not sensor noise)
-        self._near_miss = near_miss_flags(lidar, cfg.near_miss_reading) \
-            if cfg.near_miss_penalty > 0 else None
+        self._near_miss = (near_miss_flags(lidar, cfg.near_miss_reading)
+            if cfg.near_miss_penalty > 0 else None)
         if cfg.lidar_noise_std > 0:
             lidar = np.clip(lidar + self.np_random.normal(0.0, cfg.lidar_noise_std, lidar.shape),
                             0.0, cfg.lidar_range)
@@ -601,8 +601,8 @@ class NavigationEnv(ParallelEnv):
         with the step's values set (a C-level dict copy: cheaper than building every key).
         """
         n = self.config.n_agents
-        columns = [np.zeros(n)] * 5 if terms is None else \
-            [terms.progress, terms.collision, terms.goal, terms.team, terms.near_miss]
+        columns = ([np.zeros(n)] * 5 if terms is None else
+            [terms.progress, terms.collision, terms.goal, terms.team, terms.near_miss])
         rows = zip(*(column.tolist() for column in columns), self._on_goal.tolist(),
                    self._in_collision.tolist(), strict=True)
         infos = {}

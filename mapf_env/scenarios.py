@@ -196,8 +196,8 @@ class RandomObstacles(Scenario):
         if fraction > 0:
             centres = -h + (np.arange(self.coverage_cells) + 0.5) * (2 * h / self.coverage_cells)
             xs, ys = centres[None, None, :], centres[None, :, None]
-            mean_area = 0.5 * math.pi * np.mean(np.square(self.disc_radius)) * h * h + \
-                0.5 * np.mean(self.box_side) ** 2 * h * h
+            mean_area = (0.5 * math.pi * np.mean(np.square(self.disc_radius)) * h * h +
+                0.5 * np.mean(self.box_side) ** 2 * h * h)
             covered = np.zeros((self.coverage_cells, self.coverage_cells), bool)
             while True:  # a batch of about twice the needed shapes; another if overlaps ate it
                 count = math.ceil(2.0 * fraction * 4 * h * h / mean_area) + 4
@@ -442,8 +442,8 @@ def draw_episode(config: FamilyOptions, rng: np.random.Generator) -> Episode:
         discs = np.concatenate([static_discs, layout.discs])
         boxes = np.concatenate([static_boxes, layout.boxes])
         free = _free_space(config, discs, boxes)
-        groups = [(layout.start_region, 2 * n)] if layout.goal_region is None else \
-            [(layout.start_region, n), (layout.goal_region, n)]
+        groups = ([(layout.start_region, 2 * n)] if layout.goal_region is None else
+            [(layout.start_region, n), (layout.goal_region, n)])
         room = min(free.area(region) / (count * needed) for region, count in groups)
         best_room = max(best_room, room)
         if room < 1.0:  # too little reachable room for the spawn: draw another layout
@@ -502,8 +502,8 @@ def draw_respawn(config: FamilyOptions, episode: Episode, rng: np.random.Generat
                                 avoid=np.concatenate([avoid, starts]))
     except ValueError as error:
         raise ValueError(f"contact_response='respawn': no room to respawn {count} robot(s) "
-                         f"clear of the other robots and goals ({error}); lower n_agents") \
-            from error
+                         f"clear of the other robots and goals ({error}); lower "
+                         "n_agents") from error
     return starts, goals
 
 

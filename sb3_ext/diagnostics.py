@@ -97,9 +97,9 @@ class TrainingDiagnostics(BaseCallback):
         self._pending: dict[str, float] | None = None
 
     def _on_training_start(self) -> None:
-        self.rows = [row for row in read_diagnostics(self.csv_path)
-                     if row["timesteps"] <= self.num_timesteps] \
-            if self.csv_path.exists() else []
+        self.rows = ([row for row in read_diagnostics(self.csv_path)
+                      if row["timesteps"] <= self.num_timesteps]
+                     if self.csv_path.exists() else [])
         self._pending = None
 
     def _on_step(self) -> bool:

@@ -85,7 +85,8 @@ def clamp_action(actions: th.Tensor) -> th.Tensor:
 class TanhNormal(Distribution):
     """Tanh-squashed diagonal Gaussian with a state-dependent, clamped log-std.
 
-    :param action_dim: number of independent action dimensions (2 for a planar force).
+    Args:
+        action_dim: number of independent action dimensions (2 for a planar force).
     """
 
     distribution: Normal
@@ -100,9 +101,12 @@ class TanhNormal(Distribution):
     ) -> tuple[nn.Linear, nn.Linear]:
         """Create the two heads on the actor latent: mean and log-std (of ``u``).
 
-        :param latent_dim: width of the actor latent.
-        :param log_std_init: initial bias of the log-std head (the initial log-std).
-        :return: ``(mean_net, log_std_net)``.
+        Args:
+            latent_dim: width of the actor latent.
+            log_std_init: initial bias of the log-std head (the initial log-std).
+
+        Returns:
+            ``(mean_net, log_std_net)``.
         """
         mean_net = nn.Linear(latent_dim, self.action_dim)
         log_std_net = nn.Linear(latent_dim, self.action_dim)
@@ -120,8 +124,11 @@ class TanhNormal(Distribution):
     def log_prob(self, actions: th.Tensor) -> th.Tensor:
         """Log-density of squashed actions, computed from the actions alone (see module doc).
 
-        :param actions: actions in ``[-1, 1]``, shape ``(batch, action_dim)``.
-        :return: shape ``(batch,)``.
+        Args:
+            actions: actions in ``[-1, 1]``, shape ``(batch, action_dim)``.
+
+        Returns:
+            shape ``(batch,)``.
         """
         actions = clamp_action(actions)
         log1p_pos, log1p_neg = th.log1p(actions), th.log1p(-actions)
@@ -132,8 +139,11 @@ class TanhNormal(Distribution):
     def log_prob_pre_tanh(self, gaussian_actions: th.Tensor) -> th.Tensor:
         """Exact log-density of ``tanh(u)`` given ``u`` itself (not for PPO's stored log-prob).
 
-        :param gaussian_actions: pre-tanh samples ``u``, shape ``(batch, action_dim)``.
-        :return: shape ``(batch,)``.
+        Args:
+            gaussian_actions: pre-tanh samples ``u``, shape ``(batch, action_dim)``.
+
+        Returns:
+            shape ``(batch,)``.
         """
         log_det = log_one_minus_tanh_squared(gaussian_actions)
         return sum_independent_dims(self.distribution.log_prob(gaussian_actions) - log_det)

@@ -46,9 +46,10 @@ from sb3_ext.map_to_latent import MapEncoderLike, MapToLatent
 class FrozenEncoderExtractor(BaseFeaturesExtractor):
     """SB3 features extractor of WM-MAPPO: identity on ``[local | h]``, encoder held aside.
 
-    :param observation_space: the flat ``Box`` of the "wm-mappo" layout.
-    :param encoder: the `MapToLatent` the env uses (or a `MapEncoderLike`, wrapped), for
-        `encode_maps`; None for a policy that only trains on stored observations.
+    Args:
+        observation_space: the flat ``Box`` of the "wm-mappo" layout.
+        encoder: the `MapToLatent` the env uses (or a `MapEncoderLike`, wrapped), for
+            `encode_maps`; None for a policy that only trains on stored observations.
 
     ``forward`` returns the observations flattened, unchanged: h is already in them, computed
     once per env step by the env's `MapToLatent`. The encoder is not a submodule (see the

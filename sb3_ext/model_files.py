@@ -215,8 +215,8 @@ def policy_zip_bytes(source: str | os.PathLike) -> bytes:
     """
     buffer = io.BytesIO()
     try:
-        with zipfile.ZipFile(source) as original, \
-                zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as slim:
+        with (zipfile.ZipFile(source) as original,
+                zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as slim):
             if POLICY_ENTRY not in original.namelist():
                 raise ValueError(f"{source}: not an SB3 model zip (no {POLICY_ENTRY!r} entry)")
             for info in original.infolist():
@@ -351,8 +351,8 @@ def write_vecnormalize(normalizer: VecNormalize, path: str | os.PathLike) -> Pat
 
 def _number(data: Mapping[str, Any], key: str, path: Path, low: float = -math.inf) -> float:
     value = data.get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value < low:
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value) or value < low):
         raise ValueError(f"{path}: {key!r} must be a finite number >= {low}, got {value!r}")
     return float(value)
 
@@ -371,8 +371,8 @@ def load_vecnormalize(path: str | os.PathLike, venv: VecEnv) -> VecNormalize:
                          f"({error!r})") from error
     check_header(data, path, "VecNormalize statistics file", VECNORMALIZE_FORMAT,
                  VECNORMALIZE_VERSION)
-    if data.get("norm_obs") is not False or not isinstance(data.get("norm_reward"), bool) \
-            or not isinstance(data.get("training"), bool):
+    if (data.get("norm_obs") is not False or not isinstance(data.get("norm_reward"), bool)
+            or not isinstance(data.get("training"), bool)):
         raise ValueError(f"{path}: norm_obs must be false, norm_reward and training booleans")
     rms = data.get("ret_rms")
     if not isinstance(rms, dict):

@@ -54,11 +54,12 @@ def as_feature_slice(index_range: FeatureSlice | slice) -> FeatureSlice:
 class ThesisTrunk(nn.Module):
     """Fig 5.2 trunk: ``fc1`` on obs, concat with ``h``, two layers with a residual skip.
 
-    :param obs_dim: size of the obs part (the first ``obs_dim`` inputs).
-    :param context_dim: size of ``h`` (the last ``context_dim`` inputs); 0 when there is none.
-    :param width: output width of ``fc1`` when ``context_dim == 0``; ignored otherwise, since
-        the thesis maps obs to ``dim(h)``.
-    :param activation_fn: activation class, instantiated once per layer.
+    Args:
+        obs_dim: size of the obs part (the first ``obs_dim`` inputs).
+        context_dim: size of ``h`` (the last ``context_dim`` inputs); 0 when there is none.
+        width: output width of ``fc1`` when ``context_dim == 0``; ignored otherwise, since
+            the thesis maps obs to ``dim(h)``.
+        activation_fn: activation class, instantiated once per layer.
     """
 
     def __init__(
@@ -104,18 +105,19 @@ class ThesisTrunk(nn.Module):
 class ThesisMlpExtractor(nn.Module):
     """Separate actor and critic :class:`ThesisTrunk`, each reading a slice of the features.
 
-    :param features_dim: size of the features vector SB3 passes in.
-    :param obs_dim: size of the actor's local obs.
-    :param context_dim: size of ``h``, right after the obs in the actor slice; 0 for none.
-    :param width: trunk width when there is no ``h`` (see :class:`ThesisTrunk`).
     Slices are ``(start, stop)`` pairs or step-1 ``slice`` objects.
 
-    :param actor_slice: ``(start, stop)`` the actor reads, laid out ``[obs | h]``; default
-        ``(0, obs_dim + context_dim)``.
-    :param critic_slice: ``(start, stop)`` the critic reads. ``None``: the actor's slice, with
-        the same ``[obs | h]`` trunk. Otherwise the slice is read as one plain input (no ``h``
-        split) by a trunk of width ``width``, e.g. a centralized critic's input.
-    :param activation_fn: activation class of both trunks.
+    Args:
+        features_dim: size of the features vector SB3 passes in.
+        obs_dim: size of the actor's local obs.
+        context_dim: size of ``h``, right after the obs in the actor slice; 0 for none.
+        width: trunk width when there is no ``h`` (see :class:`ThesisTrunk`).
+        actor_slice: ``(start, stop)`` the actor reads, laid out ``[obs | h]``; default
+            ``(0, obs_dim + context_dim)``.
+        critic_slice: ``(start, stop)`` the critic reads. ``None``: the actor's slice, with
+            the same ``[obs | h]`` trunk. Otherwise the slice is read as one plain input (no
+            ``h`` split) by a trunk of width ``width``, e.g. a centralized critic's input.
+        activation_fn: activation class of both trunks.
     """
 
     def __init__(

@@ -47,22 +47,23 @@ from sb3_ext.value_norm import NormalizedValueHead
 class ThesisPolicy(ActorCriticPolicy):
     """Actor-critic policy of the thesis (Fig 5.2, Tanh-Normal actions).
 
-    :param observation_space: flat ``Box`` ``[local obs | context | critic-only part]``.
-    :param action_space: ``Box(-1, 1, (action_dim,))``.
-    :param lr_schedule: learning-rate schedule (given by the algorithm).
-    :param obs_dim: size of the local obs. ``None``: all features not in the context, which
-        needs ``critic_slice=None``.
-    :param context_dim: size of the context ``h`` after the local obs; 0 for IPPO/MAPPO.
-    :param width: trunk width when there is no context (see :mod:`sb3_ext.networks`).
-    :param critic_slice: ``(start, stop)`` (or a step-1 ``slice``, e.g.
-        ``sb3_ext.observations.layout_slices(...)["critic"]``) of the features the critic reads;
-        ``None``: the actor's ``[local | h]``.
-    :param log_std_init: initial log-std of the pre-tanh Gaussian (bias of the log-std head).
-    :param activation_fn: trunk activation, LeakyReLU as in the thesis.
-    :param value_norm: value layer with MAPPO's ValueNorm (needs ``NormalizingPPO`` to update
-        its statistics and train on normalized targets).
-    :param kwargs: passed to ``ActorCriticPolicy`` (``ortho_init``, ``features_extractor_class``,
-        ``optimizer_class``...). ``net_arch`` and ``use_sde`` are not supported.
+    Args:
+        observation_space: flat ``Box`` ``[local obs | context | critic-only part]``.
+        action_space: ``Box(-1, 1, (action_dim,))``.
+        lr_schedule: learning-rate schedule (given by the algorithm).
+        obs_dim: size of the local obs. ``None``: all features not in the context, which
+            needs ``critic_slice=None``.
+        context_dim: size of the context ``h`` after the local obs; 0 for IPPO/MAPPO.
+        width: trunk width when there is no context (see :mod:`sb3_ext.networks`).
+        critic_slice: ``(start, stop)`` (or a step-1 ``slice``, e.g.
+            ``sb3_ext.observations.layout_slices(...)["critic"]``) of the features the critic reads;
+            ``None``: the actor's ``[local | h]``.
+        log_std_init: initial log-std of the pre-tanh Gaussian (bias of the log-std head).
+        activation_fn: trunk activation, LeakyReLU as in the thesis.
+        value_norm: value layer with MAPPO's ValueNorm (needs ``NormalizingPPO`` to update
+            its statistics and train on normalized targets).
+        kwargs: passed to ``ActorCriticPolicy`` (``ortho_init``, ``features_extractor_class``,
+            ``optimizer_class``...). ``net_arch`` and ``use_sde`` are not supported.
     """
 
     def __init__(

@@ -164,8 +164,8 @@ def _verify(args: argparse.Namespace) -> None:
                          f"{MANIFEST_NAME}: {listed}; rerun the wm-encoder collect command that "
                          "made it to collect them again")
     frames = sum(shard["n_frames"] for shard in shards)
-    state = "complete" if manifest["complete"] else \
-        "incomplete (rerun the wm-encoder collect command that made it to finish it)"
+    state = ("complete" if manifest["complete"] else
+        "incomplete (rerun the wm-encoder collect command that made it to finish it)")
     print(f"{args.data}: {len(shards)} shards, {frames} maps, every size and sha256 matches "
           f"{MANIFEST_NAME}; the collection is {state}")
 

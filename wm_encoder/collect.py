@@ -132,8 +132,8 @@ def plan_shards(config: CollectConfig) -> list[dict[str, Any]]:
 def episode_randomness(config: CollectConfig, n_agents: int, episode: int,
                        scenario: str = "open") -> tuple[int, np.ndarray]:
     """The env seed and the (steps_per_episode, N, 2) float32 actions of one episode."""
-    key = (n_agents, episode) if scenario == "open" else \
-        (n_agents, episode, zlib.crc32(scenario.encode()))
+    key = ((n_agents, episode) if scenario == "open" else
+        (n_agents, episode, zlib.crc32(scenario.encode())))
     env_child, action_child = np.random.SeedSequence(config.seed, spawn_key=key).spawn(2)
     env_seed = int(env_child.generate_state(1, np.uint32)[0])
     actions = np.random.default_rng(action_child).uniform(
@@ -225,8 +225,8 @@ def _resume(config: CollectConfig, root: Path, log: Callable[[str], None]
     done = {}
     for entry in manifest["shards"]:
         plan = planned.get(entry["file"])
-        if not plan or entry["episode_ids"] != plan["episode_ids"] \
-                or shard_scenario(entry) != plan["scenario"]:
+        if (not plan or entry["episode_ids"] != plan["episode_ids"]
+                or shard_scenario(entry) != plan["scenario"]):
             continue
         problem = shard_problem(root, entry, verify=True)
         if problem is None:

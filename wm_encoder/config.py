@@ -57,9 +57,9 @@ class CollectConfig:
             raise ValueError(f"env_options must not set {sorted(forbidden)}: use agent_counts, "
                              "steps_per_episode and scenarios")
         families = self.scenarios  # the names are checked against mapf_env's by collect
-        if isinstance(families, str) or not isinstance(families, tuple | list) or not families \
-                or not all(isinstance(name, str) for name in families) \
-                or len(set(families)) != len(families):
+        if (isinstance(families, str) or not isinstance(families, tuple | list) or not families
+                or not all(isinstance(name, str) for name in families)
+                or len(set(families)) != len(families)):
             raise ValueError(f"scenarios must be a non-empty sequence of distinct scenario "
                              f"family names, got {families!r}")
         object.__setattr__(self, "scenarios", tuple(families))

@@ -107,8 +107,8 @@ class PackedBFloat16Encoder:
                 exact = encoder(maps_to_tensor(probe)).float()
                 packed = program(torch.from_numpy(probe))
         except (AttributeError, RuntimeError, NotImplementedError) as error:
-            raise PackingUnavailableError(f"oneDNN bfloat16 operators unavailable: {error}") \
-                from error
+            raise PackingUnavailableError(
+                f"oneDNN bfloat16 operators unavailable: {error}") from error
         scale = float(exact.abs().max())
         error = float((packed - exact).abs().max())
         if not np.isfinite(error) or error > PROBE_TOLERANCE * max(scale, 1e-12):

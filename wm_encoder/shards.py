@@ -267,8 +267,8 @@ def _validate_manifest(manifest: Any, path: Path) -> None:
             raise bad(f"shard {name} is listed twice")
         files.add(name)
         ids, frames = shard["episode_ids"], shard["episode_frames"]
-        if len(ids) != len(frames) or not all(isinstance(i, int) for i in ids + frames) \
-                or any(f < 0 for f in frames) or sum(frames) != shard["n_frames"]:
+        if (len(ids) != len(frames) or not all(isinstance(i, int) for i in ids + frames)
+                or any(f < 0 for f in frames) or sum(frames) != shard["n_frames"]):
             raise bad(f"shard {name}: episode_ids and episode_frames must be int lists of one "
                       "length whose frames sum to n_frames")
         if episodes & set(ids) or len(set(ids)) != len(ids):

@@ -36,8 +36,8 @@ class ArrayMapSource:
 
     def __init__(self, maps: np.ndarray) -> None:
         maps = np.asarray(maps)
-        if maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[3] != 3 \
-                or maps.shape[1] != maps.shape[2] or maps.shape[0] < 1:
+        if (maps.dtype != np.uint8 or maps.ndim != 4 or maps.shape[3] != 3
+                or maps.shape[1] != maps.shape[2] or maps.shape[0] < 1):
             raise ValueError("maps must be uint8 of shape (N, S, S, 3) with N >= 1, got "
                              f"{maps.dtype} {maps.shape}")
         self.maps = maps

@@ -88,9 +88,9 @@ def disc_means(maps: np.ndarray, scene: np.ndarray, rows: np.ndarray, cols: np.n
     cols = np.asarray(cols, np.float64)[:, None, None]
     pixel_rows = np.floor(rows).astype(np.intp) + offsets[None, :, None]
     pixel_cols = np.floor(cols).astype(np.intp) + offsets[None, None, :]
-    inside = ((pixel_rows + 0.5 - rows) ** 2 + (pixel_cols + 0.5 - cols) ** 2
-              <= radius_px ** 2) & (pixel_rows >= 0) & (pixel_rows < size) \
-        & (pixel_cols >= 0) & (pixel_cols < size)
+    inside = (((pixel_rows + 0.5 - rows) ** 2 + (pixel_cols + 0.5 - cols) ** 2
+               <= radius_px ** 2) & (pixel_rows >= 0) & (pixel_rows < size)
+              & (pixel_cols >= 0) & (pixel_cols < size))
     r = np.clip(pixel_rows, 0, size - 1)
     c = np.clip(pixel_cols, 0, size - 1)
     which = np.asarray(scene, np.intp)[:, None, None]
