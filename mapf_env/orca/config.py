@@ -10,18 +10,17 @@ neighbour distance below the robot's diameter).
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
+from mapf_common.fields import check_fields, describe, option
 from mapf_env.config import NavigationConfig
 
 
-def _parameter(default: Any, doc: str, *, low: float, low_open: bool = False,
-               integer: bool = False, optional: bool = False) -> Any:
-    return field(default=default, metadata={"doc": doc, "low": low, "low_open": low_open,
-                                            "integer": integer, "optional": optional})
+def _parameter(default: Any, doc: str, *, low: float, low_open: bool = False) -> Any:
+    """An ORCA parameter (`mapf_common.fields.option`): RVO2's and our tuning in its doc."""
+    return option(default, doc, "ORCA (van den Berg et al. 2011); value tuned, docs/orca_tuning.md",
+                  low, low_open)
 
 
 @dataclass(frozen=True)
@@ -48,21 +47,21 @@ class OrcaConfig:
         "N = 60, 0.02 loses arrivals at N = 150 (0.92 instead of 0.99 at τ = 0.5).", low=0.0)
     max_neighbors: int = _parameter(
         8, "K [maxNeighbors]: the nearest robots (or LIDAR hits) that get a half-plane.",
-        low=1, integer=True)
+        low=1)
     neighbor_distance: float = _parameter(
         0.4, "[neighborDist], world units: robots farther than this get no half-plane "
         "(privileged ORCA; the sensor-only variant sees only its LIDAR range).", low=0.0,
         low_open=True)
     obstacle_slots: int = _parameter(
         4, "The nearest walls / obstacles (within obstacle_distance) that get a half-plane.",
-        low=0, integer=True)
+        low=0)
     obstacle_distance: float = _parameter(
         0.2, "Walls and obstacles farther than this (surface distance) get no half-plane.",
         low=0.0, low_open=True)
     max_speed: float | None = _parameter(
         None, "[maxSpeed], world units per second, of the preferred velocity; None: the "
         "terminal speed of a full action along an axis (0.187 at the default physics), the "
-        "speed every direction can hold.", low=0.0, low_open=True, optional=True)
+        "speed every direction can hold.", low=0.0, low_open=True)
     goal_time: float = _parameter(
         0.5, "Near the goal the preferred speed is distance / goal_time (seconds), so a "
         "robot slows down instead of overshooting.", low=0.0, low_open=True)
@@ -77,8 +76,7 @@ class OrcaConfig:
         low=0.0, low_open=True)
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            _check(f, getattr(self, f.name))
+        check_fields(self)
         if self.responsibility > 1.0:
             raise ValueError(f"responsibility={self.responsibility!r} is out of range; "
                              "allowed (0, 1]")
@@ -92,9 +90,8 @@ class OrcaConfig:
                              f"seen before contact; allowed [{diameter:g}, inf)")
 
     def describe(self) -> dict[str, dict[str, Any]]:
-        """Each parameter's value and description (for logs and the README)."""
-        return {f.name: {"value": getattr(self, f.name), "doc": f.metadata["doc"]}
-                for f in dataclasses.fields(self)}
+        """Each parameter's value, description and source (`mapf_common.fields.describe`)."""
+        return describe(self)
 
 
 def params_or(params: OrcaConfig | None, default: OrcaConfig) -> OrcaConfig:
@@ -104,21 +101,6 @@ def params_or(params: OrcaConfig | None, default: OrcaConfig) -> OrcaConfig:
     if not isinstance(params, OrcaConfig):
         raise ValueError(f"params must be an OrcaConfig, got {type(params).__name__}")
     return params
-
-
-def _check(f: dataclasses.Field, value: Any) -> None:
-    meta = f.metadata
-    if value is None and meta["optional"]:
-        return
-    is_number = isinstance(value, int | float) and not isinstance(value, bool)
-    if meta["integer"] and not (isinstance(value, int) and not isinstance(value, bool)):
-        raise ValueError(f"{f.name} must be an int >= {meta['low']}, got {value!r}")
-    if not is_number or not math.isfinite(value):
-        raise ValueError(f"{f.name} must be a finite number, got {value!r}")
-    low = meta["low"]
-    if value < low or (meta["low_open"] and value == low):
-        bracket = "(" if meta["low_open"] else "["
-        raise ValueError(f"{f.name}={value!r} is out of range; allowed {bracket}{low:g}, inf)")
 
 
 PRIVILEGED_ORCA = OrcaConfig()

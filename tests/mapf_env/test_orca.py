@@ -174,13 +174,13 @@ def test_the_velocity_model_matches_the_physics() -> None:
 
 
 @pytest.mark.parametrize(("options", "message"), [
-    ({"time_horizon": 0.0}, r"time_horizon=0\.0 is out of range; allowed \(0, inf\)"),
+    ({"time_horizon": 0.0}, r"time_horizon=0\.0 is out of range; allowed \(0\.0, inf\)"),
     ({"time_horizon": -1.0}, "time_horizon"),
-    ({"margin": -0.01}, r"margin=-0\.01 is out of range; allowed \[0, inf\)"),
+    ({"margin": -0.01}, r"margin=-0\.01 is out of range; allowed \[0\.0, inf\)"),
     ({"max_neighbors": 0}, r"max_neighbors=0 is out of range; allowed \[1, inf\)"),
     ({"max_neighbors": 2.5}, "max_neighbors must be an int"),
     ({"responsibility": 1.5}, r"responsibility=1\.5 is out of range; allowed \(0, 1\]"),
-    ({"max_speed": float("nan")}, "max_speed must be a finite number"),
+    ({"max_speed": float("nan")}, "max_speed must be finite"),
 ])
 def test_bad_parameters_are_refused_in_one_line(options, message) -> None:
     with pytest.raises(ValueError, match=message):
