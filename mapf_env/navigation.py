@@ -1,4 +1,12 @@
-"""The navigation environment: a PettingZoo `ParallelEnv` orchestrating world, LIDAR, rewards."""
+"""The navigation environment: a PettingZoo `ParallelEnv` orchestrating world, LIDAR, rewards.
+
+Why one long module (about 850 lines): the env's class docstring is its spec (spaces, reward
+terms, termination and truncation, every option's effect, about 170 lines), and the class is
+the one orchestration of reset, step, spaces, state and render; what it orchestrates lives
+elsewhere (`mapf_env.world`, `mapf_env.lidar`, `mapf_env.rewards`, `mapf_env.metrics`,
+`mapf_env.scenarios`, `mapf_env.global_map`, `mapf_env.frame`). Splitting the class would
+split the spec from the code it describes.
+"""
 
 from __future__ import annotations
 

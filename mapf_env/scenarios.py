@@ -1,5 +1,9 @@
 """Scenario families: the map each episode is played on, drawn from the episode's seed.
 
+Why one module above 450 lines: each family's layout, capacity and checks are one class, and
+the episode drawing below them (layouts redrawn until the reachable space holds the robots,
+respawns in the family's regions) shares their geometry; about 60 lines are this docstring.
+
 A family is a registered, seeded variant of the navigation task, chosen by the option
 ``scenario`` (or its own PettingZoo id, see `mapf_env.registration`):
 

@@ -1,5 +1,9 @@
 """The rigid-body simulation: a pymunk Space with walls, static obstacles and disc robots.
 
+Why one module above 450 lines: `PhysicsWorld` is one object, the Space and its bodies; its
+containment backstop (``_keep_clear`` and the geometry under it, about 200 lines) reads and
+rewrites those bodies' state within the step, so it lives beside them.
+
 The world is rebuilt from scratch on every reset, because pymunk caches contact impulses
 between steps (warm starting): reusing a Space would make an episode depend on the previous
 one. Forces go in and positions/velocities come out as (N, 2) numpy arrays through

@@ -1,5 +1,9 @@
 """Training of the map autoencoder (thesis §4.3): BCE (or the thesis' MSE) loss, Adam, resumable.
 
+Why one module above 450 lines: the loop and the state its checkpoints hold (model, Adam, the
+torch RNG, running sums, history) are one unit that resumes bit-identically; the file formats
+it writes are elsewhere (`wm_encoder.checkpoints`, `wm_encoder.figures`).
+
 `train` runs ``train_config.steps`` optimizer steps; the batch of step t is
 ``train_source.batch(t, batch_size, seed)`` (see `wm_encoder.sources`), so the data order is
 a function of the step alone. Together with checkpoints that hold the model, the optimizer,
