@@ -69,18 +69,13 @@ def check_fields(config: Any) -> None:
     """
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
-        if _is_numpy_scalar(value):
-            value = value.item()  # np.int64(20) means 20, np.float32(...) a float
+        kind = type(value)
+        if kind.__module__ == "numpy" and getattr(value, "ndim", None) == 0:
+            value = value.item()  # a numpy scalar: np.int64(20) means 20, np.float32 a float
             object.__setattr__(config, f.name, value)
         _check_type(f, value)
         _check_range(f, value)
         _check_choice(f, value)
-
-
-def _is_numpy_scalar(value: Any) -> bool:
-    """Whether `value` is a numpy scalar (np.generic), without importing numpy here."""
-    return any(cls.__module__ == "numpy" and cls.__name__ == "generic"
-               for cls in type(value).__mro__)
 
 
 def _check_type(f: dataclasses.Field, value: Any) -> None:

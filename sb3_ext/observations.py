@@ -93,7 +93,8 @@ class ObservationLayout:
     spatial_dim: int = 0
 
     def __post_init__(self) -> None:
-        check_algo(self.algo)
+        # the algo checked once, and what it implies kept (the cached world_model)
+        self.__dict__["world_model"] = uses_world_model(check_algo(self.algo))
         if self.obs_dim < 1 or self.critic_agents < 1:
             raise ValueError(f"obs_dim and n_agents must be >= 1, got {self.obs_dim}, "
                              f"{self.critic_agents}")
