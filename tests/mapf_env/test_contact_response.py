@@ -161,7 +161,7 @@ def test_bad_input_is_refused_in_one_line() -> None:
                                          r"one of \['none', 'respawn'\]"):
         mapf_env.parallel_env(contact_response="freeze")
     with pytest.raises(ValueError, match=r"contact_end_reward=1.0 is out of range; allowed "
-                                         r"\[-inf, 0.0\]"):
+                                         r"\(-inf, 0.0\]"):
         mapf_env.parallel_env(contact_end_reward=1.0)
     env = _env()
     layout = np.column_stack([np.linspace(-0.3, 0.3, 12), np.zeros(12)])

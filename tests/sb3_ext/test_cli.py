@@ -161,9 +161,9 @@ def test_env_options_train_on_a_family_over_the_presets_options(
 
 
 @pytest.mark.parametrize(("option", "message"), [
-    ("lidar_rnage=0.1", "unknown option(s) ['lidar_rnage']; valid options are ['agent_mass'"),
+    ("lidar_rnage=0.1", "unknown option(s) ['lidar_rnage']; valid: ['agent_mass'"),
     ("scenario=roomz", "scenario='roomz' is not a scenario family; valid: ['bottleneck'"),
-    ("max_cycles=-3", "max_cycles=-3 is out of range; allowed [1, inf]"),
+    ("max_cycles=-3", "max_cycles=-3 is out of range; allowed [1, inf)"),
     ("max_cycles", "--env-option must be key=value, got 'max_cycles'"),
     ("n_agents=4", "--env-option n_agents=... is not an option of mapf-train: use --agents"),
 ])

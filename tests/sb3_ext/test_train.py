@@ -330,7 +330,8 @@ def test_resume_refuses_a_pickled_vecnormalize_of_an_older_version(tmp_path: Pat
               progress_bar=False)
     (out / "vecnormalize.pkl").write_text("{}")
     (out / "vecnormalize.pkl").rename(out / "vecnormalize.json")
-    with pytest.raises(ValueError, match=r"vecnormalize\.json: not a 'mapf-sb3-vecnormalize'"):
+    with pytest.raises(ValueError, match=r"vecnormalize\.json: not a VecNormalize statistics "
+                                         r"file \(expected format 'mapf-sb3-vecnormalize'"):
         train(_config(total_steps=2 * ROLLOUT, normalize_values=True, checkpoint_every=0), out,
               progress_bar=False)
 
