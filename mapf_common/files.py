@@ -169,13 +169,18 @@ def write_target(path: str | os.PathLike) -> Path:
             folder and a symlink leads it out (`confine_writes`).
     """
     path = Path(path)
-    check_confined(path)
-    real = Path(os.path.realpath(path))
-    mode = _existing_mode(real)
+    real, mode = _resolved(path)
     if mode is not None and not stat.S_ISREG(mode):
         raise UnsafeTargetError(f"refusing to replace {_shown(path, real)}: it is a "
                                 f"{describe_mode(mode)}, not a regular file")
     return real
+
+
+def _resolved(path: Path) -> tuple[Path, int | None]:
+    """(`path` with its links followed, the mode found there or None), after `check_confined`."""
+    check_confined(path)
+    real = Path(os.path.realpath(path))
+    return real, _existing_mode(real)
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -225,9 +230,7 @@ def check_writable_target(path: str | os.PathLike,
         folder = real.parent
         what = f"file {_shown(path, real)}"
     else:
-        check_confined(path)
-        real = Path(os.path.realpath(path))
-        mode = _existing_mode(real)
+        real, mode = _resolved(path)
         if mode is not None and not stat.S_ISDIR(mode):
             raise UnsafeTargetError(f"cannot use {_shown(path, real)} as a folder: it is a "
                                     f"{describe_mode(mode)}")
