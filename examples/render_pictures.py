@@ -15,7 +15,7 @@ from pathlib import Path
 from PIL import Image
 
 import mapf_env
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="docs/figures")

@@ -1,4 +1,12 @@
-"""The navigation environment: a PettingZoo `ParallelEnv` orchestrating world, LIDAR, rewards."""
+"""The navigation environment: a PettingZoo `ParallelEnv` orchestrating world, LIDAR, rewards.
+
+Why one long module (about 850 lines): the env's class docstring is its spec (spaces, reward
+terms, termination and truncation, every option's effect, about 170 lines), and the class is
+the one orchestration of reset, step, spaces, state and render; what it orchestrates lives
+elsewhere (`mapf_env.world`, `mapf_env.lidar`, `mapf_env.rewards`, `mapf_env.metrics`,
+`mapf_env.scenarios`, `mapf_env.global_map`, `mapf_env.frame`). Splitting the class would
+split the spec from the code it describes.
+"""
 
 from __future__ import annotations
 
@@ -331,8 +339,8 @@ class NavigationEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self._sense()
         self._map: np.ndarray | None = None
-        infos = self._infos(None, False, episode_over=False) if cfg.reset_infos else \
-            {agent: {} for agent in self.agents}
+        infos = (self._infos(None, False, episode_over=False) if cfg.reset_infos else
+            {agent: {} for agent in self.agents})
         if self._window is not None:
             self.render()
         return self._observation_dict(), infos
@@ -549,8 +557,8 @@ class NavigationEnv(ParallelEnv):
             half_size=cfg.half_size if cfg.walls else None, disc_obstacles=self._discs,
             box_obstacles=self._boxes, pairs=(pair_i, pair_j))
         # near misses from the noise-free readings (the world as it is, not sensor noise)
-        self._near_miss = near_miss_flags(lidar, cfg.near_miss_reading) \
-            if cfg.near_miss_penalty > 0 else None
+        self._near_miss = (near_miss_flags(lidar, cfg.near_miss_reading)
+            if cfg.near_miss_penalty > 0 else None)
         if cfg.lidar_noise_std > 0:
             lidar = np.clip(lidar + self.np_random.normal(0.0, cfg.lidar_noise_std, lidar.shape),
                             0.0, cfg.lidar_range)
@@ -633,8 +641,8 @@ class NavigationEnv(ParallelEnv):
         with the step's values set (a C-level dict copy: cheaper than building every key).
         """
         n = self.config.n_agents
-        columns = [np.zeros(n)] * 5 if terms is None else \
-            [terms.progress, terms.collision, terms.goal, terms.team, terms.near_miss]
+        columns = ([np.zeros(n)] * 5 if terms is None else
+            [terms.progress, terms.collision, terms.goal, terms.team, terms.near_miss])
         rows = zip(*(column.tolist() for column in columns), self._on_goal.tolist(),
                    self._in_collision.tolist(), strict=True)
         infos = {}

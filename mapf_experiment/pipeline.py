@@ -72,8 +72,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mapf_env.files import check_confined, remove_temporaries
-from mapf_env.folder_lock import holds_folder_lock
+from mapf_common.files import check_confined, remove_temporaries
+from mapf_common.folder_lock import holds_folder_lock
 from mapf_experiment.budgets import Budget, budget_field_defaults, get_budget
 from mapf_experiment.executors import Executor, SerialExecutor
 from mapf_experiment.family_report import write_family_results

@@ -38,9 +38,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mapf_env.command_line import command
-from mapf_env.files import write_atomic
-from mapf_env.provenance import describe
+from mapf_common.command_line import command
+from mapf_common.files import write_atomic
+from mapf_common.provenance import describe
 from mapf_experiment.family_report import EFFECTS_FILE, effect_table
 from mapf_experiment.report import pivot_table, write_text
 from mapf_experiment.results_provenance import PROVENANCE_FILE, training_segments

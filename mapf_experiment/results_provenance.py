@@ -2,7 +2,7 @@
 
 A resumed experiment may hold policies trained by older code: results.md's "Source" section
 and ``results/provenance.json`` say which commit wrote the results and which commits trained
-the policies (`mapf_env.provenance`, read from each run's config.json), with the dirty flag
+the policies (`mapf_common.provenance`, read from each run's config.json), with the dirty flag
 of each.
 """
 
@@ -13,7 +13,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from mapf_env.provenance import describe, provenance
+from mapf_common.provenance import describe, provenance
 
 PROVENANCE_FILE = "provenance.json"
 """The record's file, in out/results/."""

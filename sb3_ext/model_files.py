@@ -51,7 +51,8 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from mapf_env.files import write_atomic
+from mapf_common.files import write_atomic
+from mapf_common.headers import check_header
 
 POLICY_ENTRY = "policy.pth"  # SB3's th.save(policy.state_dict())
 OPTIMIZER_ENTRY = "policy.optimizer.pth"  # SB3's th.save(policy.optimizer.state_dict())
@@ -214,8 +215,8 @@ def policy_zip_bytes(source: str | os.PathLike) -> bytes:
     """
     buffer = io.BytesIO()
     try:
-        with zipfile.ZipFile(source) as original, \
-                zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as slim:
+        with (zipfile.ZipFile(source) as original,
+                zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as slim):
             if POLICY_ENTRY not in original.namelist():
                 raise ValueError(f"{source}: not an SB3 model zip (no {POLICY_ENTRY!r} entry)")
             for info in original.infolist():
@@ -255,12 +256,9 @@ def read_record(path: str | os.PathLike) -> dict[str, Any] | None:
         record = json.loads(raw)
     except ValueError as error:
         raise ValueError(f"{path}: {RECORD_ENTRY} is not JSON ({error})") from error
-    if not isinstance(record, dict) or record.get("format") != RECORD_FORMAT \
-            or not isinstance(record.get("training_config"), dict):
-        raise ValueError(f"{path}: {RECORD_ENTRY} is not a {RECORD_FORMAT!r} record")
-    if record.get("version") != RECORD_VERSION:
-        raise ValueError(f"{path}: unsupported {RECORD_ENTRY} version "
-                         f"{record.get('version')!r} (supported: {RECORD_VERSION})")
+    check_header(record, path, f"{RECORD_ENTRY} record", RECORD_FORMAT, RECORD_VERSION)
+    if not isinstance(record.get("training_config"), dict):
+        raise ValueError(f"{path}: {RECORD_ENTRY} has no training_config")
     if record.get("config_sha256") != canonical_sha256(record["training_config"]):
         raise ValueError(f"{path}: {RECORD_ENTRY}'s config_sha256 does not match its "
                          "training_config (a damaged or hand-edited record)")
@@ -353,8 +351,8 @@ def write_vecnormalize(normalizer: VecNormalize, path: str | os.PathLike) -> Pat
 
 def _number(data: Mapping[str, Any], key: str, path: Path, low: float = -math.inf) -> float:
     value = data.get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value < low:
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value) or value < low):
         raise ValueError(f"{path}: {key!r} must be a finite number >= {low}, got {value!r}")
     return float(value)
 
@@ -371,13 +369,10 @@ def load_vecnormalize(path: str | os.PathLike, venv: VecEnv) -> VecNormalize:
     except (OSError, ValueError) as error:
         raise ValueError(f"{path}: not a readable VecNormalize statistics file "
                          f"({error!r})") from error
-    if not isinstance(data, dict) or data.get("format") != VECNORMALIZE_FORMAT:
-        raise ValueError(f"{path}: not a {VECNORMALIZE_FORMAT!r} file")
-    if data.get("version") != VECNORMALIZE_VERSION:
-        raise ValueError(f"{path}: unsupported version {data.get('version')!r} (supported: "
-                         f"{VECNORMALIZE_VERSION})")
-    if data.get("norm_obs") is not False or not isinstance(data.get("norm_reward"), bool) \
-            or not isinstance(data.get("training"), bool):
+    check_header(data, path, "VecNormalize statistics file", VECNORMALIZE_FORMAT,
+                 VECNORMALIZE_VERSION)
+    if (data.get("norm_obs") is not False or not isinstance(data.get("norm_reward"), bool)
+            or not isinstance(data.get("training"), bool)):
         raise ValueError(f"{path}: norm_obs must be false, norm_reward and training booleans")
     rms = data.get("ret_rms")
     if not isinstance(rms, dict):

@@ -57,10 +57,10 @@ def _readme_layout() -> dict[str, set[str]]:
 
 
 def test_layout_lists_every_module() -> None:
-    """Every module of the four packages has its line in docs/files.md's Layout."""
+    """Every module of the five packages has its line in docs/files.md's Layout."""
     root = ROOT
     listed = _readme_layout()
-    for package in ("mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
+    for package in ("mapf_common", "mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
         present = {p.name for p in (root / package).glob("*.py") if p.name != "__init__.py"}
         assert listed.get(package) == present, (
             package, "missing:", sorted(present - listed.get(package, set())),
@@ -211,3 +211,16 @@ def test_committed_summaries_are_what_the_current_code_computes_from_the_rows(
                         kind, want["controller"], want["n_agents"], key)
                 else:
                     assert got[key] == number, (kind, key)
+
+
+def test_api_reference_documents_every_module() -> None:
+    """docs/api.md has an automodule entry for every module of the five packages."""
+    text = (ROOT / "docs" / "api.md").read_text()
+    documented = set(re.findall(r"^\.\. automodule:: (\S+)$", text, flags=re.MULTILINE))
+    present = set()
+    for package in ("mapf_common", "mapf_env", "wm_encoder", "sb3_ext", "mapf_experiment"):
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            present.add(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
+    assert documented == present, ("missing:", sorted(present - documented),
+                                   "stale:", sorted(documented - present))

@@ -84,7 +84,7 @@ def test_the_collision_free_table_appears_when_the_sweep_has_the_metric(tmp_path
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                           ) -> None:
-    """The error contract of every command (`mapf_env.command_line.command`), before writing."""
+    """The error contract of every command (`mapf_common.command_line.command`), before writing."""
     prog = "python -m mapf_experiment.readme_tables: error: "
     assert main([str(tmp_path)]) == 2  # no budget.json
     err = capsys.readouterr().err
