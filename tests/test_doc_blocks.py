@@ -52,7 +52,7 @@ def blocks(page: pathlib.Path) -> list[Block]:
     found: list[Block] = []
     index = 0
     while index < len(lines):
-        match = re.match(r"^(\s*)```(\w*)\s*$", lines[index])
+        match = re.match(r"^(\s*)```(\{?[\w-]*\}?)\s*$", lines[index])  # ```{eval-rst} too
         if not match:
             index += 1
             continue
