@@ -30,6 +30,7 @@ from bench_large_n import StartFrom  # the script's folder is on sys.path
 
 from mapf_experiment.batch_controller import Controller
 from mapf_experiment.controllers import controller_from_spec, observation_options
+from mapf_experiment.intervals import mean_interval
 from mapf_experiment.sweep import evaluate_sweep
 from sb3_ext.config import preset_config
 from sb3_ext.runs import MODEL_FILE
@@ -106,8 +107,9 @@ PPO_OVERRIDES: dict[str, dict[str, Any]] = {
 """Candidates that change `PPOConfig` fields besides the env options (Long et al.: 0.99, 0.95)."""
 
 CANDIDATES["avoidance preset"] = {}
+CANDIDATES["avoidance preset + geodesic progress"] = {"progress_metric": "geodesic"}
 
-PRESET_OF = {"avoidance preset": "avoidance"}
+PRESET_OF = {"avoidance preset": "avoidance", "avoidance preset + geodesic progress": "avoidance"}
 """Candidates trained from another preset than ``recommended`` (`sb3_ext.presets`)."""
 
 FINE_TUNED = {"recommended, then respawn": "recommended"}
@@ -170,6 +172,15 @@ def _line(name: str, values: dict[str, float], extra: str = "") -> str:
     return f"{name} | {cells} | {extra}"
 
 
+def _across_seeds(name: str, rows: list[dict[str, float]]) -> str:
+    """One line: each column's mean over training seeds with its 95 % Student-t interval."""
+    cells = []
+    for column in COLUMNS:
+        interval = mean_interval([row[column] for row in rows])
+        cells.append(f"{interval.mean:.3f} [{interval.low:.3f}, {interval.high:.3f}]")
+    return f"{name} | " + " | ".join(cells) + " | "
+
+
 def main() -> None:
     """Play the references, train and play every candidate asked for; print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -201,6 +212,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as temporary:
         root = Path(args.out or temporary)
         for name in args.candidates:
+            per_seed: dict[int, list[dict[str, float]]] = {n: [] for n in counts}
             for seed in args.seeds:
                 seconds = train_candidate(root, name, args.agents, args.steps, seed,
                                           args.scenario)
@@ -208,7 +220,12 @@ def main() -> None:
                 for n in counts:
                     values = held_out(controller_from_spec(str(run), name=name), n,
                                       args.episodes, args.scenario)
+                    per_seed[n].append(values)
                     print(_line(f"{name} (seed {seed}) | {n}", values, f"{seconds:.0f}"),
+                          flush=True)
+            if len(args.seeds) > 1:
+                for n in counts:
+                    print(_across_seeds(f"{name} ({len(args.seeds)} seeds) | {n}", per_seed[n]),
                           flush=True)
 
 

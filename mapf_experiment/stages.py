@@ -97,7 +97,7 @@ def train_policy(budget: Budget, run_dir: Path, controller: ControllerId,
     again from its start (`sb3_ext.training.restart_run`), so that the results do not depend
     on where it was interrupted.
     """
-    from sb3_ext.presets import preset_config
+    from sb3_ext.config import preset_config
     from sb3_ext.runs import MODEL_FILE, model_timesteps
     from sb3_ext.training import restart_run, train
 

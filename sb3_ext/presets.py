@@ -116,8 +116,8 @@ PRESETS: dict[str, Preset] = {
             "radius; ours is 1 per world unit with 0.02 robots, 0.02 per radius (both robots "
             "top out at 8-10 radii per second). At weight 1 a step of full progress earns "
             "0.019 against a -15 contact, and PPO learns to stand still: collision-free "
-            "agent success 0.04 with Long et al.'s raw weights, 0.61 with the progress "
-            "scaled (same measurement as above)."),
+            "agent success 0.04 with Long et al.'s raw weights (with three scans and the "
+            "own velocity), 0.61 with the progress scaled (same measurement as above)."),
          Deviation(
             "env_options.collision_reward", -1.0, 0.0,
             "Long et al. have no per-step contact cost: the contact ends the attempt and "
