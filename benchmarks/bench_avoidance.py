@@ -20,6 +20,7 @@ the sensor-only ORCA (`mapf_env.orca`), on the same episodes. The runs stay in `
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -30,7 +31,7 @@ from bench_large_n import StartFrom  # the script's folder is on sys.path
 
 from mapf_experiment.batch_controller import Controller
 from mapf_experiment.controllers import controller_from_spec, observation_options
-from mapf_experiment.intervals import mean_interval
+from mapf_experiment.intervals import clip_interval, mean_interval
 from mapf_experiment.sweep import evaluate_sweep
 from sb3_ext.config import preset_config
 from sb3_ext.runs import MODEL_FILE
@@ -103,13 +104,17 @@ PPO_OVERRIDES: dict[str, dict[str, Any]] = {
     "respawn, Long et al.'s weights in radii, gamma 0.99": {"gamma": 0.99, "gae_lambda": 0.95},
     "3 scans + respawn, Long et al.'s weights in radii, gamma 0.99": {"gamma": 0.99,
                                                                       "gae_lambda": 0.95},
+    "avoidance preset, entropy 0.01": {"ent_coef": 0.01},
 }
 """Candidates that change `PPOConfig` fields besides the env options (Long et al.: 0.99, 0.95)."""
 
 CANDIDATES["avoidance preset"] = {}
 CANDIDATES["avoidance preset + geodesic progress"] = {"progress_metric": "geodesic"}
 
-PRESET_OF = {"avoidance preset": "avoidance", "avoidance preset + geodesic progress": "avoidance"}
+CANDIDATES["avoidance preset, entropy 0.01"] = {}
+
+PRESET_OF = {"avoidance preset": "avoidance", "avoidance preset + geodesic progress": "avoidance",
+             "avoidance preset, entropy 0.01": "avoidance"}
 """Candidates trained from another preset than ``recommended`` (`sb3_ext.presets`)."""
 
 FINE_TUNED = {"recommended, then respawn": "recommended"}
@@ -173,11 +178,13 @@ def _line(name: str, values: dict[str, float], extra: str = "") -> str:
 
 
 def _across_seeds(name: str, rows: list[dict[str, float]]) -> str:
-    """One line: each column's mean over training seeds with its 95 % Student-t interval."""
+    """One line: each column's mean over seeds, its 95 % t interval clipped to its range."""
     cells = []
     for column in COLUMNS:
         interval = mean_interval([row[column] for row in rows])
-        cells.append(f"{interval.mean:.3f} [{interval.low:.3f}, {interval.high:.3f}]")
+        bounds = (0.0, math.inf) if column == "contact steps/robot" else (0.0, 1.0)
+        low, high = clip_interval(interval.low, interval.high, bounds)
+        cells.append(f"{interval.mean:.3f} [{low:.3f}, {high:.3f}]")
     return f"{name} | " + " | ".join(cells) + " | "
 
 
