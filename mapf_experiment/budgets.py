@@ -9,7 +9,7 @@ differ in numbers only and a results file can record exactly what was run:
 | ``cpu`` | ~1 h on 2 cores | 24,576 maps, 1,500 steps | N = 20, 1.5 M, 2 seeds | 20…100 × 32 |
 | ``large-n`` | Fig 5.3, ~1 h | as ``cpu`` | N = 20 and 10/20/40, 1 M, recommended | 20…140 × 64 |
 | ``families-smoke`` | CI, ~50 s | 2 families, 64 maps | N = 4, 2 seeds | 4, capacity × 2 |
-| ``families`` | issue 13 | 5 families, 12,800 maps | 4 × N = 20 and a mix, 1 M, 3 seeds | to cap. |
+| ``families`` | context | 5 families, 12,800 maps | 4 × N = 20 and a mix, 1 M, 3 seeds | to cap. |
 | ``full`` | thesis scale | 1,032,192 maps, 100 k steps | N = 20, 20 M, 5 seeds | 20…100 × 128 |
 
 Thesis references: policies are trained on 20 agents and tested on 20…100 agents over 128
@@ -24,7 +24,7 @@ that the whole pipeline fits an hour here (measured stage times are in docs/expe
 the N = 20 and the mixed-crowd (10/20/40 robots in one batch) policies are swept to 140. Its
 world model is the ``cpu`` budget's (same data and autoencoder settings).
 
-``families`` asks where global context helps (issue 13): one world model trained on the maps
+``families`` asks where global context helps: one world model trained on the maps
 of every scenario family (`mapf_env.SCENARIOS`: N = 2…64 as in §3.2, and ``dense`` at its
 capacity), then per family ``open``, ``obstacles``, ``bottleneck`` and ``rooms`` (``dense`` is
 ``open`` at its capacity, 150 robots: the top of ``open``'s sweep) IPPO, MAPPO, WM-MAPPO and

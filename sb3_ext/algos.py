@@ -7,7 +7,7 @@
 | ``"wm-mappo"`` | local observation + h | local observation + h |
 | ``"wm-local"`` | local observation (with its position) + f + h | the same |
 
-The first three are the thesis'. ``"wm-local"`` is ours (issue 13): the same frozen encoder,
+The first three are the thesis'. ``"wm-local"`` is ours: the same frozen encoder,
 still one call per env step on the global map, but each robot also reads f, the encoder's
 spatial feature map sampled at its own position (`sb3_ext.map_to_latent`), and its own
 normalized position (env option ``observe_position``).

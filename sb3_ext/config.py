@@ -50,7 +50,7 @@ class PPOConfig:
         "h) or 'wm-local' (local obs with the robot's position + f, the encoder's spatial "
         "feature map at that position, + h, from the same one encoder call per step; it turns "
         "on env option observe_position); see sb3_ext.observations. Default 'ippo': the one "
-        "that needs no extra file.", "thesis §5.1; 'wm-local' ours (issue 13)")
+        "that needs no extra file.", "thesis §5.1; 'wm-local' ours")
     n_agents: int | tuple[int, ...] = option(
         20, "Robots per scene during training: an int, or a list of distinct counts (a mixed "
         "crowd) given round-robin to the scenes, scene k getting the (k mod len)-th count; "
@@ -95,7 +95,7 @@ class PPOConfig:
         "every N. Stored resolved (an int) in config.json.",
         "ours (8 scenes at N=20: one policy forward and one encoder call per step serve 160 "
         "robots; at N=100, 8 scenes made 1 M agent-steps 10 updates and held-out agent "
-        "success 0.20, 2 scenes 1.00: issue 23)", 1)
+        "success 0.20, 2 scenes 1.00)", 1)
     num_cpus: int = option(0, "Worker processes for the scenes (0: all in this process).",
                            "ours", 0)
     n_steps: int = option(
