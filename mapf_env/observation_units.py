@@ -11,18 +11,22 @@ and the safety filter) reason in world units, so they read observations through
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from mapf_env.config import NavigationConfig
 from mapf_env.orca.dynamics import VelocityModel
 
 
+@functools.lru_cache(maxsize=64)
 def observation_divisors(config: NavigationConfig) -> np.ndarray:
     """(obs_dim,) float64: what each observation value was divided by (all 1 in "world").
 
     The layout is the env's (`mapf_env.navigation` class docstring): goal displacement,
     ``lidar_history`` scans, the optional velocity, the optional position (which is
-    divided by half_size in both modes and keeps divisor 1 here).
+    divided by half_size in both modes and keeps divisor 1 here). Cached per config (the
+    controllers convert every step's observations) and read-only.
     """
     unit = config.observation_units == "unit"
     scans = config.lidar_history * config.n_lidar_rays
@@ -32,7 +36,9 @@ def observation_divisors(config: NavigationConfig) -> np.ndarray:
         parts.append(np.full(2, VelocityModel.of(config).terminal_speed if unit else 1.0))
     if config.observe_position:
         parts.append(np.ones(2))
-    return np.concatenate(parts)
+    divisors = np.concatenate(parts)
+    divisors.flags.writeable = False
+    return divisors
 
 
 def in_world_units(config: NavigationConfig, observations: np.ndarray) -> np.ndarray:
