@@ -29,6 +29,7 @@ from sb3_ext.config import (
     ADVANTAGE_NORMALIZATIONS,
     AGENTS_PER_STEP,
     ENCODER_PRECISIONS,
+    IMITATION_TEACHERS,
     PPOConfig,
     default_n_envs,
     preset_config,
@@ -43,7 +44,9 @@ _DEFAULTS = PPOConfig()
 _FROM_PRESET = "(default: the preset's; thesis: %s)"
 _RECIPE_OPTIONS = {"lr": "learning_rate", "normalize_values": "normalize_values",
                    "value_norm": "value_norm",
-                   "advantage_normalization": "advantage_normalization"}
+                   "advantage_normalization": "advantage_normalization",
+                   "imitate": "imitation_teacher", "imitation_steps": "imitation_steps",
+                   "imitation_rounds": "imitation_rounds"}
 """Options whose default is the preset's (argparse.SUPPRESS: absent unless given)."""
 
 
@@ -100,6 +103,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="standardize advantages per minibatch (SB3), over the whole "
                              "rollout (batch, MAPPO), per agent, or not at all "
                              + _FROM_PRESET % _DEFAULTS.advantage_normalization)
+    parser.add_argument("--imitate", choices=IMITATION_TEACHERS, default=argparse.SUPPRESS,
+                        help="start PPO from a policy imitating this controller, learned by "
+                             "DAgger on the training env (sb3_ext.imitation; default: the "
+                             "preset's; thesis: none)")
+    parser.add_argument("--imitation-steps", type=int, default=argparse.SUPPRESS,
+                        help="agent-steps of demonstrations per warm-start round, not counted "
+                             "in --steps " + _FROM_PRESET % _DEFAULTS.imitation_steps)
+    parser.add_argument("--imitation-rounds", type=int, default=argparse.SUPPRESS,
+                        help="warm-start rounds: 1 is behaviour cloning, more add DAgger "
+                             "rounds " + _FROM_PRESET % _DEFAULTS.imitation_rounds)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-resume", action="store_true",
                         help="fail instead of continuing a run already in --out")

@@ -34,6 +34,9 @@ from sb3_ext.presets import check_preset
 
 ENCODER_PRECISIONS = ("auto", "float32", "bfloat16")
 ADVANTAGE_NORMALIZATIONS = ("minibatch", "batch", "agent", "none")
+IMITATION_TEACHERS = ("orca-sensor", "heuristic")
+"""The controllers a policy can imitate (`sb3_ext.imitation`); both read only a robot's own
+observation."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,27 @@ class PPOConfig:
         "the gradient; needs n_steps >= 2) or 'none' (sb3_ext.normalizing_ppo).",
         "SB3 default 'minibatch'; 'batch' MAPPO (Yu et al. 2022); 'agent' ours")
 
+    # --- imitation warm start (sb3_ext.imitation) --------------------------------------
+    imitation_teacher: str | None = option(
+        None, "Start PPO from a policy that imitates this controller (DAgger on the training "
+        "env, before the first update; sb3_ext.imitation): 'orca-sensor' (the sensor-only "
+        "ORCA, mapf_env.orca.sensed) or 'heuristic' (the potential field). Both read only a "
+        "robot's own observation. None: PPO starts from a random policy (the thesis).",
+        "ours (CADRL and CrowdNav's SARL start RL from imitating ORCA)")
+    imitation_steps: int = option(
+        500_000, "Agent-steps of demonstrations per warm-start round (whole vec-env steps; "
+        "not counted in total_steps).", "ours (measured: docs/training.md)", 1)
+    imitation_rounds: int = option(
+        3, "Warm-start rounds: the first driven by the teacher (behaviour cloning), each "
+        "further one by the policy being fitted with the teacher's labels (DAgger).",
+        "ours (measured: docs/training.md)", 1)
+    imitation_epochs: int = option(
+        30, "Passes over all demonstrations so far after each round.", "ours", 1)
+    imitation_log_std: float = option(
+        -1.0, "The log-std of the pre-tanh Gaussian the warm start fits the std head to: "
+        "the exploration PPO starts from (log_std_init is the one a random start has).",
+        "ours")
+
     # --- bookkeeping -------------------------------------------------------------------
     seed: int = option(0, "Seed of SB3 (torch, numpy) and of the scenes: scene k starts "
                        "from seed + k.", "ours", 0)
@@ -195,6 +219,9 @@ class PPOConfig:
         if self.device not in ("cpu", "cuda", "auto") and not self.device.startswith("cuda:"):
             raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:<index>' or 'auto', got "
                              f"{self.device!r}")
+        if self.imitation_teacher not in (None, *IMITATION_TEACHERS):
+            raise ValueError(f"imitation_teacher must be one of {list(IMITATION_TEACHERS)} or "
+                             f"None, got {self.imitation_teacher!r}")
         self._check_env_options()
 
     def _check_normalization(self) -> None:

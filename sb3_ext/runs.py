@@ -49,6 +49,7 @@ RUN_VERSION = 1
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.zip"
 VECNORMALIZE_FILE = "vecnormalize.json"
+WARM_START_FILE = "warm_start.json"  # what the imitation warm start did (sb3_ext.imitation)
 LEGACY_VECNORMALIZE_SUFFIX = ".pkl"  # SB3's pickle, written by versions before the JSON file
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_PREFIX = "ppo"

@@ -58,6 +58,7 @@ from sb3_ext.builder import build_ppo, load_run_encoder, run_map_to_latent
 from sb3_ext.callbacks import MapfMetricsCallback
 from sb3_ext.config import PPOConfig
 from sb3_ext.diagnostics import DIAGNOSTICS_FILE, TrainingDiagnostics
+from sb3_ext.imitation import warm_start
 from sb3_ext.map_to_latent import MapToLatent
 from sb3_ext.model_files import (
     check_training_config,
@@ -78,6 +79,7 @@ from sb3_ext.runs import (
     RUN_VERSION,
     TB_LOG_NAME,
     VECNORMALIZE_FILE,
+    WARM_START_FILE,
     latest_model,
     read_run,
     training_snapshot,
@@ -157,6 +159,20 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
         else:
             env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=config.gamma)
     return env, base
+
+
+def _warm_start(model: PPO, env: VecEnv, venv: MapfVecEnv, config: PPOConfig,
+                out_dir: Path) -> None:
+    """The imitation warm start of a fresh run (`sb3_ext.imitation`), recorded in the folder."""
+    robots_per_step = sum(config.scene_agents)
+    done = warm_start(model, env, venv.slices["local"],
+                      config.navigation_for(config.agent_counts[0]),
+                      teacher=config.imitation_teacher, rounds=config.imitation_rounds,
+                      steps=math.ceil(config.imitation_steps / robots_per_step),
+                      epochs=config.imitation_epochs, log_std=config.imitation_log_std,
+                      seed=config.seed)
+    write_atomic(out_dir / WARM_START_FILE,
+                 (json.dumps(done.to_dict(), indent=2) + "\n").encode())
 
 
 def steps_to_run(remaining: int, rollout: int) -> int:
@@ -327,6 +343,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                           verbose=verbose)
         if start is None:
             source = provenance()
+            if config.imitation_teacher is not None:
+                _warm_start(model, env, venv, config, out_dir)
         else:
             load_training_state(model, state, start)
             model.set_random_seed(config.seed + start_steps)
