@@ -34,7 +34,7 @@ from mapf_experiment.controllers import controller_from_spec, observation_option
 from mapf_experiment.intervals import clip_interval, mean_interval
 from mapf_experiment.sweep import evaluate_sweep
 from sb3_ext.config import preset_config
-from sb3_ext.runs import MODEL_FILE
+from sb3_ext.runs import CHECKPOINT_DIR, CHECKPOINT_PREFIX, MODEL_FILE
 from sb3_ext.training import train
 
 SENSING = {"observe_velocity": True, "lidar_history": 3}
@@ -117,6 +117,39 @@ PRESET_OF = {"avoidance preset": "avoidance", "avoidance preset + geodesic progr
              "avoidance preset, entropy 0.01": "avoidance"}
 """Candidates trained from another preset than ``recommended`` (`sb3_ext.presets`)."""
 
+IMITATION_SENSING = {"observe_velocity": True, "lidar_history": 2}
+"""What the sensor-only ORCA reads beyond one scan: the previous scan and (estimated from the
+goal vector's change) its own velocity; the imitating policy is given the same."""
+
+CANDIDATES["avoidance preset + velocity + 2 scans"] = IMITATION_SENSING
+PRESET_OF["avoidance preset + velocity + 2 scans"] = "avoidance"
+CANDIDATES["imitation of the sensor-only ORCA (avoidance-imitation preset)"] = {}
+PRESET_OF["imitation of the sensor-only ORCA (avoidance-imitation preset)"] = (
+    "avoidance-imitation")
+CANDIDATES["imitation of the sensor-only ORCA, one scan, no velocity"] = {
+    "observe_velocity": False, "lidar_history": 1}
+PRESET_OF["imitation of the sensor-only ORCA, one scan, no velocity"] = "avoidance-imitation"
+CANDIDATES["imitation of the heuristic"] = {}
+PRESET_OF["imitation of the heuristic"] = "avoidance-imitation"
+PPO_OVERRIDES["imitation of the heuristic"] = {"imitation_teacher": "heuristic"}
+CANDIDATES["behaviour cloning of the sensor-only ORCA (1 round, as many samples)"] = {}
+PRESET_OF["behaviour cloning of the sensor-only ORCA (1 round, as many samples)"] = (
+    "avoidance-imitation")
+PPO_OVERRIDES["behaviour cloning of the sensor-only ORCA (1 round, as many samples)"] = {
+    "imitation_rounds": 1, "imitation_steps": 480_000}
+
+WARM_START_ONLY = {
+    "sensor-only ORCA imitated, before PPO":
+        "imitation of the sensor-only ORCA (avoidance-imitation preset)",
+    "heuristic imitated, before PPO": "imitation of the heuristic",
+    "sensor-only ORCA cloned (1 round), before PPO":
+        "behaviour cloning of the sensor-only ORCA (1 round, as many samples)",
+}
+"""Rows that play a candidate's warm-started policy (its run's step-0 checkpoint, saved by
+`sb3_ext.training` before PPO's first update) instead of the trained one: what the imitation
+alone gives, and so what PPO added."""
+CANDIDATES.update({name: CANDIDATES[base] for name, base in WARM_START_ONLY.items()})
+
 FINE_TUNED = {"recommended, then respawn": "recommended"}
 """Candidates that start from another candidate's trained policy (same N, steps and seed)."""
 
@@ -124,7 +157,7 @@ DEFAULT_STEPS = 1_500_000
 """Agent-steps each candidate trains by default."""
 
 COLUMNS = ("cf. agent success", "agent success", "safe rate", "contact steps/robot")
-REFERENCES = ("heuristic", "orca-sensor")
+REFERENCES = ("heuristic", "orca-sensor", "orca")
 
 
 def held_out(controller: Controller, n_agents: int, episodes: int,
@@ -221,9 +254,12 @@ def main() -> None:
         for name in args.candidates:
             per_seed: dict[int, list[dict[str, float]]] = {n: [] for n in counts}
             for seed in args.seeds:
-                seconds = train_candidate(root, name, args.agents, args.steps, seed,
+                trained = WARM_START_ONLY.get(name, name)
+                seconds = train_candidate(root, trained, args.agents, args.steps, seed,
                                           args.scenario)
-                run = run_folder(root, name, args.agents, seed, args.steps, args.scenario)
+                run = run_folder(root, trained, args.agents, seed, args.steps, args.scenario)
+                if name in WARM_START_ONLY:
+                    run = run / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_0_steps.zip"
                 for n in counts:
                     values = held_out(controller_from_spec(str(run), name=name), n,
                                       args.episodes, args.scenario)

@@ -20,11 +20,13 @@ bfloat16 where the CPU runs it natively) and, for comparison, in float32, and "w
 encoder at "auto" precision and with `DownsampledMap` (4 × 4 h, 8 × 8 spatial cells).
 "ippo (avoidance preset)" is IPPO with the env options of the ``avoidance`` preset
 (`sb3_ext.presets`: a contact ends the attempt, unit observations, near-miss cost;
-`VARIANT_OPTIONS`): what the new objective costs. ``--threads 0`` keeps torch's default thread
-count. The variants run one after another in ``--rounds`` interleaved rounds, and the table
-gives the median and range over the rounds of agent-steps/s, of the ratio to IPPO *of the same
-round* (so a slow spell of a shared machine moves both), and of the share of the time spent
-collecting rollouts (the rest is PPO's update).
+`VARIANT_OPTIONS`): what the new objective costs; "ippo (avoidance-imitation preset)" adds that
+preset's inputs (the previous scan, the own velocity). Its warm start, which runs once before
+PPO, is not timed here: a run's warm_start.json records its seconds. ``--threads 0`` keeps
+torch's default thread count. The variants run one after another in ``--rounds`` interleaved
+rounds, and the table gives the median and range over the rounds of agent-steps/s, of the ratio
+to IPPO *of the same round* (so a slow spell of a shared machine moves both), and of the share
+of the time spent collecting rollouts (the rest is PPO's update).
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ from sb3_ext.representations import DownsampledMap
 from sb3_ext.vec_env import make_mapf_vec_env
 from wm_encoder.export import resolve_precision
 
-VARIANT_OPTIONS = {"ippo (avoidance preset)": preset_config("avoidance").env_options}
+VARIANT_OPTIONS = {"ippo (avoidance preset)": preset_config("avoidance").env_options,
+                   "ippo (avoidance-imitation preset)":
+                       preset_config("avoidance-imitation").env_options}
 """Env options of the variants that are IPPO on another objective (their cost vs plain IPPO)."""
 
 N_STEPS = PPOConfig().n_steps  # the training default (one 128-step episode)

@@ -5,7 +5,8 @@
     mapf-train --algo ippo --agents 20 --env-option scenario=rooms --out runs/rooms  # a family
 
 ``--preset`` picks the recipe (`sb3_ext.presets`: "thesis", every default of
-`sb3_ext.config.PPOConfig` and the env, or "recommended"); options given on the command line
+`sb3_ext.config.PPOConfig` and the env, "recommended", "avoidance" or "avoidance-imitation");
+options given on the command line
 override the preset's values, and each ``--env-option KEY=VALUE`` (repeatable, parsed as
 ``mapf-eval`` parses it: `mapf_common.command_line.parse_env_options`) overrides the preset's
 env option of that name. Running
@@ -57,9 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--algo", choices=ALGOS, default=_DEFAULTS.algo)
     parser.add_argument("--preset", choices=list(PRESETS), default=_DEFAULTS.preset,
                         help="training recipe (sb3_ext.presets): thesis values, the "
-                             "recommended deviations that learn at large N, or avoidance "
-                             "(a contact ends the robot's attempt; robots that avoid each "
-                             "other)")
+                             "recommended deviations that learn at large N, avoidance "
+                             "(a contact ends the robot's attempt), or avoidance-imitation "
+                             "(avoidance, starting from an imitation of the sensor-only "
+                             "ORCA: robots that avoid each other)")
     parser.add_argument("--agents", type=int, nargs="+", default=_DEFAULTS.n_agents,
                         metavar="N",
                         help="robots per scene (thesis §5.3: 20); several distinct counts "

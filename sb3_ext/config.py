@@ -76,10 +76,10 @@ class PPOConfig:
         "learn on it. 'wm-local' normalizes its local vector f the same way (fitted on the "
         "same episodes, stored beside h's).", "ours (the thesis concatenates h as it is)")
     preset: str = option(
-        "thesis", "The named training recipe the values come from (sb3_ext.presets: 'thesis' "
-        "or 'recommended'); set by sb3_ext.config.preset_config and mapf-train --preset, "
-        "which apply its values. The fields hold what is run; the name is a record, checked "
-        "on resume.", "ours")
+        "thesis", "The named training recipe the values come from (sb3_ext.presets: 'thesis', "
+        "'recommended', 'avoidance' or 'avoidance-imitation'); set by "
+        "sb3_ext.config.preset_config and mapf-train --preset, which apply its values. The "
+        "fields hold what is run; the name is a record, checked on resume.", "ours")
     env_options: dict = option(
         doc="Options of mapf_env.parallel_env (NavigationConfig fields) besides n_agents; "
         "must be JSON data (stored in config.json).", source="ours", default_factory=dict)
@@ -162,8 +162,9 @@ class PPOConfig:
         "robot's own observation. None: PPO starts from a random policy (the thesis).",
         "ours (CADRL and CrowdNav's SARL start RL from imitating ORCA)")
     imitation_steps: int = option(
-        500_000, "Agent-steps of demonstrations per warm-start round (whole vec-env steps; "
-        "not counted in total_steps).", "ours (measured: docs/training.md)", 1)
+        160_000, "Agent-steps of demonstrations per warm-start round (whole vec-env steps; "
+        "not counted in total_steps): 1,000 steps of the default 160 robots.",
+        "ours (measured: docs/training.md)", 1)
     imitation_rounds: int = option(
         3, "Warm-start rounds: the first driven by the teacher (behaviour cloning), each "
         "further one by the policy being fitted with the teacher's labels (DAgger).",

@@ -16,7 +16,8 @@ a fresh run does that before its first PPO update:
    the policy itself reaches, so that the imitation learns to recover from its own mistakes;
    the teacher's tracker is told the actions that were really applied.
 3. **Fit** after every round, on all samples so far: the actor's mean action ``tanh(mean)``
-   to the teacher's action (mean squared error), its log-std head to ``imitation_log_std``
+   to the teacher's action (mean squared error; the pre-tanh mean kept within `MEAN_BOUND`),
+   its log-std head to ``imitation_log_std``
    (the exploration PPO then starts from), and the critic to the discounted return the driven
    robots received (so that PPO's first advantages are not those of a random critic).
 
@@ -52,6 +53,12 @@ BATCH_SIZE = 1024
 
 LEARNING_RATE = 1e-3
 """Adam's rate for the fit (ours: supervised regression takes a larger rate than PPO's)."""
+
+MEAN_BOUND = 3.0
+"""The largest pre-tanh mean the fit leaves unpunished (tanh 3 = 0.995). A teacher's full force
+is exactly ±1, which tanh reaches only at infinity: unbounded, the fit drove means past 17,
+where the log-probability of a sampled action is in the hundreds and PPO's ratio overflowed
+to NaN within 0.6 M steps (measured)."""
 
 
 class Teacher(Protocol):
@@ -221,12 +228,13 @@ def fit(model: PPO, demonstrations: Demonstrations, epochs: int, log_std: float,
                                                   policy.vf_features_extractor)
             latent_pi = policy.mlp_extractor.forward_actor(pi_features)
             latent_vf = policy.mlp_extractor.forward_critic(vf_features)
-            mean_action = th.tanh(policy.action_net(latent_pi))
-            action_loss = ((mean_action - actions[batch]) ** 2).mean()
+            mean = policy.action_net(latent_pi)
+            action_loss = ((th.tanh(mean) - actions[batch]) ** 2).mean()
+            saturation = ((mean.abs() - MEAN_BOUND).clamp(min=0.0) ** 2).mean()
             std_loss = ((policy.log_std_net(latent_pi) - log_std) ** 2).mean()
             value_loss = ((policy.value_net(latent_vf).squeeze(-1) - returns[batch]) ** 2).mean()
             optimizer.zero_grad()
-            (action_loss + 0.01 * std_loss + 0.01 * value_loss).backward()
+            (action_loss + saturation + 0.01 * std_loss + 0.01 * value_loss).backward()
             optimizer.step()
             action_sum += action_loss.item() * len(batch)
             value_sum += value_loss.item() * len(batch)

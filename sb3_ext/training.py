@@ -18,6 +18,10 @@ and ``_n_updates`` (plain JSON of "data"); this trains bit-identically to SB3's 
 rewritten with the new values and a "resumes" entry (model, step count, provenance). Resumed
 scenes start from seed ``seed + num_timesteps`` so that they do not replay the first episodes.
 
+A fresh run with ``imitation_teacher`` first warm-starts its policy (`sb3_ext.imitation`:
+demonstrations, DAgger, a fit), saves it as the checkpoint of step 0 and records the warm
+start in ``warm_start.json``; a resumed run never warm-starts again.
+
 Runs written before these formats: a zip without ``mapf_run.json`` is resumed and loaded with
 a warning (its config.json cannot be checked); a ``vecnormalize.pkl`` (SB3's pickle) is not
 read, so such a run with ``normalize_values`` cannot be resumed (a clear error: train into a
@@ -162,8 +166,13 @@ def build_env(config: PPOConfig, encoder: MapToLatent | None, seed: int,
 
 
 def _warm_start(model: PPO, env: VecEnv, venv: MapfVecEnv, config: PPOConfig,
-                out_dir: Path) -> None:
-    """The imitation warm start of a fresh run (`sb3_ext.imitation`), recorded in the folder."""
+                out_dir: Path, snapshot: dict[str, Any]) -> None:
+    """The imitation warm start of a fresh run (`sb3_ext.imitation`), kept in the folder.
+
+    The warm-started policy is saved as the checkpoint of step 0 (what imitation alone gives,
+    for ``mapf-eval``; a run killed later resumes from it without a second warm start), and
+    warm_start.json records what was done.
+    """
     robots_per_step = sum(config.scene_agents)
     done = warm_start(model, env, venv.slices["local"],
                       config.navigation_for(config.agent_counts[0]),
@@ -171,6 +180,10 @@ def _warm_start(model: PPO, env: VecEnv, venv: MapfVecEnv, config: PPOConfig,
                       steps=math.ceil(config.imitation_steps / robots_per_step),
                       epochs=config.imitation_epochs, log_std=config.imitation_log_std,
                       seed=config.seed)
+    checkpoint = out_dir / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_0_steps.zip"
+    save_model(model, checkpoint, snapshot)
+    if config.normalize_values:
+        save_vecnormalize(model, vecnormalize_path(checkpoint))
     write_atomic(out_dir / WARM_START_FILE,
                  (json.dumps(done.to_dict(), indent=2) + "\n").encode())
 
@@ -343,8 +356,6 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                           verbose=verbose)
         if start is None:
             source = provenance()
-            if config.imitation_teacher is not None:
-                _warm_start(model, env, venv, config, out_dir)
         else:
             load_training_state(model, state, start)
             model.set_random_seed(config.seed + start_steps)
@@ -352,6 +363,8 @@ def train(config: PPOConfig, out_dir: str | Path, *, progress_bar: bool = True,
                                   "num_timesteps": start_steps, "provenance": provenance()}]
         snapshot = training_snapshot(_write_config(out_dir, config, venv, map_to_h,
                                                    encoder_sha, resumes, source))
+        if start is None and config.imitation_teacher is not None:
+            _warm_start(model, env, venv, config, out_dir, snapshot)
         remaining = config.total_steps - model.num_timesteps
         if remaining > 0:
             extra = [AtomicCheckpointCallback(config.checkpoint_every,

@@ -14,13 +14,15 @@ from sb3_ext import cli, imitation
 from sb3_ext.builder import build_ppo
 from sb3_ext.config import PPOConfig
 from sb3_ext.imitation import (
+    MEAN_BOUND,
     collect,
     discounted_returns,
     make_teacher,
     return_horizon,
     warm_start,
 )
-from sb3_ext.runs import MODEL_FILE, WARM_START_FILE
+from sb3_ext.loading import load_actor
+from sb3_ext.runs import MODEL_FILE, WARM_START_FILE, model_timesteps, read_run
 from sb3_ext.training import build_env, train
 
 N, SCENES = 4, 2
@@ -140,7 +142,9 @@ def test_the_warm_start_makes_the_policy_act_like_its_teacher() -> None:
         latent = model.policy.mlp_extractor.forward_actor(model.policy.extract_features(
             obs, model.policy.pi_features_extractor))
         log_std = model.policy.log_std_net(latent)
+        mean = model.policy.action_net(latent)
     assert abs(float(log_std.mean()) + 1.0) < 0.3
+    assert float(mean.abs().max()) < MEAN_BOUND + 1.0  # no saturated means (PPO's NaN)
 
 
 def test_a_warm_start_is_reproducible() -> None:
@@ -173,6 +177,11 @@ def test_train_warm_starts_a_fresh_run_once_and_records_it(tmp_path: Path,
     assert record["teacher"] == "orca-sensor" and record["rounds"] == 2
     assert calls[0]["steps"] == 400 // (SCENES * N)  # vec-env steps: agent-steps / robots
     assert (out / MODEL_FILE).is_file()
+    warm = out / "checkpoints" / "ppo_0_steps.zip"  # the warm-started policy, before PPO
+    assert model_timesteps(warm) == 0
+    warm_actor, final_actor = load_actor(warm).actor, load_actor(out / MODEL_FILE).actor
+    held_out = np.random.default_rng(0).uniform(0, 0.1, (8, warm_actor.obs_dim))
+    assert not np.allclose(warm_actor(held_out), final_actor(held_out))  # PPO trained on
     train(_config(imitation_teacher="orca-sensor", imitation_steps=400, imitation_rounds=2,
                   imitation_epochs=1, checkpoint_every=ROLLOUT, total_steps=2 * ROLLOUT),
           out, progress_bar=False)  # resumed from its checkpoint: no second warm start
@@ -181,6 +190,20 @@ def test_train_warm_starts_a_fresh_run_once_and_records_it(tmp_path: Path,
         train(_config(imitation_teacher="orca-sensor", imitation_steps=400,
                       imitation_rounds=3, imitation_epochs=1, total_steps=3 * ROLLOUT),
               out, progress_bar=False)
+
+
+def test_a_run_killed_after_its_warm_start_resumes_from_it(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    config = _config(imitation_teacher="heuristic", imitation_steps=400, imitation_rounds=1,
+                     imitation_epochs=1, checkpoint_every=0)
+    out = tmp_path / "run"
+    train(config, out, progress_bar=False)
+    (out / MODEL_FILE).unlink()  # as if killed during PPO's first rollout
+    monkeypatch.setattr("sb3_ext.training.warm_start", None)  # a second warm start would fail
+    train(config, out, progress_bar=False)
+    assert model_timesteps(out / MODEL_FILE) == ROLLOUT
+    assert read_run(out)["resumes"][0]["num_timesteps"] == 0
 
 
 def test_a_run_without_a_teacher_writes_no_warm_start(tmp_path: Path) -> None:
@@ -199,3 +222,15 @@ def test_mapf_train_takes_the_imitation_options() -> None:
         is None
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["--out", "x", "--imitate", "rvo"])
+
+
+@pytest.mark.parametrize("algo", ["mappo", "wm-mappo"])
+def test_the_teacher_reads_only_the_local_columns_of_wider_rows(algo: str, tmp_path: Path,
+                                                                encoder_file: Path) -> None:
+    extra = ({"encoder_path": str(encoder_file), "env_options": {"map_resolution": 16}}
+             if algo == "wm-mappo" else {})
+    config = _config(algo=algo, imitation_teacher="orca-sensor", imitation_steps=320,
+                     imitation_rounds=2, imitation_epochs=1, **extra)
+    train(config, tmp_path / "run", progress_bar=False)
+    record = json.loads((tmp_path / "run" / WARM_START_FILE).read_text())
+    assert record["samples"] > 0 and all(np.isfinite(record["action_error"]))

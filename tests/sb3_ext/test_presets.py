@@ -56,7 +56,7 @@ def test_recommended_overrides_win() -> None:
 
 def test_unknown_preset_is_refused_naming_the_presets() -> None:
     with pytest.raises(ValueError, match=r"unknown preset 'fast'; choose one of \['thesis', "
-                                         r"'recommended', 'avoidance'\]"):
+                                         r"'recommended', 'avoidance', 'avoidance-imitation'\]"):
         preset_config("fast")
     with pytest.raises(ValueError, match="unknown preset"):
         PPOConfig(preset="fast")
