@@ -138,6 +138,17 @@ PRESET_OF["behaviour cloning of the sensor-only ORCA (1 round, as many samples)"
 PPO_OVERRIDES["behaviour cloning of the sensor-only ORCA (1 round, as many samples)"] = {
     "imitation_rounds": 1, "imitation_steps": 480_000}
 
+CANDIDATES["imitation of the sensor-only ORCA + geodesic progress"] = {
+    "progress_metric": "geodesic"}
+CANDIDATES["imitation of the sensor-only ORCA + geodesic progress + position"] = {
+    "progress_metric": "geodesic", "observe_position": True}
+PRESET_OF.update({name: "avoidance-imitation" for name in (
+    "imitation of the sensor-only ORCA + geodesic progress",
+    "imitation of the sensor-only ORCA + geodesic progress + position")})
+"""For the obstacle families: the reward along the free-space path, and (beyond what the
+targets allow a policy to observe) the robot's own position, without which nothing tells it
+where a door is."""
+
 WARM_START_ONLY = {
     "sensor-only ORCA imitated, before PPO":
         "imitation of the sensor-only ORCA (avoidance-imitation preset)",

@@ -1,8 +1,8 @@
 """Imitation warm start: PPO starts from a classical controller's behaviour, learned by DAgger.
 
-PPO from a random policy learns to arrive long before it learns to give way; on 2 cores it
-stalls well below what the sensor-only ORCA does with the same LIDAR (docs/training.md,
-"Training robots that avoid each other"). The field's answer (CADRL, CrowdNav's SARL) is to
+PPO from a random policy learns to arrive long before it learns to give way; within a few
+million agent-steps it stalls well below what the sensor-only ORCA does with the same LIDAR
+(docs/training.md, "Training robots that avoid each other"). The field's answer (CADRL, CrowdNav's SARL) is to
 start reinforcement learning from a policy imitating ORCA. With ``PPOConfig.imitation_teacher``
 a fresh run does that before its first PPO update:
 

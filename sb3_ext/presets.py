@@ -137,15 +137,16 @@ PRESETS: dict[str, Preset] = {
         "avoidance",
         "Long et al. 2018's objective (a contact ends the robot's attempt; arrival and "
         "contact worth +-15 against dense progress) in our world's units, with every "
-        "observation value on a unit scale and a near-miss cost (README, 'Training robots "
-        "that avoid each other').",
+        "observation value on a unit scale and a near-miss cost (docs/training.md, 'Training "
+        "robots that avoid each other').",
         AVOIDANCE,
     ),
     "avoidance-imitation": Preset(
         "avoidance-imitation",
         "The avoidance objective, with PPO starting from a policy that imitates the "
         "sensor-only ORCA (DAgger, sb3_ext.imitation), which sees what ORCA sees: the previous "
-        "LIDAR scan and its own velocity (README, 'Training robots that avoid each other').",
+        "LIDAR scan and its own velocity (docs/training.md, 'Training robots that avoid each "
+        "other').",
         (*AVOIDANCE,
          Deviation(
             "imitation_teacher", None, "orca-sensor",
