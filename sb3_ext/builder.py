@@ -110,7 +110,9 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
     `venv` is the `sb3_ext.vec_env.MapfVecEnv` (or anything with its ``obs_dim``,
     ``context_dim``, ``spatial_dim`` and ``slices``, as a stored layout). For "wm-local" the
     trunk's "obs" part is ``[local | f]`` (``obs_dim + spatial_dim``; `sb3_ext.observations`)
-    and its context h. With `map_to_h` the features
+    and its context h. ``f_projection`` / ``h_projection`` add the trunks' learned
+    projections of f / h (``spatial_projection`` / ``context_projection``); left None, the
+    kwargs are exactly those of runs from before the options existed. With `map_to_h` the features
     extractor is a `sb3_ext.extractors.FrozenEncoderExtractor` holding it (the actor-only
     evaluation path); training leaves SB3's parameter-free flatten extractor, because its env
     already wrote h into the observations, and both give the same state dict.
@@ -121,8 +123,25 @@ def policy_kwargs(config: PPOConfig, venv: MapfVecEnv,
                               "value_norm": config.value_norm}
     if config.algo == "mappo":
         kwargs["critic_slice"] = venv.slices["critic"]
+    kwargs.update(_projection_kwargs(config, getattr(venv, "spatial_dim", 0)))
     if map_to_h is not None:
         kwargs.update(extractor_kwargs(map_to_h))
+    return kwargs
+
+
+def _projection_kwargs(config: PPOConfig, spatial_dim: int) -> dict[str, Any]:
+    """The `ThesisPolicy` kwargs of ``f_projection`` and ``h_projection`` (none when None).
+
+    ValueError naming f_projection when it exceeds `spatial_dim`, the size of the encoder's f.
+    """
+    kwargs: dict[str, Any] = {}
+    if config.f_projection is not None:
+        if config.f_projection > spatial_dim:
+            raise ValueError(f"f_projection={config.f_projection} is out of range; allowed "
+                             f"[1, {spatial_dim}] (the encoder's spatial_dim, the size of f)")
+        kwargs.update(spatial_dim=spatial_dim, spatial_projection=config.f_projection)
+    if config.h_projection is not None:
+        kwargs["context_projection"] = config.h_projection
     return kwargs
 
 

@@ -46,7 +46,8 @@ _RECIPE_OPTIONS = {"lr": "learning_rate", "normalize_values": "normalize_values"
                    "value_norm": "value_norm",
                    "advantage_normalization": "advantage_normalization",
                    "imitate": "imitation_teacher", "imitation_steps": "imitation_steps",
-                   "imitation_rounds": "imitation_rounds"}
+                   "imitation_rounds": "imitation_rounds", "f_projection": "f_projection",
+                   "h_projection": "h_projection"}
 """Options whose default is the preset's (argparse.SUPPRESS: absent unless given)."""
 
 
@@ -113,6 +114,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--imitation-rounds", type=int, default=argparse.SUPPRESS,
                         help="warm-start rounds: 1 is behaviour cloning, more add DAgger "
                              "rounds " + _FROM_PRESET % _DEFAULTS.imitation_rounds)
+    parser.add_argument("--f-projection", type=int, default=argparse.SUPPRESS, metavar="K",
+                        help="wm-local: f (the encoder's spatial channels at the robot) enters "
+                             "the policy through a learned linear map to K values, trained "
+                             "with it (default: the preset's; thesis: none, f as it is)")
+    parser.add_argument("--h-projection", type=int, default=argparse.SUPPRESS, metavar="K",
+                        help="wm-mappo and wm-local: h enters the policy through a learned "
+                             "linear map to K values, trained with it (default: the preset's; "
+                             "thesis: none, h as it is)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-resume", action="store_true",
                         help="fail instead of continuing a run already in --out")

@@ -132,6 +132,21 @@ class PPOConfig:
         "are 2·dim(h) wide, so the default 128 = 2·64 gives all three variants the same hidden "
         "width and almost the same parameter count (34,944 vs 33,984 per trunk).",
         "ours (capacity matching; thesis: 'the same network without h')", 1)
+    f_projection: int | None = option(
+        None, "'wm-local' only: f (the encoder's 128 spatial channels at the robot's position, "
+        "normalized) enters the policy's actor and critic trunks through a learned linear map "
+        "to this many values (no bias), trained with the policy while the encoder stays "
+        "frozen; the observation is unchanged (sb3_ext.networks). At most the encoder's "
+        "spatial_dim. None: f enters as it is (the trunk's first layer reads all 128).",
+        "ours (the 128 raw channels swamp the 16-value local observation: wm-local's agent "
+        "success 0.61 against IPPO's 1.00, docs/results.md)", 1)
+    h_projection: int | None = option(
+        None, "'wm-mappo' and 'wm-local': h (normalized) enters the trunks through a learned "
+        "linear map to this many values (no bias), trained with the policy; the trunk's "
+        "first layer then maps the observation to width - h_projection, so the layers after "
+        "the concatenation stay width wide (< width). None: h as it is, and the first layer "
+        "maps the observation to dim(h) (thesis Fig 5.2).",
+        "ours (the same question as f_projection, for h)", 1)
     log_std_init: float = option(0.0, "Initial log-std of the pre-tanh Gaussian.", "ours")
     normalize_values: bool = option(
         False, "Wrap the env in SB3's VecNormalize(norm_obs=False, norm_reward=True): rewards "
@@ -222,7 +237,19 @@ class PPOConfig:
         if self.imitation_teacher not in (None, *IMITATION_TEACHERS):
             raise ValueError(f"imitation_teacher must be one of {list(IMITATION_TEACHERS)} or "
                              f"None, got {self.imitation_teacher!r}")
+        self._check_projections()
         self._check_env_options()
+
+    def _check_projections(self) -> None:
+        if self.f_projection is not None and self.algo != "wm-local":
+            raise ValueError(f"f_projection applies to algo 'wm-local' only (the one with f), "
+                             f"got algo {self.algo!r}; leave it None")
+        if self.h_projection is not None and not uses_world_model(self.algo):
+            raise ValueError(f"h_projection applies to algos 'wm-mappo' and 'wm-local' only "
+                             f"(the ones with h), got algo {self.algo!r}; leave it None")
+        if self.h_projection is not None and self.h_projection >= self.width:
+            raise ValueError(f"h_projection={self.h_projection} is out of range; allowed "
+                             f"[1, {self.width - 1}] (below width={self.width})")
 
     def _check_normalization(self) -> None:
         if self.advantage_normalization not in ADVANTAGE_NORMALIZATIONS:

@@ -62,6 +62,12 @@ class ThesisPolicy(ActorCriticPolicy):
         activation_fn: trunk activation, LeakyReLU as in the thesis.
         value_norm: value layer with MAPPO's ValueNorm (needs ``NormalizingPPO`` to update
             its statistics and train on normalized targets).
+        spatial_dim: size of "wm-local"'s f, the last values of the local obs part; read
+            only with `spatial_projection`.
+        spatial_projection: None, or k: f enters the trunks through a learned linear map to
+            k values (``PPOConfig.f_projection``; :class:`~sb3_ext.networks.ThesisTrunk`).
+        context_projection: None, or k: h enters the trunks through a learned linear map to
+            k values (``PPOConfig.h_projection``). The observation is the same either way.
         kwargs: passed to ``ActorCriticPolicy`` (``ortho_init``, ``features_extractor_class``,
             ``optimizer_class``...). ``net_arch`` and ``use_sde`` are not supported.
     """
@@ -78,6 +84,9 @@ class ThesisPolicy(ActorCriticPolicy):
         log_std_init: float = 0.0,
         activation_fn: type[nn.Module] = nn.LeakyReLU,
         value_norm: bool = False,
+        spatial_dim: int = 0,
+        spatial_projection: int | None = None,
+        context_projection: int | None = None,
         **kwargs: Any,
     ) -> None:
         _check_action_space(action_space)
@@ -94,6 +103,9 @@ class ThesisPolicy(ActorCriticPolicy):
         self.width = width
         self.critic_slice = None if critic_slice is None else as_feature_slice(critic_slice)
         self.value_norm = value_norm
+        self.spatial_dim = spatial_dim
+        self.spatial_projection = spatial_projection
+        self.context_projection = context_projection
         super().__init__(
             observation_space,
             action_space,
@@ -112,6 +124,9 @@ class ThesisPolicy(ActorCriticPolicy):
             width=self.width,
             critic_slice=self.critic_slice,
             activation_fn=self.activation_fn,
+            spatial_dim=self.spatial_dim,
+            spatial_projection=self.spatial_projection,
+            context_projection=self.context_projection,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -157,6 +172,9 @@ class ThesisPolicy(ActorCriticPolicy):
             width=self.width,
             critic_slice=self.critic_slice,
             value_norm=self.value_norm,
+            spatial_dim=self.spatial_dim,
+            spatial_projection=self.spatial_projection,
+            context_projection=self.context_projection,
         )
         return data
 

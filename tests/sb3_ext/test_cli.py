@@ -111,6 +111,31 @@ def test_value_norm_and_advantage_normalization_options(tmp_path: Path,
     assert not (tmp_path / "bad").exists()
 
 
+def test_projection_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    wm_local = ["--algo", "wm-local", "--encoder", "e.pt", "--out", str(tmp_path / "run")]
+    args = cli.build_parser().parse_args([*wm_local, "--f-projection", "8",
+                                          "--h-projection", "4"])
+    config = cli.build_config(args)
+    assert (config.algo, config.f_projection, config.h_projection) == ("wm-local", 8, 4)
+    plain = cli.build_config(cli.build_parser().parse_args(wm_local))
+    assert (plain.f_projection, plain.h_projection) == (None, None)  # the preset's: none
+    for argv, message in (
+            ([*wm_local, "--f-projection", "0"], "f_projection=0 is out of range; allowed [1, "),
+            ([*wm_local, "--h-projection", "128"],
+             "h_projection=128 is out of range; allowed [1, 127] (below width=128)"),
+            ([*ARGS, "--f-projection", "8", "--out", str(tmp_path / "run")],
+             "f_projection applies to algo 'wm-local' only (the one with f), got algo 'ippo'"),
+            ([*ARGS, "--h-projection", "8", "--out", str(tmp_path / "run")],
+             "h_projection applies to algos 'wm-mappo' and 'wm-local' only"),
+            ([*wm_local, "--f-projection", "two"],
+             "argument --f-projection: invalid int value: 'two'")):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(argv)
+        assert exit_info.value.code == 2
+        assert f"mapf-train: error: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_rerun_removes_the_temporary_files_of_a_killed_run(tmp_path: Path) -> None:
     run = tmp_path / "run"
     run.mkdir()

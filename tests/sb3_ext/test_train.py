@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -380,6 +381,34 @@ def test_a_run_from_before_value_norm_loads_and_resumes(tmp_path: Path) -> None:
         train(_config(total_steps=2 * ROLLOUT, value_norm=True), out, progress_bar=False)
     train(_config(total_steps=2 * ROLLOUT), out, progress_bar=False)
     assert model_timesteps(out / MODEL_FILE) == 2 * ROLLOUT
+
+
+def test_a_wm_local_run_from_before_the_projections_loads_resumes_and_evaluates(
+        tmp_path: Path, encoder_file: Path) -> None:
+    out = tmp_path / "run"
+    options = {"map_resolution": SMALL_MAP, "max_cycles": 16}
+    config = _config("wm-local", encoder_path=str(encoder_file), env_options=options,
+                     n_envs=1, n_steps=16, total_steps=16 * N, checkpoint_every=0)
+    train(config, out, progress_bar=False)
+    actions_before = _wm_local_actions(out)
+    _drop_new_options(out, ("f_projection", "h_projection"))
+    assert "f_projection" not in json.loads((out / CONFIG_FILE).read_text())["config"]
+    stored = read_run(out)["config"]
+    assert (stored.f_projection, stored.h_projection) == (None, None)
+    np.testing.assert_array_equal(_wm_local_actions(out), actions_before)  # evaluates
+    with pytest.raises(ValueError, match=r"changed \['f_projection'\]"):
+        train(dataclasses.replace(config, total_steps=32 * N, f_projection=2), out,
+              progress_bar=False)
+    train(dataclasses.replace(config, total_steps=32 * N), out, progress_bar=False)
+    assert model_timesteps(out / MODEL_FILE) == 32 * N
+
+
+def _wm_local_actions(run: Path) -> np.ndarray:
+    """The deterministic actions of `run`'s loaded actor on one fixed 4-robot scene."""
+    env = mapf_env.parallel_env(n_agents=N, map_resolution=SMALL_MAP, observe_position=True)
+    observations, _ = env.reset(seed=9)
+    local = np.stack([observations[a] for a in env.possible_agents])
+    return load_actor(run).actor(local, env.state())
 
 
 def test_every_model_records_its_training_config(runs: dict[str, Path]) -> None:
