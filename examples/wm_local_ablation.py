@@ -6,7 +6,9 @@
 Trains, with the ``recommended`` preset on 20 robots of the ``open`` family (the `families`
 budget's setting) and seed 0: IPPO; IPPO that also observes its own position
 (``observe_position``, wm-local's extra local input); WM-MAPPO (h); wm-local (position, f, h)
-with the encoder in bfloat16 where native and in float32. Then prints the last training
+with the encoder in bfloat16 where native and in float32; and the learned projections
+(``PPOConfig.f_projection`` / ``h_projection``): wm-local with f projected to 8 values, with f
+and h projected, and WM-MAPPO with h projected. Then prints the last training
 rollout's agent success, steps in collision per robot and the critic's explained variance
 of each (from the runs' diagnostics.csv), so each input's effect on learning is one row.
 Finished runs are not retrained (their folders are resumed).
@@ -19,12 +21,16 @@ from pathlib import Path
 from sb3_ext.config import preset_config
 from sb3_ext.training import train
 
-VARIANTS = {  # name: (algo, env options beyond the family, encoder precision)
-    "ippo": ("ippo", {}, None),
-    "ippo + position": ("ippo", {"observe_position": True}, None),
-    "wm-mappo": ("wm-mappo", {}, "auto"),
-    "wm-local": ("wm-local", {}, "auto"),
-    "wm-local (float32 encoder)": ("wm-local", {}, "float32"),
+VARIANTS = {  # name: (algo, env options beyond the family, encoder precision, PPOConfig fields)
+    "ippo": ("ippo", {}, None, {}),
+    "ippo + position": ("ippo", {"observe_position": True}, None, {}),
+    "wm-mappo": ("wm-mappo", {}, "auto", {}),
+    "wm-mappo (h projected to 8)": ("wm-mappo", {}, "auto", {"h_projection": 8}),
+    "wm-local": ("wm-local", {}, "auto", {}),
+    "wm-local (float32 encoder)": ("wm-local", {}, "float32", {}),
+    "wm-local (f projected to 8)": ("wm-local", {}, "auto", {"f_projection": 8}),
+    "wm-local (f and h projected to 8)": ("wm-local", {}, "auto",
+                                          {"f_projection": 8, "h_projection": 8}),
 }
 COLUMNS = ("mapf/agent_success", "mapf/collisions_per_agent", "train/explained_variance")
 
@@ -41,12 +47,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     results = []
     for name in args.variants:
-        algo, options, precision = VARIANTS[name]
+        algo, options, precision, fields = VARIANTS[name]
         config = preset_config(
             "recommended", algo=algo, n_agents=args.agents, total_steps=args.steps, seed=0,
             env_options={"scenario": args.family, **options},
             encoder_path=args.encoder if precision else None,
-            **({"encoder_precision": precision} if precision else {}))
+            **({"encoder_precision": precision} if precision else {}), **fields)
         run = Path(args.out) / name.replace(" ", "_").replace("(", "").replace(")", "")
         train(config, run, progress_bar=False)
         with open(run / "diagnostics.csv", newline="") as handle:

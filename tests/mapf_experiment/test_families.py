@@ -229,10 +229,15 @@ def test_the_wm_local_ablation_example_trains_each_variant(families: Path, tmp_p
     spec.loader.exec_module(example)
     rows = example.main(["--encoder", str(families / "world_model" / "encoder_skip.pt"),
                          "--steps", "2048", "--agents", "4", "--out", str(tmp_path),
-                         "--variants", "ippo + position", "wm-local"])
-    assert [row["variant"] for row in rows] == ["ippo + position", "wm-local"]
+                         "--variants", "ippo + position", "wm-local",
+                         "wm-local (f projected to 8)"])
+    assert [row["variant"] for row in rows] == ["ippo + position", "wm-local",
+                                                "wm-local (f projected to 8)"]
     assert "| ippo + position |" in capsys.readouterr().out
     from sb3_ext.runs import read_run
 
     config = read_run(tmp_path / "ippo_+_position")["config"]
     assert config.env_options["observe_position"] is True and config.algo == "ippo"
+    projected = read_run(tmp_path / "wm-local_f_projected_to_8")["config"]
+    assert (projected.algo, projected.f_projection, projected.h_projection) == (
+        "wm-local", 8, None)
