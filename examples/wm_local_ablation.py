@@ -8,9 +8,10 @@ budget's setting) and seed 0: IPPO; IPPO that also observes its own position
 (``observe_position``, wm-local's extra local input); WM-MAPPO (h); wm-local (position, f, h)
 with the encoder in bfloat16 where native and in float32; and the learned projections
 (``PPOConfig.f_projection`` / ``h_projection``): wm-local with f projected to 8 values, with f
-and h projected, and WM-MAPPO with h projected. Then prints the last training
-rollout's agent success, steps in collision per robot and the critic's explained variance
-of each (from the runs' diagnostics.csv), so each input's effect on learning is one row.
+and h projected, with h projected, and WM-MAPPO with h projected. Then prints the last
+training rollout's agent success, collision-free agent success, steps in collision per robot
+and the critic's explained variance of each (from the runs' diagnostics.csv), so each input's
+effect on learning is one row.
 Finished runs are not retrained (their folders are resumed).
 """
 
@@ -29,10 +30,12 @@ VARIANTS = {  # name: (algo, env options beyond the family, encoder precision, P
     "wm-local": ("wm-local", {}, "auto", {}),
     "wm-local (float32 encoder)": ("wm-local", {}, "float32", {}),
     "wm-local (f projected to 8)": ("wm-local", {}, "auto", {"f_projection": 8}),
+    "wm-local (h projected to 8)": ("wm-local", {}, "auto", {"h_projection": 8}),
     "wm-local (f and h projected to 8)": ("wm-local", {}, "auto",
                                           {"f_projection": 8, "h_projection": 8}),
 }
-COLUMNS = ("mapf/agent_success", "mapf/collisions_per_agent", "train/explained_variance")
+COLUMNS = ("mapf/agent_success", "mapf/agent_success_collision_free",
+           "mapf/collisions_per_agent", "train/explained_variance")
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
