@@ -246,6 +246,8 @@ def main() -> None:
     parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES),
                         choices=list(CANDIDATES), metavar="NAME")
     parser.add_argument("--out", default=None, help="folder for the runs (default: a temp one)")
+    parser.add_argument("--skip-references", action="store_true",
+                        help="do not play the references (printed by an earlier call)")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads (1, as the experiment's executors give each task)")
     args = parser.parse_args()
@@ -256,7 +258,7 @@ def main() -> None:
     print(f"IPPO from scratch at N={args.agents} on {args.scenario}, {args.steps:,} agent-steps; "
           f"held-out: {args.episodes} episodes at N = {', '.join(map(str, counts))}")
     print("controller | N | " + " | ".join(COLUMNS) + " | training seconds")
-    for spec in REFERENCES:
+    for spec in () if args.skip_references else REFERENCES:
         for n in counts:
             values = held_out(controller_from_spec(spec), n, args.episodes, args.scenario)
             print(_line(f"{spec} | {n}", values), flush=True)

@@ -2,9 +2,9 @@
 
 PPO from a random policy learns to arrive long before it learns to give way; within a few
 million agent-steps it stalls well below what the sensor-only ORCA does with the same LIDAR
-(docs/training.md, "Training robots that avoid each other"). The field's answer (CADRL, CrowdNav's SARL) is to
-start reinforcement learning from a policy imitating ORCA. With ``PPOConfig.imitation_teacher``
-a fresh run does that before its first PPO update:
+(docs/training.md, "Training robots that avoid each other"). The field's answer (CADRL,
+CrowdNav's SARL) is to start reinforcement learning from a policy imitating ORCA. With
+``PPOConfig.imitation_teacher`` a fresh run does that before its first PPO update:
 
 1. **Demonstrations.** The training env itself (the same scenes, rewards and wrappers PPO
    will see) is driven for ``imitation_steps`` agent-steps by the teacher, which labels every
