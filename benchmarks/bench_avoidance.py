@@ -34,7 +34,7 @@ from mapf_experiment.controllers import controller_from_spec, observation_option
 from mapf_experiment.intervals import clip_interval, mean_interval
 from mapf_experiment.sweep import evaluate_sweep
 from sb3_ext.config import preset_config
-from sb3_ext.runs import CHECKPOINT_DIR, CHECKPOINT_PREFIX, MODEL_FILE
+from sb3_ext.runs import MODEL_FILE, checkpoint_path
 from sb3_ext.training import train
 
 SENSING = {"observe_velocity": True, "lidar_history": 3}
@@ -272,7 +272,7 @@ def main() -> None:
                                           args.scenario)
                 run = run_folder(root, trained, args.agents, seed, args.steps, args.scenario)
                 if name in WARM_START_ONLY:
-                    run = run / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_0_steps.zip"
+                    run = checkpoint_path(run, 0)
                 for n in counts:
                     values = held_out(controller_from_spec(str(run), name=name), n,
                                       args.episodes, args.scenario)

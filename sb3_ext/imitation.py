@@ -41,6 +41,7 @@ from typing import Protocol
 import numpy as np
 import torch as th
 from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv
 
 from mapf_env.config import NavigationConfig
@@ -49,7 +50,8 @@ from mapf_env.orca.sensed import SensorOrcaController
 from sb3_ext.config import IMITATION_TEACHERS
 
 BATCH_SIZE = 1024
-"""Samples per gradient step of the fit (ours: the fit is ~1 % of a 1.5 M-step run's time)."""
+"""Samples per gradient step of the fit (ours). The fit is most of a warm start's time, which
+was 269 s of a 370 s run (1.5 M agent-steps of PPO after it; docs/training.md)."""
 
 LEARNING_RATE = 1e-3
 """Adam's rate for the fit (ours: supervised regression takes a larger rate than PPO's)."""
@@ -201,6 +203,19 @@ def collect(env: VecEnv, model: PPO, teacher: Teacher, local: slice, steps: int,
                           np.stack(labels)[usable].astype(np.float32), returns[usable])
 
 
+def _latents(policy: ActorCriticPolicy, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """The actor's and the critic's latents, as SB3's ``ActorCriticPolicy.forward`` gets them.
+
+    One features pass when the extractor is shared (as in training), one each otherwise.
+    """
+    features = policy.extract_features(observations)
+    if policy.share_features_extractor:
+        return policy.mlp_extractor(features)
+    pi_features, vf_features = features
+    return (policy.mlp_extractor.forward_actor(pi_features),
+            policy.mlp_extractor.forward_critic(vf_features))
+
+
 def fit(model: PPO, demonstrations: Demonstrations, epochs: int, log_std: float,
         seed: int) -> tuple[float, float]:
     """Fit actor, log-std head and critic to `demonstrations` (module docstring, step 3).
@@ -222,12 +237,7 @@ def fit(model: PPO, demonstrations: Demonstrations, epochs: int, log_std: float,
         action_sum = value_sum = 0.0
         for start in range(0, count, BATCH_SIZE):
             batch = order[start:start + BATCH_SIZE]
-            pi_features = policy.extract_features(observations[batch],
-                                                  policy.pi_features_extractor)
-            vf_features = policy.extract_features(observations[batch],
-                                                  policy.vf_features_extractor)
-            latent_pi = policy.mlp_extractor.forward_actor(pi_features)
-            latent_vf = policy.mlp_extractor.forward_critic(vf_features)
+            latent_pi, latent_vf = _latents(policy, observations[batch])
             mean = policy.action_net(latent_pi)
             action_loss = ((th.tanh(mean) - actions[batch]) ** 2).mean()
             saturation = ((mean.abs() - MEAN_BOUND).clamp(min=0.0) ** 2).mean()

@@ -106,6 +106,11 @@ def latest_model(out_dir: str | Path) -> Path | None:
     return best_path
 
 
+def checkpoint_path(out_dir: str | Path, steps: int) -> Path:
+    """The checkpoint of `out_dir` at `steps` agent-steps (the name SB3's callback writes)."""
+    return Path(out_dir) / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_{steps}_steps.zip"
+
+
 def vecnormalize_path(model_path: Path) -> Path:
     """Where the VecNormalize statistics belonging to `model_path` live."""
     match = _CHECKPOINT_NAME.fullmatch(model_path.name)

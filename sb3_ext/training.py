@@ -84,6 +84,7 @@ from sb3_ext.runs import (
     TB_LOG_NAME,
     VECNORMALIZE_FILE,
     WARM_START_FILE,
+    checkpoint_path,
     latest_model,
     read_run,
     training_snapshot,
@@ -180,7 +181,7 @@ def _warm_start(model: PPO, env: VecEnv, venv: MapfVecEnv, config: PPOConfig,
                       steps=math.ceil(config.imitation_steps / robots_per_step),
                       epochs=config.imitation_epochs, log_std=config.imitation_log_std,
                       seed=config.seed)
-    checkpoint = out_dir / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_0_steps.zip"
+    checkpoint = checkpoint_path(out_dir, 0)
     save_model(model, checkpoint, snapshot)
     if config.normalize_values:
         save_vecnormalize(model, vecnormalize_path(checkpoint))
